@@ -1,0 +1,59 @@
+"""The `tendonplan` command line: one sub-command module per pipeline stage."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from tendonplan.errors import TendonplanError
+
+# Each module defines `register(subparsers)`; its sub-commands set `func(args) -> int`.
+COMMAND_MODULES = ("arm", "scene", "analyze", "ik", "demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tendonplan",
+        description=(
+            "Motion and inspection planning for tendon-driven, self-insulating robot arms "
+            "that inspect live high-voltage cables in power tunnels. Units: metres, radians "
+            "(unless --deg), kilograms, newtons, seconds."
+        ),
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks for errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"tendonplan.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"tendonplan.cli.{name}":
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except TendonplanError as exc:
+        if args.debug:
+            raise
+        print(f"tendonplan: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("tendonplan: interrupted", file=sys.stderr)
+        return 130
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

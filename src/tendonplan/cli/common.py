@@ -1,0 +1,92 @@
+"""Argument helpers shared by the sub-commands: robot selection, JSON output, number parsing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tendonplan.errors import UserInputError
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (NaN and inf are refused with the value named)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
+    """--params / --urdf / --routing choose the robot; the paper arm is the default."""
+    group = parser.add_argument_group("robot")
+    group.add_argument("--params", type=Path, help="paper-arm parameters TOML (default: paper values)")
+    group.add_argument("--urdf", type=Path, help="any URDF instead of the paper arm")
+    group.add_argument("--routing", type=Path, help="cable-routing TOML for --urdf")
+    group.add_argument("--tip-frame", help="frame of the tool tip for --urdf (default: last frame)")
+
+
+def load_robot(args: argparse.Namespace):
+    """The Robot the arguments name (the paper arm unless --urdf)."""
+    from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
+
+    if args.urdf is not None:
+        if args.params is not None:
+            raise UserInputError("--params is for the paper arm; do not combine it with --urdf")
+        return Robot.from_urdf(args.urdf, routing=args.routing, tip_frame=args.tip_frame)
+    params = PaperArmParams.load(args.params) if args.params else PaperArmParams()
+    return paper_arm_robot(params)
+
+
+def parse_vector(values: list[str], size: int, name: str) -> np.ndarray:
+    """Exactly `size` finite numbers, else an error naming `name` and what was given."""
+    if len(values) != size:
+        raise UserInputError(f"{name}: expected {size} values, got {len(values)}")
+    out = np.empty(size)
+    for i, text in enumerate(values):
+        try:
+            out[i] = float(text)
+        except ValueError:
+            raise UserInputError(f"{name}[{i}]: {text!r} is not a number") from None
+        if not math.isfinite(out[i]):
+            raise UserInputError(f"{name}[{i}]: {text!r} is not finite")
+    return out
+
+
+def to_jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    json.dump(to_jsonable(obj), sys.stdout, indent=2)
+    sys.stdout.write("\n")

@@ -1,0 +1,227 @@
+"""CasADi expressions of a Pinocchio kinematic tree in the robot's actuated coordinates.
+
+PyPI's `pin` ships without `pinocchio.casadi`, so the expressions are built here from the
+model's joint placements, joint axes, frames and inertias. Coordinates are the actuated q,
+with the URDF joint values `q_urdf = E q` (E constant); every expression is a function of q.
+Supported joints: revolute and prismatic, aligned or unaligned (one coordinate each); fixed
+joints are frames. The expressions are SX, so they can be composed into an NLP or wrapped
+into `casadi.Function`s (and `.map`-ed for batches).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from tendonplan.errors import RobotModelError
+
+Anchor = tuple[str, Sequence[float]]
+"""A point fixed to a frame: (frame name, xyz in that frame, metres)."""
+
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class _Pose:
+    """A rigid transform with SX entries: world point = R @ local + p."""
+
+    R: ca.SX
+    p: ca.SX
+
+    def compose(self, R: ca.SX | np.ndarray, p: ca.SX | np.ndarray) -> _Pose:
+        return _Pose(ca.mtimes(self.R, R), self.p + ca.mtimes(self.R, p))
+
+    def apply(self, xyz: ca.SX | np.ndarray) -> ca.SX:
+        return self.p + ca.mtimes(self.R, xyz)
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _rotation(axis: np.ndarray, angle: ca.SX) -> ca.SX:
+    """Rodrigues' formula, entry by entry, so zero coefficients leave structural zeros."""
+    K = _skew(axis)
+    K2 = K @ K
+    s, c1 = ca.sin(angle), 1.0 - ca.cos(angle)
+    R = ca.SX.zeros(3, 3)
+    for i in range(3):
+        for j in range(3):
+            entry = ca.SX(1.0 if i == j else 0.0)
+            if K[i, j] != 0.0:
+                entry += K[i, j] * s
+            if K2[i, j] != 0.0:
+                entry += K2[i, j] * c1
+            R[i, j] = entry
+    return R
+
+
+def _joint_kind(joint: pin.JointModel) -> tuple[str, np.ndarray]:
+    """('revolute' | 'prismatic', unit axis in the joint frame) of a one-coordinate joint."""
+    name = joint.shortname()
+    for prefix, kind in (("JointModelR", "revolute"), ("JointModelP", "prismatic")):
+        if not name.startswith(prefix):
+            continue
+        rest = name[len(prefix) :]
+        if rest in _AXES:
+            return kind, np.array(_AXES[rest])
+        if rest in ("evoluteUnaligned", "rismaticUnaligned"):
+            axis = np.asarray(joint.extract().axis, dtype=float)
+            return kind, axis / np.linalg.norm(axis)
+    raise RobotModelError(
+        f"joint type {name} is not supported by the symbolic model "
+        "(only revolute and prismatic joints with one coordinate, aligned or unaligned)"
+    )
+
+
+class SymbolicModel:
+    """CasADi SX expressions of a pin.Model: frame poses, Jacobians, points, cables, gravity."""
+
+    def __init__(self, model: pin.Model, E: np.ndarray | None = None) -> None:
+        if model.nq != model.nv:
+            raise RobotModelError(
+                "the symbolic model needs nq == nv (no continuous or free joints)"
+            )
+        self.model = model
+        self.E = np.eye(model.nq) if E is None else np.asarray(E, dtype=float)
+        if self.E.ndim != 2 or self.E.shape[0] != model.nq:
+            raise RobotModelError(
+                f"E must have {model.nq} rows (model.nq), got shape {self.E.shape}"
+            )
+        self.nq = self.E.shape[1]
+        self.q = ca.SX.sym("q", self.nq)
+        self._q_urdf = ca.mtimes(ca.DM(self.E), self.q)
+        self._kinds: list[tuple[str, np.ndarray]] = [("fixed", np.zeros(3))]
+        self._poses: list[_Pose] = [_Pose(ca.SX.eye(3), ca.SX.zeros(3))]
+        for i in range(1, model.njoints):
+            kind, axis = _joint_kind(model.joints[i])
+            x = self._q_urdf[model.joints[i].idx_q]
+            if kind == "revolute":
+                motion = (_rotation(axis, x), np.zeros(3))
+            else:
+                motion = (ca.SX.eye(3), axis * x)
+            M = model.jointPlacements[i]
+            pose = self._poses[model.parents[i]].compose(M.rotation, M.translation)
+            self._kinds.append((kind, axis))
+            self._poses.append(pose.compose(*motion))
+
+    # ---- expressions -------------------------------------------------------------------
+
+    def frame_id(self, frame: str) -> int:
+        if not self.model.existFrame(frame):
+            raise RobotModelError(f"frame {frame!r} is not in the model")
+        return self.model.getFrameId(frame)
+
+    def frame_pose(self, frame: str) -> tuple[ca.SX, ca.SX]:
+        """(R, p): the frame's orientation and origin in the world."""
+        f = self.model.frames[self.frame_id(frame)]
+        pose = self._poses[f.parentJoint].compose(f.placement.rotation, f.placement.translation)
+        return pose.R, pose.p
+
+    def point(self, frame: str, xyz: Sequence[float]) -> ca.SX:
+        """World position of the point `xyz` (frame coordinates) fixed to `frame`."""
+        R, p = self.frame_pose(frame)
+        return p + ca.mtimes(R, ca.DM(np.asarray(xyz, dtype=float)))
+
+    def points(self, anchors: Sequence[Anchor]) -> ca.SX:
+        """3 x k world positions of points fixed to frames."""
+        return ca.horzcat(*(self.point(frame, xyz) for frame, xyz in anchors))
+
+    def frame_jacobian(self, frame: str) -> ca.SX:
+        """6 x nq Jacobian of the frame (linear; angular), Pinocchio's LOCAL_WORLD_ALIGNED, in q."""
+        _, p = self.frame_pose(frame)
+        angular = ca.SX.zeros(3, self.model.nq)
+        j = self.model.frames[self.frame_id(frame)].parentJoint
+        while j > 0:
+            kind, axis = self._kinds[j]
+            if kind == "revolute":
+                # the joint axis is invariant under its own rotation, so the moved frame serves
+                angular[:, self.model.joints[j].idx_q] = ca.mtimes(self._poses[j].R, axis)
+            j = self.model.parents[j]
+        return ca.vertcat(ca.jacobian(p, self.q), ca.mtimes(angular, ca.DM(self.E)))
+
+    def position_jacobian(self, frame: str, xyz: Sequence[float] = (0.0, 0.0, 0.0)) -> ca.SX:
+        """3 x nq Jacobian of the world position of a point fixed to `frame`."""
+        return ca.jacobian(self.point(frame, xyz), self.q)
+
+    def cable_lengths(self, cables: Sequence[Sequence[Anchor]]) -> ca.SX:
+        """Length of each cable, a polyline of anchors: the sum of its segment lengths."""
+        lengths = []
+        for anchors in cables:
+            if len(anchors) < 2:
+                raise RobotModelError("a cable needs at least two anchors")
+            pts = self.points(anchors)
+            lengths.append(
+                sum(ca.norm_2(pts[:, k + 1] - pts[:, k]) for k in range(len(anchors) - 1))
+            )
+        return ca.vertcat(*lengths) if lengths else ca.SX(0, 1)
+
+    def potential(self) -> ca.SX:
+        """Gravity potential V(q) = -Σ m_i gᵀ c_i over the bodies (joules)."""
+        g = np.asarray(self.model.gravity.linear, dtype=float)
+        V = ca.SX(0.0)
+        for i in range(1, self.model.njoints):
+            inertia = self.model.inertias[i]
+            if inertia.mass != 0.0:
+                V -= inertia.mass * ca.dot(ca.DM(g), self._poses[i].apply(inertia.lever))
+        return V
+
+    def gravity(self) -> ca.SX:
+        """Generalized gravity ∇V(q) = Eᵀ g_urdf(q), the torque that holds the arm still."""
+        return ca.gradient(self.potential(), self.q)
+
+    # ---- functions ---------------------------------------------------------------------
+
+    def function(self, name: str, outputs: dict[str, ca.SX]) -> ca.Function:
+        """A casadi Function of q with the named outputs."""
+        return ca.Function(name, [self.q], list(outputs.values()), ["q"], list(outputs))
+
+
+@dataclass(frozen=True)
+class RobotExpressions:
+    """The SX expressions an IK or a planner needs for one robot, all in terms of `q`."""
+
+    q: ca.SX
+    tip_position: ca.SX  # 3
+    tip_rotation: ca.SX  # 3 x 3, columns the tip frame axes in the world
+    position_jacobian: ca.SX  # 3 x n
+    cable_lengths: ca.SX  # m
+    cable_jacobian: ca.SX  # m x n
+    gravity: ca.SX  # n, ∇V(q)
+
+    def functions(self) -> ca.Function:
+        """One Function q -> (tip_position, tip_rotation, J, L, J_L, grad_V)."""
+        outs = {
+            "tip_position": self.tip_position,
+            "tip_rotation": self.tip_rotation,
+            "J": self.position_jacobian,
+            "L": self.cable_lengths,
+            "J_L": self.cable_jacobian,
+            "grad_V": self.gravity,
+        }
+        return ca.Function("robot_kinematics", [self.q], list(outs.values()), ["q"], list(outs))
+
+
+def robot_expressions(
+    model: pin.Model,
+    E: np.ndarray | None,
+    tip_frame: str,
+    cables: Sequence[Sequence[Anchor]] = (),
+) -> RobotExpressions:
+    """Expressions of the tip, the cables and gravity of a robot given by its parts."""
+    sym = SymbolicModel(model, E)
+    R, p = sym.frame_pose(tip_frame)
+    L = sym.cable_lengths(cables)
+    return RobotExpressions(
+        q=sym.q,
+        tip_position=p,
+        tip_rotation=R,
+        position_jacobian=ca.jacobian(p, sym.q),
+        cable_lengths=L,
+        cable_jacobian=ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq),
+        gravity=sym.gravity(),
+    )

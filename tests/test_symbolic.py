@@ -1,0 +1,154 @@
+"""The CasADi expressions agree with Pinocchio to 1e-10 on random configurations."""
+
+from __future__ import annotations
+
+import sysconfig
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tendonplan.errors import RobotModelError
+from tendonplan.robot.symbolic import SymbolicModel, robot_expressions
+
+TOL = 1e-10
+SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
+PANDA_URDF = SHARE / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+
+
+def _random_se3(rng: np.random.Generator) -> pin.SE3:
+    return pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(scale=0.3, size=3))
+
+
+def _random_tree(rng: np.random.Generator) -> pin.Model:
+    """A branching tree of aligned and unaligned revolute and prismatic joints, fixed frames."""
+    model = pin.Model()
+    makers = [
+        lambda: pin.JointModelRevoluteUnaligned(*(rng.normal(size=3))),
+        lambda: pin.JointModelPrismaticUnaligned(*(rng.normal(size=3))),
+        pin.JointModelRX,
+        pin.JointModelRY,
+        pin.JointModelRZ,
+        pin.JointModelPX,
+        pin.JointModelPY,
+        pin.JointModelPZ,
+    ]
+    for i in range(9):
+        parent = 0 if i == 0 else int(rng.integers(max(0, i - 2), i + 1))
+        joint = makers[i % len(makers)]()
+        jid = model.addJoint(parent, joint, _random_se3(rng), f"j{i}")
+        inertia = pin.Inertia(
+            rng.uniform(0.1, 2.0), rng.normal(scale=0.2, size=3), np.eye(3) * 0.01
+        )
+        model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
+        model.addFrame(pin.Frame(f"link{i}", jid, 0, _random_se3(rng), pin.FrameType.BODY))
+        model.addFrame(
+            pin.Frame(
+                f"fixed{i}",
+                jid,
+                model.getFrameId(f"link{i}"),
+                _random_se3(rng),
+                pin.FrameType.FIXED_JOINT,
+            )
+        )
+    model.gravity = pin.Motion(np.r_[rng.normal(size=3), 0.0, 0.0, 0.0])
+    return model
+
+
+def _panda() -> pin.Model:
+    return pin.buildModelFromUrdf(str(PANDA_URDF))
+
+
+def _cases() -> list[tuple[str, pin.Model, np.ndarray]]:
+    rng = np.random.default_rng(1)
+    tree = _random_tree(rng)
+    panda = _panda()
+    return [
+        ("tree-identity", tree, np.eye(tree.nq)),
+        ("tree-coupled", tree, rng.normal(size=(tree.nq, 5))),
+        ("panda", panda, np.eye(panda.nq)),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("name", "model", "E"), _cases(), ids=lambda c: c if isinstance(c, str) else ""
+)
+def test_against_pinocchio(name: str, model: pin.Model, E: np.ndarray) -> None:
+    sym = SymbolicModel(model, E)
+    data = model.createData()
+    rng = np.random.default_rng(2)
+    frames = [f.name for f in model.frames][1:]
+    anchors = [(frames[k], rng.normal(size=3)) for k in rng.integers(0, len(frames), size=5)]
+    cables = [anchors[:2], anchors[1:5]]
+    outputs: dict[str, ca.SX] = {"grad_V": sym.gravity(), "points": sym.points(anchors)}
+    outputs["L"] = sym.cable_lengths(cables)
+    outputs["J_L"] = ca.jacobian(outputs["L"], sym.q)
+    for f in frames:
+        R, p = sym.frame_pose(f)
+        outputs[f"R_{f}"], outputs[f"p_{f}"] = R, p
+        outputs[f"J6_{f}"] = sym.frame_jacobian(f)
+    outputs["J3_point"] = sym.position_jacobian(*anchors[0])
+    fn = sym.function("all", outputs)
+    for _ in range(10):
+        q = rng.uniform(-2.0, 2.0, size=sym.nq)
+        qu = E @ q
+        out = {k: np.array(v) for k, v in zip(outputs, fn(q), strict=True)}
+        pin.forwardKinematics(model, data, qu)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data, qu)
+
+        def point_jacobian(frame: str, xyz: np.ndarray) -> np.ndarray:
+            fid = model.getFrameId(frame)
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            r = data.oMf[fid].rotation @ xyz
+            return (J[:3] - pin.skew(r) @ J[3:]) @ E
+
+        for f in frames:
+            fid = model.getFrameId(f)
+            np.testing.assert_allclose(out[f"R_{f}"], data.oMf[fid].rotation, atol=TOL)
+            np.testing.assert_allclose(out[f"p_{f}"].ravel(), data.oMf[fid].translation, atol=TOL)
+            J6 = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED) @ E
+            np.testing.assert_allclose(out[f"J6_{f}"], J6, atol=TOL)
+        pts = np.array([data.oMf[model.getFrameId(f)] * xyz for f, xyz in anchors]).T
+        np.testing.assert_allclose(out["points"], pts, atol=TOL)
+        np.testing.assert_allclose(out["J3_point"], point_jacobian(*anchors[0]), atol=TOL)
+        g = pin.computeGeneralizedGravity(model, data, qu)
+        np.testing.assert_allclose(out["grad_V"].ravel(), E.T @ g, atol=TOL)
+        for c, cable in enumerate(cables):
+            P = np.array([data.oMf[model.getFrameId(f)] * xyz for f, xyz in cable])
+            seg = np.diff(P, axis=0)
+            norms = np.linalg.norm(seg, axis=1)
+            assert out["L"][c, 0] == pytest.approx(norms.sum(), abs=TOL)
+            JL = sum(
+                (seg[k] / norms[k]) @ (point_jacobian(*cable[k + 1]) - point_jacobian(*cable[k]))
+                for k in range(len(seg))
+            )
+            np.testing.assert_allclose(out["J_L"][c], JL, atol=TOL)
+
+
+def test_robot_expressions_panda_tip() -> None:
+    model = _panda()
+    expr = robot_expressions(model, None, "panda_hand_tcp")
+    fn = expr.functions()
+    data = model.createData()
+    q = pin.randomConfiguration(model)
+    p, R, J, L, JL, g = (np.array(v) for v in fn(q))
+    fid = model.getFrameId("panda_hand_tcp")
+    J_ref = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+    np.testing.assert_allclose(p.ravel(), data.oMf[fid].translation, atol=TOL)
+    np.testing.assert_allclose(R, data.oMf[fid].rotation, atol=TOL)
+    np.testing.assert_allclose(J, J_ref[:3], atol=TOL)
+    np.testing.assert_allclose(g.ravel(), pin.computeGeneralizedGravity(model, data, q), atol=TOL)
+    assert L.size == 0 and JL.size == 0
+
+
+def test_rejects_unknown_frame_and_joint() -> None:
+    sym = SymbolicModel(_panda())
+    with pytest.raises(RobotModelError, match="nope"):
+        sym.frame_pose("nope")
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    with pytest.raises(RobotModelError):
+        SymbolicModel(model)

@@ -1,0 +1,308 @@
+"""The paper arm: its parameters, and its export as a URDF with equivalent joints plus cable routing.
+
+This is the only module that knows the paper arm's dimensions (arm-model.md). Everything else
+reads the URDF and the routing file it writes.
+
+Chain (arm-model.md, "Transforms"):
+
+    O1 --Rz(θm1) Ry(θb1) Rz(θr1-θm1)--> . --Tz(h)--> o1 --Tz(l)--> C --Rx(α)--> . --Tz(k2)--> O2
+    O2 --Rz(θm2) Ry(θb2) Rz(θr2-θm2)--> . --Tz(h)--> o2 --Tz(l_probe)--> tip
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from tendonplan.config import load_dataclass, to_toml, write_text_atomic
+from tendonplan.errors import ConfigError
+
+COORDINATES = ("theta_m1", "theta_r1", "theta_b1", "alpha", "theta_m2", "theta_r2", "theta_b2")
+URDF_NAME = "paper_arm.urdf"
+ROUTING_NAME = "paper_arm.routing.toml"
+TIP_FRAME = "probe_tip"
+
+
+@dataclass(frozen=True)
+class PaperArmMasses:
+    """Point masses of the paper arm's bodies in kg (arm-model.md mass split, an assumption)."""
+
+    shoulder_fixed_kg: float = 1.0
+    shoulder_moving_kg: float = 0.6
+    upper_arm_kg: float = 1.4
+    intermediate_kg: float = 0.4
+    wrist_fixed_kg: float = 0.4
+    wrist_moving_kg: float = 0.5
+    probe_kg: float = 0.4
+
+    def total_kg(self) -> float:
+        return sum(vars(self).values())
+
+
+@dataclass(frozen=True)
+class PaperArmGeometry:
+    """Collision radii and thicknesses in m (assumptions: the paper gives no body sizes)."""
+
+    platform_radius_m: float = 0.06
+    platform_thickness_m: float = 0.01
+    shaft_radius_m: float = 0.012
+    upper_arm_radius_m: float = 0.02
+    intermediate_radius_m: float = 0.02
+    probe_radius_m: float = 0.008
+
+
+@dataclass(frozen=True)
+class PaperArmParams:
+    """Dimensions, limits, cable and mass parameters of the paper arm (defaults: arm-model.md)."""
+
+    joint_height_m: float = 0.15  # h
+    anchor_radius_m: float = 0.05  # p = q = d / 2
+    elbow_bracket_m: float = 0.05  # k1
+    intermediate_link_m: float = 0.10  # k2
+    upper_arm_m: float = 0.65  # l
+    probe_length_m: float = 0.05  # l_probe (assumption)
+    bend_direction_limit_deg: float = 60.0  # |θm|
+    roll_limit_deg: float = 60.0  # |θr|
+    bend_limit_deg: float = 60.0  # |θb|
+    elbow_limit_deg: float = 110.0  # |α|
+    cable_stiffness_n_per_m: float = 1000.0
+    tension_min_n: float = 5.0
+    tension_max_n: float = 600.0
+    joint_speed_rad_s: float = 1.0
+    masses: PaperArmMasses = field(default_factory=PaperArmMasses)
+    geometry: PaperArmGeometry = field(default_factory=PaperArmGeometry)
+
+    def __post_init__(self) -> None:
+        lengths = ("joint_height_m", "anchor_radius_m", "elbow_bracket_m", "intermediate_link_m",
+                   "upper_arm_m", "probe_length_m")
+        for name in lengths:
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(f"{name} must be > 0 m, got {getattr(self, name)}")
+        for name in ("bend_direction_limit_deg", "roll_limit_deg", "bend_limit_deg"):
+            if not 0.0 < getattr(self, name) <= 90.0:
+                raise ConfigError(f"{name} must be in (0, 90] degrees, got {getattr(self, name)}")
+        if not 0.0 < self.elbow_limit_deg <= 180.0:
+            raise ConfigError(f"elbow_limit_deg must be in (0, 180], got {self.elbow_limit_deg}")
+        if not 0.0 <= self.tension_min_n < self.tension_max_n:
+            raise ConfigError(
+                f"need 0 <= tension_min_n < tension_max_n, got {self.tension_min_n}, "
+                f"{self.tension_max_n}"
+            )
+
+    @classmethod
+    def load(cls, path: str | Path) -> PaperArmParams:
+        """Read from a TOML file with a [paper_arm] table; unknown keys are rejected."""
+        return load_dataclass(cls, path, table="paper_arm")
+
+    def save(self, path: str | Path) -> Path:
+        return write_text_atomic(path, to_toml(self, table="paper_arm"))
+
+    def limits_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """Box limits on q = [θm1, θr1, θb1, α, θm2, θr2, θb2] in rad."""
+        m, r, b = self.bend_direction_limit_deg, self.roll_limit_deg, self.bend_limit_deg
+        upper = np.radians([m, r, b, self.elbow_limit_deg, m, r, b])
+        return -upper, upper
+
+
+# ----------------------------------------------------------------------------------------------
+# URDF
+
+
+def _fmt(x: float) -> str:
+    """Stable, round-trippable number text so that exports compare byte for byte."""
+    text = f"{x:.12g}"
+    return "0" if text == "-0" else text
+
+
+def _vec(v: tuple[float, ...] | np.ndarray) -> str:
+    return " ".join(_fmt(float(c)) for c in v)
+
+
+def _origin(xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
+            rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> str:
+    return f'<origin xyz="{_vec(xyz)}" rpy="{_vec(rpy)}"/>'
+
+
+def _inertial(mass: float, z: float, ixx: float, izz: float) -> str:
+    return (
+        f"    <inertial>\n      {_origin((0.0, 0.0, z))}\n      <mass value=\"{_fmt(mass)}\"/>\n"
+        f'      <inertia ixx="{_fmt(ixx)}" ixy="0" ixz="0" iyy="{_fmt(ixx)}" iyz="0" '
+        f'izz="{_fmt(izz)}"/>\n    </inertial>\n'
+    )
+
+
+def _rod_inertial(mass: float, length: float, radius: float, z: float) -> str:
+    """Solid cylinder along z: plausible inertia of a link carrying a point mass at its middle."""
+    return _inertial(mass, z, mass * (3 * radius**2 + length**2) / 12.0, 0.5 * mass * radius**2)
+
+
+def _cylinder(name: str, radius: float, length: float, z: float) -> str:
+    return (
+        f'    <collision name="{name}">\n      {_origin((0.0, 0.0, z))}\n'
+        f'      <geometry><cylinder radius="{_fmt(radius)}" length="{_fmt(length)}"/></geometry>\n'
+        f"    </collision>\n"
+        f'    <visual name="{name}">\n      {_origin((0.0, 0.0, z))}\n'
+        f'      <geometry><cylinder radius="{_fmt(radius)}" length="{_fmt(length)}"/></geometry>\n'
+        f"    </visual>\n"
+    )
+
+
+def _link(name: str, body: str = "") -> str:
+    return f'  <link name="{name}">\n{body}  </link>\n' if body else f'  <link name="{name}"/>\n'
+
+
+def _joint(name: str, kind: str, parent: str, child: str, z: float = 0.0,
+           axis: str | None = None, limit: tuple[float, float, float] | None = None) -> str:
+    lines = [f'  <joint name="{name}" type="{kind}">', f"    {_origin((0.0, 0.0, z))}",
+             f'    <parent link="{parent}"/>', f'    <child link="{child}"/>']
+    if axis is not None:
+        lines.append(f'    <axis xyz="{axis}"/>')
+    if limit is not None:
+        lo, hi, speed = limit
+        lines.append(f'    <limit lower="{_fmt(lo)}" upper="{_fmt(hi)}" effort="100" '
+                     f'velocity="{_fmt(speed)}"/>')
+    lines.append("  </joint>")
+    return "\n".join(lines) + "\n"
+
+
+def _platform_disc(p: PaperArmParams, name: str) -> str:
+    g = p.geometry
+    return _cylinder(name, g.platform_radius_m, g.platform_thickness_m, 0.0)
+
+
+def _cable_joint(p: PaperArmParams, side: str, fixed_link: str, mass: float) -> str:
+    """3-DOF cable joint as Z-Y-Z revolutes at O, then Tz(h) to the moving platform o."""
+    h, g = p.joint_height_m, p.geometry
+    m, b = math.radians(p.bend_direction_limit_deg), math.radians(p.bend_limit_deg)
+    c = m + math.radians(p.roll_limit_deg)  # c = θr - θm: bounding box of the paper limits
+    speed = p.joint_speed_rad_s
+    u1, u2, u3, moving = f"{side}_u1", f"{side}_u2", f"{side}_u3", f"{side}_moving"
+    moving_body = (
+        _inertial(mass, 0.0, 0.25 * mass * g.platform_radius_m**2, 0.5 * mass * g.platform_radius_m**2)
+        + _platform_disc(p, f"{side}_moving_platform")
+        + _cylinder(f"{side}_shaft", g.shaft_radius_m, h, -0.5 * h)
+    )
+    return (
+        _joint(f"{side}_a", "revolute", fixed_link, u1, axis="0 0 1", limit=(-m, m, speed))
+        + _link(u1)
+        + _joint(f"{side}_b", "revolute", u1, u2, axis="0 1 0", limit=(-b, b, speed))
+        + _link(u2)
+        + _joint(f"{side}_c", "revolute", u2, u3, axis="0 0 1", limit=(-c, c, 2 * speed))
+        + _link(u3)
+        + _joint(f"{side}_platform", "fixed", u3, moving, z=h)
+        + _link(moving, moving_body)
+    )
+
+
+def paper_arm_urdf(p: PaperArmParams) -> str:
+    """URDF text of the paper arm with equivalent joints (arm-model.md, "URDF with equivalent joints")."""
+    g, ms = p.geometry, p.masses
+    l, k2, lp = p.upper_arm_m, p.intermediate_link_m, p.probe_length_m
+    alpha = math.radians(p.elbow_limit_deg)
+
+    def platform(name: str, mass: float) -> str:
+        r = g.platform_radius_m
+        return _link(name, _inertial(mass, 0.0, 0.25 * mass * r**2, 0.5 * mass * r**2)
+                     + _platform_disc(p, f"{name}_platform"))
+
+    body = (
+        platform("shoulder_fixed", ms.shoulder_fixed_kg)
+        + _cable_joint(p, "shoulder", "shoulder_fixed", ms.shoulder_moving_kg)
+        + _joint("upper_arm_mount", "fixed", "shoulder_moving", "upper_arm", z=l)
+        + _link("upper_arm", _rod_inertial(ms.upper_arm_kg, l, g.upper_arm_radius_m, -0.5 * l)
+                + _cylinder("upper_arm", g.upper_arm_radius_m, l, -0.5 * l))
+        + _joint("elbow", "revolute", "upper_arm", "intermediate", axis="1 0 0",
+                 limit=(-alpha, alpha, p.joint_speed_rad_s))
+        + _link("intermediate",
+                _rod_inertial(ms.intermediate_kg, k2, g.intermediate_radius_m, 0.5 * k2)
+                + _cylinder("intermediate", g.intermediate_radius_m, k2, 0.5 * k2))
+        + _joint("wrist_mount", "fixed", "intermediate", "wrist_fixed", z=k2)
+        + platform("wrist_fixed", ms.wrist_fixed_kg)
+        + _cable_joint(p, "wrist", "wrist_fixed", ms.wrist_moving_kg)
+        + _joint("probe_mount", "fixed", "wrist_moving", TIP_FRAME, z=lp)
+        + _link(TIP_FRAME, _inertial(ms.probe_kg, 0.0, 0.4 * ms.probe_kg * g.probe_radius_m**2,
+                                      0.4 * ms.probe_kg * g.probe_radius_m**2)
+                + _cylinder("probe", g.probe_radius_m, lp, -0.5 * lp))
+    )
+    return (
+        '<?xml version="1.0"?>\n'
+        "<!-- Generated by tendonplan from PaperArmParams; do not edit (tendonplan urdf -o DIR). -->\n"
+        '<robot name="paper_arm">\n' + body + "</robot>\n"
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Cable routing and coordinate map
+
+
+def _joint_cable_anchors(p: PaperArmParams, fixed: str, moving: str) -> list[list[dict]]:
+    """Four cables of one 3-DOF joint: P_i in O to Q_i in o, a quarter turn apart, alternating."""
+    r = p.anchor_radius_m
+    cables = []
+    for i in range(4):
+        phi = i * math.pi / 2  # φ_i = (i-1)·90° for cable i = 1..4
+        beta = math.pi / 2 if i % 2 == 0 else -math.pi / 2  # +90° odd i, -90° even i
+        P = [r * math.cos(phi), r * math.sin(phi), 0.0]
+        Q = [r * math.cos(phi + beta), r * math.sin(phi + beta), 0.0]
+        cables.append([{"frame": fixed, "xyz": _clean(P)}, {"frame": moving, "xyz": _clean(Q)}])
+    return cables
+
+
+def _clean(v: list[float]) -> list[float]:
+    """Round away cos/sin noise (6e-17) so the routing file states the exact anchors."""
+    return [0.0 if abs(c) < 1e-12 else round(c, 12) for c in v]
+
+
+def paper_arm_routing(p: PaperArmParams) -> dict:
+    """The routing file's content: coordinate map, limits, tension limits and the 10 cables."""
+    lower, upper = p.limits_rad()
+    shoulder = _joint_cable_anchors(p, "shoulder_fixed", "shoulder_moving")
+    k1 = p.elbow_bracket_m
+    # A± = (0, ±k1, 0) in the frame at C; both cables end at O2.
+    elbow = [
+        [{"frame": "upper_arm", "xyz": [0.0, sign * k1, 0.0]},
+         {"frame": "wrist_fixed", "xyz": [0.0, 0.0, 0.0]}]
+        for sign in (1.0, -1.0)
+    ]
+    wrist = _joint_cable_anchors(p, "wrist_fixed", "wrist_moving")
+    # q_urdf = E q with a = θm, b = θb, c = θr - θm per 3-DOF joint.
+    joint_map = []
+    for side, n in (("shoulder", "1"), ("wrist", "2")):
+        joint_map += [
+            {"joint": f"{side}_a", "coefficients": {f"theta_m{n}": 1.0}},
+            {"joint": f"{side}_b", "coefficients": {f"theta_b{n}": 1.0}},
+            {"joint": f"{side}_c", "coefficients": {f"theta_r{n}": 1.0, f"theta_m{n}": -1.0}},
+        ]
+    joint_map.append({"joint": "elbow", "coefficients": {"alpha": 1.0}})
+    return {
+        "robot": {
+            "name": "paper_arm",
+            "tip_frame": TIP_FRAME,
+            "coordinates": list(COORDINATES),
+            "lower_rad": [round(float(v), 15) for v in lower],
+            "upper_rad": [round(float(v), 15) for v in upper],
+            "joint_map": joint_map,
+        },
+        "tension": {
+            "min_n": p.tension_min_n,
+            "max_n": p.tension_max_n,
+            "stiffness_n_per_m": p.cable_stiffness_n_per_m,
+        },
+        "cables": [
+            {"name": f"L{i + 1}", "anchors": anchors}
+            for i, anchors in enumerate(shoulder + elbow + wrist)
+        ],
+    }
+
+
+def export_paper_arm(p: PaperArmParams, directory: str | Path) -> tuple[Path, Path]:
+    """Write `paper_arm.urdf` and `paper_arm.routing.toml` into `directory` atomically."""
+    directory = Path(directory)
+    header = "# Cable routing of the paper arm, generated by tendonplan; do not edit.\n"
+    routing = header + tomli_w.dumps(paper_arm_routing(p))
+    return (write_text_atomic(directory / URDF_NAME, paper_arm_urdf(p)),
+            write_text_atomic(directory / ROUTING_NAME, routing))

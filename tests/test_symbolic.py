@@ -11,6 +11,7 @@ import pinocchio as pin
 import pytest
 
 from tendonplan.errors import RobotModelError
+from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.symbolic import SymbolicModel, robot_expressions
 
 TOL = 1e-10
@@ -39,9 +40,7 @@ def _random_tree(rng: np.random.Generator) -> pin.Model:
         parent = 0 if i == 0 else int(rng.integers(max(0, i - 2), i + 1))
         joint = makers[i % len(makers)]()
         jid = model.addJoint(parent, joint, _random_se3(rng), f"j{i}")
-        inertia = pin.Inertia(
-            rng.uniform(0.1, 2.0), rng.normal(scale=0.2, size=3), np.eye(3) * 0.01
-        )
+        inertia = pin.Inertia(rng.uniform(0.1, 2.0), rng.normal(scale=0.2, size=3), np.eye(3) * 0.01)
         model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         model.addFrame(pin.Frame(f"link{i}", jid, 0, _random_se3(rng), pin.FrameType.BODY))
         model.addFrame(
@@ -72,9 +71,7 @@ def _cases() -> list[tuple[str, pin.Model, np.ndarray]]:
     ]
 
 
-@pytest.mark.parametrize(
-    ("name", "model", "E"), _cases(), ids=lambda c: c if isinstance(c, str) else ""
-)
+@pytest.mark.parametrize(("name", "model", "E"), _cases(), ids=lambda c: c if isinstance(c, str) else "")
 def test_against_pinocchio(name: str, model: pin.Model, E: np.ndarray) -> None:
     sym = SymbolicModel(model, E)
     data = model.createData()
@@ -128,20 +125,47 @@ def test_against_pinocchio(name: str, model: pin.Model, E: np.ndarray) -> None:
             np.testing.assert_allclose(out["J_L"][c], JL, atol=TOL)
 
 
-def test_robot_expressions_panda_tip() -> None:
-    model = _panda()
-    expr = robot_expressions(model, None, "panda_hand_tcp")
-    fn = expr.functions()
-    data = model.createData()
-    q = pin.randomConfiguration(model)
-    p, R, J, L, JL, g = (np.array(v) for v in fn(q))
-    fid = model.getFrameId("panda_hand_tcp")
-    J_ref = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-    np.testing.assert_allclose(p.ravel(), data.oMf[fid].translation, atol=TOL)
-    np.testing.assert_allclose(R, data.oMf[fid].rotation, atol=TOL)
-    np.testing.assert_allclose(J, J_ref[:3], atol=TOL)
-    np.testing.assert_allclose(g.ravel(), pin.computeGeneralizedGravity(model, data, q), atol=TOL)
-    assert L.size == 0 and JL.size == 0
+def _check_robot(robot: Robot, configurations: np.ndarray) -> None:
+    fn = robot_expressions(robot).functions()
+    for q in configurations:
+        state = robot.state(q)
+        p, R, J, L, JL, g = (np.array(v) for v in fn(q))
+        np.testing.assert_allclose(p.ravel(), state.tip_position, atol=TOL)
+        np.testing.assert_allclose(R, state.world_T_tip.rotation, atol=TOL)
+        np.testing.assert_allclose(J, state.position_jacobian(), atol=TOL)
+        np.testing.assert_allclose(g.ravel(), robot.gravity(q), atol=TOL)
+        if robot.cables is None:
+            assert L.size == 0 and JL.size == 0
+        else:
+            L_ref, JL_ref = robot.cables.lengths_and_jacobian(state)
+            np.testing.assert_allclose(L.ravel(), L_ref, atol=TOL)
+            np.testing.assert_allclose(JL, JL_ref, atol=TOL)
+
+
+def test_panda_robot_with_mount() -> None:
+    mount = pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.2, 1.0), np.array([0.5, -1.0, 0.2]))
+    robot = Robot.from_urdf(
+        PANDA_URDF,
+        package_dirs=[str(SHARE)],
+        tip_frame="panda_hand_tcp",
+        locked_joints={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0},
+        mount=mount,
+    )
+    _check_robot(robot, robot.random_q(10, np.random.default_rng(3)))
+
+
+def test_paper_arm_against_robot_and_reference() -> None:
+    robot = paper_arm_robot()
+    _check_robot(robot, robot.random_q(10, np.random.default_rng(4)))
+    fn = robot_expressions(robot).functions()
+    q = np.radians([30, -20, 40, 90, -45, 10, 35])
+    p, _, J, L, _, g = (np.array(v).ravel() for v in fn(q))
+    np.testing.assert_allclose(p, [0.416555, -0.027075, 0.647093], atol=1e-6)
+    L_ref = [0.134966, 0.157369, 0.186858, 0.185491, 0.15, 0.05, 0.147515, 0.179857, 0.184196]
+    np.testing.assert_allclose(L[:9], L_ref, atol=1e-6)
+    np.testing.assert_allclose(g, [1.42629, -1.42629, -11.64947, -2.38506, 0.21762, 0, -1.46804], atol=1e-5)
+    sigma = np.linalg.svd(J.reshape(3, 7), compute_uv=False)[-1]
+    assert sigma == pytest.approx(0.315294, abs=1e-6)
 
 
 def test_rejects_unknown_frame_and_joint() -> None:

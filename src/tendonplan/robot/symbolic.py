@@ -12,12 +12,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 
 from tendonplan.errors import RobotModelError
+
+if TYPE_CHECKING:
+    from tendonplan.robot.model import Robot
 
 Anchor = tuple[str, Sequence[float]]
 """A point fixed to a frame: (frame name, xyz in that frame, metres)."""
@@ -83,15 +87,11 @@ class SymbolicModel:
 
     def __init__(self, model: pin.Model, E: np.ndarray | None = None) -> None:
         if model.nq != model.nv:
-            raise RobotModelError(
-                "the symbolic model needs nq == nv (no continuous or free joints)"
-            )
+            raise RobotModelError("the symbolic model needs nq == nv (no continuous or free joints)")
         self.model = model
         self.E = np.eye(model.nq) if E is None else np.asarray(E, dtype=float)
         if self.E.ndim != 2 or self.E.shape[0] != model.nq:
-            raise RobotModelError(
-                f"E must have {model.nq} rows (model.nq), got shape {self.E.shape}"
-            )
+            raise RobotModelError(f"E must have {model.nq} rows (model.nq), got shape {self.E.shape}")
         self.nq = self.E.shape[1]
         self.q = ca.SX.sym("q", self.nq)
         self._q_urdf = ca.mtimes(ca.DM(self.E), self.q)
@@ -100,10 +100,8 @@ class SymbolicModel:
         for i in range(1, model.njoints):
             kind, axis = _joint_kind(model.joints[i])
             x = self._q_urdf[model.joints[i].idx_q]
-            if kind == "revolute":
-                motion = (_rotation(axis, x), np.zeros(3))
-            else:
-                motion = (ca.SX.eye(3), axis * x)
+            revolute = kind == "revolute"
+            motion = (_rotation(axis, x), np.zeros(3)) if revolute else (ca.SX.eye(3), axis * x)
             M = model.jointPlacements[i]
             pose = self._poses[model.parents[i]].compose(M.rotation, M.translation)
             self._kinds.append((kind, axis))
@@ -155,9 +153,7 @@ class SymbolicModel:
             if len(anchors) < 2:
                 raise RobotModelError("a cable needs at least two anchors")
             pts = self.points(anchors)
-            lengths.append(
-                sum(ca.norm_2(pts[:, k + 1] - pts[:, k]) for k in range(len(anchors) - 1))
-            )
+            lengths.append(sum(ca.norm_2(pts[:, k + 1] - pts[:, k]) for k in range(len(anchors) - 1)))
         return ca.vertcat(*lengths) if lengths else ca.SX(0, 1)
 
     def potential(self) -> ca.SX:
@@ -206,22 +202,20 @@ class RobotExpressions:
         return ca.Function("robot_kinematics", [self.q], list(outs.values()), ["q"], list(outs))
 
 
-def robot_expressions(
-    model: pin.Model,
-    E: np.ndarray | None,
-    tip_frame: str,
-    cables: Sequence[Sequence[Anchor]] = (),
-) -> RobotExpressions:
-    """Expressions of the tip, the cables and gravity of a robot given by its parts."""
-    sym = SymbolicModel(model, E)
-    R, p = sym.frame_pose(tip_frame)
-    L = sym.cable_lengths(cables)
+def robot_expressions(robot: Robot) -> RobotExpressions:
+    """Expressions of a Robot's tip (in the world, through its mount), cables and gravity."""
+    sym = SymbolicModel(robot.model, robot.E)
+    R_base, p_base = sym.frame_pose(robot.tip_frame)
+    mount_R = ca.DM(robot.mount.rotation)
+    p = ca.mtimes(mount_R, p_base) + ca.DM(robot.mount.translation)
+    L = sym.cable_lengths(robot.cables.anchors if robot.cables is not None else ())
     return RobotExpressions(
         q=sym.q,
         tip_position=p,
-        tip_rotation=R,
+        tip_rotation=ca.mtimes(mount_R, R_base),
         position_jacobian=ca.jacobian(p, sym.q),
         cable_lengths=L,
         cable_jacobian=ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq),
+        # the model's gravity vector is already expressed in the base frame (Robot sets it)
         gravity=sym.gravity(),
     )

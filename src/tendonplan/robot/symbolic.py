@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -95,17 +96,34 @@ class SymbolicModel:
         self.nq = self.E.shape[1]
         self.q = ca.SX.sym("q", self.nq)
         self._q_urdf = ca.mtimes(ca.DM(self.E), self.q)
+        identity = _Pose(ca.SX.eye(3), ca.SX.zeros(3))
         self._kinds: list[tuple[str, np.ndarray]] = [("fixed", np.zeros(3))]
-        self._poses: list[_Pose] = [_Pose(ca.SX.eye(3), ca.SX.zeros(3))]
+        self._local: list[_Pose] = [identity]  # parent joint frame -> joint frame, after motion
         for i in range(1, model.njoints):
             kind, axis = _joint_kind(model.joints[i])
             x = self._q_urdf[model.joints[i].idx_q]
             revolute = kind == "revolute"
             motion = (_rotation(axis, x), np.zeros(3)) if revolute else (ca.SX.eye(3), axis * x)
             M = model.jointPlacements[i]
-            pose = self._poses[model.parents[i]].compose(M.rotation, M.translation)
             self._kinds.append((kind, axis))
-            self._poses.append(pose.compose(*motion))
+            self._local.append(identity.compose(M.rotation, M.translation).compose(*motion))
+        self._relative: dict[tuple[int, int], _Pose] = {}
+        self._poses = [self._pose_in(i, 0) for i in range(model.njoints)]
+
+    def _pose_in(self, joint: int, ancestor: int) -> _Pose:
+        """Pose of a joint frame in the frame of one of its ancestors (memoised)."""
+        key = (joint, ancestor)
+        if key not in self._relative:
+            if joint == ancestor:
+                self._relative[key] = _Pose(ca.SX.eye(3), ca.SX.zeros(3))
+            else:
+                up = self._pose_in(self.model.parents[joint], ancestor)
+                self._relative[key] = up.compose(self._local[joint].R, self._local[joint].p)
+        return self._relative[key]
+
+    def _common_ancestor(self, a: int, b: int) -> int:
+        support = set(self.model.supports[a])
+        return next(j for j in reversed(self.model.supports[b]) if j in support)
 
     # ---- expressions -------------------------------------------------------------------
 
@@ -152,9 +170,19 @@ class SymbolicModel:
         for anchors in cables:
             if len(anchors) < 2:
                 raise RobotModelError("a cable needs at least two anchors")
-            pts = self.points(anchors)
-            lengths.append(sum(ca.norm_2(pts[:, k + 1] - pts[:, k]) for k in range(len(anchors) - 1)))
+            lengths.append(sum(self._segment_length(a, b) for a, b in pairwise(anchors)))
         return ca.vertcat(*lengths) if lengths else ca.SX(0, 1)
+
+    def _segment_length(self, a: Anchor, b: Anchor) -> ca.SX:
+        # Measured in the deepest common ancestor of the two frames, so the expression depends
+        # only on the joints between them (world coordinates would drag in the whole chain).
+        fa, fb = (self.model.frames[self.frame_id(frame)] for frame, _ in (a, b))
+        root = self._common_ancestor(fa.parentJoint, fb.parentJoint)
+        ends = []
+        for f, (_, xyz) in ((fa, a), (fb, b)):
+            pose = self._pose_in(f.parentJoint, root)
+            ends.append(pose.apply(f.placement.act(np.asarray(xyz, dtype=float))))
+        return ca.norm_2(ends[1] - ends[0])
 
     def potential(self) -> ca.SX:
         """Gravity potential V(q) = -Σ m_i gᵀ c_i over the bodies (joules)."""

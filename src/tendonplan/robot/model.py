@@ -8,15 +8,20 @@ Planning works in the actuated coordinates q (for the paper arm q = [θm1, θr1,
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
 from tendonplan.errors import RobotModelError, UserInputError
 from tendonplan.robot.routing import RobotSpec, Routing, load_routing
+
+if TYPE_CHECKING:
+    from tendonplan.robot.statics import TensionSolver
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 STANDARD_GRAVITY = 9.81  # m/s², arm-model.md
@@ -264,6 +269,15 @@ class Robot:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """∇V(q): gradient of the gravity potential in q coordinates (N·m per rad), Eᵀ g_urdf."""
         return self.E.T @ pin.computeGeneralizedGravity(self.model, self.data, self.E @ q)
+
+    @functools.cached_property
+    def tension_solver(self) -> TensionSolver:
+        """The tension solver for this robot's cable structure and limits (built once)."""
+        from tendonplan.robot.statics import TensionSolver
+
+        if self.cables is None or self.tension is None:
+            raise RobotModelError(f"robot {self.name!r} has no cables: give it a routing file")
+        return TensionSolver(self.cables.structure, self.tension)
 
     def total_mass(self) -> float:
         return float(sum(inertia.mass for inertia in self.model.inertias))

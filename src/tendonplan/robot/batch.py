@@ -1,0 +1,195 @@
+"""Vectorised kinematics for many configurations at once: tip positions, σmin, J_L, ∇V.
+
+Written for any chain or tree of revolute, prismatic and fixed joints (Pinocchio has merged the
+fixed ones into frames). Per joint j with parent i, placement (R0, t0), unit axis a and value θ:
+
+    B_j = R_i R0,   R_j = B_j Rot(a, θ) = B_j + sin θ (B_j K) + (1 - cos θ) (B_j K²),  K = [a]×
+    p_j = p_i + R_i t0 (+ B_j a θ for a prismatic joint)
+
+so the whole batch costs a few (N, 3, 3) products per joint and no Python loop over samples.
+Jacobian columns are z_j × (x - p_j) (revolute) or z_j (prismatic), z_j = B_j a, in the base frame.
+The single-configuration path (Robot.state) is Pinocchio; tests hold this module to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tendonplan.robot.joints import joint_kind
+
+if TYPE_CHECKING:
+    from tendonplan.robot.model import Robot
+
+DEFAULT_CHUNK = 8192  # configurations per block: keeps the per-joint (N, 3, 3) arrays in cache
+
+
+def _rmul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for a stack A (N, 3, 3) and one B (3, 3), as a single 2-D GEMM."""
+    return (A.reshape(-1, 3) @ B).reshape(A.shape)
+
+
+def _apply(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A @ v for a stack A (N, 3, 3) and one vector v (3,)."""
+    return (A.reshape(-1, 3) @ v).reshape(A.shape[:-1])
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+@dataclass
+class BatchState:
+    """Joint placements of N configurations in the base frame, with the values they came from."""
+
+    q: np.ndarray  # (N, n) actuated coordinates
+    R: list[np.ndarray]  # per joint (N, 3, 3); index 0 is the universe (identity)
+    p: list[np.ndarray]  # per joint (N, 3)
+    z: list[np.ndarray]  # per joint (N, 3): axes in the base frame (zero for the universe)
+
+
+class BatchKinematics:
+    """Batched FK, position Jacobians, σmin, cable lengths and J_L, gravity gradient for one Robot."""
+
+    def __init__(self, robot: Robot) -> None:
+        model = robot.model
+        self.robot = robot
+        self.E = robot.E
+        self.parents = [int(i) for i in model.parents]
+        self.idx_q = [model.joints[j].idx_q for j in range(model.njoints)]
+        # Per joint (index 0, the universe, has no motion): placement, axis, kind, [a]× and [a]×².
+        kinds = [("fixed", np.zeros(3))] + [joint_kind(model.joints[j]) for j in range(1, model.njoints)]
+        self.R0 = [M.rotation.copy() for M in model.jointPlacements]
+        self.t0 = [M.translation.copy() for M in model.jointPlacements]
+        self.axis = [a for _, a in kinds]
+        self.revolute = [kind == "revolute" for kind, _ in kinds]
+        self.K = [_skew(a) for a in self.axis]
+        self.K2 = [K @ K for K in self.K]
+        self.supports = [set(model.supports[j]) - {0} for j in range(model.njoints)]
+        self.gravity = np.array(model.gravity.linear)
+        self._tip = self._frame(robot.tip_frame_id)
+        self._bodies = [(j, model.inertias[j].mass, model.inertias[j].lever.copy())
+                        for j in range(1, model.njoints) if model.inertias[j].mass > 0.0]
+        self._subtree = [[k for k in range(1, model.njoints) if j in self.supports[k]]
+                         for j in range(model.njoints)]
+
+    def _frame(self, frame_id: int) -> tuple[int, np.ndarray, np.ndarray]:
+        f = self.robot.model.frames[frame_id]
+        return f.parentJoint, f.placement.rotation.copy(), f.placement.translation.copy()
+
+    # --- placements -------------------------------------------------------------------------
+
+    def placements(self, Q: np.ndarray, joints: int | None = None) -> BatchState:
+        """Joint placements for Q (N, n); `joints` stops after that many joints (tip-only paths)."""
+        Q = np.asarray(Q, float)
+        Qu = Q @ self.E.T
+        N, nj = len(Q), len(self.parents) if joints is None else joints
+        R = [np.broadcast_to(np.eye(3), (N, 3, 3))]
+        p = [np.zeros((N, 3))]
+        z = [np.zeros((N, 3))]
+        for j in range(1, nj):
+            i = self.parents[j]
+            theta = Qu[:, self.idx_q[j]]
+            B = _rmul(R[i], self.R0[j])
+            z.append(_apply(B, self.axis[j]))
+            pj = p[i] + _apply(R[i], self.t0[j])
+            if self.revolute[j]:
+                s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+                Rj = B + s * _rmul(B, self.K[j]) + (1.0 - c) * _rmul(B, self.K2[j])
+            else:
+                Rj = B
+                pj = pj + z[j] * theta[:, None]
+            R.append(Rj)
+            p.append(pj)
+        return BatchState(Q, R, p, z)
+
+    def frame_positions(self, st: BatchState, frame_id: int, xyz: np.ndarray | None = None) -> np.ndarray:
+        """Base-frame positions (N, 3) of a point fixed to a frame (its origin by default)."""
+        j, Rf, tf = self._frame(frame_id)
+        local = tf if xyz is None else tf + Rf @ np.asarray(xyz, float)
+        return st.p[j] + _apply(st.R[j], local)
+
+    def point_jacobian(self, st: BatchState, joint: int, x: np.ndarray) -> np.ndarray:
+        """(N, 3, n) Jacobian in q of points x (N, 3) rigidly attached to `joint`."""
+        Ju = np.zeros((len(x), 3, self.E.shape[0]))
+        for j in self.supports[joint]:
+            col = np.cross(st.z[j], x - st.p[j]) if self.revolute[j] else st.z[j]
+            Ju[:, :, self.idx_q[j]] = col
+        return Ju @ self.E
+
+    # --- tip --------------------------------------------------------------------------------
+
+    def tip_positions(self, st: BatchState) -> np.ndarray:
+        """Tip positions in the world (N, 3) (the robot's mount applied)."""
+        j, _, tf = self._tip
+        x = st.p[j] + _apply(st.R[j], tf)
+        M = self.robot.mount
+        return x @ M.rotation.T + M.translation
+
+    def tip_jacobians(self, st: BatchState) -> np.ndarray:
+        """Base-frame position Jacobians of the tip (N, 3, n)."""
+        j, _, tf = self._tip
+        return self.point_jacobian(st, j, st.p[j] + _apply(st.R[j], tf))
+
+    def tip_and_sigma(self, Q: np.ndarray, chunk: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+        """Tip positions (N, 3) and σmin (N,) for Q (N, n), in chunks."""
+        tips, sig = [], []
+        for start in range(0, len(Q), chunk):
+            st = self.placements(Q[start : start + chunk])
+            tips.append(self.tip_positions(st))
+            sig.append(singular_values(self.tip_jacobians(st))[:, -1])
+        return np.concatenate(tips), np.concatenate(sig)
+
+    def tip_positions_only(self, Q: np.ndarray, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+        upto = self._tip[0] + 1
+        return np.concatenate([self.tip_positions(self.placements(Q[s : s + chunk], upto))
+                               for s in range(0, len(Q), chunk)])
+
+    # --- cables and gravity -----------------------------------------------------------------
+
+    def cable_lengths_and_jacobian(self, st: BatchState) -> tuple[np.ndarray, np.ndarray]:
+        """L (N, m) and J_L (N, m, n) for the robot's cables."""
+        cables = self.robot.cables
+        N, n = len(st.q), self.E.shape[1]
+        joints, xs = [], []
+        for slot, xyz in zip(cables.anchor_slot, cables.anchor_xyz, strict=True):
+            frame_id = cables.frame_ids[slot]
+            joints.append(self._frame(frame_id)[0])
+            xs.append(self.frame_positions(st, frame_id, xyz))
+        L = np.zeros((N, len(cables)))
+        J_L = np.zeros((N, len(cables), n))
+        for a, b, c in zip(cables.seg_a, cables.seg_b, cables.seg_cable, strict=True):
+            d = xs[b] - xs[a]
+            length = np.linalg.norm(d, axis=1)
+            u = d / length[:, None]
+            Jd = self.point_jacobian(st, joints[b], xs[b]) - self.point_jacobian(st, joints[a], xs[a])
+            L[:, c] += length
+            J_L[:, c] += np.einsum("ni,nij->nj", u, Jd)
+        return L, J_L
+
+    def gravity_gradient(self, st: BatchState) -> np.ndarray:
+        """∇V (N, n): Σ over bodies k of -m_k gᵀ ∂c_k/∂q, grouped per joint through subtree sums."""
+        N, nj = len(st.q), len(self.parents)
+        mass_moment = np.zeros((N, nj, 3))  # Σ m_k c_k over bodies of joint j
+        mass = np.zeros(nj)
+        for j, m, lever in self._bodies:
+            mass_moment[:, j] = m * (st.p[j] + _apply(st.R[j], lever))
+            mass[j] = m
+        g = self.gravity
+        grad_u = np.zeros((N, self.E.shape[0]))
+        for j in range(1, nj):
+            sub = self._subtree[j]
+            S, M = mass_moment[:, sub].sum(axis=1), mass[sub].sum()
+            if self.revolute[j]:
+                grad_u[:, self.idx_q[j]] = -np.cross(st.z[j], S - M * st.p[j]) @ g
+            else:
+                grad_u[:, self.idx_q[j]] = -M * (st.z[j] @ g)
+        return grad_u @ self.E
+
+
+def singular_values(J: np.ndarray) -> np.ndarray:
+    """Singular values (N, 3), descending, of position Jacobians (N, 3, n) via eig of J Jᵀ."""
+    ev = np.linalg.eigvalsh(J @ np.swapaxes(J, 1, 2))
+    return np.sqrt(np.clip(ev[:, ::-1], 0.0, None))

@@ -1,0 +1,225 @@
+"""Cable statics: is there a tension vector T_min ≤ T ≤ T_max that holds the arm, and which one.
+
+Virtual work in the actuated coordinates (arm-model.md, "Statics"):
+
+    J_Lᵀ(q) T = -∇V(q) + Jᵀ(q) F                                         (1)
+
+The cables split into blocks that share no coordinate (from the routing's structure). A block whose
+equations (1) leave a one-dimensional null space, T = T_p + λ n, is solved exactly: the feasible λ
+form an interval and the max-margin λ maximises min_i min(T_i - T_min, T_max - T_i), a concave
+piecewise-linear function whose maximum lies where a rising and a falling piece cross. Blocks of
+other shapes go through a linear programme (HiGHS), which is also the general path `solve_lp`.
+The distribution returned is the max-margin one: the tensions as far from both limits as (1) allows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.optimize import linprog
+
+from tendonplan.errors import RobotModelError
+from tendonplan.robot.routing import TensionLimits
+
+if TYPE_CHECKING:
+    from tendonplan.robot.model import KinematicState, Robot
+
+RANK_RTOL = 1e-9  # relative singular-value cut for the rank of a block of (1)
+RANK_ATOL = 1e-12  # m: a moment arm below this holds no torque (e.g. the elbow cables at α = ±90°)
+CONSISTENCY_TOL = 1e-9  # N·m: residual of (1) above which a block has no solution at all
+
+
+@dataclass(frozen=True)
+class TensionResult:
+    """Outcome of the tension test: feasibility, the max-margin tensions and the numbers behind it."""
+
+    feasible: bool
+    tensions: np.ndarray | None  # (m,) N, max-margin distribution; None when (1) has no solution
+    margin_n: float  # min over cables of the distance to the nearer limit; < 0 when infeasible
+    residual: float  # |J_Lᵀ T - rhs|, N·m
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class _Block:
+    cables: np.ndarray
+    coords: np.ndarray
+
+
+def _blocks(structure: np.ndarray) -> list[_Block]:
+    """Connected components of the cable–coordinate incidence graph."""
+    m = structure.shape[0]
+    cable_block = -np.ones(m, int)
+    blocks = []
+    for start in range(m):
+        if cable_block[start] >= 0:
+            continue
+        cables, coords = {start}, set()
+        frontier = [start]
+        while frontier:
+            c = frontier.pop()
+            for j in np.flatnonzero(structure[c]):
+                if j not in coords:
+                    coords.add(int(j))
+                    for other in np.flatnonzero(structure[:, j]):
+                        if int(other) not in cables:
+                            cables.add(int(other))
+                            frontier.append(int(other))
+        cable_block[list(cables)] = len(blocks)
+        blocks.append(_Block(np.array(sorted(cables)), np.array(sorted(coords), dtype=int)))
+    return blocks
+
+
+def _max_margin_on_line(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """max over λ of min_i min(Tp_i + λ n_i - tmin, tmax - Tp_i - λ n_i), batched.
+
+    Tp, nvec: (N, m). Returns (λ*, margin*) each (N,). The optimum of this concave piecewise-linear
+    function is at a crossing of a rising piece (slope |n_i|) and a falling one (slope -|n_j|).
+    """
+    # Orient each cable's pieces: rise_i(λ) = a_i + |n_i| λ, fall_i(λ) = b_i - |n_i| λ.
+    sign = np.where(nvec >= 0.0, 1.0, -1.0)
+    s = np.abs(nvec)
+    low = Tp - tmin  # T_i - tmin at λ = 0
+    high = tmax - Tp
+    rise_a = np.where(sign > 0, low, high)
+    fall_b = np.where(sign > 0, high, low)
+    # Crossing of rise_i and fall_j: a_i + s_i λ = b_j - s_j λ.
+    denom = s[:, :, None] + s[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (fall_b[:, None, :] - rise_a[:, :, None]) / denom
+    lam = np.where(denom > 0.0, lam, 0.0).reshape(len(Tp), -1)
+    # Evaluate the min of all pieces at every candidate (N, K, m).
+    rise = rise_a[:, None, :] + s[:, None, :] * lam[:, :, None]
+    fall = fall_b[:, None, :] - s[:, None, :] * lam[:, :, None]
+    value = np.minimum(rise, fall).min(axis=2)
+    best = np.argmax(value, axis=1)
+    rows = np.arange(len(Tp))
+    return lam[rows, best], value[rows, best]
+
+
+class TensionSolver:
+    """Tension feasibility and max-margin distribution for one robot's cable structure and limits."""
+
+    def __init__(self, structure: np.ndarray, limits: TensionLimits) -> None:
+        self.structure = np.asarray(structure, dtype=bool)
+        self.limits = limits
+        self.blocks = _blocks(self.structure)
+        self.uncabled = np.flatnonzero(~self.structure.any(axis=0))
+
+    @property
+    def n_cables(self) -> int:
+        return self.structure.shape[0]
+
+    # --- exact path, batched ----------------------------------------------------------------
+
+    def solve_batch(self, J_L: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For N configurations: feasible (N,), margin_n (N,), tensions (N, m) (NaN if no solution).
+
+        J_L is (N, m, n), rhs is (N, n) = -∇V + Jᵀ F. Blocks with a one-dimensional null space are
+        exact; rows where a block is rank-deficient fall back to the LP for that block.
+        """
+        N = J_L.shape[0]
+        tmin, tmax = self.limits.min_n, self.limits.max_n
+        T = np.full((N, self.n_cables), np.nan)
+        margin = np.full(N, np.inf)
+        if self.uncabled.size:
+            # Coordinates no cable acts on must carry no load at all.
+            unheld = np.abs(rhs[:, self.uncabled]).max(axis=1) > CONSISTENCY_TOL
+            margin[unheld] = -np.inf
+        for block in self.blocks:
+            A = np.swapaxes(J_L[:, block.cables][:, :, block.coords], 1, 2)  # (N, nc, mb)
+            b = rhs[:, block.coords]
+            Tb, mb = self._solve_block_batch(A, b, tmin, tmax)
+            T[:, block.cables] = Tb
+            margin = np.minimum(margin, mb)
+        return margin >= 0.0, margin, T
+
+    def _solve_block_batch(self, A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        N, mb = A.shape[0], A.shape[2]
+        U, S, Vt = np.linalg.svd(A, full_matrices=True)
+        rank = (S > np.maximum(RANK_RTOL * S[:, :1], RANK_ATOL)).sum(axis=1)
+        # Particular least-squares solution T_p = V diag(1/S) Uᵀ b over the kept singular values.
+        inv = np.where(np.arange(S.shape[1])[None] < rank[:, None], 1.0 / np.where(S > 0, S, 1.0), 0.0)
+        coef = np.einsum("nij,ni->nj", U[:, :, : S.shape[1]], b) * inv
+        Tp = np.einsum("nji,nj->ni", Vt[:, : S.shape[1]], coef)
+        residual = np.linalg.norm(np.einsum("nij,nj->ni", A, Tp) - b, axis=1)
+        Tb = np.full((N, mb), np.nan)
+        margin = np.full(N, -np.inf)
+        line = (rank == mb - 1) & (residual <= CONSISTENCY_TOL)
+        if line.any():
+            nvec = Vt[line, -1]
+            lam, m_line = _max_margin_on_line(Tp[line], nvec, tmin, tmax)
+            Tb[line] = Tp[line] + lam[:, None] * nvec
+            margin[line] = m_line
+        for i in np.flatnonzero(~line & (residual <= CONSISTENCY_TOL)):
+            Tb[i], margin[i] = _lp_max_margin(A[i], b[i], tmin, tmax)
+        return Tb, margin
+
+    # --- single configuration ---------------------------------------------------------------
+
+    def solve(self, J_L: np.ndarray, rhs: np.ndarray) -> TensionResult:
+        """Exact (interval) test and max-margin distribution for one configuration."""
+        feasible, margin, T = self.solve_batch(J_L[None], rhs[None])
+        return self._result(bool(feasible[0]), T[0], float(margin[0]), J_L, rhs)
+
+    def solve_lp(self, J_L: np.ndarray, rhs: np.ndarray) -> TensionResult:
+        """General path: one LP over all cables (maximise the common margin t)."""
+        T, margin = _lp_max_margin(J_L.T, rhs, self.limits.min_n, self.limits.max_n)
+        return self._result(margin >= 0.0, T, margin, J_L, rhs)
+
+    def _result(self, feasible: bool, T: np.ndarray, margin: float, J_L: np.ndarray,
+                rhs: np.ndarray) -> TensionResult:
+        if not np.all(np.isfinite(T)):
+            return TensionResult(False, None, -np.inf, np.inf,
+                                 "no tension vector balances the load (J_Lᵀ T = rhs has no solution)")
+        residual = float(np.linalg.norm(J_L.T @ T - rhs))
+        if feasible:
+            return TensionResult(True, T, margin, residual)
+        lim = self.limits
+        worst = int(np.argmin(np.minimum(T - lim.min_n, lim.max_n - T)))
+        side = "slack (below T_min)" if T[worst] - lim.min_n < lim.max_n - T[worst] else "above T_max"
+        return TensionResult(
+            False, T, margin, residual,
+            f"best balance leaves cable {worst + 1} {side}: {T[worst]:.3g} N for limits "
+            f"[{lim.min_n:g}, {lim.max_n:g}] N (margin {margin:.3g} N)",
+        )
+
+
+def _lp_max_margin(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float) -> tuple[np.ndarray, float]:
+    """max t s.t. A T = b, tmin + t ≤ T ≤ tmax - t. Returns (T, t); (NaN, -inf) if A T = b is void."""
+    nc, m = A.shape
+    # Variables [T (m), t]; minimise -t. t has no lower bound: a negative optimum is the deficit.
+    c = np.zeros(m + 1)
+    c[-1] = -1.0
+    A_ub = np.block([[-np.eye(m), np.ones((m, 1))], [np.eye(m), np.ones((m, 1))]])
+    b_ub = np.concatenate([-np.full(m, tmin), np.full(m, tmax)])
+    A_eq = np.hstack([A, np.zeros((nc, 1))])
+    bounds = [(None, None)] * m + [(None, (tmax - tmin) / 2)]
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b, bounds=bounds, method="highs")
+    if res.status != 0:
+        return np.full(m, np.nan), -np.inf
+    return res.x[:m], float(res.x[-1])
+
+
+def load_rhs(robot: Robot, state: KinematicState, force_world: np.ndarray | None = None) -> np.ndarray:
+    """Right-hand side of (1): -∇V(q) + Jᵀ(q) F, with F the external force on the tip (world, N)."""
+    rhs = -robot.gravity(state.q)
+    if force_world is not None:
+        rhs = rhs + state.position_jacobian().T @ np.asarray(force_world, float)
+    return rhs
+
+
+def solve_tensions(robot: Robot, q: np.ndarray, force_world: np.ndarray | None = None,
+                   method: str = "exact") -> TensionResult:
+    """Tension test of the robot at q under gravity and an optional tip force ("exact" or "lp")."""
+    if robot.cables is None:
+        raise RobotModelError(f"robot {robot.name!r} has no cables: give it a routing file")
+    state = robot.state(q)
+    J_L = robot.cables.jacobian(state)
+    rhs = load_rhs(robot, state, force_world)
+    solver = robot.tension_solver
+    return solver.solve(J_L, rhs) if method == "exact" else solver.solve_lp(J_L, rhs)

@@ -20,14 +20,13 @@ import numpy as np
 import pinocchio as pin
 
 from tendonplan.errors import RobotModelError
+from tendonplan.robot.joints import joint_kind
 
 if TYPE_CHECKING:
     from tendonplan.robot.model import Robot
 
 Anchor = tuple[str, Sequence[float]]
 """A point fixed to a frame: (frame name, xyz in that frame, metres)."""
-
-_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
 @dataclass(frozen=True)
@@ -65,24 +64,6 @@ def _rotation(axis: np.ndarray, angle: ca.SX) -> ca.SX:
     return R
 
 
-def _joint_kind(joint: pin.JointModel) -> tuple[str, np.ndarray]:
-    """('revolute' | 'prismatic', unit axis in the joint frame) of a one-coordinate joint."""
-    name = joint.shortname()
-    for prefix, kind in (("JointModelR", "revolute"), ("JointModelP", "prismatic")):
-        if not name.startswith(prefix):
-            continue
-        rest = name[len(prefix) :]
-        if rest in _AXES:
-            return kind, np.array(_AXES[rest])
-        if rest in ("evoluteUnaligned", "rismaticUnaligned"):
-            axis = np.asarray(joint.extract().axis, dtype=float)
-            return kind, axis / np.linalg.norm(axis)
-    raise RobotModelError(
-        f"joint type {name} is not supported by the symbolic model "
-        "(only revolute and prismatic joints with one coordinate, aligned or unaligned)"
-    )
-
-
 class SymbolicModel:
     """CasADi SX expressions of a pin.Model: frame poses, Jacobians, points, cables, gravity."""
 
@@ -100,7 +81,7 @@ class SymbolicModel:
         self._kinds: list[tuple[str, np.ndarray]] = [("fixed", np.zeros(3))]
         self._local: list[_Pose] = [identity]  # parent joint frame -> joint frame, after motion
         for i in range(1, model.njoints):
-            kind, axis = _joint_kind(model.joints[i])
+            kind, axis = joint_kind(model.joints[i])
             x = self._q_urdf[model.joints[i].idx_q]
             revolute = kind == "revolute"
             motion = (_rotation(axis, x), np.zeros(3)) if revolute else (ca.SX.eye(3), axis * x)

@@ -113,8 +113,8 @@ class PaperArmParams:
 
 
 def _fmt(x: float) -> str:
-    """Stable, round-trippable number text so that exports compare byte for byte."""
-    text = f"{x:.12g}"
+    """Shortest round-tripping number text: exact, and stable so exports compare byte for byte."""
+    text = repr(float(x))
     return "0" if text == "-0" else text
 
 
@@ -282,9 +282,10 @@ def paper_arm_routing(p: PaperArmParams) -> dict:
         "robot": {
             "name": "paper_arm",
             "tip_frame": TIP_FRAME,
+            "elbow_frame": "upper_arm",
             "coordinates": list(COORDINATES),
-            "lower_rad": [round(float(v), 15) for v in lower],
-            "upper_rad": [round(float(v), 15) for v in upper],
+            "lower_rad": [float(v) for v in lower],
+            "upper_rad": [float(v) for v in upper],
             "joint_map": joint_map,
         },
         "tension": {

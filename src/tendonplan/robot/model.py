@@ -43,30 +43,44 @@ class LimitViolation:
 
 
 class KinematicState:
-    """Kinematics of one configuration: frame placements and Jacobians, computed once."""
+    """Kinematics of one configuration: frame placements and Jacobians, computed once.
+
+    The robot's Pinocchio data is shared by its states; a state whose data another state has
+    since overwritten recomputes it before answering, so an old state never reads stale numbers.
+    """
 
     def __init__(self, robot: Robot, q: np.ndarray, jacobians: bool = True) -> None:
         self.robot = robot
         self.q = q
         self.q_urdf = robot.E @ q
-        model, data = robot.model, robot.data
-        if jacobians:
+        self._has_jacobians = jacobians
+        self._compute()
+        self.world_T_tip = robot.mount * robot.data.oMf[robot.tip_frame_id]
+
+    def _compute(self) -> None:
+        model, data = self.robot.model, self.robot.data
+        if self._has_jacobians:
             pin.computeJointJacobians(model, data, self.q_urdf)
         else:
             pin.forwardKinematics(model, data, self.q_urdf)
         pin.updateFramePlacements(model, data)
-        self._has_jacobians = jacobians
-        self.world_T_tip = robot.mount * data.oMf[robot.tip_frame_id]
+        self.robot._data_owner = self
+
+    def _data(self) -> pin.Data:
+        if self.robot._data_owner is not self:
+            self._compute()
+        return self.robot.data
 
     def placement(self, frame_id: int) -> pin.SE3:
         """Placement of a frame in the robot's base frame."""
-        return self.robot.data.oMf[frame_id]
+        return self._data().oMf[frame_id]
 
     def frame_jacobian(self, frame_id: int) -> np.ndarray:
         """6×n Jacobian of a frame origin (linear; angular) in base-aligned axes, q coordinates."""
         if not self._has_jacobians:
-            raise RuntimeError("KinematicState was built without jacobians")
-        J = pin.getFrameJacobian(self.robot.model, self.robot.data, frame_id, LWA)
+            self._has_jacobians = True
+            self._compute()
+        J = pin.getFrameJacobian(self.robot.model, self._data(), frame_id, LWA)
         return J @ self.robot.E
 
     @property
@@ -120,6 +134,8 @@ class Robot:
     ) -> None:
         self.model = model
         self.data = model.createData()
+        self._data_owner: KinematicState | None = None
+        self._gravity_data = model.createData()  # kept apart so gravity() never disturbs a state
         self.collision_model = collision_model
         self.visual_model = visual_model
         self.name = spec.name or model.name
@@ -133,6 +149,9 @@ class Robot:
         if not model.existFrame(self.tip_frame):
             raise RobotModelError(f"tip frame {self.tip_frame!r} is not a frame of the URDF")
         self.tip_frame_id = model.getFrameId(self.tip_frame)
+        self.elbow_frame = spec.elbow_frame or None
+        if self.elbow_frame and not model.existFrame(self.elbow_frame):
+            raise RobotModelError(f"elbow frame {self.elbow_frame!r} is not a frame of the URDF")
         self.mount = mount if mount is not None else pin.SE3.Identity()
         # Gravity acts along world -Z; the model computes in the base frame.
         self.model.gravity = pin.Motion(
@@ -197,7 +216,7 @@ class Robot:
 
     def with_mount(self, world_T_base: pin.SE3) -> Robot:
         """The same robot with its base placed at `world_T_base` (gravity follows)."""
-        spec = RobotSpec(self.name, self.tip_frame, self.coordinate_names)
+        spec = RobotSpec(self.name, self.tip_frame, self.elbow_frame or "", self.coordinate_names)
         return Robot(pin.Model(self.model), self.collision_model, self.visual_model, spec, self.E,
                      self.lower, self.upper, self.routing, self.urdf_path, world_T_base)
 
@@ -268,7 +287,7 @@ class Robot:
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """∇V(q): gradient of the gravity potential in q coordinates (N·m per rad), Eᵀ g_urdf."""
-        return self.E.T @ pin.computeGeneralizedGravity(self.model, self.data, self.E @ q)
+        return self.E.T @ pin.computeGeneralizedGravity(self.model, self._gravity_data, self.E @ q)
 
     @functools.cached_property
     def tension_solver(self) -> TensionSolver:
@@ -277,7 +296,7 @@ class Robot:
 
         if self.cables is None or self.tension is None:
             raise RobotModelError(f"robot {self.name!r} has no cables: give it a routing file")
-        return TensionSolver(self.cables.structure, self.tension)
+        return TensionSolver(self.cables.structure, self.tension, self.coordinate_names)
 
     def total_mass(self) -> float:
         return float(sum(inertia.mass for inertia in self.model.inertias))
@@ -308,8 +327,8 @@ def _complete_spec(model: pin.Model, spec: RobotSpec, tip_frame: str | None) -> 
     """Fill the coordinates (1-DoF URDF joints) and the tip frame (last frame) when not given."""
     names = spec.coordinates or [model.names[j] for j in _one_dof_joints(model)]
     tip = tip_frame or spec.tip_frame or model.frames[model.nframes - 1].name
-    return RobotSpec(spec.name or model.name, tip, list(names), list(spec.lower_rad),
-                     list(spec.upper_rad), list(spec.joint_map))
+    return RobotSpec(spec.name or model.name, tip, spec.elbow_frame, list(names),
+                     list(spec.lower_rad), list(spec.upper_rad), list(spec.joint_map))
 
 
 def _coordinate_map(model: pin.Model, spec: RobotSpec, urdf: Path) -> np.ndarray:

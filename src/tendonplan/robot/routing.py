@@ -2,7 +2,7 @@
 
 A routing file is TOML beside a URDF::
 
-    [robot]       name, tip_frame, coordinates = [...], lower_rad = [...], upper_rad = [...]
+    [robot]       name, tip_frame, elbow_frame, coordinates = [...], lower_rad = [...], upper_rad = [...]
     [[robot.joint_map]]  joint = "<urdf joint>", coefficients = { <coordinate> = <factor>, ... }
     [tension]     min_n, max_n, stiffness_n_per_m
     [[cables]]    name, anchors = [{ frame = "<link or frame>", xyz = [x, y, z] }, ...]
@@ -35,6 +35,7 @@ class RobotSpec:
 
     name: str = ""
     tip_frame: str = ""
+    elbow_frame: str = ""  # optional: a frame reported as the elbow point (the paper arm's C)
     coordinates: list[str] = field(default_factory=list)
     lower_rad: list[float] = field(default_factory=list)
     upper_rad: list[float] = field(default_factory=list)

@@ -103,9 +103,11 @@ def _max_margin_on_line(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: flo
 class TensionSolver:
     """Tension feasibility and max-margin distribution for one robot's cable structure and limits."""
 
-    def __init__(self, structure: np.ndarray, limits: TensionLimits) -> None:
+    def __init__(self, structure: np.ndarray, limits: TensionLimits,
+                 coordinate_names: list[str] | None = None) -> None:
         self.structure = np.asarray(structure, dtype=bool)
         self.limits = limits
+        self.coordinate_names = coordinate_names or [f"q{j}" for j in range(self.structure.shape[1])]
         self.blocks = _blocks(self.structure)
         self.uncabled = np.flatnonzero(~self.structure.any(axis=0))
 
@@ -173,9 +175,19 @@ class TensionSolver:
 
     def _result(self, feasible: bool, T: np.ndarray, margin: float, J_L: np.ndarray,
                 rhs: np.ndarray) -> TensionResult:
-        if not np.all(np.isfinite(T)):
+        unheld = [f"{self.coordinate_names[j]} ({rhs[j]:.3g} N·m)" for j in self.uncabled
+                  if abs(rhs[j]) > CONSISTENCY_TOL]
+        if unheld:
             return TensionResult(False, None, -np.inf, np.inf,
-                                 "no tension vector balances the load (J_Lᵀ T = rhs has no solution)")
+                                 f"no cable acts on {', '.join(unheld)}, yet the load drives it")
+        if not np.all(np.isfinite(T)):
+            stuck = [self.coordinate_names[j] for block in self.blocks
+                     if not np.all(np.isfinite(T[block.cables])) for j in block.coords]
+            return TensionResult(
+                False, None, -np.inf, np.inf,
+                f"no tensions balance the load on {', '.join(stuck)}: the cables have no moment arm "
+                "there (J_Lᵀ T = -∇V + Jᵀ F has no solution)",
+            )
         residual = float(np.linalg.norm(J_L.T @ T - rhs))
         if feasible:
             return TensionResult(True, T, margin, residual)

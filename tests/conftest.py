@@ -1,0 +1,35 @@
+"""Shared fixtures: the paper arm and a Panda from example-robot-data (the standing second robot)."""
+
+from __future__ import annotations
+
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tendonplan.robot import Robot, paper_arm_robot
+
+SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
+PANDA_URDF = SHARE / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return paper_arm_robot()
+
+
+@pytest.fixture(scope="session")
+def panda() -> Robot:
+    return Robot.from_urdf(
+        PANDA_URDF,
+        package_dirs=[SHARE],
+        tip_frame="panda_hand_tcp",
+        locked_joints={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0},
+    )
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261212)

@@ -43,6 +43,8 @@ class CableSet:
         # Flat anchor table; segment s joins anchors seg_a[s] -> seg_b[s] and belongs to seg_cable[s].
         self.anchor_slot = np.array([slot[f] for cable in anchors for f, _ in cable])
         self.anchor_xyz = np.array([xyz for cable in anchors for _, xyz in cable], dtype=float)
+        self._anchor_h = np.vstack([self.anchor_xyz.T, np.ones(len(self.anchor_xyz))])  # (4, A)
+        self._anchor_index = np.arange(len(self.anchor_xyz))
         starts = np.cumsum([0] + [len(c) for c in anchors])
         self.seg_a = np.concatenate([np.arange(s, e - 1) for s, e in pairwise(starts)])
         self.seg_b = self.seg_a + 1
@@ -74,14 +76,13 @@ class CableSet:
 
     def anchor_positions(self, state: KinematicState) -> np.ndarray:
         """World-of-base positions of all anchors, (A, 3)."""
-        R = np.array([state.placement(f).rotation for f in self.frame_ids])
-        p = np.array([state.placement(f).translation for f in self.frame_ids])
-        s = self.anchor_slot
-        return np.einsum("aij,aj->ai", R[s], self.anchor_xyz) + p[s]
+        # Every frame transforms every anchor in one product; keep each anchor's own frame.
+        H = np.array([state.placement(f).homogeneous for f in self.frame_ids])
+        return (H @ self._anchor_h)[self.anchor_slot, :3, self._anchor_index]
 
     def _segments(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = x[self.seg_b] - x[self.seg_a]
-        return d, np.linalg.norm(d, axis=1)
+        return d, np.sqrt(np.einsum("ij,ij->i", d, d))
 
     def lengths(self, state: KinematicState) -> np.ndarray:
         """L(q), one length per cable (m)."""

@@ -55,7 +55,8 @@ class KinematicState:
         self.q_urdf = robot.E @ q
         self._has_jacobians = jacobians
         self._compute()
-        self.world_T_tip = robot.mount * robot.data.oMf[robot.tip_frame_id]
+        tip = robot.data.oMf[robot.tip_frame_id]
+        self.world_T_tip = robot.mount * tip if robot.mounted else tip.copy()
 
     def _compute(self) -> None:
         model, data = self.robot.model, self.robot.data
@@ -100,7 +101,8 @@ class KinematicState:
 
     def position_jacobian(self) -> np.ndarray:
         """3×n position Jacobian J(q) of the tip in the world frame."""
-        return self.robot.mount.rotation @ self.frame_jacobian(self.robot.tip_frame_id)[:3]
+        J = self.frame_jacobian(self.robot.tip_frame_id)[:3]
+        return self.robot.mount.rotation @ J if self.robot.mounted else J
 
     def singular_values(self) -> np.ndarray:
         return np.linalg.svd(self.position_jacobian(), compute_uv=False)
@@ -153,6 +155,7 @@ class Robot:
         if self.elbow_frame and not model.existFrame(self.elbow_frame):
             raise RobotModelError(f"elbow frame {self.elbow_frame!r} is not a frame of the URDF")
         self.mount = mount if mount is not None else pin.SE3.Identity()
+        self.mounted = not self.mount.isIdentity()
         # Gravity acts along world -Z; the model computes in the base frame.
         self.model.gravity = pin.Motion(
             self.mount.rotation.T @ np.array([0.0, 0.0, -STANDARD_GRAVITY]), np.zeros(3)

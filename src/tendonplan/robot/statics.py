@@ -109,6 +109,12 @@ class TensionSolver:
         self.limits = limits
         self.coordinate_names = coordinate_names or [f"q{j}" for j in range(self.structure.shape[1])]
         self.blocks = _blocks(self.structure)
+        # Blocks of equal shape are solved as one stack (the two 3-DOF joints of the paper arm).
+        shapes: dict[tuple[int, int], list[_Block]] = {}
+        for block in self.blocks:
+            shapes.setdefault((len(block.coords), len(block.cables)), []).append(block)
+        self._groups = [(np.stack([b.cables for b in group]), np.stack([b.coords for b in group]))
+                        for group in shapes.values()]
         self.uncabled = np.flatnonzero(~self.structure.any(axis=0))
 
     @property
@@ -131,12 +137,15 @@ class TensionSolver:
             # Coordinates no cable acts on must carry no load at all.
             unheld = np.abs(rhs[:, self.uncabled]).max(axis=1) > CONSISTENCY_TOL
             margin[unheld] = -np.inf
-        for block in self.blocks:
-            A = np.swapaxes(J_L[:, block.cables][:, :, block.coords], 1, 2)  # (N, nc, mb)
-            b = rhs[:, block.coords]
-            Tb, mb = self._solve_block_batch(A, b, tmin, tmax)
-            T[:, block.cables] = Tb
-            margin = np.minimum(margin, mb)
+        for cables, coords in self._groups:
+            G = len(cables)
+            # A[n, g] = J_L[n, cables[g]][:, coords[g]]ᵀ, stacked as (N·G, nc, mb).
+            A = np.swapaxes(J_L[:, cables[:, :, None], coords[:, None, :]], 2, 3)
+            b = rhs[:, coords]
+            Tb, mb = self._solve_block_batch(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1),
+                                             tmin, tmax)
+            T[:, cables.ravel()] = Tb.reshape(N, -1)
+            margin = np.minimum(margin, mb.reshape(N, G).min(axis=1))
         return margin >= 0.0, margin, T
 
     def _solve_block_batch(self, A: np.ndarray, b: np.ndarray, tmin: float, tmax: float

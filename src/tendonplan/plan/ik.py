@@ -1,0 +1,578 @@
+"""Cable-tension-feasible inverse kinematics: one IPOPT NLP over the coordinates q and tensions T.
+
+For a probe target (tip position p*, approach direction d, optional tip force F) find q with
+
+    tip(q) = p*,  z_tip(q) ∥ d (roll free),  lower ≤ q ≤ upper,
+    J_Lᵀ(q) T + ∇V(q) - Jᵀ(q) F = 0,  T_min + s ≤ T ≤ T_max - s,  s ≥ margin,
+    J Jᵀ - σ² I ⪰ 0   (σ = σ_threshold + σ_margin),
+
+maximising the tension margin s while staying close to a seed posture. The approach is two
+equalities uᵀz = wᵀz = 0 with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike
+z = d. The singular-value bound is exact and smooth: a symmetric 3×3 matrix is PSD iff its trace,
+the sum of its 2×2 principal minors and its determinant are ≥ 0 (Descartes' rule on the
+characteristic polynomial). A robot without cables simply has no statics rows.
+
+The NLP is built once per IKSolver; targets, approach, force and seed are parameters, and the
+diagnosis of a failure only changes constraint bounds: relax the tensions (s free), then the
+singular-value bound, then solve for the closest reachable pose. Every answer is re-checked
+independently (Pinocchio FK, SVD, the exact statics test) before it is called solved.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tendonplan.config import atomic_path, load_dataclass
+from tendonplan.errors import ConfigError, UserInputError
+from tendonplan.plan.ik_paper import paper_seeds
+from tendonplan.robot.arm import PaperArmParams
+from tendonplan.robot.batch import BatchKinematics, singular_values
+from tendonplan.robot.model import Robot
+from tendonplan.robot.statics import load_rhs
+from tendonplan.robot.symbolic import robot_expressions
+
+STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
+_CFLAGS = "-O1 -fPIC -shared"
+_RELAXED_MARGIN = -1e3  # lower bound of the scaled margin s/T_max when the tensions are relaxed
+
+
+@dataclass(frozen=True)
+class IKParams:
+    """IK tolerances, singularity and tension margins, weights and budgets (units in the names)."""
+
+    position_tol_m: float = 1e-3
+    angle_tol_deg: float = 2.0
+    sigma_threshold: float = 0.06  # paper: singular region σmin < 0.06
+    sigma_margin: float = 0.01  # preset margin added to the threshold
+    tension_margin_n: float = 1.0  # required distance of every tension from both limits
+    posture_weight: float = 1.0  # on Σ((q - q_seed) / range)²
+    margin_weight: float = 0.1  # on -s / ((T_max - T_min) / 2)
+    max_starts: int = 4  # IPOPT starts before the failure is diagnosed
+    diagnose_starts: int = 2  # starts per relaxation level of the diagnosis
+    max_iter: int = 50
+    max_solve_s: float = 0.5  # wall-clock budget of one IPOPT start
+    library_size: int = 20000  # random configurations sampled for seeds (kept if valid)
+    library_seed: int = 0
+    seed_direction_m: float = 0.3  # how many metres of tip distance one radian of approach is worth
+    ipopt_tol: float = 1e-6
+    compile: bool = True  # compile the NLP to C once (cached); falls back if no C compiler
+    extra: dict[str, float] = field(default_factory=dict)  # further IPOPT options, by name
+
+    def __post_init__(self) -> None:
+        positive = ("position_tol_m", "angle_tol_deg", "max_solve_s", "ipopt_tol", "seed_direction_m")
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"ik.{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "sigma_threshold",
+            "sigma_margin",
+            "tension_margin_n",
+            "posture_weight",
+            "margin_weight",
+        ):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(f"ik.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_starts", "diagnose_starts", "max_iter", "library_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"ik.{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def sigma_required(self) -> float:
+        return self.sigma_threshold + self.sigma_margin
+
+    @classmethod
+    def load(cls, path: str | Path) -> IKParams:
+        """Read from the [ik] table of a TOML file; unknown keys are rejected."""
+        return load_dataclass(cls, path, table="ik")
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """What the IK did for one target: the status, why, and the numbers behind it."""
+
+    status: str
+    reason: str
+    q: np.ndarray | None = None  # rad, the robot's coordinates (best pose found, also on failure)
+    tensions: np.ndarray | None = None  # N, the max-margin distribution of the exact statics test
+    sigma_min: float = math.nan
+    position_error: float = math.nan  # m
+    angle_error_deg: float = math.nan
+    tension_margin_n: float = math.nan
+    solve_ms: float = math.nan
+    starts: int = 0
+    iterations: int = 0
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def to_json(self) -> dict[str, Any]:
+        def vec(v: np.ndarray | None) -> list[float] | None:
+            return None if v is None else [float(x) for x in v]
+
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "q": vec(self.q),
+            "tensions": vec(self.tensions),
+            "sigma_min": self.sigma_min,
+            "position_error": self.position_error,
+            "angle_error_deg": self.angle_error_deg,
+            "tension_margin_n": self.tension_margin_n,
+            "solve_ms": self.solve_ms,
+            "starts": self.starts,
+            "iterations": self.iterations,
+        }
+
+
+@dataclass(frozen=True)
+class _Check:
+    """The independent re-check of one configuration against one target."""
+
+    q: np.ndarray
+    position_error: float
+    angle_error_deg: float
+    sigma_min: float
+    tensions: np.ndarray | None
+    margin_n: float
+    tension_reason: str
+
+
+@dataclass(frozen=True)
+class _Target:
+    position: np.ndarray
+    approach: np.ndarray
+    force: np.ndarray
+
+
+def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+@dataclass(frozen=True)
+class _BatchVerdict:
+    """σmin, tension margin (inf without cables, gravity only), tips and probe axes of N poses."""
+
+    sigma_min: np.ndarray
+    margin_n: np.ndarray
+    tips: np.ndarray
+    axes: np.ndarray
+
+
+def _batch_verdict(robot: Robot, batch: BatchKinematics, Q: np.ndarray) -> _BatchVerdict:
+    st = batch.placements(Q)
+    sigma = singular_values(batch.tip_jacobians(st))[:, -1]
+    margin = np.full(len(Q), math.inf)
+    if robot.cables is not None:
+        _, J_L = batch.cable_lengths_and_jacobian(st)
+        _, margin, _ = robot.tension_solver.solve_batch(J_L, -batch.gravity_gradient(st))
+    frame = robot.model.frames[robot.tip_frame_id]
+    R_tip = st.R[frame.parentJoint] @ frame.placement.rotation
+    axes = R_tip[:, :, 2] @ robot.mount.rotation.T
+    return _BatchVerdict(sigma, margin, batch.tip_positions(st), axes)
+
+
+class SeedLibrary:
+    """Valid configurations (within limits, non-singular, tension-feasible) indexed by probe pose."""
+
+    def __init__(self, robot: Robot, batch: BatchKinematics, params: IKParams) -> None:
+        rng = np.random.default_rng(params.library_seed)
+        Q = robot.random_q(params.library_size, rng)
+        v = _batch_verdict(robot, batch, Q)
+        keep = (v.sigma_min >= params.sigma_required) & (v.margin_n >= params.tension_margin_n)
+        self.q, self.tips, self.axes = Q[keep], v.tips[keep], v.axes[keep]
+        self._scale = params.seed_direction_m
+        self._tree = cKDTree(np.hstack((self.tips, self._scale * self.axes))) if len(self.q) else None
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def nearest(self, target: np.ndarray, approach: np.ndarray, k: int) -> np.ndarray:
+        """Indices of the k samples closest to (target, approach)."""
+        if self._tree is None:
+            return np.zeros(0, dtype=int)
+        k = min(k, len(self.q))
+        _, idx = self._tree.query(np.r_[target, self._scale * approach], k=k)
+        return np.atleast_1d(idx)
+
+
+class IKSolver:
+    """Tension-feasible, non-singular IK for one Robot; the IPOPT solver is built once and reused."""
+
+    def __init__(
+        self, robot: Robot, params: IKParams | None = None, paper_params: PaperArmParams | None = None
+    ) -> None:
+        """`paper_params` (the paper arm's) adds closed-form seeds from the hierarchical IK."""
+        self.robot = robot
+        self.params = params or IKParams()
+        self.paper_params = paper_params
+        self.n = robot.nq
+        self.m = len(robot.cables) if robot.cables is not None else 0
+        self._batch = BatchKinematics(robot)
+        self.library = SeedLibrary(robot, self._batch, self.params)
+        self._build()
+
+    # --- the NLP ----------------------------------------------------------------------------
+
+    def _build(self) -> None:
+        robot, prm, n, m = self.robot, self.params, self.n, self.m
+        ex = robot_expressions(robot)
+        q = ex.q
+        P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
+        target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
+        q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
+        z = ex.tip_rotation[:, 2]
+        J = ex.position_jacobian
+        rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
+        objective = prm.posture_weight * ca.sumsqr((q - q_seed) / rng_q)
+        # The closest-reach diagnosis minimises the task error instead of constraining it.
+        objective += reach_weight * (ca.sumsqr(ex.tip_position - target) / 0.01 + 1.0 - ca.dot(d, z))
+        groups: dict[str, tuple[ca.SX, float, float]] = {
+            "position": (ex.tip_position - target, 0.0, 0.0),
+            "axis": (ca.vertcat(ca.dot(u, z), ca.dot(w, z)), 0.0, 0.0),
+            "axis_sign": (ca.dot(d, z), 0.0, math.inf),
+        }
+        x_parts, lbx, ubx = [q], list(robot.lower), list(robot.upper)
+        if m:
+            lim = robot.tension
+            scale = lim.max_n  # tensions enter scaled to O(1)
+            t, s = ca.SX.sym("t", m), ca.SX.sym("s")
+            tension_rms = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
+            statics = ca.mtimes(ex.cable_jacobian.T, scale * t) + ex.gravity - ca.mtimes(J.T, F)
+            groups["statics"] = (statics / tension_rms, 0.0, 0.0)
+            groups["margin"] = (
+                ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s),
+                0.0,
+                math.inf,
+            )
+            half = (lim.max_n - lim.min_n) / 2.0
+            objective -= prm.margin_weight * s * scale / half
+            # A small pull to mid-range fixes T in the null space of J_Lᵀ (better conditioning).
+            objective += 1e-3 * ca.sumsqr(t - (lim.max_n + lim.min_n) / (2.0 * scale))
+            x_parts += [t, s]
+            lbx += [0.0] * m + [prm.tension_margin_n / scale]
+            ubx += [1.0] * m + [half / scale]
+            self._tension_scale = scale
+        sigma2 = prm.sigma_required**2
+        M = ca.mtimes(J, J.T) - sigma2 * ca.SX.eye(3)
+        minors2 = sum(M[i, i] * M[j, j] - M[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2)))
+        groups["sigma"] = (ca.vertcat(ca.trace(M), 10.0 * minors2, 100.0 * ca.det(M)), 0.0, math.inf)
+
+        g_parts, lbg, ubg, self._rows = [], [], [], {}
+        for name, (expr, lo, hi) in groups.items():
+            start = sum(e.numel() for e in g_parts)
+            self._rows[name] = slice(start, start + expr.numel())
+            g_parts.append(expr)
+            lbg += [lo] * expr.numel()
+            ubg += [hi] * expr.numel()
+        self._lbx, self._ubx = np.array(lbx), np.array(ubx)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        x = ca.vertcat(*x_parts)
+        opts = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": prm.ipopt_tol,
+                "acceptable_tol": 1e-4,
+                "mu_init": 1e-3,  # seeds are close: start the barrier low
+                "max_iter": prm.max_iter,
+                "max_wall_time": prm.max_solve_s,
+                **prm.extra,
+            },
+        }
+        nlp = ca.nlpsol(
+            "tension_ik", "ipopt", {"x": x, "p": P, "f": objective, "g": ca.vertcat(*g_parts)}, opts
+        )
+        library = _compiled(nlp) if prm.compile else None
+        self.compiled = library is not None
+        self._nlp = ca.nlpsol("tension_ik", "ipopt", str(library), opts) if library else nlp
+
+    # --- public API -------------------------------------------------------------------------
+
+    def solve(
+        self,
+        target: np.ndarray | list[float],
+        approach: np.ndarray | list[float],
+        force: np.ndarray | list[float] | None = None,
+        seed: np.ndarray | None = None,
+    ) -> IKResult:
+        """IK for a probe tip `target` (world, m) pointing along `approach` (world, any length).
+
+        `force` is the external force on the tip (world, N); `seed` a posture to start from and
+        stay close to (e.g. the previous viewpoint's answer). Malformed input (wrong size,
+        non-finite, zero approach) raises UserInputError; every solver outcome is an IKResult.
+        """
+        t0 = time.perf_counter()
+        tgt = self._validated(target, approach, force)
+        seeds = self._seeds(tgt, seed)
+        best: _Check | None = None
+        starts = iterations = 0
+        for q0 in seeds[: self.params.max_starts]:
+            if starts == 1 and self.paper_params is not None:
+                # The nearest sample did not lead to a solution: the closed form goes next.
+                seeds[1:1] = self._paper_seeds(tgt)
+            q, its = self._run(tgt, q0, q0)
+            starts, iterations = starts + 1, iterations + its
+            if q is None:
+                continue
+            check = self._check(q, tgt)
+            if self._valid(check):
+                return self._result("solved", "", check, t0, starts, iterations)
+            best = best or check
+        status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best)
+        return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
+
+    def check(
+        self, q: np.ndarray, target: np.ndarray, approach: np.ndarray, force: np.ndarray | None = None
+    ) -> tuple[bool, str]:
+        """Independent verdict on a configuration for a target: (valid, reason if not)."""
+        tgt = self._validated(target, approach, force)
+        c = self._check(np.asarray(q, float), tgt)
+        return self._valid(c), self._verdict(c)[1]
+
+    # --- internals --------------------------------------------------------------------------
+
+    def _validated(self, target: Any, approach: Any, force: Any) -> _Target:
+        def vec(v: Any, name: str) -> np.ndarray:
+            a = np.asarray(v, dtype=float).reshape(-1)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise UserInputError(f"{name} must be 3 finite numbers, got {v!r}")
+            return a
+
+        d = vec(approach, "approach")
+        norm = float(np.linalg.norm(d))
+        if norm < 1e-9:
+            raise UserInputError(f"approach must be a non-zero direction, got {approach!r}")
+        F = np.zeros(3) if force is None else vec(force, "force")
+        return _Target(vec(target, "target"), d / norm, F)
+
+    def _seeds(self, tgt: _Target, seed: np.ndarray | None) -> list[np.ndarray]:
+        seeds = (
+            []
+            if seed is None
+            else [np.clip(self.robot.check_q(seed, "seed"), self.robot.lower, self.robot.upper)]
+        )
+        k = self.params.max_starts + self.params.diagnose_starts
+        seeds += [self.library.q[i] for i in self.library.nearest(tgt.position, tgt.approach, k)]
+        if not seeds:
+            seeds.append((self.robot.lower + self.robot.upper) / 2.0)
+        return seeds
+
+    def _paper_seeds(self, tgt: _Target) -> list[np.ndarray]:
+        """Closed-form candidates, the valid ones first, by tension margin then σmin."""
+        robot, M = self.robot, self.robot.mount
+        lower, upper = robot.lower, robot.upper
+        Q = paper_seeds(
+            self.paper_params,
+            M.rotation.T @ (tgt.position - M.translation),
+            M.rotation.T @ tgt.approach,
+            lower,
+            upper,
+            phis=np.linspace(lower[1], upper[1], 5),
+            psis=np.linspace(lower[5], upper[5], 3),
+        )
+        if not len(Q):
+            return []
+        v = _batch_verdict(robot, self._batch, Q)
+        ok = (v.sigma_min >= self.params.sigma_required) & (v.margin_n >= self.params.tension_margin_n)
+        order = np.lexsort((-v.sigma_min, -np.minimum(v.margin_n, 1e6), ~ok))
+        return [Q[i] for i in order[: self.params.max_starts]]
+
+    def _run(
+        self,
+        tgt: _Target,
+        q0: np.ndarray,
+        q_seed: np.ndarray,
+        relax: tuple[str, ...] = (),
+        reach: bool = False,
+    ) -> tuple[np.ndarray | None, int]:
+        """One IPOPT start; `relax` names constraint groups to drop. Returns (q or None, iters)."""
+        u, w = _perpendicular_basis(tgt.approach)
+        p = np.r_[tgt.position, u, w, tgt.approach, tgt.force, q_seed, 1.0 if reach else 0.0]
+        lbg, ubg, lbx = self._lbg.copy(), self._ubg.copy(), self._lbx.copy()
+        for name in relax:
+            if name == "tension":
+                lbx[-1] = _RELAXED_MARGIN
+            elif name in self._rows:
+                lbg[self._rows[name]], ubg[self._rows[name]] = -math.inf, math.inf
+        x0 = np.r_[q0, self._tension_guess(q0, tgt.force)] if self.m else q0
+        try:
+            sol = self._nlp(x0=x0, p=p, lbx=lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
+        except RuntimeError:  # a NaN in an evaluation, or IPOPT giving up abnormally
+            return None, 0
+        stats = self._nlp.stats()
+        iters = int(stats.get("iter_count", 0))
+        x = np.array(sol["x"]).ravel()
+        if not np.all(np.isfinite(x)):
+            return None, iters
+        # A local solver's "failure" can still end on a valid pose; the re-check decides.
+        return np.clip(x[: self.n], self.robot.lower, self.robot.upper), iters
+
+    def _tension_guess(self, q: np.ndarray, force: np.ndarray) -> np.ndarray:
+        state = self.robot.state(q)
+        res = self.robot.tension_solver.solve(
+            self.robot.cables.jacobian(state), load_rhs(self.robot, state, force)
+        )
+        lim = self.robot.tension
+        T = res.tensions if res.tensions is not None else np.full(self.m, (lim.min_n + lim.max_n) / 2)
+        T = np.clip(T, lim.min_n, lim.max_n)
+        s = float(np.clip(res.margin_n, self.params.tension_margin_n, (lim.max_n - lim.min_n) / 2))
+        return np.r_[T, s] / self._tension_scale
+
+    def _check(self, q: np.ndarray, tgt: _Target) -> _Check:
+        state = self.robot.state(q)
+        err = float(np.linalg.norm(state.tip_position - tgt.position))
+        cos = float(np.clip(state.probe_axis @ tgt.approach, -1.0, 1.0))
+        T, margin, reason = None, math.inf, ""
+        if self.m:
+            res = self.robot.tension_solver.solve(
+                self.robot.cables.jacobian(state), load_rhs(self.robot, state, tgt.force)
+            )
+            T, margin, reason = res.tensions, res.margin_n, res.reason
+        return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason)
+
+    def _valid(self, c: _Check) -> bool:
+        return self._verdict(c)[0] == "solved"
+
+    def _verdict(self, c: _Check) -> tuple[str, str]:
+        prm = self.params
+        if c.position_error > prm.position_tol_m or c.angle_error_deg > prm.angle_tol_deg:
+            return "unreachable", (
+                f"pose misses the target by {c.position_error * 1000:.3g} mm and "
+                f"{c.angle_error_deg:.3g}° (tolerances {prm.position_tol_m * 1000:g} mm, "
+                f"{prm.angle_tol_deg:g}°)"
+            )
+        violations = self.robot.limit_violations(c.q, tol=1e-9)
+        if violations:
+            return "unreachable", f"joint limit: {violations[0]}"
+        if c.sigma_min < prm.sigma_required - 1e-6:
+            return "singular", (
+                f"σmin = {c.sigma_min:.4g} < {prm.sigma_required:g} "
+                f"(threshold {prm.sigma_threshold:g} + margin {prm.sigma_margin:g})"
+            )
+        if c.margin_n < prm.tension_margin_n - 1e-6:
+            reason = c.tension_reason or f"tension margin {c.margin_n:.3g} N"
+            return "tension-infeasible", (f"{reason}; required margin {prm.tension_margin_n:g} N")
+        return "solved", ""
+
+    def _diagnose(
+        self, tgt: _Target, seeds: list[np.ndarray], best: _Check | None
+    ) -> tuple[str, str, _Check | None, int, int]:
+        """Relax the constraints one group at a time; the first group whose removal lets the
+        target be reached is the reason."""
+        starts = iterations = 0
+        levels: list[tuple[str, tuple[str, ...]]] = []
+        if self.m:
+            levels.append(("tension-infeasible", ("tension",)))
+        levels.append(("singular", ("tension", "sigma")))
+        for status, relax in levels:
+            for q0 in seeds[: self.params.diagnose_starts]:
+                q, its = self._run(tgt, q0, q0, relax)
+                starts, iterations = starts + 1, iterations + its
+                if q is None:
+                    continue
+                check = self._check(q, tgt)
+                verdict, reason = self._verdict(check)
+                if verdict == status or (verdict == "tension-infeasible" and status == "singular"):
+                    return verdict, reason, check, starts, iterations
+                if verdict == "solved":  # the relaxed solve found a fully valid pose after all
+                    return "solved", "", check, starts, iterations
+        # Nothing reaches the target even without tensions and σ: find how close it gets.
+        closest: _Check | None = None
+        for q0 in seeds[: self.params.diagnose_starts]:
+            q, its = self._run(tgt, q0, q0, ("tension", "sigma", "position", "axis", "axis_sign"), reach=True)
+            starts, iterations = starts + 1, iterations + its
+            if q is not None:
+                check = self._check(q, tgt)
+                if closest is None or _task_error(check) < _task_error(closest):
+                    closest = check
+        closest = closest or best
+        if closest is None:
+            return "solver-failure", "IPOPT returned no usable point from any start", None, starts, iterations
+        verdict, reason = self._verdict(closest)
+        if verdict == "unreachable":
+            return "unreachable", f"closest pose found: {reason}", closest, starts, iterations
+        return (
+            "solver-failure",
+            f"a pose within tolerance exists ({verdict}) but no start converged to a valid one",
+            closest,
+            starts,
+            iterations,
+        )
+
+    def _result(
+        self, status: str, reason: str, c: _Check | None, t0: float, starts: int, iterations: int
+    ) -> IKResult:
+        ms = (time.perf_counter() - t0) * 1000.0
+        if c is None:
+            return IKResult(status, reason, solve_ms=ms, starts=starts, iterations=iterations)
+        return IKResult(
+            status,
+            reason,
+            c.q,
+            c.tensions,
+            c.sigma_min,
+            c.position_error,
+            c.angle_error_deg,
+            c.margin_n if self.m else math.nan,
+            ms,
+            starts,
+            iterations,
+        )
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("TENDONPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME")
+    return (Path(root) if root else Path.home() / ".cache") / "tendonplan" / "ik"
+
+
+def _compiled(nlp: ca.Function) -> Path | None:
+    """The NLP's functions as C, compiled once into a shared library cached by source hash.
+
+    Compiled evaluation roughly halves an IPOPT iteration; without a C compiler (or on any
+    build error) the interpreted functions are used instead.
+    """
+    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if compiler is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        with contextlib.chdir(tmp):  # casadi writes the source into the working directory
+            source = Path(tmp) / nlp.generate_dependencies("tension_ik.c", {"with_header": False})
+        digest = hashlib.sha256(source.read_bytes() + _CFLAGS.encode()).hexdigest()[:20]
+        target = _cache_dir() / f"tension_ik_{digest}.so"
+        if target.is_file():
+            return target
+        try:
+            with atomic_path(target) as out:
+                subprocess.run(
+                    [compiler, *_CFLAGS.split(), str(source), "-o", str(out)],
+                    check=True,
+                    capture_output=True,
+                    timeout=300,
+                )
+        except (OSError, subprocess.SubprocessError):
+            return None
+    return target
+
+
+def _task_error(c: _Check) -> float:
+    return c.position_error + 0.01 * c.angle_error_deg

@@ -30,7 +30,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -47,7 +47,12 @@ from tendonplan.robot.symbolic import robot_expressions
 
 STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
 _CFLAGS = "-O1 -fPIC -shared"
-_RELAXED_MARGIN = -1e3  # lower bound of the scaled margin s/T_max when the tensions are relaxed
+
+
+class CollisionChecker(Protocol):
+    """What the IK needs of a collision world: an exact check of one configuration."""
+
+    def check(self, q: np.ndarray) -> Any: ...  # -> object with .collision, .pairs, .min_clearance_m
 
 
 @dataclass(frozen=True)
@@ -217,10 +222,16 @@ class IKSolver:
     """Tension-feasible, non-singular IK for one Robot; the IPOPT solver is built once and reused."""
 
     def __init__(
-        self, robot: Robot, params: IKParams | None = None, paper_params: PaperArmParams | None = None
+        self,
+        robot: Robot,
+        params: IKParams | None = None,
+        paper_params: PaperArmParams | None = None,
+        collision: CollisionChecker | None = None,
     ) -> None:
-        """`paper_params` (the paper arm's) adds closed-form seeds from the hierarchical IK."""
+        """`paper_params` (the paper arm's) adds closed-form seeds from the hierarchical IK;
+        `collision` (e.g. a scene CollisionWorld at the carrier pose) re-checks every answer."""
         self.robot = robot
+        self.collision = collision
         self.params = params or IKParams()
         self.paper_params = paper_params
         self.n = robot.nq
@@ -241,9 +252,12 @@ class IKSolver:
         z = ex.tip_rotation[:, 2]
         J = ex.position_jacobian
         rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
-        objective = prm.posture_weight * ca.sumsqr((q - q_seed) / rng_q)
-        # The closest-reach diagnosis minimises the task error instead of constraining it.
-        objective += reach_weight * (ca.sumsqr(ex.tip_position - target) / 0.01 + 1.0 - ca.dot(d, z))
+        # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
+        # instead of constraining it, and drops the other terms.
+        keep = 1.0 - reach_weight
+        task_error = ca.sumsqr(ex.tip_position - target) / 1e-6 + (1.0 - ca.dot(d, z)) / 1.5e-4
+        objective = keep * prm.posture_weight * ca.sumsqr((q - q_seed) / rng_q)
+        objective += reach_weight * task_error
         groups: dict[str, tuple[ca.SX, float, float]] = {
             "position": (ex.tip_position - target, 0.0, 0.0),
             "axis": (ca.vertcat(ca.dot(u, z), ca.dot(w, z)), 0.0, 0.0),
@@ -263,7 +277,7 @@ class IKSolver:
                 math.inf,
             )
             half = (lim.max_n - lim.min_n) / 2.0
-            objective -= prm.margin_weight * s * scale / half
+            objective -= keep * prm.margin_weight * s * scale / half
             # A small pull to mid-range fixes T in the null space of J_Lᵀ (better conditioning).
             objective += 1e-3 * ca.sumsqr(t - (lim.max_n + lim.min_n) / (2.0 * scale))
             x_parts += [t, s]
@@ -325,6 +339,7 @@ class IKSolver:
         tgt = self._validated(target, approach, force)
         seeds = self._seeds(tgt, seed)
         best: _Check | None = None
+        colliding: tuple[_Check, Any] | None = None
         starts = iterations = 0
         for q0 in seeds[: self.params.max_starts]:
             if starts == 1 and self.paper_params is not None:
@@ -336,8 +351,19 @@ class IKSolver:
                 continue
             check = self._check(q, tgt)
             if self._valid(check):
-                return self._result("solved", "", check, t0, starts, iterations)
+                hit = self.collision.check(q) if self.collision is not None else None
+                if hit is None or not hit.collision:
+                    return self._result("solved", "", check, t0, starts, iterations)
+                colliding = colliding or (check, hit)
             best = best or check
+        if colliding is not None:
+            # Valid but colliding from every start (the NLP has no clearance rows yet).
+            check, hit = colliding
+            reason = (
+                f"every valid pose found collides: {', '.join(map(' / '.join, hit.pairs))} "
+                f"(min clearance {hit.min_clearance_m * 1000:.3g} mm)"
+            )
+            return self._result("collision", reason, check, t0, starts, iterations)
         status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best)
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
 
@@ -408,15 +434,19 @@ class IKSolver:
         """One IPOPT start; `relax` names constraint groups to drop. Returns (q or None, iters)."""
         u, w = _perpendicular_basis(tgt.approach)
         p = np.r_[tgt.position, u, w, tgt.approach, tgt.force, q_seed, 1.0 if reach else 0.0]
-        lbg, ubg, lbx = self._lbg.copy(), self._ubg.copy(), self._lbx.copy()
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
         for name in relax:
             if name == "tension":
-                lbx[-1] = _RELAXED_MARGIN
+                # Free tensions and margin: the margin then says how far outside
+                # [T_min, T_max] the best balance must go.
+                lbx[self.n :] = -math.inf
+                ubx[self.n : -1] = math.inf
             elif name in self._rows:
                 lbg[self._rows[name]], ubg[self._rows[name]] = -math.inf, math.inf
         x0 = np.r_[q0, self._tension_guess(q0, tgt.force)] if self.m else q0
         try:
-            sol = self._nlp(x0=x0, p=p, lbx=lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
+            sol = self._nlp(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         except RuntimeError:  # a NaN in an evaluation, or IPOPT giving up abnormally
             return None, 0
         stats = self._nlp.stats()
@@ -499,7 +529,9 @@ class IKSolver:
         # Nothing reaches the target even without tensions and σ: find how close it gets.
         closest: _Check | None = None
         for q0 in seeds[: self.params.diagnose_starts]:
-            q, its = self._run(tgt, q0, q0, ("tension", "sigma", "position", "axis", "axis_sign"), reach=True)
+            q, its = self._run(
+                tgt, q0, q0, ("tension", "sigma", "statics", "position", "axis", "axis_sign"), reach=True
+            )
             starts, iterations = starts + 1, iterations + its
             if q is not None:
                 check = self._check(q, tgt)
@@ -510,14 +542,11 @@ class IKSolver:
             return "solver-failure", "IPOPT returned no usable point from any start", None, starts, iterations
         verdict, reason = self._verdict(closest)
         if verdict == "unreachable":
-            return "unreachable", f"closest pose found: {reason}", closest, starts, iterations
-        return (
-            "solver-failure",
-            f"a pose within tolerance exists ({verdict}) but no start converged to a valid one",
-            closest,
-            starts,
-            iterations,
-        )
+            reason = f"closest pose found: {reason}"
+        elif verdict != "solved":
+            # The relaxed solves did not converge, but the closest pose reaches the target.
+            reason = f"at the closest pose found: {reason}"
+        return verdict, reason, closest, starts, iterations
 
     def _result(
         self, status: str, reason: str, c: _Check | None, t0: float, starts: int, iterations: int

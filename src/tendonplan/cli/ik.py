@@ -1,0 +1,72 @@
+"""`tendonplan ik`: tension-feasible, non-singular inverse kinematics for one probe target."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from tendonplan.cli.common import add_robot_arguments, load_robot, parse_vector, print_json
+from tendonplan.errors import UserInputError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "ik",
+        help="IK for a probe target: reach, approach, tensions within limits, not singular",
+        description=(
+            "Solve q and cable tensions that put the probe tip at TARGET (m, world frame) with the "
+            "probe pointing along APPROACH (wrist to tip; roll free), with every cable within its "
+            "tension limits under gravity and an optional tip FORCE (N), and σmin above the "
+            "singular threshold plus margin. Exit 0 with a failure status for well-formed but "
+            "impossible targets; exit 2 for malformed arguments."
+        ),
+    )
+    add_robot_arguments(p)
+    p.add_argument("--target", nargs=3, required=True, metavar=("X", "Y", "Z"))
+    p.add_argument("--approach", nargs=3, required=True, metavar=("AX", "AY", "AZ"))
+    p.add_argument("--force", nargs=3, metavar=("FX", "FY", "FZ"), help="tip force, N, world")
+    p.add_argument("--scene", type=Path, help="scene TOML: re-check answers for collisions")
+    p.add_argument("--base", help="carrier pose X,Y,YAW[,Z] in the scene (m, rad); needs --scene")
+    p.add_argument("--ik-params", type=Path, help="IK parameters TOML ([ik] table)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_ik)
+
+
+def cmd_ik(args: argparse.Namespace) -> int:
+    from tendonplan.plan.ik import IKParams, IKSolver
+    from tendonplan.robot import PaperArmParams
+
+    target = parse_vector(args.target, 3, "--target")
+    approach = parse_vector(args.approach, 3, "--approach")
+    if math.hypot(*approach) < 1e-9:
+        raise UserInputError("--approach: must be a non-zero direction")
+    force = parse_vector(args.force, 3, "--force") if args.force else None
+    if args.base and not args.scene:
+        raise UserInputError("--base places the carrier in a scene; give --scene too")
+    params = IKParams.load(args.ik_params) if args.ik_params else IKParams()
+    robot = load_robot(args)
+    paper = None
+    if args.urdf is None:
+        paper = PaperArmParams.load(args.params) if args.params else PaperArmParams()
+    collision = None
+    if args.scene:
+        from tendonplan.scene.collision import CarrierPose, CollisionWorld
+        from tendonplan.scene.scene import load_scene
+
+        pose = CarrierPose.parse(args.base) if args.base else CarrierPose(0.0, 0.0)
+        robot = robot.with_mount(pose.se3())
+        collision = CollisionWorld.for_robot(robot, load_scene(args.scene))
+        collision.set_base(pose)
+    result = IKSolver(robot, params, paper_params=paper, collision=collision).solve(target, approach, force)
+    out = result.to_json()
+    if args.json:
+        print_json(out)
+    else:
+        print(f"status: {out['status']}" + (f" ({out['reason']})" if out["reason"] else ""))
+        for key in ("q", "tensions"):
+            if out[key] is not None:
+                print(f"{key}: " + " ".join(f"{v:.6g}" for v in out[key]))
+        for key in ("sigma_min", "position_error", "angle_error_deg", "solve_ms"):
+            print(f"{key}: {out[key]:.6g}")
+    return 0

@@ -1,0 +1,430 @@
+"""The collision world: a robot's collision geometry placed by Pinocchio FK against a scene in coal.
+
+The scene enters as two coal objects: the structure (a BVH over the mesh triangles, or an
+OcTree over the scan voxels) and the listed cables (one BVH over their tubes). Culling works at
+two levels. Per carrier pose, only the triangles and voxels within the robot's reach (plus
+`REPORT_RANGE_M`) are kept; per state, the bounding-volume hierarchies skip every triangle or
+voxel whose box is farther from a link than its margin. Long triangles (walls, straight cable
+runs) would make boxes that contain the whole tunnel, so meshes are first split to edges of at
+most `MAX_EDGE_M`. Every pair, link-structure, link-cables and non-adjacent link-link, carries
+its own security margin, so a state check is one `pin.computeCollisions` call: FK, placements
+and all pairs in C++.
+
+The carrier pose moves the scene, not the robot: the scene objects are placed at base_T_scene
+and FK runs in the base frame as Pinocchio builds it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+import trimesh
+from trimesh.remesh import subdivide_to_size
+
+from tendonplan.errors import UserInputError
+from tendonplan.scene.cables import TUBE_SIDES, Cable, cables_mesh, segment_distance
+from tendonplan.scene.scene import Scene
+
+if TYPE_CHECKING:
+    from tendonplan.robot import Robot
+
+STRUCTURE = "structure"
+CABLES = "cables"
+MAX_EDGE_M = 1.0
+# Scene parts farther than this beyond the robot's reach are dropped at each carrier pose, so
+# distances up to it are exact; beyond it they are lower bounds of nothing (reported as such).
+REPORT_RANGE_M = 0.5
+
+
+@dataclass(frozen=True)
+class ClearanceParams:
+    """Required gaps (m): every link to cables and structure, the probe to jackets, link to link."""
+
+    clearance_m: float = 0.05
+    probe_standoff_m: float = 0.03
+    self_clearance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("clearance_m", "probe_standoff_m", "self_clearance_m"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class CarrierPose:
+    """The arm base in the scene frame: x, y (m), yaw about +Z (rad), mast height z (m); +Z up."""
+
+    x: float
+    y: float
+    yaw: float = 0.0
+    z: float = 0.4
+
+    @classmethod
+    def parse(cls, text: str, deg: bool = False, default_z: float = 0.4) -> CarrierPose:
+        """`X,Y,YAW` or `X,Y,YAW,Z`; YAW in degrees if `deg`."""
+        parts = text.split(",")
+        if len(parts) not in (3, 4):
+            raise UserInputError(f"--base {text!r}: expected X,Y,YAW or X,Y,YAW,Z")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise UserInputError(f"--base {text!r}: not all numbers") from None
+        if not all(math.isfinite(v) for v in values):
+            raise UserInputError(f"--base {text!r}: values must be finite")
+        if deg:
+            values[2] = math.radians(values[2])
+        return cls(*values) if len(values) == 4 else cls(*values, z=default_z)
+
+    def se3(self) -> pin.SE3:
+        """scene_T_base."""
+        return pin.SE3(pin.utils.rotate("z", self.yaw), np.array([self.x, self.y, self.z]))
+
+
+@dataclass(frozen=True)
+class LinkClearance:
+    """A link's smallest distance to the scene (m), the gap it must keep, and to what."""
+
+    distance_m: float
+    required_m: float
+    nearest: str
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """One state checked in full: collision, colliding pairs, clearance per link."""
+
+    collision: bool
+    pairs: list[tuple[str, str]]
+    min_clearance_m: float
+    clearances: dict[str, LinkClearance]
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "collision": self.collision,
+            "pairs": [list(p) for p in self.pairs],
+            "min_clearance": self.min_clearance_m,
+            "clearances": {k: {"distance_m": v.distance_m, "required_m": v.required_m,
+                               "nearest": v.nearest} for k, v in self.clearances.items()},
+        }
+
+
+class CollisionWorld:
+    """A robot's links against one scene and themselves, at a carrier pose; built once, reused."""
+
+    def __init__(
+        self,
+        model: pin.Model,
+        collision_model: pin.GeometryModel,
+        scene: Scene,
+        *,
+        coordinate_map: np.ndarray | None = None,
+        tip_frame: str | None = None,
+        probe_link: str | None = None,
+        params: ClearanceParams | None = None,
+        allowed_self_pairs: Iterable[tuple[str, str]] = (),
+    ) -> None:
+        """`coordinate_map` E maps planning coordinates to joint values (q_model = E q).
+
+        The probe link is `probe_link`, else the link carrying `tip_frame`; it alone may come to
+        the standoff of a cable jacket. Link pairs are tested for self-collision unless adjacent
+        (see `_adjacent_links`), touching at the reference configuration (by design, like a
+        shaft through a joint centre), or named in `allowed_self_pairs`.
+        """
+        self.model = model
+        self.data = model.createData()
+        self.scene = scene
+        self.params = params or ClearanceParams()
+        self.E = np.eye(model.nq) if coordinate_map is None else np.asarray(coordinate_map, float)
+        if self.E.shape[0] != model.nq:
+            raise ValueError(f"coordinate_map has {self.E.shape[0]} rows, the model nq={model.nq}")
+        self.geom = pin.GeometryModel()
+        self.link_of: list[str] = []  # per robot geometry
+        for g in collision_model.geometryObjects:
+            self.geom.addGeometryObject(g.copy())
+            self.link_of.append(model.frames[_body_frame(model, g.parentFrame)].name)
+        self.links = list(dict.fromkeys(self.link_of))
+        self.probe_link = self._probe_link(probe_link, tip_frame)
+        self.reach_m = _reach(model, collision_model)
+        self._structure = _StructureSource(scene)
+        self._cables = _StructureSource.for_cables(scene)
+        placeholder = coal.Sphere(1e-6)  # replaced by the cropped scene at each set_base
+        for name in (STRUCTURE, CABLES):
+            self.geom.addGeometryObject(pin.GeometryObject(name, 0, 0, pin.SE3.Identity(),
+                                                           placeholder))
+        self.structure_id, self.cables_id = self.geom.ngeoms - 2, self.geom.ngeoms - 1
+        self.adjacent = _adjacent_links(model, collision_model)
+        allowed = {frozenset(p) for p in allowed_self_pairs}
+        unknown = sorted({n for p in allowed for n in p} - set(self.links))
+        if unknown:
+            raise UserInputError(f"allowed_self_pairs: no link(s) {', '.join(unknown)} with "
+                                 f"collision geometry; links are {', '.join(self.links)}")
+        self.pairs: list[tuple[int, int]] = []
+        self.margins: list[float] = []
+        self._add_scene_pairs()
+        self.touching = self._add_self_pairs(allowed)
+        self.set_base(CarrierPose(0.0, 0.0, 0.0, 0.0))
+
+    @classmethod
+    def for_robot(cls, robot: Robot, scene: Scene, **kwargs: Any) -> CollisionWorld:
+        """The world for a tendonplan Robot: its geometry, coordinate map and tip frame."""
+        kwargs.setdefault("tip_frame", robot.tip_frame)
+        return cls(robot.model, robot.collision_model, scene, coordinate_map=robot.E, **kwargs)
+
+    # --- set-up ---------------------------------------------------------------------------
+
+    def _probe_link(self, probe_link: str | None, tip_frame: str | None) -> str | None:
+        if probe_link is not None:
+            if probe_link not in self.links:
+                raise UserInputError(f"probe link {probe_link!r} has no collision geometry; "
+                                     f"links are {', '.join(self.links)}")
+            return probe_link
+        if tip_frame is None:
+            return None
+        if not self.model.existFrame(tip_frame):
+            raise UserInputError(f"tip frame {tip_frame!r} is not a frame of the model")
+        frame = self.model.getFrameId(tip_frame)
+        while True:  # up the tree to the first link with geometry
+            name = self.model.frames[frame].name
+            if self.model.frames[frame].type == pin.FrameType.BODY and name in self.links:
+                return name
+            if frame == 0:
+                return None
+            frame = self.model.frames[frame].parentFrame
+
+    def _add_scene_pairs(self) -> None:
+        p = self.params
+        # A polygonal tube lies outside the round jacket by at most this much; the probe's
+        # margin gives it back, so a probe exactly at the standoff counts as free.
+        facet = max(max(r for _, r in c.tubes()) for c in self.scene.cables) * (
+            1 / math.cos(math.pi / TUBE_SIDES) - 1)
+        probe_margin = max(p.probe_standoff_m - facet - 1e-9, 0.0)
+        for i, link in enumerate(self.link_of):
+            self._pair(i, self.structure_id, p.clearance_m)
+            self._pair(i, self.cables_id, probe_margin if link == self.probe_link else p.clearance_m)
+
+    def _add_self_pairs(self, allowed: set[frozenset[str]]) -> list[tuple[str, str]]:
+        """Add the self pairs; return the link pairs left out because they touch at q = 0."""
+        data = pin.GeometryData(self.geom)
+        pin.updateGeometryPlacements(self.model, self.data, self.geom, data,
+                                     self.E @ np.zeros(self.E.shape[1]))
+        touching: set[tuple[str, str]] = set()
+        candidates = []
+        n = len(self.link_of)
+        for i in range(n):
+            for j in range(i + 1, n):
+                a, b = self.link_of[i], self.link_of[j]
+                if a != b and frozenset((a, b)) not in self.adjacent | allowed:
+                    candidates.append((i, j))
+        for i, j in candidates:
+            req, res = coal.CollisionRequest(), coal.CollisionResult()
+            req.security_margin = self.params.self_clearance_m
+            if coal.collide(self.geom.geometryObjects[i].geometry, _tf(data.oMg[i]),
+                            self.geom.geometryObjects[j].geometry, _tf(data.oMg[j]), req, res):
+                touching.add(tuple(sorted((self.link_of[i], self.link_of[j]))))  # type: ignore[arg-type]
+        for i, j in candidates:
+            if tuple(sorted((self.link_of[i], self.link_of[j]))) not in touching:
+                self._pair(i, j, self.params.self_clearance_m)
+        return sorted(touching)
+
+    def _pair(self, i: int, j: int, margin: float) -> None:
+        self.geom.addCollisionPair(pin.CollisionPair(i, j))
+        self.pairs.append((i, j))
+        self.margins.append(margin)
+
+    # --- queries --------------------------------------------------------------------------
+
+    def set_base(self, pose: CarrierPose) -> None:
+        """Put the arm base at `pose`: crop the scene to the robot's reach, place it in the base frame."""
+        self.base = pose
+        centre = np.array([pose.x, pose.y, pose.z])
+        radius = self.reach_m + max(self.margins) + REPORT_RANGE_M
+        base_T_scene = pose.se3().inverse()
+        present = {}
+        for k, source in ((self.structure_id, self._structure), (self.cables_id, self._cables)):
+            obj = source.crop(centre, radius)
+            present[k] = obj is not None
+            if obj is not None:
+                self.geom.geometryObjects[k].geometry = obj
+            self.geom.geometryObjects[k].placement = base_T_scene
+        # Pair functors hold the geometry pointers, so the data is rebuilt with the new objects.
+        self.geom_data = pin.GeometryData(self.geom)
+        for k, ((_, j), margin) in enumerate(zip(self.pairs, self.margins, strict=True)):
+            self.geom_data.collisionRequests[k].security_margin = margin
+            if not present.get(j, True):
+                self.geom_data.deactivateCollisionPair(k)
+        self._present = present
+
+    def collides(self, q: np.ndarray) -> bool:
+        """True if any pair is closer than its margin at coordinates q (stops at the first)."""
+        return bool(pin.computeCollisions(self.model, self.data, self.geom, self.geom_data,
+                                          self.E @ np.asarray(q, dtype=float), True))
+
+    def collides_many(self, Q: np.ndarray, bases: Sequence[CarrierPose] | None = None) -> np.ndarray:
+        """collides() for each row of Q (n, nq), optionally each at its own carrier pose.
+
+        A new pose costs a crop of the scene (milliseconds); keep rows of one pose together.
+        """
+        Qm = np.ascontiguousarray(np.atleast_2d(np.asarray(Q, dtype=float)) @ self.E.T)
+        if bases is not None and len(bases) != len(Qm):
+            raise ValueError(f"{len(bases)} carrier poses for {len(Qm)} configurations")
+        out = np.empty(len(Qm), dtype=bool)
+        saved = self.base
+        for k, qm in enumerate(Qm):
+            if bases is not None and bases[k] != self.base:
+                self.set_base(bases[k])
+            out[k] = pin.computeCollisions(self.model, self.data, self.geom, self.geom_data,
+                                           qm, True)
+        if self.base != saved:
+            self.set_base(saved)
+        return out
+
+    def check(self, q: np.ndarray) -> CheckResult:
+        """All colliding pairs and each link's smallest distance to the scene, at q."""
+        qm = self.E @ np.asarray(q, dtype=float)
+        pin.computeCollisions(self.model, self.data, self.geom, self.geom_data, qm, False)
+        pin.computeDistances(self.model, self.data, self.geom, self.geom_data, qm)
+        pairs: list[tuple[str, str]] = []
+        best: dict[str, LinkClearance] = {}
+        for k, (i, j) in enumerate(self.pairs):
+            if not self._present.get(j, True):
+                continue
+            dist = self.geom_data.distanceResults[k]
+            margin = self.margins[k]
+            other = self._name(j, dist)
+            if self.geom_data.collisionResults[k].isCollision() and (self.link_of[i], other) not in pairs:
+                pairs.append((self.link_of[i], other))
+            if j >= self.structure_id:  # scene pair: keep the one nearest its margin per link
+                link = self.link_of[i]
+                d = float(dist.min_distance)
+                if link not in best or d - margin < best[link].distance_m - best[link].required_m:
+                    best[link] = LinkClearance(d, margin, other)
+        clearances = {link: best.get(link, LinkClearance(math.inf, self.params.clearance_m, ""))
+                      for link in self.links}
+        min_clear = min(c.distance_m for c in clearances.values())
+        return CheckResult(bool(pairs), pairs, min_clear, clearances)
+
+    def _name(self, j: int, dist: coal.DistanceResult) -> str:
+        """What the second object of a pair is: the structure, a cable by id, or a link."""
+        if j == self.structure_id:
+            return STRUCTURE
+        if j == self.cables_id:
+            point = self.base.se3().act(np.asarray(dist.getNearestPoint2()))
+            return f"cable {self.scene.cables[nearest_cable(point, self.scene.cables)].id}"
+        return self.link_of[j]
+
+    @property
+    def self_pairs(self) -> list[tuple[str, str]]:
+        """The link pairs tested for self-collision (non-adjacent, not touching, not allowed)."""
+        return sorted({tuple(sorted((self.link_of[i], self.link_of[j])))  # type: ignore[misc]
+                       for i, j in self.pairs if j < self.structure_id})
+
+
+class _StructureSource:
+    """The full scene part (mesh split to short edges, or voxels) that set_base crops from."""
+
+    def __init__(self, scene: Scene, mesh: trimesh.Trimesh | None = None) -> None:
+        self.voxel_m = scene.voxel_m
+        self.points: np.ndarray | None = None
+        self.vertices: np.ndarray | None = None
+        mesh = mesh if mesh is not None else scene.mesh
+        if mesh is not None:
+            self.vertices, self.faces = subdivide_to_size(np.asarray(mesh.vertices, dtype=float),
+                                                          np.asarray(mesh.faces), MAX_EDGE_M)
+            tri = self.vertices[self.faces]
+            self.lo, self.hi = tri.min(axis=1), tri.max(axis=1)
+        else:
+            self.points = np.ascontiguousarray(scene.voxels, dtype=float)
+
+    @classmethod
+    def for_cables(cls, scene: Scene) -> _StructureSource:
+        return cls(scene, cables_mesh(scene.cables)[0])
+
+    def crop(self, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
+        """A coal object of the parts within `radius` of `centre`, or None if there are none."""
+        if self.vertices is not None:
+            near = np.linalg.norm(np.clip(centre, self.lo, self.hi) - centre, axis=1) <= radius
+            if not near.any():
+                return None
+            return _bvh(self.vertices, self.faces[near])
+        assert self.points is not None
+        near = np.linalg.norm(self.points - centre, axis=1) <= radius + self.voxel_m
+        if not near.any():
+            return None
+        return coal.makeOctree(np.ascontiguousarray(self.points[near]), self.voxel_m)
+
+
+def nearest_cable(point: np.ndarray, cables: Sequence[Cable]) -> int:
+    """Index of the cable whose jacket (or joint sleeve) is nearest to `point` (scene frame)."""
+    gaps = [min(float(segment_distance(point[None], a, b)[0]) - r
+                for xyz, r in c.tubes() for a, b in itertools.pairwise(xyz)) for c in cables]
+    return int(np.argmin(gaps))
+
+
+def _tf(m: pin.SE3) -> coal.Transform3s:
+    return coal.Transform3s(m.rotation, m.translation)
+
+
+def _reach(model: pin.Model, geom: pin.GeometryModel) -> float:
+    """An upper bound on the distance from the base origin to any robot geometry, any q."""
+    chain = np.zeros(model.njoints)
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        stroke = 0.0
+        if "P" in joint.shortname().removeprefix("JointModel"):  # prismatic: add its stroke
+            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+            stroke = float(max(abs(lo), abs(hi)))
+        chain[j] = chain[model.parents[j]] + np.linalg.norm(model.jointPlacements[j].translation) + stroke
+    out = 0.0
+    for g in geom.geometryObjects:
+        g.geometry.computeLocalAABB()
+        extent = np.linalg.norm(g.geometry.aabb_center) + g.geometry.aabb_radius
+        out = max(out, chain[g.parentJoint] + np.linalg.norm(g.placement.translation) + extent)
+    return float(out)
+
+
+def _bvh(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(len(faces), len(vertices))
+    bvh.addVertices(np.ascontiguousarray(vertices, dtype=float))
+    bvh.addTriangles(np.ascontiguousarray(faces, dtype=np.int64))
+    bvh.endModel()
+    return bvh
+
+
+def _body_frame(model: pin.Model, frame: int) -> int:
+    """The BODY frame (link) a frame belongs to: itself, or the first BODY above it."""
+    while frame != 0 and model.frames[frame].type != pin.FrameType.BODY:
+        frame = model.frames[frame].parentFrame
+    return frame
+
+
+def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set[frozenset[str]]:
+    """Link pairs with geometry whose kinematic path runs only through links without geometry."""
+    parent: dict[int, int] = {}
+    for f in range(1, model.nframes):
+        if model.frames[f].type == pin.FrameType.BODY:
+            parent[f] = _body_frame(model, model.frames[f].parentFrame)
+    neighbours: dict[int, set[int]] = {0: set(), **{f: set() for f in parent}}
+    for child, par in parent.items():
+        neighbours[child].add(par)
+        neighbours[par].add(child)
+    with_geometry = {_body_frame(model, g.parentFrame) for g in collision_model.geometryObjects}
+    out: set[frozenset[str]] = set()
+    for start in with_geometry:
+        seen, todo = {start}, deque([start])
+        while todo:
+            for nxt in neighbours[todo.popleft()] - seen:
+                seen.add(nxt)
+                if nxt in with_geometry:
+                    out.add(frozenset((model.frames[start].name, model.frames[nxt].name)))
+                else:
+                    todo.append(nxt)
+    return out

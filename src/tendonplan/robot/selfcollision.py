@@ -1,0 +1,281 @@
+"""Self-collision of a robot's own collision geometry, batched: numpy broad phase, coal narrow phase.
+
+Which pairs are tested (derived from the URDF's kinematic tree; nothing is hand-listed). Links joined
+by fixed joints form one rigid body (Pinocchio merges them into the body of one joint), and:
+
+* geometries of the same rigid body are never tested: their relative pose does not depend on q, so
+  a contact there is a modelling fact, not a configuration;
+* two bodies with geometry are *adjacent*, and not tested, when the kinematic path between them
+  passes only through bodies without geometry (the paper arm's universal-joint bodies u1, u2 carry
+  none, so a 3-DOF joint's fixed and moving platforms are adjacent);
+* every other pair is tested. Pairs that touch in the neutral pose are *not* dropped automatically
+  (unlike an SRDF "Default" rule): `SelfCollision.neutral_contacts` names them, so a bad geometry is
+  seen rather than silently allowed.
+
+The rule is applied to rigid bodies, not to URDF links, on purpose: with links, the paper arm's
+intermediate link and the wrist shaft (separated by the geometric wrist_fixed link, which is fixed
+to the intermediate link) would be tested, and they share the universal-joint centre at every q.
+
+Broad phase (culls only, never decides a collision): each geometry is bounded by a capsule (segment
+and radius) fixed to its joint: exact for cylinders and capsules, along the longest axis for a box,
+a sphere around the local AABB otherwise. A pair is a candidate when the capsules' bounding spheres
+overlap and then the segment-segment distance is below the radii's sum plus `margin_m`, all in numpy
+over the batch from `BatchKinematics` placements. Candidates go to coal's exact `collide`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import weakref
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import coal
+import numpy as np
+
+from tendonplan.robot.batch import DEFAULT_CHUNK, BatchKinematics, BatchState
+
+if TYPE_CHECKING:
+    import pinocchio as pin
+
+    from tendonplan.robot.model import Robot
+
+BROAD_MARGIN_M = 1e-6  # slack on the capsule test so that rounding never culls a touching pair
+
+
+@dataclass(frozen=True)
+class CollisionPair:
+    """Two geometry objects (indices into the robot's GeometryModel) that are tested."""
+
+    first: int
+    second: int
+    names: tuple[str, str]
+
+
+@dataclass(frozen=True)
+class ExcludedPair:
+    """A pair of geometry objects left out of the test, with the rule that excludes it."""
+
+    names: tuple[str, str]
+    reason: str  # "same rigid body" or "adjacent bodies"
+
+
+@dataclass
+class BroadPhaseStats:
+    """How many (sample, pair) tests each phase saw, summed since the last `check` (or reset)."""
+
+    samples: int = 0
+    pair_tests: int = 0
+    sphere_candidates: int = 0
+    capsule_candidates: int = 0
+    narrow_calls: int = 0
+    collisions: int = 0
+
+
+@dataclass(frozen=True)
+class _Bound:
+    joint: int
+    a: np.ndarray  # (3,) segment start in the joint frame
+    b: np.ndarray  # (3,) segment end in the joint frame
+    radius: float
+
+
+def _joint_path(parents: list[int], a: int, b: int) -> list[int]:
+    """Joints strictly between joints a and b on the path through the kinematic tree."""
+    def chain(j: int) -> list[int]:
+        out = [j]
+        while out[-1] != 0:
+            out.append(parents[out[-1]])
+        return out
+
+    ca, cb = chain(a), chain(b)
+    common = next(j for j in ca if j in set(cb))
+    inner = ca[: ca.index(common)] + cb[: cb.index(common)] + [common]
+    return [j for j in inner if j not in (a, b)]
+
+
+def _capsule_bound(geom: pin.GeometryObject) -> _Bound:
+    """Capsule containing the shape, expressed in the frame of its parent joint."""
+    shape = geom.geometry
+    if isinstance(shape, coal.Cylinder | coal.Capsule):
+        half, radius = np.array([0.0, 0.0, shape.halfLength]), shape.radius
+        a_loc, b_loc = -half, half
+    elif isinstance(shape, coal.Sphere):
+        a_loc = b_loc = np.zeros(3)
+        radius = shape.radius
+    elif isinstance(shape, coal.Box):
+        h = np.asarray(shape.halfSide, float)
+        k = int(np.argmax(h))
+        a_loc = np.zeros(3)
+        a_loc[k] = -h[k]
+        b_loc = -a_loc
+        radius = float(np.linalg.norm(np.delete(h, k)))
+    else:
+        shape.computeLocalAABB()
+        lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
+        a_loc = b_loc = 0.5 * (lo + hi)
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+    M = geom.placement
+    return _Bound(int(geom.parentJoint), M.rotation @ a_loc + M.translation,
+                  M.rotation @ b_loc + M.translation, float(radius))
+
+
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distances between segments [p1, q1] and [p2, q2], each (..., 3); degenerate segments allowed.
+
+    Ericson, Real-Time Collision Detection, 5.1.9 (closest points of two segments), vectorised.
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    f = np.einsum("...i,...i->...", d2, r)
+    c = np.einsum("...i,...i->...", d1, r)
+    b = np.einsum("...i,...i->...", d1, d2)
+    tiny = 1e-18
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # s on segment 1 minimising the distance to the line of segment 2 (any s if parallel).
+        s = np.where(denom > tiny * np.maximum(a * e, tiny), np.clip((b * f - c * e) / denom, 0, 1), 0.0)
+        s = np.where(a > tiny, s, 0.0)
+        t = np.where(e > tiny, (b * s + f) / e, 0.0)
+        # Clamp t to [0, 1] and recompute s for the clamped t.
+        t_lo, t_hi = t < 0.0, t > 1.0
+        s = np.where(t_lo, np.where(a > tiny, np.clip(-c / a, 0, 1), 0.0), s)
+        s = np.where(t_hi, np.where(a > tiny, np.clip((b - c) / a, 0, 1), 0.0), s)
+        t = np.clip(t, 0.0, 1.0)
+    gap = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
+    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
+
+
+class SelfCollision:
+    """Self-collision checker of one robot: pair list from the URDF, capsule broad phase, coal exact."""
+
+    def __init__(self, robot: Robot, margin_m: float = BROAD_MARGIN_M) -> None:
+        self.robot = robot
+        self.kinematics = BatchKinematics(robot)
+        self.margin_m = margin_m
+        self.stats = BroadPhaseStats()
+        self._geoms = list(robot.collision_model.geometryObjects)
+        parents = [int(j) for j in robot.model.parents]
+        body = [int(g.parentJoint) for g in self._geoms]  # rigid body = Pinocchio joint
+        geometric = set(body)
+        self.pairs: list[CollisionPair] = []
+        self.excluded: list[ExcludedPair] = []
+        for i, k in itertools.combinations(range(len(self._geoms)), 2):
+            names = (self._geoms[i].name, self._geoms[k].name)
+            if body[i] == body[k]:
+                self.excluded.append(ExcludedPair(names, "same rigid body"))
+            elif not geometric.intersection(_joint_path(parents, body[i], body[k])):
+                self.excluded.append(ExcludedPair(names, "adjacent bodies"))
+            else:
+                self.pairs.append(CollisionPair(i, k, names))
+        bounds = [_capsule_bound(g) for g in self._geoms]
+        self._joint = np.array([bd.joint for bd in bounds], int)
+        self._a = np.array([bd.a for bd in bounds]).reshape(-1, 3)
+        self._b = np.array([bd.b for bd in bounds]).reshape(-1, 3)
+        self._radius = np.array([bd.radius for bd in bounds])
+        self._ia = np.array([p.first for p in self.pairs], int)
+        self._ib = np.array([p.second for p in self.pairs], int)
+        self._mid = 0.5 * (self._a + self._b)
+        self._sphere_r = 0.5 * np.linalg.norm(self._b - self._a, axis=1) + self._radius
+        self._request = coal.CollisionRequest()
+        self._result = coal.CollisionResult()
+
+    # --- batch ------------------------------------------------------------------------------
+
+    def check(self, Q: np.ndarray, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+        """True where configuration Q[i] (N, n) is in self-collision; `stats` counts this call."""
+        self.stats = BroadPhaseStats()
+        Q = np.atleast_2d(np.asarray(Q, float))
+        return np.concatenate([self.check_state(self.kinematics.placements(Q[s : s + chunk]))
+                               for s in range(0, len(Q), chunk)] or [np.zeros(0, bool)])
+
+    def check_state(self, st: BatchState) -> np.ndarray:
+        """Self-collision (N,) for placements from `BatchKinematics.placements`; adds to `stats`."""
+        N = len(st.q)
+        hit = np.zeros(N, bool)
+        if not self.pairs:
+            self.stats.samples += N
+            return hit
+        # Sphere test on the capsules' centres: (G, N, 3), one 2-D GEMM per geometry.
+        mid = np.stack([st.p[j] + st.R[j].reshape(-1, 3).dot(m).reshape(N, 3)
+                        for j, m in zip(self._joint, self._mid, strict=True)])
+        d = mid[self._ia] - mid[self._ib]
+        reach = self._sphere_r[self._ia] + self._sphere_r[self._ib] + self.margin_m
+        close = np.einsum("pni,pni->pn", d, d) <= (reach**2)[:, None]
+        stats = self.stats
+        stats.samples += N
+        stats.pair_tests += N * len(self.pairs)
+        stats.sphere_candidates += int(close.sum())
+        candidates: list[tuple[np.ndarray, int, int]] = []
+        for k in np.flatnonzero(close.any(axis=1)):
+            # Capsule (segment-segment) test on this pair's surviving samples only.
+            rows = np.flatnonzero(close[k])
+            g1, g2 = self._ia[k], self._ib[k]
+            ends = []
+            for g in (g1, g2):
+                Rg, pg = st.R[self._joint[g]][rows], st.p[self._joint[g]][rows]
+                ends += [pg + Rg @ self._a[g], pg + Rg @ self._b[g]]
+            near = segment_distances(*ends) <= self._radius[g1] + self._radius[g2] + self.margin_m
+            candidates.append((rows[near], g1, g2))
+        stats.capsule_candidates += sum(len(rows) for rows, _, _ in candidates)
+        for rows, g1, g2 in candidates:
+            for row in rows:
+                if hit[row]:
+                    continue  # one contact decides the sample
+                stats.narrow_calls += 1
+                hit[row] = self._collide(g1, g2, st.R, st.p, row)
+        stats.collisions += int(hit.sum())
+        return hit
+
+    def _placement(self, g: int, R: list[np.ndarray], p: list[np.ndarray], row: int) -> coal.Transform3s:
+        M = self._geoms[g].placement
+        j = self._joint[g]
+        Rj, pj = R[j][row], p[j][row]
+        return coal.Transform3s(Rj @ M.rotation, pj + Rj @ M.translation)
+
+    def _collide(self, g1: int, g2: int, R: list[np.ndarray], p: list[np.ndarray], row: int) -> bool:
+        self._result.clear()
+        return bool(coal.collide(self._geoms[g1].geometry, self._placement(g1, R, p, row),
+                                 self._geoms[g2].geometry, self._placement(g2, R, p, row),
+                                 self._request, self._result))
+
+    # --- one configuration ------------------------------------------------------------------
+
+    def pair_distances(self, q: np.ndarray) -> np.ndarray:
+        """coal distance (m) of every tested pair at q, in `pairs` order; ≤ 0 when in contact."""
+        st = self.kinematics.placements(np.asarray(q, float)[None])
+        request, out = coal.DistanceRequest(), np.empty(len(self.pairs))
+        for k, pair in enumerate(self.pairs):
+            result = coal.DistanceResult()
+            out[k] = coal.distance(self._geoms[pair.first].geometry,
+                                   self._placement(pair.first, st.R, st.p, 0),
+                                   self._geoms[pair.second].geometry,
+                                   self._placement(pair.second, st.R, st.p, 0), request, result)
+        return out
+
+    def colliding_pairs(self, q: np.ndarray) -> list[CollisionPair]:
+        """The tested pairs in contact at q (exact, no broad phase)."""
+        st = self.kinematics.placements(np.asarray(q, float)[None])
+        return [pair for pair in self.pairs if self._collide(pair.first, pair.second, st.R, st.p, 0)]
+
+    @property
+    def neutral_contacts(self) -> list[CollisionPair]:
+        """Tested pairs already in contact at q = 0 (a sign of overlapping geometry, reported)."""
+        return self.colliding_pairs(np.zeros(self.robot.nq))
+
+
+_CHECKERS: weakref.WeakKeyDictionary[Robot, SelfCollision] = weakref.WeakKeyDictionary()
+
+
+def self_collision_checker(robot: Robot) -> SelfCollision:
+    """The robot's SelfCollision, built once per Robot object."""
+    checker = _CHECKERS.get(robot)
+    if checker is None:
+        checker = _CHECKERS[robot] = SelfCollision(robot)
+    return checker
+
+
+def self_collision(robot: Robot, Q: np.ndarray) -> np.ndarray:
+    """True where configuration Q[i] (N, n) of `robot` is in self-collision (exact, coal)."""
+    return self_collision_checker(robot).check(Q)

@@ -213,16 +213,16 @@ def main() -> int:
     print(f"{'method':<44}{'valid answers':>14}{'median ms':>11}{'p95 ms':>9}")
     print(
         f"{'tendonplan IK (IPOPT, tensions, σmin)':<44}{_pct(ours_ok.mean()):>14}"
-        f"{np.median(ours_ms):>11.2f}{np.percentile(ours_ms, 95):>9.2f}"
+        f"{np.median(ours_ms):>11.2f}{np.percentile(ours_ms, 95, method='inverted_cdf'):>9.2f}"
     )
     print(
         f"{'paper closed form, first answer':<44}{_pct(first_valid / n):>14}"
-        f"{np.median(paper_ms):>11.2f}{np.percentile(paper_ms, 95):>9.2f}"
+        f"{np.median(paper_ms):>11.2f}{np.percentile(paper_ms, 95, method='inverted_cdf'):>9.2f}"
     )
     if pyro is not None:
         print(
             f"{f'pyroboplan diff. IK, <= {args.restarts} restarts':<44}{_pct(pyro_ok.mean()):>14}"
-            f"{np.median(pyro_time):>11.2f}{np.percentile(pyro_time, 95):>9.2f}"
+            f"{np.median(pyro_time):>11.2f}{np.percentile(pyro_time, 95, method='inverted_cdf'):>9.2f}"
         )
     print(f"\nours by status: {statuses}")
     print(

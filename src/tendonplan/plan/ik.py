@@ -121,6 +121,10 @@ class IKResult:
     starts: int = 0
     iterations: int = 0
 
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"unknown IK status {self.status!r}")
+
     @property
     def solved(self) -> bool:
         return self.status == "solved"
@@ -268,9 +272,10 @@ class IKSolver:
             lim = robot.tension
             scale = lim.max_n  # tensions enter scaled to O(1)
             t, s = ca.SX.sym("t", m), ca.SX.sym("s")
-            tension_rms = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
+            # Statics rows in units of the largest gravity torque at rest, so they are O(1).
+            torque_scale = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
             statics = ca.mtimes(ex.cable_jacobian.T, scale * t) + ex.gravity - ca.mtimes(J.T, F)
-            groups["statics"] = (statics / tension_rms, 0.0, 0.0)
+            groups["statics"] = (statics / torque_scale, 0.0, 0.0)
             groups["margin"] = (
                 ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s),
                 0.0,

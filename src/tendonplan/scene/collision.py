@@ -353,7 +353,8 @@ class _StructureSource:
             near = np.linalg.norm(np.clip(centre, self.lo, self.hi) - centre, axis=1) <= radius
             if not near.any():
                 return None
-            return _bvh(self.vertices, self.faces[near])
+            used, faces = np.unique(self.faces[near], return_inverse=True)
+            return _bvh(self.vertices[used], faces.reshape(-1, 3))
         assert self.points is not None
         near = np.linalg.norm(self.points - centre, axis=1) <= radius + self.voxel_m
         if not near.any():

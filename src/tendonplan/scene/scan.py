@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -327,3 +328,67 @@ def _check_file(path: Path, suffixes: tuple[str, ...], what: str) -> None:
             pass
     except OSError as exc:
         raise ScanError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+# --- simulated LiDAR ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LidarParams:
+    """A simulated tunnel LiDAR: stations along the corridor, a spherical ray grid, noise (m, deg)."""
+
+    station_spacing_m: float = 1.0
+    height_m: float = 0.9  # above the floor
+    azimuth_step_deg: float = 0.5
+    elevation_min_deg: float = -85.0
+    elevation_max_deg: float = 85.0
+    elevation_step_deg: float = 0.5
+    max_range_m: float = 30.0
+    range_noise_m: float = 0.005  # standard deviation along the ray
+    dropout: float = 0.02  # fraction of returns lost; written as NaN rows like an organised cloud
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("station_spacing_m", "azimuth_step_deg", "elevation_step_deg", "max_range_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.dropout < 1.0 or self.range_noise_m < 0.0:
+            raise ValueError("need 0 <= dropout < 1 and range_noise_m >= 0")
+        if not -90.0 <= self.elevation_min_deg < self.elevation_max_deg <= 90.0:
+            raise ValueError("need -90 <= elevation_min_deg < elevation_max_deg <= 90")
+
+    def directions(self) -> np.ndarray:
+        """Unit ray directions of one station, (n, 3)."""
+        az = np.radians(np.arange(0.0, 360.0, self.azimuth_step_deg))
+        el = np.radians(np.arange(self.elevation_min_deg, self.elevation_max_deg + 1e-9,
+                                  self.elevation_step_deg))
+        a, e = np.meshgrid(az, el, indexing="ij")
+        return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+
+
+def simulate_lidar(mesh: trimesh.Trimesh, stations: np.ndarray, params: LidarParams) -> np.ndarray:
+    """Points a LiDAR at each station (n, 3) would return from `mesh`: first hits (occlusion),
+    range noise, the max range, and dropouts as NaN rows."""
+    caster = _ray_caster(mesh)
+    rng = np.random.default_rng(params.seed)
+    directions = params.directions()
+    out = []
+    for origin in stations:
+        origins = np.broadcast_to(origin, directions.shape)
+        hits, ray, _ = caster.intersects_location(origins, directions, multiple_hits=False)
+        rng_m = np.linalg.norm(hits - origin, axis=1)
+        keep = rng_m <= params.max_range_m
+        rng_m = rng_m[keep] + rng.normal(0.0, params.range_noise_m, keep.sum())
+        points = origin + directions[ray[keep]] * rng_m[:, None]
+        points[rng.random(len(points)) < params.dropout] = np.nan
+        out.append(points)
+    return np.vstack(out)
+
+
+def _ray_caster(mesh: trimesh.Trimesh) -> Any:
+    """Embree when installed (millions of rays per second), else trimesh's pure-numpy caster."""
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    return RayMeshIntersector(mesh)

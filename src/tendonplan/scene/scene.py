@@ -31,14 +31,17 @@ import numpy as np
 import tomli_w
 import trimesh
 
-from tendonplan.config import from_mapping, read_toml, write_text_atomic
+from tendonplan.config import atomic_path, from_mapping, read_toml, write_text_atomic
 from tendonplan.errors import ConfigError, UserInputError
 from tendonplan.scene.cables import Cable, cables_mesh, near_cables
 from tendonplan.scene.scan import (
     CloudStats,
+    LidarParams,
     ScanError,
     is_mesh_file,
     load_mesh,
+    save_cloud_ply,
+    simulate_lidar,
     voxelize_cloud,
 )
 
@@ -217,13 +220,9 @@ def _cloud_scene(name: str, path: Path, cables: tuple[Cable, ...], geometry: Geo
     if on_cable.all():
         raise ScanError(f"{path}: every point lies on a listed cable; no structure is left")
     structure = centres[~on_cable]
-    scene = Scene(name, path, "cloud", cables, corridor or _default_corridor(
+    return Scene(name, path, "cloud", cables, corridor or _default_corridor(
         np.array([structure.min(axis=0), structure.max(axis=0)])), voxels=structure,
         voxel_m=geometry.voxel_m, cloud_stats=stats, removed_as_cable=int(on_cable.sum()))
-    if stats.non_finite_dropped:
-        scene.warnings.append(f"{path}: dropped {stats.non_finite_dropped} of {stats.points_read} "
-                              "points with NaN or infinite coordinates")
-    return scene
 
 
 def _default_corridor(bounds: np.ndarray) -> Corridor:
@@ -301,3 +300,24 @@ def write_scene(directory: Path, spec: SceneSpec, cables: tuple[Cable, ...] | li
 def scene_mesh_with_cables(structure: trimesh.Trimesh, cables: tuple[Cable, ...]) -> trimesh.Trimesh:
     """The structure and the cable tubes as one mesh, as a scanner or a viewer sees the tunnel."""
     return trimesh.util.concatenate([structure, cables_mesh(cables)[0]])
+
+
+def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
+    """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
+    DIR/scene.toml, DIR/cloud.ply and the same cables."""
+    params = params or LidarParams()
+    if scene.kind != "mesh":
+        raise SceneError(f"{scene.source}: a simulated scan needs a mesh scene, this one is a cloud")
+    xy = np.asarray(scene.corridor.centerline, dtype=float)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    at = np.arange(params.station_spacing_m / 2, s[-1], params.station_spacing_m)
+    stations = np.column_stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1]),
+                                np.full(len(at), params.height_m)])
+    # The scanner sees the tunnel as built, cables included: scan the file, not the cut scene.
+    points = simulate_lidar(load_mesh(scene.source), stations, params)
+    with atomic_path(directory / "cloud.ply") as tmp:
+        save_cloud_ply(points, tmp)
+    spec = SceneSpec(f"{scene.name}-scan", GeometrySpec(cloud="cloud.ply"), "cables.toml",
+                     scene.corridor)
+    return write_scene(directory, spec, scene.cables)

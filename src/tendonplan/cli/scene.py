@@ -1,0 +1,177 @@
+"""`tendonplan scene build|scan|show|check`: tunnel scenes and collision checks against them."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tendonplan.cli.common import add_robot_arguments, finite_float, load_robot, parse_vector, print_json
+from tendonplan.errors import UserInputError
+
+if TYPE_CHECKING:  # the scene modules load trimesh and coal: imported in the commands only
+    from tendonplan.scene.scene import Scene
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scene", help="tunnel scenes: build, scan, show, collision check",
+                       description="Scene frame: x along the tunnel from its start, y across "
+                                   "(left +, 0 on the centre line), z up from the floor; metres.")
+    ssub = p.add_subparsers(dest="scene_command", metavar="SUBCOMMAND", required=True)
+
+    b = ssub.add_parser("build", help="write a built-in tunnel: DIR/scene.toml, mesh, cables",
+                        description="Write DIR/scene.toml, DIR/tunnel.ply and DIR/tunnel.glb (the "
+                                    "mesh with the cables), and DIR/cables.toml.")
+    b.add_argument("kind", choices=("rect", "shield"))
+    b.add_argument("--length", type=finite_float, metavar="M", help="tunnel length (m)")
+    b.add_argument("--params", type=Path, help="tunnel parameters TOML (RectTunnelParams or "
+                                               "ShieldTunnelParams fields)")
+    b.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
+    b.add_argument("--json", action="store_true", help="machine-readable output")
+    b.set_defaults(func=cmd_build)
+
+    s = ssub.add_parser("scan", help="simulated LiDAR scan of a mesh scene into a point-cloud scene",
+                        description="Ray-cast the scene from stations along its corridor with range "
+                                    "noise, occlusion and dropouts (NaN rows); write DIR/scene.toml, "
+                                    "DIR/cloud.ply and the same cables.")
+    s.add_argument("scene", type=Path, metavar="SCENE.toml")
+    s.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
+    s.add_argument("--params", type=Path, help="LiDAR parameters TOML (LidarParams fields)")
+    s.add_argument("--json", action="store_true", help="machine-readable output")
+    s.set_defaults(func=cmd_scan)
+
+    sh = ssub.add_parser("show", help="bounds, triangles or points, cables, corridor of a scene")
+    _scene_arguments(sh)
+    sh.add_argument("--json", action="store_true", help="machine-readable output")
+    sh.set_defaults(func=cmd_show)
+
+    c = ssub.add_parser(
+        "check", help="collision and clearance of the robot at a carrier pose",
+        description="Check q (after --) at the carrier pose --base: collision (bool), the colliding "
+                    "link/object pairs, the smallest link-scene distance and each link's distance "
+                    "and required gap. Write a negative X as --base=-1,0,0.")
+    _scene_arguments(c)
+    add_robot_arguments(c)
+    c.add_argument("--base", required=True, metavar="X,Y,YAW[,Z]",
+                   help="carrier pose: arm base at (X, Y), yaw about +Z, mast height Z "
+                        "(default 0.4 m)")
+    c.add_argument("--deg", action="store_true", help="YAW and Q in degrees")
+    c.add_argument("--clearance", type=finite_float, metavar="M",
+                   help="gap every link keeps (default 0.05 m)")
+    c.add_argument("--standoff", type=finite_float, metavar="M",
+                   help="gap the probe keeps from cable jackets (default 0.03 m)")
+    c.add_argument("--probe-link", help="link allowed to the standoff (default: the tip's link)")
+    c.add_argument("--json", action="store_true", help="machine-readable output")
+    # nargs="+" (not "*") keeps argparse from matching Q, empty, together with SCENE.
+    c.add_argument("q", nargs="+", metavar="Q", help="robot coordinates (after --)")
+    c.set_defaults(func=cmd_check)
+
+
+def _scene_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", type=Path, metavar="SCENE",
+                   help="scene.toml, or a mesh/point-cloud file with cables.toml beside it")
+    p.add_argument("--cables", type=Path, help="cables file for a bare scan")
+
+
+def _load(args: argparse.Namespace) -> Scene:
+    from tendonplan.scene.scene import load_scene
+
+    scene = load_scene(args.scene, args.cables)
+    for warning in scene.warnings:
+        print(f"tendonplan: warning: {warning}", file=sys.stderr)
+    return scene
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from tendonplan.scene.tunnel import build_scene
+
+    if args.length is not None and args.length <= 0:
+        raise UserInputError(f"--length must be > 0, got {args.length}")
+    built = build_scene(args.kind, args.length, args.params)
+    path = built.write(args.output)
+    out = {"scene": path, "triangles": len(built.structure.faces), "cables": len(built.cables)}
+    if args.json:
+        print_json(out)
+    else:
+        print(f"wrote {path} ({out['triangles']} structure triangles, {out['cables']} cables)")
+    return 0
+
+
+def cmd_scan(args: argparse.Namespace) -> int:
+    from tendonplan.config import load_dataclass
+    from tendonplan.scene.scan import LidarParams
+    from tendonplan.scene.scene import load_scene, write_scan_scene
+
+    params = load_dataclass(LidarParams, args.params) if args.params else LidarParams()
+    path = write_scan_scene(load_scene(args.scene), args.output, params)
+    if args.json:
+        print_json({"scene": path, "cloud": path.parent / "cloud.ply"})
+    else:
+        print(f"wrote {path} and {path.parent / 'cloud.ply'}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    summary = _load(args).summary()
+    if args.json:
+        print_json(summary)
+        return 0
+    lo, hi = summary["bounds_m"]["min"], summary["bounds_m"]["max"]
+    print(f"scene {summary['name']} ({summary['kind']}, {summary['source']})")
+    print("bounds: " + " .. ".join("(" + ", ".join(f"{v:.3f}" for v in c) + ")" for c in (lo, hi)))
+    if "triangles" in summary:
+        print(f"triangles: {summary['triangles']}")
+    else:
+        pts = summary["points"]
+        print(f"points: {pts['read']} read, {pts['non_finite_dropped']} non-finite dropped, "
+              f"{pts['voxels']} voxels of {pts['voxel_m']} m")
+    print(f"removed as cable: {summary['removed_as_cable']}")
+    print(f"cables: {len(summary['cables'])}")
+    for c in summary["cables"]:
+        joints = f", {c['joints']} joint(s)" if c["joints"] else ""
+        print(f"  {c['id']}: {c['length_m']:.3f} m, r {c['radius_m']} m, {c['voltage_kv']} kV{joints}")
+    cor = summary["corridor"]
+    print(f"corridor: {len(cor['centerline'])} points, {_length(cor['centerline']):.3f} m long, "
+          f"half width {cor['half_width_m']} m, mast {cor['mast_min_m']}..{cor['mast_max_m']} m")
+    return 0
+
+
+def _length(points: list[list[float]] | tuple[tuple[float, ...], ...]) -> float:
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(points))
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from tendonplan.scene.collision import CarrierPose, ClearanceParams, CollisionWorld
+
+    robot = load_robot(args)
+    q = parse_vector(args.q, robot.nq, "Q")
+    if args.deg:
+        q = q * (math.pi / 180.0)
+    pose = CarrierPose.parse(args.base, args.deg)
+    defaults = ClearanceParams()
+    try:
+        params = ClearanceParams(
+            clearance_m=defaults.clearance_m if args.clearance is None else args.clearance,
+            probe_standoff_m=defaults.probe_standoff_m if args.standoff is None else args.standoff,
+        )
+    except ValueError as exc:
+        raise UserInputError(f"--clearance/--standoff: {exc}") from None
+    world = CollisionWorld.for_robot(robot, _load(args), probe_link=args.probe_link, params=params)
+    world.set_base(pose)
+    result = world.check(q)
+    if args.json:
+        print_json(result.as_dict())
+        return 0
+    print(f"collision: {'yes' if result.collision else 'no'}")
+    for a, b in result.pairs:
+        print(f"  {a} - {b}")
+    print(f"min_clearance: {result.min_clearance_m:.4f} m")
+    for link, c in result.clearances.items():
+        flag = "  TOO CLOSE" if c.distance_m <= c.required_m else ""
+        print(f"  {link}: {c.distance_m:.4f} m (needs {c.required_m:.4f}) to {c.nearest}{flag}")
+    return 0
+
+

@@ -125,7 +125,7 @@ def main() -> int:
     params = PaperArmParams()
     robot = paper_arm_robot(params)
     t0 = time.perf_counter()
-    ik = IKSolver(robot, paper_params=params)
+    ik = IKSolver(robot)
     build_s = time.perf_counter() - t0
     prm = ik.params
     rng = np.random.default_rng(args.seed)

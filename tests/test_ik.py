@@ -12,9 +12,9 @@ import pytest
 from tendonplan.cli import main
 from tendonplan.errors import ConfigError, UserInputError
 from tendonplan.plan.ik import IKParams, IKSolver
-from tendonplan.plan.ik_paper import paper_seeds
 from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
+from tendonplan.robot.paper_ik import approach_seeds
 from tendonplan.robot.statics import solve_tensions
 
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
@@ -28,7 +28,7 @@ def arm() -> Robot:
 
 @pytest.fixture(scope="module")
 def ik(arm: Robot) -> IKSolver:
-    return IKSolver(arm, paper_params=PaperArmParams())
+    return IKSolver(arm)
 
 
 def _valid_targets(ik: IKSolver, n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -69,7 +69,7 @@ def _slack_only_target(arm: Robot, ik: IKSolver) -> tuple[np.ndarray, np.ndarray
         st = arm.state(q)
         if st.sigma_min < 0.1:
             continue
-        Q = paper_seeds(
+        Q = approach_seeds(
             PaperArmParams(),
             st.tip_position,
             st.probe_axis,

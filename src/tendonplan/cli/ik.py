@@ -35,7 +35,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_ik(args: argparse.Namespace) -> int:
     from tendonplan.plan.ik import IKParams, IKSolver
-    from tendonplan.robot import PaperArmParams
 
     target = parse_vector(args.target, 3, "--target")
     approach = parse_vector(args.approach, 3, "--approach")
@@ -46,9 +45,6 @@ def cmd_ik(args: argparse.Namespace) -> int:
         raise UserInputError("--base places the carrier in a scene; give --scene too")
     params = IKParams.load(args.ik_params) if args.ik_params else IKParams()
     robot = load_robot(args)
-    paper = None
-    if args.urdf is None:
-        paper = PaperArmParams.load(args.params) if args.params else PaperArmParams()
     collision = None
     if args.scene:
         from tendonplan.scene.collision import CarrierPose, CollisionWorld
@@ -58,7 +54,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
         robot = robot.with_mount(pose.se3())
         collision = CollisionWorld.for_robot(robot, load_scene(args.scene))
         collision.set_base(pose)
-    result = IKSolver(robot, params, paper_params=paper, collision=collision).solve(target, approach, force)
+    result = IKSolver(robot, params, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:
         print_json(out)

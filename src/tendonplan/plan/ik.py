@@ -38,8 +38,6 @@ from scipy.spatial import cKDTree
 
 from tendonplan.config import atomic_path, load_dataclass
 from tendonplan.errors import ConfigError, UserInputError
-from tendonplan.plan.ik_paper import paper_seeds
-from tendonplan.robot.arm import PaperArmParams
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.model import Robot
 from tendonplan.robot.statics import load_rhs
@@ -229,15 +227,15 @@ class IKSolver:
         self,
         robot: Robot,
         params: IKParams | None = None,
-        paper_params: PaperArmParams | None = None,
         collision: CollisionChecker | None = None,
     ) -> None:
-        """`paper_params` (the paper arm's) adds closed-form seeds from the hierarchical IK;
-        `collision` (e.g. a scene CollisionWorld at the carrier pose) re-checks every answer."""
+        """`collision` (e.g. a scene CollisionWorld at the carrier pose) re-checks every answer.
+
+        A robot with closed-form seeds (`robot.analytic_seeds`, the paper arm's hierarchical IK)
+        gets them as starts after the nearest library sample."""
         self.robot = robot
         self.collision = collision
         self.params = params or IKParams()
-        self.paper_params = paper_params
         self.n = robot.nq
         self.m = len(robot.cables) if robot.cables is not None else 0
         self._batch = BatchKinematics(robot)
@@ -347,9 +345,9 @@ class IKSolver:
         colliding: tuple[_Check, Any] | None = None
         starts = iterations = 0
         for q0 in seeds[: self.params.max_starts]:
-            if starts == 1 and self.paper_params is not None:
+            if starts == 1 and self.robot.analytic_seeds is not None:
                 # The nearest sample did not lead to a solution: the closed form goes next.
-                seeds[1:1] = self._paper_seeds(tgt)
+                seeds[1:1] = self._analytic_seeds(tgt)
             q, its = self._run(tgt, q0, q0)
             starts, iterations = starts + 1, iterations + its
             if q is None:
@@ -408,12 +406,11 @@ class IKSolver:
             seeds.append((self.robot.lower + self.robot.upper) / 2.0)
         return seeds
 
-    def _paper_seeds(self, tgt: _Target) -> list[np.ndarray]:
+    def _analytic_seeds(self, tgt: _Target) -> list[np.ndarray]:
         """Closed-form candidates, the valid ones first, by tension margin then σmin."""
         robot, M = self.robot, self.robot.mount
         lower, upper = robot.lower, robot.upper
-        Q = paper_seeds(
-            self.paper_params,
+        Q = robot.analytic_seeds(
             M.rotation.T @ (tgt.position - M.translation),
             M.rotation.T @ tgt.approach,
             lower,

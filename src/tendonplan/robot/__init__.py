@@ -8,6 +8,7 @@ from tendonplan.config import from_mapping
 from tendonplan.robot.arm import PaperArmParams, export_paper_arm, paper_arm_routing, paper_arm_urdf
 from tendonplan.robot.cables import CableSet
 from tendonplan.robot.model import KinematicState, LimitViolation, Robot
+from tendonplan.robot.paper_ik import PaperSeeds
 from tendonplan.robot.routing import Routing, TensionLimits, load_routing
 
 
@@ -19,7 +20,9 @@ def paper_arm_robot(params: PaperArmParams | None = None) -> Robot:
 @lru_cache(maxsize=8)
 def _paper_arm(params: PaperArmParams) -> Robot:
     routing = from_mapping(Routing, paper_arm_routing(params), "paper arm routing")
-    return Robot.from_urdf_string(paper_arm_urdf(params), routing)
+    robot = Robot.from_urdf_string(paper_arm_urdf(params), routing)
+    robot.analytic_seeds = PaperSeeds(params)
+    return robot
 
 
 __all__ = [

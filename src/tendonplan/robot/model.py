@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -160,6 +161,8 @@ class Robot:
         self.model.gravity = pin.Motion(
             self.mount.rotation.T @ np.array([0.0, 0.0, -STANDARD_GRAVITY]), np.zeros(3)
         )
+        # Optional closed-form IK seeds (target, approach, lower, upper, phis, psis) -> (k, n).
+        self.analytic_seeds: Callable[..., np.ndarray] | None = None
         from tendonplan.robot.cables import CableSet
 
         self.cables = CableSet.from_routing(self, routing) if routing and routing.cables else None
@@ -220,8 +223,10 @@ class Robot:
     def with_mount(self, world_T_base: pin.SE3) -> Robot:
         """The same robot with its base placed at `world_T_base` (gravity follows)."""
         spec = RobotSpec(self.name, self.tip_frame, self.elbow_frame or "", self.coordinate_names)
-        return Robot(pin.Model(self.model), self.collision_model, self.visual_model, spec, self.E,
-                     self.lower, self.upper, self.routing, self.urdf_path, world_T_base)
+        robot = Robot(pin.Model(self.model), self.collision_model, self.visual_model, spec, self.E,
+                      self.lower, self.upper, self.routing, self.urdf_path, world_T_base)
+        robot.analytic_seeds = self.analytic_seeds
+        return robot
 
     # --- coordinates -----------------------------------------------------------------------
 

@@ -1,0 +1,315 @@
+"""Monte Carlo workspace: tip cloud, σmin and manipulability, self-collision, tension feasibility.
+
+Configurations are drawn uniformly in the robot's coordinate box, in chunks; chunk k uses the
+generator `default_rng([seed, k])`, so a run gives the same samples whatever the number of worker
+processes. Each chunk is evaluated in batch (no Python loop per sample): placements once, then
+tip and position Jacobian (σmin, w = Π σ_i), self-collision (capsule broad phase, coal exact),
+J_L and ∇V, and the exact tension test of `J_Lᵀ T = -∇V + Jᵀ F` with T in the robot's limits.
+
+Statistics are over the *accepted* samples (not in self-collision). The yoz projection is in the
+base frame; the tunnel-section coverage places the base where the carrier holds it (`TunnelSection`)
+and counts grid cells of the section hit by at least one projected accepted tip (world y, z).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tendonplan.analysis.batch_statics import CableJacobian, LineTensionTest
+from tendonplan.analysis.ellipse import Ellipse, min_area_ellipse
+from tendonplan.analysis.singularity import (
+    NOT_SINGULAR,
+    SingularityRules,
+    classify_singular,
+    lost_directions,
+    singular_summary,
+)
+from tendonplan.errors import UserInputError
+from tendonplan.robot.batch import BatchKinematics, singular_values
+from tendonplan.robot.selfcollision import SelfCollision
+
+if TYPE_CHECKING:
+    from tendonplan.robot.model import Robot
+
+STAGES = ("sample", "kinematics", "sigma", "self_collision", "cables", "gravity", "tension")
+# Working set of one configuration inside a chunk (placements, J, J_L, blocks), bytes, generous.
+CHUNK_BYTES_PER_SAMPLE = 16_384
+
+
+@dataclass(frozen=True)
+class TunnelSection:
+    """The tunnel cross-section to cover (m) and where the carrier holds the arm's base in it."""
+
+    width_m: float = 2.5
+    height_m: float = 1.8
+    base_height_m: float = 0.4  # base origin above the floor
+    base_lateral_m: float = 0.0  # base origin from the centre line, along world y
+    cell_m: float = 0.02  # coverage grid cell
+
+
+@dataclass(frozen=True)
+class WorkspaceParams:
+    """Monte Carlo workspace settings (defaults: the issue, the paper's threshold and tunnel)."""
+
+    samples: int = 100_000
+    seed: int = 0
+    workers: int = 2
+    chunk: int = 8192
+    tip_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)  # external tip force, world frame
+    singularity: SingularityRules = field(default_factory=SingularityRules)
+    section: TunnelSection = field(default_factory=TunnelSection)
+
+
+@dataclass
+class WorkspaceSamples:
+    """Per-sample arrays of one Monte Carlo run, and the time spent per stage."""
+
+    q: np.ndarray  # (N, n)
+    tip_world: np.ndarray  # (N, 3)
+    tip_base: np.ndarray  # (N, 3)
+    sigma_min: np.ndarray  # (N,)
+    manipulability: np.ndarray  # (N,)
+    self_collision: np.ndarray  # (N,) bool
+    tension_feasible: np.ndarray  # (N,) bool
+    tension_margin_n: np.ndarray  # (N,)
+    singular_class: np.ndarray  # (N,) int8, index into SINGULAR_CLASSES or NOT_SINGULAR
+    stage_seconds: dict[str, float]  # summed over processes (CPU-side)
+    wall_seconds: float
+
+    @property
+    def accepted(self) -> np.ndarray:
+        return ~self.self_collision
+
+
+@dataclass(frozen=True)
+class SectionCoverage:
+    """Which cells of the tunnel section the projected tips hit."""
+
+    fraction: float
+    hit: np.ndarray  # (nz, ny) bool, row 0 at the floor
+    section: TunnelSection
+
+
+@dataclass
+class WorkspaceResult:
+    """Monte Carlo workspace with its yoz ellipse, section coverage and singularity counts."""
+
+    params: WorkspaceParams
+    samples: WorkspaceSamples
+    ellipse: Ellipse
+    coverage: SectionCoverage
+    coverage_feasible: SectionCoverage
+    singular: dict[str, object]
+    mount: str = "upright"
+    mount_pose: np.ndarray = field(default_factory=lambda: np.eye(4))  # world_T_base
+
+    @property
+    def base_aligned(self) -> bool:
+        """True when the base axes are the world axes (the yoz ellipse is then in the section view)."""
+        return bool(np.allclose(self.mount_pose[:3, :3], np.eye(3)))
+
+    def summary(self) -> dict[str, object]:
+        s, acc = self.samples, self.samples.accepted
+        n_acc = int(acc.sum())
+        yz = s.tip_base[acc][:, 1:]
+        wall = max(s.wall_seconds, 1e-12)
+        return {
+            "samples": len(s.q),
+            "accepted": n_acc,
+            "self_collision_rejected": int(s.self_collision.sum()),
+            "yoz_minor_axis": self.ellipse.minor_axis,
+            "yoz_major_axis": self.ellipse.major_axis,
+            "yoz_ellipse_center": list(self.ellipse.center),
+            "yoz_ellipse_angle_deg": math.degrees(self.ellipse.angle_rad),
+            "yoz_extent_y": float(np.ptp(yz[:, 0])) if n_acc else 0.0,
+            "yoz_extent_z": float(np.ptp(yz[:, 1])) if n_acc else 0.0,
+            "singular_fraction": _fraction(s.singular_class[acc] != NOT_SINGULAR),
+            "singular": self.singular,
+            "tension_feasible_fraction": _fraction(s.tension_feasible[acc]),
+            "manipulability_median": float(np.median(s.manipulability[acc])) if n_acc else 0.0,
+            "sigma_min_median": float(np.median(s.sigma_min[acc])) if n_acc else 0.0,
+            "section_coverage": self.coverage.fraction,
+            "section_coverage_tension_feasible": self.coverage_feasible.fraction,
+            "mount": self.mount,
+            "seed": self.params.seed,
+            "workers": self.params.workers,
+            "wall_seconds": s.wall_seconds,
+            "samples_per_second": len(s.q) / wall,
+            "stage_samples_per_second": {k: len(s.q) / v for k, v in s.stage_seconds.items() if v > 0},
+        }
+
+
+def _fraction(mask: np.ndarray) -> float:
+    return float(mask.mean()) if mask.size else 0.0
+
+
+# --- evaluation of one chunk ---------------------------------------------------------------------
+
+
+def chunk_samples(robot: Robot, seed: int, index: int, count: int) -> np.ndarray:
+    """The configurations (count, n) of chunk `index`: uniform in the box, from rng([seed, index])."""
+    return np.random.default_rng([seed, index]).uniform(robot.lower, robot.upper, (count, robot.nq))
+
+
+class ChunkEvaluator:
+    """Everything a process needs to evaluate chunks of samples for one robot, built once."""
+
+    def __init__(self, robot: Robot, params: WorkspaceParams) -> None:
+        self.robot = robot
+        self.params = params
+        self.kinematics = BatchKinematics(robot)
+        self.self_collision = SelfCollision(robot)
+        self.cable_jacobian = CableJacobian(robot)
+        self.tension = LineTensionTest(robot.tension_solver)
+        # Tip force in the base frame, where the Jacobians are.
+        self.force_base = robot.mount.rotation.T @ np.asarray(params.tip_force_n, float)
+
+    def run(self, index: int, count: int) -> dict[str, object]:
+        robot, bk, p = self.robot, self.kinematics, self.params
+        clock = dict.fromkeys(STAGES, 0.0)
+        t0 = time.perf_counter()
+        Q = chunk_samples(robot, p.seed, index, count)
+        t1 = time.perf_counter()
+        st = bk.placements(Q)
+        tip_base = bk.frame_positions(st, robot.tip_frame_id)
+        t2 = time.perf_counter()
+        J = bk.tip_jacobians(st)
+        sv = singular_values(J)
+        sigma = sv[:, -1]
+        singular_class = np.full(count, NOT_SINGULAR, np.int8)
+        sing = np.flatnonzero(sigma < p.singularity.sigma_min_threshold)
+        if sing.size:
+            singular_class[sing] = classify_singular(Q[sing], tip_base[sing], lost_directions(J[sing]),
+                                                     robot.coordinate_names, p.singularity)
+        t3 = time.perf_counter()
+        collide = self.self_collision.check_state(st)
+        t4 = time.perf_counter()
+        J_L = self.cable_jacobian(st)
+        t5 = time.perf_counter()
+        rhs = -bk.gravity_gradient(st)
+        if self.force_base.any():
+            rhs += np.einsum("nij,i->nj", J, self.force_base)
+        t6 = time.perf_counter()
+        feasible, margin, _ = self.tension(J_L, rhs)
+        t7 = time.perf_counter()
+        for stage, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
+                             strict=True):
+            clock[stage] += dt
+        # q and world tips are not returned: the caller regenerates them (cheaper than sending them).
+        return {"tip_base": tip_base, "sigma_min": sigma,
+                "manipulability": sv.prod(axis=1), "self_collision": collide,
+                "tension_feasible": feasible, "tension_margin_n": margin,
+                "singular_class": singular_class, "clock": clock}
+
+
+_EVALUATOR: ChunkEvaluator | None = None
+
+
+def _init_worker(robot: Robot, params: WorkspaceParams) -> None:
+    global _EVALUATOR
+    _EVALUATOR = ChunkEvaluator(robot, params)
+
+
+def _run_chunk(index: int, count: int) -> dict[str, object]:
+    assert _EVALUATOR is not None, "worker not initialised"
+    return _EVALUATOR.run(index, count)
+
+
+# --- the run -------------------------------------------------------------------------------------
+
+
+def memory_needed_bytes(samples: int, nq: int, params: WorkspaceParams) -> int:
+    """Peak memory of a run: per-sample results (twice: chunks and their concatenation) + chunks."""
+    per_sample = 8 * nq + 6 * 8 + 4 * 8 + 3  # q, tips, σ/w/margin, flags and class
+    return 2 * per_sample * samples + max(1, params.workers) * params.chunk * CHUNK_BYTES_PER_SAMPLE
+
+
+def available_memory_bytes() -> int:
+    """MemAvailable from /proc/meminfo (Linux), else physical memory."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import os
+
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_samples(samples: int, nq: int, params: WorkspaceParams) -> None:
+    """Refuse a sample count ≤ 0 or one that does not fit in memory, saying what it would need."""
+    if samples <= 0:
+        raise UserInputError(f"--samples must be > 0, got {samples}")
+    need, have = memory_needed_bytes(samples, nq, params), available_memory_bytes()
+    if need > have:
+        raise UserInputError(
+            f"--samples {samples} would need about {need / 2**30:.1f} GiB of memory; "
+            f"{have / 2**30:.1f} GiB is available (at most about "
+            f"{int(samples * have / need):d} samples fit)"
+        )
+
+
+def sample_workspace(robot: Robot, params: WorkspaceParams) -> WorkspaceSamples:
+    """Evaluate `params.samples` uniform configurations, in chunks, over `params.workers` processes."""
+    check_samples(params.samples, robot.nq, params)
+    if robot.cables is None:
+        raise UserInputError(f"robot {robot.name!r} has no cables: the workspace analysis needs a routing")
+    counts = [min(params.chunk, params.samples - s) for s in range(0, params.samples, params.chunk)]
+    start = time.perf_counter()  # wall time of the whole run, regenerating q included
+    if params.workers <= 1 or len(counts) == 1:
+        evaluator = ChunkEvaluator(robot, params)
+        parts = [evaluator.run(i, c) for i, c in enumerate(counts)]
+    else:
+        with ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
+                                 initargs=(robot, params)) as pool:
+            parts = list(pool.map(_run_chunk, range(len(counts)), counts))
+    clock = dict.fromkeys(STAGES, 0.0)
+    for part in parts:
+        for stage, dt in part["clock"].items():
+            clock[stage] += dt
+    arrays = {key: np.concatenate([part[key] for part in parts]) for key in parts[0] if key != "clock"}
+    q = np.concatenate([chunk_samples(robot, params.seed, i, c) for i, c in enumerate(counts)])
+    tip_world = arrays["tip_base"] @ robot.mount.rotation.T + robot.mount.translation
+    wall = time.perf_counter() - start
+    return WorkspaceSamples(q=q, tip_world=tip_world, **arrays, stage_seconds=clock, wall_seconds=wall)
+
+
+def section_coverage(tip_world: np.ndarray, base_world: np.ndarray, section: TunnelSection
+                     ) -> SectionCoverage:
+    """Fraction of the section's grid cells hit by tips (N, 3) projected along the tunnel axis (x)."""
+    ny = max(1, round(section.width_m / section.cell_m))
+    nz = max(1, round(section.height_m / section.cell_m))
+    y = tip_world[:, 1] - base_world[1] + section.base_lateral_m + 0.5 * section.width_m
+    z = tip_world[:, 2] - base_world[2] + section.base_height_m
+    iy = np.floor(y / section.cell_m).astype(np.int64)
+    iz = np.floor(z / section.cell_m).astype(np.int64)
+    inside = (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
+    hit = np.zeros((nz, ny), bool)
+    hit[iz[inside], iy[inside]] = True
+    return SectionCoverage(float(hit.mean()), hit, section)
+
+
+def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "upright") -> WorkspaceResult:
+    """The full workspace analysis: samples, yoz ellipse, coverage, singular classes."""
+    s = sample_workspace(robot, params)
+    acc = s.accepted
+    if acc.sum() < 3:
+        raise UserInputError(f"only {int(acc.sum())} of {len(acc)} samples are free of self-collision: "
+                             "too few for a workspace (check the collision geometry)")
+    ellipse = min_area_ellipse(s.tip_base[acc][:, 1:])
+    base = robot.mount.translation
+    coverage = section_coverage(s.tip_world[acc], base, params.section)
+    feasible = acc & s.tension_feasible
+    coverage_feasible = section_coverage(s.tip_world[feasible], base, params.section)
+    singular = singular_summary(s.singular_class[acc], s.q[acc], robot.coordinate_names,
+                                params.singularity)
+    return WorkspaceResult(params, s, ellipse, coverage, coverage_feasible, singular, mount,
+                           robot.mount.homogeneous.copy())

@@ -172,10 +172,18 @@ class ChunkEvaluator:
         self.force_base = robot.mount.rotation.T @ np.asarray(params.tip_force_n, float)
 
     def run(self, index: int, count: int) -> dict[str, object]:
-        robot, bk, p = self.robot, self.kinematics, self.params
-        clock = dict.fromkeys(STAGES, 0.0)
+        """Draw chunk `index` and evaluate it (the sampling time goes to the "sample" stage)."""
         t0 = time.perf_counter()
-        Q = chunk_samples(robot, p.seed, index, count)
+        Q = chunk_samples(self.robot, self.params.seed, index, count)
+        out = self.evaluate(Q)
+        out["clock"]["sample"] = time.perf_counter() - t0 - sum(out["clock"].values())
+        return out
+
+    def evaluate(self, Q: np.ndarray) -> dict[str, object]:
+        """All per-sample results for configurations Q (N, n), and the time per stage."""
+        robot, bk, p = self.robot, self.kinematics, self.params
+        count = len(Q)
+        clock = dict.fromkeys(STAGES, 0.0)
         t1 = time.perf_counter()
         st = bk.placements(Q)
         tip_base = bk.frame_positions(st, robot.tip_frame_id)
@@ -199,9 +207,9 @@ class ChunkEvaluator:
         t6 = time.perf_counter()
         feasible, margin, _ = self.tension(J_L, rhs)
         t7 = time.perf_counter()
-        for stage, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
+        for stage, dt in zip(STAGES[1:], (t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
                              strict=True):
-            clock[stage] += dt
+            clock[stage] = dt
         # q and world tips are not returned: the caller regenerates them (cheaper than sending them).
         return {"tip_base": tip_base, "sigma_min": sigma,
                 "manipulability": sv.prod(axis=1), "self_collision": collide,

@@ -128,14 +128,17 @@ def test_null_vectors_and_closed_form_margin(rng) -> None:
         n = null_vectors(A)
         assert np.abs(np.einsum("nij,nj->ni", A, n)).max() < 1e-12
         np.testing.assert_allclose(np.einsum("ni,ni->n", n, n), np.linalg.det(A @ A.transpose(0, 2, 1)))
-    Tp, nvec = rng.uniform(-100, 700, size=(50, 4)), rng.normal(size=(50, 4))
+    Tp, nvec = rng.uniform(-100, 700, size=(500, 4)), rng.normal(size=(500, 4))
     lam, margin = line_max_margin(Tp, nvec, 5.0, 600.0)
-    grid = np.linspace(-3000, 3000, 600_001)
-    T = Tp[:, None, :] + grid[None, :, None] * nvec[:, None, :]
-    brute = np.minimum(T - 5.0, 600.0 - T).min(axis=2).max(axis=1)
-    np.testing.assert_allclose(margin, brute, atol=0.05)  # grid step 0.01 times |n| ≤ ~4
-    at_lam = Tp + lam[:, None] * nvec
-    np.testing.assert_allclose(np.minimum(at_lam - 5.0, 600.0 - at_lam).min(axis=1), margin, atol=1e-9)
+
+    def f(x: np.ndarray) -> np.ndarray:  # the margin along the line, a concave function of λ
+        T = Tp + x[:, None] * nvec
+        return np.minimum(T - 5.0, 600.0 - T).min(axis=1)
+
+    np.testing.assert_allclose(f(lam), margin, atol=1e-9)
+    # Concave, so a local maximum is the global one: no step either way does better.
+    for step in (1e-6, 1e-3, 1.0, 100.0):
+        assert np.all(f(lam + step) <= margin + 1e-9) and np.all(f(lam - step) <= margin + 1e-9)
 
 
 # --- statics sweep (Figure 8) ----------------------------------------------------------------------
@@ -268,3 +271,13 @@ def test_tension_feasibility_depends_on_mount(paper) -> None:
     assert not np.array_equal(up.tension_feasible, down.tension_feasible)
     np.testing.assert_allclose(down.tip_world[:, 2], -up.tip_world[:, 2], atol=1e-12)
     np.testing.assert_array_equal(up.q, down.q)
+
+
+def test_workspace_of_a_robot_without_cables(panda) -> None:
+    """Any URDF: a Panda gets the kinematic analyses; meshes in self-contact at rest are rejected."""
+    result = analyse_workspace(panda, WorkspaceParams(samples=1500, seed=1, workers=1))
+    s = result.summary()
+    assert s["tension_feasible_fraction"] is None and s["section_coverage_tension_feasible"] is None
+    assert 0 < s["self_collision_rejected"] < s["samples"] == 1500
+    assert s["accepted"] + s["self_collision_rejected"] == 1500
+    assert s["yoz_major_axis"] > s["yoz_minor_axis"] > 0.5

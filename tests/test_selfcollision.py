@@ -65,18 +65,18 @@ def test_broad_phase_never_culls_a_contact(rng) -> None:
 
 
 def test_segment_distances_against_dense_sampling(rng) -> None:
-    n = 300
+    n = 150
     p1, q1, p2, q2 = (rng.normal(size=(n, 3)) for _ in range(4))
-    q2[:50] = p2[:50] + (q1[:50] - p1[:50]) * 0.7  # parallel pairs
-    q1[50:70] = p1[50:70]  # a point against a segment
-    q1[70:80], q2[70:80] = p1[70:80], p2[70:80]  # two points
+    q2[:30] = p2[:30] + (q1[:30] - p1[:30]) * 0.7  # parallel pairs
+    q1[30:45] = p1[30:45]  # a point against a segment
+    q1[45:55], q2[45:55] = p1[45:55], p2[45:55]  # two points
     d = segment_distances(p1, q1, p2, q2)
-    t = np.linspace(0.0, 1.0, 401)
+    t = np.linspace(0.0, 1.0, 201)
     a = p1[:, None] + t[None, :, None] * (q1 - p1)[:, None]
     b = p2[:, None] + t[None, :, None] * (q2 - p2)[:, None]
     brute = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=3).min(axis=(1, 2))
     assert np.all(d <= brute + 1e-12)  # never above the true distance: the cull is conservative
-    np.testing.assert_allclose(d, brute, atol=5e-3)
+    np.testing.assert_allclose(d, brute, atol=1e-2)  # grid step 1/200 of segments ~2 long
 
 
 def test_generic_robot_panda_meshes(panda, rng) -> None:

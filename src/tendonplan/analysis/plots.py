@@ -117,12 +117,16 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
     ax.legend(loc="lower left", fontsize=8, markerscale=8)
     paths.append(_save(fig, out_dir / "fig11e_yoz_projection.png"))
 
-    fig, axes = _views("Tension-feasible workspace under gravity")
-    ok = s.tension_feasible[idx]
+    if not result.has_cables:
+        return paths
+    fig, axes = _views("Tension-feasible workspace under gravity: fraction of samples per cell")
+    # Binned fraction, not overplotted points: red over green would hide where both occur.
+    every = s.tip_base[acc]
+    ok = s.tension_feasible[acc].astype(float)
     for ax, (i, j) in zip(axes, ((1, 2), (0, 2)), strict=True):
-        ax.scatter(tip[ok, i], tip[ok, j], s=0.3, c="tab:green", label="tension-feasible")
-        ax.scatter(tip[~ok, i], tip[~ok, j], s=0.3, c="tab:red", alpha=0.5, label="infeasible")
-    axes[0].legend(loc="lower left", markerscale=8, fontsize=8)
+        hb = ax.hexbin(every[:, i], every[:, j], C=ok, reduce_C_function=np.mean, gridsize=45,
+                       cmap="RdYlGn", vmin=0.0, vmax=1.0, mincnt=3)
+    fig.colorbar(hb, ax=axes, label="tension-feasible fraction")
     paths.append(_save(fig, out_dir / "tension_feasible.png"))
     return paths
 

@@ -6,6 +6,7 @@ processes. Each chunk is evaluated in batch (no Python loop per sample): placeme
 tip and position Jacobian (σmin, w = Π σ_i), self-collision (capsule broad phase, coal exact),
 J_L and ∇V, and the exact tension test of `J_Lᵀ T = -∇V + Jᵀ F` with T in the robot's limits.
 
+A robot without cables gets everything but the tension test (its fraction is then None).
 Statistics are over the *accepted* samples (not in self-collision). The yoz projection is in the
 base frame; the tunnel-section coverage places the base where the carrier holds it (`TunnelSection`)
 and counts grid cells of the section hit by at least one projected accepted tip (world y, z).
@@ -109,6 +110,7 @@ class WorkspaceResult:
     singular: dict[str, object]
     mount: str = "upright"
     mount_pose: np.ndarray = field(default_factory=lambda: np.eye(4))  # world_T_base
+    has_cables: bool = True
 
     @property
     def base_aligned(self) -> bool:
@@ -132,11 +134,12 @@ class WorkspaceResult:
             "yoz_extent_z": float(np.ptp(yz[:, 1])) if n_acc else 0.0,
             "singular_fraction": _fraction(s.singular_class[acc] != NOT_SINGULAR),
             "singular": self.singular,
-            "tension_feasible_fraction": _fraction(s.tension_feasible[acc]),
+            # None for a robot without cables: there is no tension test to pass.
+            "tension_feasible_fraction": _fraction(s.tension_feasible[acc]) if self.has_cables else None,
             "manipulability_median": float(np.median(s.manipulability[acc])) if n_acc else 0.0,
             "sigma_min_median": float(np.median(s.sigma_min[acc])) if n_acc else 0.0,
             "section_coverage": self.coverage.fraction,
-            "section_coverage_tension_feasible": self.coverage_feasible.fraction,
+            "section_coverage_tension_feasible": self.coverage_feasible.fraction if self.has_cables else None,
             "mount": self.mount,
             "seed": self.params.seed,
             "workers": self.params.workers,
@@ -166,8 +169,10 @@ class ChunkEvaluator:
         self.params = params
         self.kinematics = BatchKinematics(robot)
         self.self_collision = SelfCollision(robot)
-        self.cable_jacobian = CableJacobian(robot)
-        self.tension = LineTensionTest(robot.tension_solver)
+        # A robot without cables (e.g. a Panda) gets the kinematic analyses only.
+        self.cables = robot.cables is not None
+        self.cable_jacobian = CableJacobian(robot) if self.cables else None
+        self.tension = LineTensionTest(robot.tension_solver) if self.cables else None
         # Tip force in the base frame, where the Jacobians are.
         self.force_base = robot.mount.rotation.T @ np.asarray(params.tip_force_n, float)
 
@@ -199,14 +204,18 @@ class ChunkEvaluator:
         t3 = time.perf_counter()
         collide = self.self_collision.check_state(st)
         t4 = time.perf_counter()
-        J_L = self.cable_jacobian(st)
-        t5 = time.perf_counter()
-        rhs = -bk.gravity_gradient(st)
-        if self.force_base.any():
-            rhs += np.einsum("nij,i->nj", J, self.force_base)
-        t6 = time.perf_counter()
-        feasible, margin, _ = self.tension(J_L, rhs)
-        t7 = time.perf_counter()
+        if self.cable_jacobian is None or self.tension is None:
+            feasible, margin = np.ones(count, bool), np.full(count, np.nan)
+            t5 = t6 = t7 = t4
+        else:
+            J_L = self.cable_jacobian(st)
+            t5 = time.perf_counter()
+            rhs = -bk.gravity_gradient(st)
+            if self.force_base.any():
+                rhs += np.einsum("nij,i->nj", J, self.force_base)
+            t6 = time.perf_counter()
+            feasible, margin, _ = self.tension(J_L, rhs)
+            t7 = time.perf_counter()
         for stage, dt in zip(STAGES[1:], (t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
                              strict=True):
             clock[stage] = dt
@@ -268,8 +277,6 @@ def check_samples(samples: int, nq: int, params: WorkspaceParams) -> None:
 def sample_workspace(robot: Robot, params: WorkspaceParams) -> WorkspaceSamples:
     """Evaluate `params.samples` uniform configurations, in chunks, over `params.workers` processes."""
     check_samples(params.samples, robot.nq, params)
-    if robot.cables is None:
-        raise UserInputError(f"robot {robot.name!r} has no cables: the workspace analysis needs a routing")
     counts = [min(params.chunk, params.samples - s) for s in range(0, params.samples, params.chunk)]
     start = time.perf_counter()  # wall time of the whole run, regenerating q included
     if params.workers <= 1 or len(counts) == 1:
@@ -320,4 +327,4 @@ def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "uprig
     singular = singular_summary(s.singular_class[acc], s.q[acc], robot.coordinate_names,
                                 params.singularity)
     return WorkspaceResult(params, s, ellipse, coverage, coverage_feasible, singular, mount,
-                           robot.mount.homogeneous.copy())
+                           robot.mount.homogeneous.copy(), robot.cables is not None)

@@ -158,16 +158,20 @@ def _print_workspace(s: dict[str, Any]) -> None:
           f"major {s['yoz_major_axis']:.3f} m; extent y {s['yoz_extent_y']:.3f} m, "
           f"z {s['yoz_extent_z']:.3f} m")
     print(f"tunnel section covered: {100 * s['section_coverage']:.1f}% "
-          f"(tension-feasible tips: {100 * s['section_coverage_tension_feasible']:.1f}%)")
+          f"(tension-feasible tips: {_pct(s['section_coverage_tension_feasible'])})")
     print(f"singular (σmin < threshold): {100 * s['singular_fraction']:.2f}%  "
           f"kinds: {s['singular']['classes']}")
-    print(f"tension-feasible under gravity: {100 * s['tension_feasible_fraction']:.1f}%")
+    print(f"tension-feasible under gravity: {_pct(s['tension_feasible_fraction'])}")
     print(f"manipulability median: {s['manipulability_median']:.4g}  "
           f"σmin median: {s['sigma_min_median']:.4g}")
     print(f"time: {s['wall_seconds']:.2f} s ({s['samples_per_second']:.0f} samples/s, "
           f"{s['workers']} workers)")
     for f in s["files"]:
         print(f"wrote {f}")
+
+
+def _pct(x: float | None) -> str:
+    return "n/a (no cables)" if x is None else f"{100 * x:.1f}%"
 
 
 def cmd_statics(args: argparse.Namespace) -> int:

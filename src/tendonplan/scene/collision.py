@@ -130,13 +130,14 @@ class CollisionWorld:
         probe_link: str | None = None,
         params: ClearanceParams | None = None,
         allowed_self_pairs: Iterable[tuple[str, str]] = (),
+        reference_q: np.ndarray | None = None,
     ) -> None:
         """`coordinate_map` E maps planning coordinates to joint values (q_model = E q).
 
         The probe link is `probe_link`, else the link carrying `tip_frame`; it alone may come to
         the standoff of a cable jacket. Link pairs are tested for self-collision unless adjacent
-        (see `_adjacent_links`), touching at the reference configuration (by design, like a
-        shaft through a joint centre), or named in `allowed_self_pairs`.
+        (see `_adjacent_links`), touching at `reference_q` (default 0: touching by design, like
+        a shaft through a joint centre), or named in `allowed_self_pairs`.
         """
         self.model = model
         self.data = model.createData()
@@ -169,13 +170,16 @@ class CollisionWorld:
         self.pairs: list[tuple[int, int]] = []
         self.margins: list[float] = []
         self._add_scene_pairs()
-        self.touching = self._add_self_pairs(allowed)
+        q_ref = np.zeros(self.E.shape[1]) if reference_q is None else np.asarray(reference_q, float)
+        self.touching = self._add_self_pairs(allowed, q_ref)
         self.set_base(CarrierPose(0.0, 0.0, 0.0, 0.0))
 
     @classmethod
     def for_robot(cls, robot: Robot, scene: Scene, **kwargs: Any) -> CollisionWorld:
-        """The world for a tendonplan Robot: its geometry, coordinate map and tip frame."""
+        """The world for a tendonplan Robot: its geometry, coordinate map and tip frame; the
+        reference pose for touching links is q = 0 clipped into the limits."""
         kwargs.setdefault("tip_frame", robot.tip_frame)
+        kwargs.setdefault("reference_q", np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
         return cls(robot.model, robot.collision_model, scene, coordinate_map=robot.E, **kwargs)
 
     # --- set-up ---------------------------------------------------------------------------
@@ -210,11 +214,10 @@ class CollisionWorld:
             self._pair(i, self.structure_id, p.clearance_m)
             self._pair(i, self.cables_id, probe_margin if link == self.probe_link else p.clearance_m)
 
-    def _add_self_pairs(self, allowed: set[frozenset[str]]) -> list[tuple[str, str]]:
-        """Add the self pairs; return the link pairs left out because they touch at q = 0."""
+    def _add_self_pairs(self, allowed: set[frozenset[str]], q_ref: np.ndarray) -> list[tuple[str, str]]:
+        """Add the self pairs; return the link pairs left out because they touch at q_ref."""
         data = pin.GeometryData(self.geom)
-        pin.updateGeometryPlacements(self.model, self.data, self.geom, data,
-                                     self.E @ np.zeros(self.E.shape[1]))
+        pin.updateGeometryPlacements(self.model, self.data, self.geom, data, self.E @ q_ref)
         touching: set[tuple[str, str]] = set()
         candidates = []
         n = len(self.link_of)
@@ -402,9 +405,39 @@ def _bvh(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:
 
 def _body_frame(model: pin.Model, frame: int) -> int:
     """The BODY frame (link) a frame belongs to: itself, or the first BODY above it."""
-    while frame != 0 and model.frames[frame].type != pin.FrameType.BODY:
-        frame = model.frames[frame].parentFrame
-    return frame
+    if model.frames[frame].type == pin.FrameType.BODY:
+        return frame
+    return _parent_link(model, frame)
+
+
+def _parent_link(model: pin.Model, frame: int) -> int:
+    """The first BODY frame above `frame` (0 for the universe)."""
+    seen = {frame}
+    f = model.frames[frame].parentFrame
+    while f != 0 and f not in seen:
+        if model.frames[f].type == pin.FrameType.BODY:
+            return f
+        seen.add(f)
+        f = model.frames[f].parentFrame
+    if f == 0:
+        return 0
+    # A broken chain: buildReducedModel leaves the frames of locked joints as their own parents.
+    # Such a link is rigidly fixed to its joint's body: the last intact BODY frame on that joint.
+    joint = model.frames[frame].parentJoint
+    intact = [k for k in range(frame) if model.frames[k].type == pin.FrameType.BODY
+              and model.frames[k].parentJoint == joint and not _broken(model, k)]
+    return intact[-1] if intact else 0
+
+
+def _broken(model: pin.Model, frame: int) -> bool:
+    seen = {frame}
+    f = model.frames[frame].parentFrame
+    while f != 0:
+        if f in seen:
+            return True
+        seen.add(f)
+        f = model.frames[f].parentFrame
+    return False
 
 
 def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set[frozenset[str]]:
@@ -412,7 +445,7 @@ def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set
     parent: dict[int, int] = {}
     for f in range(1, model.nframes):
         if model.frames[f].type == pin.FrameType.BODY:
-            parent[f] = _body_frame(model, model.frames[f].parentFrame)
+            parent[f] = _parent_link(model, f)
     neighbours: dict[int, set[int]] = {0: set(), **{f: set() for f in parent}}
     for child, par in parent.items():
         neighbours[child].add(par)

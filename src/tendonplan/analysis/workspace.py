@@ -15,6 +15,7 @@ and counts grid cells of the section hit by at least one projected accepted tip 
 from __future__ import annotations
 
 import math
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -256,8 +257,6 @@ def available_memory_bytes() -> int:
                 return int(line.split()[1]) * 1024
     except OSError:
         pass
-    import os
-
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
@@ -317,8 +316,8 @@ def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "uprig
     s = sample_workspace(robot, params)
     acc = s.accepted
     if acc.sum() < 3:
-        raise UserInputError(f"only {int(acc.sum())} of {len(acc)} samples are free of self-collision: "
-                             "too few for a workspace (check the collision geometry)")
+        raise UserInputError(f"the ellipse fit needs at least 3 samples free of self-collision; got "
+                             f"{int(acc.sum())} of {len(acc)} (more --samples, or check the geometry)")
     ellipse = min_area_ellipse(s.tip_base[acc][:, 1:])
     base = robot.mount.translation
     coverage = section_coverage(s.tip_world[acc], base, params.section)

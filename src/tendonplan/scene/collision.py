@@ -357,7 +357,7 @@ class _StructureSource:
             if not near.any():
                 return None
             used, faces = np.unique(self.faces[near], return_inverse=True)
-            return _bvh(self.vertices[used], faces.reshape(-1, 3))
+            return bvh_model(self.vertices[used], faces.reshape(-1, 3))
         assert self.points is not None
         near = np.linalg.norm(self.points - centre, axis=1) <= radius + self.voxel_m
         if not near.any():
@@ -394,7 +394,8 @@ def _reach(model: pin.Model, geom: pin.GeometryModel) -> float:
     return float(out)
 
 
-def _bvh(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:
+def bvh_model(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:
+    """A coal OBBRSS BVH over a triangle mesh."""
     bvh = coal.BVHModelOBBRSS()
     bvh.beginModel(len(faces), len(vertices))
     bvh.addVertices(np.ascontiguousarray(vertices, dtype=float))

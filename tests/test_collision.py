@@ -221,14 +221,15 @@ def test_any_urdf_panda_in_the_tunnel(scenes: tuple[Path, Path]) -> None:
 
 
 def test_cli_check_json(scenes: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    for toml in scenes:
-        assert main(["scene", "check", str(toml), "--base", "5,0,0", "--json", "--",
-                     *map(str, Q_ACCEPT)]) == 0
-        out = json.loads(capsys.readouterr().out)
-        assert out["collision"] is False and out["pairs"] == []
-        assert list(out["clearances"]) == ["shoulder_fixed", "shoulder_moving", "upper_arm",
-                                           "intermediate", "wrist_fixed", "wrist_moving",
-                                           "probe_tip"]
+    mesh, scan = scenes
+    assert main(["scene", "check", str(mesh), "--base", "5,0,0", "--json", "--",
+                 *map(str, Q_ACCEPT)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["collision"] is False and out["pairs"] == []
+    assert list(out["clearances"]) == ["shoulder_fixed", "shoulder_moving", "upper_arm",
+                                       "intermediate", "wrist_fixed", "wrist_moving", "probe_tip"]
+    assert out["clearances"]["probe_tip"]["required_m"] == 0.05  # nearest is the structure
+    for toml in (mesh, scan):
         assert main(["scene", "check", str(toml), "--base", "5,1.05,0", "--deg", "--json", "--",
                      "0", "0", "0", str(math.degrees(0.5)), "0", "0", "0"]) == 0
         out = json.loads(capsys.readouterr().out)

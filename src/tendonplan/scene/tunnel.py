@@ -13,6 +13,7 @@ from its neighbour over the joint bay so the sleeve stays open on every side (th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -180,7 +181,7 @@ def build_scene(kind: str, length_m: float | None = None, params: Path | None = 
     cls = RectTunnelParams if kind == "rect" else ShieldTunnelParams
     p = load_dataclass(cls, params) if params else cls()
     if length_m is not None:
-        p = type(p)(**{**p.__dict__, "length_m": length_m})
+        p = dataclasses.replace(p, length_m=length_m)
     return rect_tunnel(p) if isinstance(p, RectTunnelParams) else shield_tunnel(p)
 
 

@@ -92,7 +92,7 @@ def write_big_cloud(mesh: trimesh.Trimesh, path: Path, n: int, chunk: int = 2_00
 
 
 LOAD_CHILD = """
-import resource, sys, time
+import sys, time
 t0 = time.perf_counter()
 from tendonplan.scene.scene import load_scene
 from tendonplan.scene.collision import CollisionWorld, CarrierPose
@@ -103,8 +103,9 @@ world = CollisionWorld.for_robot(paper_arm_robot(), scene)
 world.set_base(CarrierPose(5.0, 0.0, 0.0))
 t2 = time.perf_counter()
 s = scene.cloud_stats
-print(s.points_read, s.non_finite_dropped, s.voxels, t1 - t0, t2 - t1,
-      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+# VmHWM, not ru_maxrss: exec keeps the parent's high-water mark in ru_maxrss
+hwm = next(ln for ln in open("/proc/self/status") if ln.startswith("VmHWM")).split()[1]
+print(s.points_read, s.non_finite_dropped, s.voxels, t1 - t0, t2 - t1, int(hwm) / 1024)
 """
 
 

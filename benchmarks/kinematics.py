@@ -19,7 +19,7 @@ import pinocchio as pin
 
 from tendonplan.robot import paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
-from tendonplan.robot.statics import load_rhs
+from tendonplan.robot.statics import balance_system
 
 
 def per_call_us(fn: Callable[[int], object], n: int, repeats: int = 5) -> float:
@@ -83,11 +83,7 @@ def main() -> None:
     rows.append(("batch tip positions (1/s)", batch_rate, "Python loop of Pinocchio FK", loop_rate))
     rows.append(("batch tip + σmin (1/s)", sigma_rate, "", float("nan")))
 
-    states = [robot.state(q) for q in Q[:500]]
-    problems = []
-    for q in Q[:500]:
-        st = robot.state(q)
-        problems.append((robot.cables.jacobian(st), load_rhs(robot, st)))
+    problems = [balance_system(robot, robot.state(q)) for q in Q[:500]]
     solver = robot.tension_solver
     exact = per_call_us(lambda i: solver.solve(*problems[i]), 500)
     lp = per_call_us(lambda i: solver.solve_lp(*problems[i]), 500, repeats=2)
@@ -100,7 +96,6 @@ def main() -> None:
     solver.solve_batch(J_L, rhs)
     rows.append(("tension test, batched interval (µs/pose)", (time.perf_counter() - t0) / len(J_L) * 1e6,
                  "LP (HiGHS) per pose", lp))
-    del states
 
     if args.json:
         print(json.dumps([{"measure": a, "value": b, "baseline": c, "baseline_value": d}

@@ -33,6 +33,7 @@ from tendonplan.analysis.workspace import (
 from tendonplan.cli.common import to_jsonable
 from tendonplan.config import write_text_atomic
 from tendonplan.robot import PaperArmParams, paper_arm_robot
+from tendonplan.robot.statics import solve_tensions
 
 PAPER = {"yoz_minor_axis": 1.25, "yoz_major_axis": 1.65, "mass_kg": 4.7}
 REALISTIC_STIFFNESS = 1e5  # N/m: a 4 mm polyester rope (EA ~ 25 kN) routed over ~0.25 m
@@ -84,10 +85,10 @@ def main() -> None:
     tip, ok = s.tip_base[acc], s.tension_feasible[acc]
     reach = np.hypot(tip[:, 0], tip[:, 1])
     far, low, near = reach > 0.7, tip[:, 2] < 0.5, reach < 0.3
-    # At exactly θb1 = 0 the θm1 row of the statics is 0 = 0: one torque direction goes unchecked.
+    # In paper coordinates the θm1 row at θb1 = 0 reads 0 = 0; the statics balance the ball joints'
+    # torques instead, so the rest pose must agree with a pose 1e-6 rad away.
     side = robot.with_mount(parse_mount("sideways"))
-    rest = [side.tension_solver.solve(side.cables.jacobian(side.state(q)), -side.gravity(q))
-            for q in (np.zeros(7), np.array([0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 0.0]))]
+    rest = [solve_tensions(side, q) for q in (np.zeros(7), np.array([0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 0.0]))]
 
     sweep = cable_stretch_sweep(robot, StaticsSweepParams())
     figures.append(cable_stretch_figure(sweep, out))
@@ -183,12 +184,12 @@ kink where the binding pair changes.
   workspace a designer can use is smaller than the kinematic one, low and far out. Feasible:
   {_pct(ok[near].mean())} of tips within 0.3 m of the base axis, {_pct(ok[far].mean())} beyond
   0.7 m, {_pct(ok[low].mean())} of tips less than 0.5 m above the base (tension_feasible.png).
-- The tension test in paper coordinates is discontinuous at θb = 0 (the rest pose): there the θm
-  row of J_Lᵀ T = -∇V + Jᵀ F reads 0 = 0, so the torque about one platform axis is not balanced.
-  Base sideways, q = 0: margin {rest[0].margin_n:.1f} N with shoulder tensions
-  {np.round(rest[0].tensions[:4], 1).tolist()} N; at θb1 = 1e-6 rad, the same physical pose:
-  margin {rest[1].margin_n:.1f} N, {np.round(rest[1].tensions[:4], 1).tolist()} N. The rest pose's
-  answer is wrong whenever gravity or a load has a torque about that axis.
+- Virtual work in paper coordinates (the model page's form) is blind at θb = 0 (the rest pose): the
+  θm row of J_Lᵀ T = -∇V + Jᵀ F reads 0 = 0, so the torque about one platform axis goes unchecked.
+  tendonplan balances each 3-DOF joint's torque about its centre along fixed axes instead (same
+  solutions wherever the coordinates are regular). Base sideways, q = 0: margin
+  {rest[0].margin_n:.1f} N with shoulder tensions {np.round(rest[0].tensions[:4], 1).tolist()} N;
+  at θb1 = 1e-6 rad: margin {rest[1].margin_n:.1f} N, {np.round(rest[1].tensions[:4], 1).tolist()} N.
 - The singular samples are dominated by the stretched arm (the tip cannot move radially at the
   reach boundary), i.e. the paper's "elbow straight"; the "axes aligned" kind is the 3-DOF joint at
   zero bend (θm and θr turn about the same axis). The paper's heat-map statement holds: median w

@@ -2,14 +2,13 @@
 
     .venv/bin/python benchmarks/workspace.py [--samples 1000000] [--workers 2] [--baseline 2000]
 
-Three columns per stage, all single-core samples/s on the paper arm:
+Two columns per stage, all single-core samples/s on the paper arm:
 
-* naive: one Pinocchio call per sample (`Robot.state`, `CableSet.lengths_and_jacobian`,
-  `Robot.gravity`, `TensionSolver.solve`, `pin.computeCollisions` on the same pairs), on
-  `--baseline` samples;
-* batch: the robot package's batched paths (`BatchKinematics`, `TensionSolver.solve_batch`);
-* analysis: what `tendonplan analyze workspace` runs (support-set J_L, closed-form line tension
-  test, capsule broad phase + coal), measured inside `sample_workspace` with one worker.
+* naive: one Pinocchio call per sample (`Robot.state`, `statics.balance_system`,
+  `TensionSolver.solve`, `pin.computeCollisions` on the same pairs), on `--baseline` samples;
+* analysis: what `tendonplan analyze workspace` runs (`BatchKinematics` with the support-set J_L,
+  `TensionSolver.solve_batch` with the closed-form line test, capsule broad phase + coal),
+  measured inside `sample_workspace` with one worker.
 
 Then the full run (`--samples`, `--workers` processes) with its wall time, which is the issue's
 goal (1e6 samples incl. σmin, self-collision and tension feasibility in <= 10 s on 2 cores). The
@@ -30,8 +29,8 @@ import pinocchio as pin
 
 from tendonplan.analysis.workspace import STAGES, WorkspaceParams, sample_workspace
 from tendonplan.robot import Robot, paper_arm_robot
-from tendonplan.robot.batch import DEFAULT_CHUNK, BatchKinematics, singular_values
 from tendonplan.robot.selfcollision import SelfCollision
+from tendonplan.robot.statics import balance_system
 
 
 def _rate(n: int, fn: Callable[[], object], repeat: int = 3) -> float:
@@ -54,8 +53,7 @@ def naive_rates(robot: Robot, Q: np.ndarray) -> dict[str, float]:
         gm.addCollisionPair(pin.CollisionPair(pair.first, pair.second))
     gd = gm.createData()
     solver = robot.tension_solver
-    J_L = [robot.cables.jacobian(s) for s in states]
-    grav = [robot.gravity(q) for q in Q]
+    systems = [balance_system(robot, s) for s in states]
 
     def sigma() -> None:
         for s in states:
@@ -66,27 +64,8 @@ def naive_rates(robot: Robot, Q: np.ndarray) -> dict[str, float]:
         "sigma": _rate(n, sigma, 1),
         "self_collision": _rate(n, lambda: [pin.computeCollisions(robot.model, robot.data, gm, gd,
                                                                   robot.E @ q, True) for q in Q], 1),
-        "cables": _rate(n, lambda: [robot.cables.lengths_and_jacobian(s) for s in states], 1),
-        "gravity": _rate(n, lambda: [robot.gravity(q) for q in Q], 1),
-        "tension": _rate(n, lambda: [solver.solve(j, -g) for j, g in zip(J_L, grav, strict=True)], 1),
-    }
-
-
-def batch_rates(robot: Robot, Q: np.ndarray) -> dict[str, float]:
-    """The robot package's own batched paths, in DEFAULT_CHUNK blocks."""
-    bk = BatchKinematics(robot)
-    chunks = [Q[s : s + DEFAULT_CHUNK] for s in range(0, len(Q), DEFAULT_CHUNK)]
-    states = [bk.placements(c) for c in chunks]
-    J_L = [bk.cable_lengths_and_jacobian(s)[1] for s in states]
-    rhs = [-bk.gravity_gradient(s) for s in states]
-    n = len(Q)
-    return {
-        "kinematics": _rate(n, lambda: [bk.tip_positions(bk.placements(c)) for c in chunks]),
-        "sigma": _rate(n, lambda: [singular_values(bk.tip_jacobians(s)) for s in states]),
-        "cables": _rate(n, lambda: [bk.cable_lengths_and_jacobian(s) for s in states]),
-        "gravity": _rate(n, lambda: [bk.gravity_gradient(s) for s in states]),
-        "tension": _rate(n, lambda: [robot.tension_solver.solve_batch(j, r)
-                                     for j, r in zip(J_L, rhs, strict=True)]),
+        "statics": _rate(n, lambda: [balance_system(robot, s) for s in states], 1),
+        "tension": _rate(n, lambda: [solver.solve(*system) for system in systems], 1),
     }
 
 
@@ -115,13 +94,12 @@ def main() -> None:
     rng = np.random.default_rng(0)
     print(f"cores: {os.cpu_count()}  load average before: {os.getloadavg()[0]:.2f}")
     naive = naive_rates(robot, robot.random_q(args.baseline, rng))
-    batch = batch_rates(robot, robot.random_q(args.stage_samples, rng))
     ours = analysis_rates(robot, args.stage_samples)
-    print(f"\nsingle-core samples/s (naive: {args.baseline} samples; batch and analysis: "
+    print(f"\nsingle-core samples/s (naive: {args.baseline} samples; analysis: "
           f"{args.stage_samples})")
-    print(f"{'stage':16s} {'naive loop':>12s} {'batch':>12s} {'analysis':>12s} {'vs naive':>9s}")
+    print(f"{'stage':16s} {'naive loop':>12s} {'analysis':>12s} {'vs naive':>9s}")
     for stage in (*STAGES, "all stages"):
-        nv, bt, an = naive.get(stage), batch.get(stage), ours[stage]
+        nv, an = naive.get(stage), ours[stage]
         naive_all = 1.0 / sum(1.0 / v for v in naive.values())
         nv = naive_all if stage == "all stages" else nv
 
@@ -129,7 +107,7 @@ def main() -> None:
             return f"{x:12.0f}" if x else f"{'-':>12s}"
 
         ratio = f"{an / nv:8.0f}x" if nv else f"{'-':>9s}"
-        print(f"{stage:16s} {cell(nv)} {cell(bt)} {cell(an)} {ratio}")
+        print(f"{stage:16s} {cell(nv)} {cell(an)} {ratio}")
 
     print(f"\nfull run: {args.samples} samples, {args.workers} workers "
           f"(load average {os.getloadavg()[0]:.2f})")
@@ -142,7 +120,7 @@ def main() -> None:
           f"(goal: 1e6 in <= 10 s); accepted {int(s.accepted.sum())}, "
           f"tension-feasible {100 * feasible:.2f}%, singular {100 * singular:.2f}%")
     if args.json:
-        args.json.write_text(json.dumps({"naive": naive, "batch": batch, "analysis": ours,
+        args.json.write_text(json.dumps({"naive": naive, "analysis": ours,
                                          "full_run": {"samples": args.samples, "workers": args.workers,
                                                       "wall_s": wall}}, indent=2))
 

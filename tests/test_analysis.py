@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from tendonplan.analysis.batch_statics import CableJacobian, LineTensionTest, line_max_margin, null_vectors
 from tendonplan.analysis.ellipse import min_area_ellipse
 from tendonplan.analysis.mounts import parse_mount
 from tendonplan.analysis.singularity import NOT_SINGULAR, SINGULAR_CLASSES
@@ -28,7 +27,6 @@ from tendonplan.analysis.workspace import (
     section_coverage,
 )
 from tendonplan.errors import UserInputError
-from tendonplan.robot.batch import BatchKinematics
 
 G = 9.81
 
@@ -90,55 +88,6 @@ def test_singular_fraction_of_a_known_grid(paper) -> None:
     assert out["sigma_min"][expected].max() == pytest.approx(0.0149, abs=5e-4)
     assert np.all(out["sigma_min"][~expected] > 0.069)
     assert set(out["singular_class"][singular]) == {SINGULAR_CLASSES.index("stretched")}
-
-
-# --- fast statics = reference ----------------------------------------------------------------------
-
-
-def _random_rows(robot, rng, n: int) -> np.ndarray:
-    Q = robot.random_q(n, rng)
-    Q[:5, 3] = math.pi / 2  # elbow cables without moment arm: rank-deficient block
-    Q[5:10, 2] = 0.0  # shoulder at zero bend: θm1 column vanishes
-    return Q
-
-
-@pytest.mark.parametrize("mount", ["upright", "tilt:60"])
-def test_fast_tension_test_equals_solver(paper, rng, mount: str) -> None:
-    robot = paper.with_mount(parse_mount(mount))
-    bk = BatchKinematics(robot)
-    st = bk.placements(_random_rows(robot, rng, 4000))
-    J_L = CableJacobian(robot)(st)
-    np.testing.assert_allclose(J_L, bk.cable_lengths_and_jacobian(st)[1], atol=1e-12)
-    F = robot.mount.rotation.T @ np.array([3.0, -2.0, -9.81 * 0.5])
-    rhs = -bk.gravity_gradient(st) + np.einsum("nij,i->nj", bk.tip_jacobians(st), F)
-    feasible, margin, T = LineTensionTest(robot.tension_solver)(J_L, rhs)
-    ref_f, ref_m, ref_T = robot.tension_solver.solve_batch(J_L, rhs)
-    assert np.array_equal(feasible, ref_f) and 0.3 < feasible.mean() < 0.95
-    finite = np.isfinite(ref_m)
-    assert np.array_equal(np.isfinite(margin), finite)
-    tmax = robot.tension.max_n
-    np.testing.assert_allclose(margin[finite], ref_m[finite], rtol=1e-9, atol=1e-9 * tmax)
-    rows = np.isfinite(ref_T).all(axis=1)
-    np.testing.assert_allclose(T[rows], ref_T[rows], rtol=1e-9, atol=1e-9 * tmax)
-
-
-def test_null_vectors_and_closed_form_margin(rng) -> None:
-    for k in (1, 2, 3):
-        A = rng.normal(size=(200, k, k + 1))
-        n = null_vectors(A)
-        assert np.abs(np.einsum("nij,nj->ni", A, n)).max() < 1e-12
-        np.testing.assert_allclose(np.einsum("ni,ni->n", n, n), np.linalg.det(A @ A.transpose(0, 2, 1)))
-    Tp, nvec = rng.uniform(-100, 700, size=(500, 4)), rng.normal(size=(500, 4))
-    lam, margin = line_max_margin(Tp, nvec, 5.0, 600.0)
-
-    def f(x: np.ndarray) -> np.ndarray:  # the margin along the line, a concave function of λ
-        T = Tp + x[:, None] * nvec
-        return np.minimum(T - 5.0, 600.0 - T).min(axis=1)
-
-    np.testing.assert_allclose(f(lam), margin, atol=1e-9)
-    # Concave, so a local maximum is the global one: no step either way does better.
-    for step in (1e-6, 1e-3, 1.0, 100.0):
-        assert np.all(f(lam + step) <= margin + 1e-9) and np.all(f(lam - step) <= margin + 1e-9)
 
 
 # --- statics sweep (Figure 8) ----------------------------------------------------------------------

@@ -81,8 +81,7 @@ def _slack_only_target(arm: Robot, ik: IKSolver) -> tuple[np.ndarray, np.ndarray
         if len(Q) < 20:
             continue
         s = batch.placements(Q)
-        _, J_L = batch.cable_lengths_and_jacobian(s)
-        _, margin, _ = arm.tension_solver.solve_batch(J_L, -batch.gravity_gradient(s))
+        _, margin, _ = arm.tension_solver.solve_batch(*batch.balance_system(s))
         if margin.max() < -20.0:  # far from feasible everywhere on the family
             return st.tip_position, st.probe_axis
     raise AssertionError("no slack-only target found")

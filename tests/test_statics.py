@@ -3,17 +3,34 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.routing import TensionLimits
-from tendonplan.robot.statics import TensionSolver, load_rhs, solve_tensions
+from tendonplan.robot.statics import (
+    TensionSolver,
+    balance_system,
+    line_max_margin,
+    null_vectors,
+    solve_tensions,
+)
+
+SIDEWAYS = pin.SE3(pin.utils.rpyToMatrix(np.pi / 2, 0.0, 0.0), np.zeros(3))
+
+
+def _q_system(robot, state, force=None):
+    """J_L and -∇V + Jᵀ F in paper coordinates: the model page's form of the statics."""
+    rhs = -robot.gravity(state.q)
+    if force is not None:
+        rhs = rhs + state.position_jacobian().T @ force
+    return robot.cables.jacobian(state), rhs
 
 
 def _residual(robot, q, T, force=None):
-    state = robot.state(q)
-    J_L = robot.cables.jacobian(state)
-    return np.abs(J_L.T @ T - load_rhs(robot, state, force)).max()
+    """|J_Lᵀ T + ∇V - Jᵀ F| in paper coordinates."""
+    J_L, rhs = _q_system(robot, robot.state(q), force)
+    return np.abs(J_L.T @ T - rhs).max()
 
 
 def test_exact_and_lp_paths_agree_and_balance(paper, rng) -> None:
@@ -49,9 +66,7 @@ def test_max_margin_is_optimal_on_the_line(paper, rng) -> None:
     """No point of the one-dimensional solution set has a larger margin than the one returned."""
     lim = paper.tension
     for q in paper.random_q(20, rng):
-        state = paper.state(q)
-        J_L = paper.cables.jacobian(state)
-        rhs = load_rhs(paper, state)
+        J_L, rhs = balance_system(paper, paper.state(q))
         result = paper.tension_solver.solve(J_L, rhs)
         if result.tensions is None:
             continue
@@ -78,8 +93,7 @@ def test_slack_cable_is_reported(paper) -> None:
     tight = TensionSolver(paper.cables.structure, TensionLimits(lim.min_n, 60.0, lim.stiffness_n_per_m),
                           paper.coordinate_names)
     q = np.radians([-50, 55, -25, -60, 20, -35, 50])
-    state = paper.state(q)
-    result = tight.solve(paper.cables.jacobian(state), load_rhs(paper, state))
+    result = tight.solve(*balance_system(paper, paper.state(q)))
     assert not result.feasible
     assert "cable" in result.reason and result.margin_n < 0
 
@@ -87,9 +101,7 @@ def test_slack_cable_is_reported(paper) -> None:
 def test_batch_matches_single(paper, rng) -> None:
     bk = BatchKinematics(paper)
     Q = paper.random_q(200, rng)
-    st = bk.placements(Q)
-    _, J_L = bk.cable_lengths_and_jacobian(st)
-    feasible, margin, _ = paper.tension_solver.solve_batch(J_L, -bk.gravity_gradient(st))
+    feasible, margin, _ = paper.tension_solver.solve_batch(*bk.balance_system(bk.placements(Q)))
     for i, q in enumerate(Q):
         single = solve_tensions(paper, q)
         assert feasible[i] == single.feasible
@@ -104,3 +116,75 @@ def test_degenerate_block_falls_back_to_lp(paper) -> None:
     lp = solve_tensions(paper, q, method="lp")
     assert result.feasible == lp.feasible
     assert result.residual < 1e-9
+
+
+def test_ball_joint_rows_have_the_same_solutions_as_paper_coordinates(paper, rng) -> None:
+    """Away from θb = 0 the torque rows and the q rows admit the same tensions."""
+    force = np.array([2.0, -1.0, -4.0])
+    for q in paper.random_q(100, rng):
+        state = paper.state(q)
+        ours = paper.tension_solver.solve(*balance_system(paper, state, force))
+        page = paper.tension_solver.solve(*_q_system(paper, state, force))
+        assert ours.feasible == page.feasible
+        if ours.tensions is not None and page.tensions is not None:
+            np.testing.assert_allclose(ours.tensions, page.tensions, atol=1e-6)
+            assert _residual(paper, q, ours.tensions, force) < 1e-9
+
+
+def test_zero_bend_balances_every_torque(paper) -> None:
+    """At θb1 = 0 the q rows miss a torque; the ball rows keep the answer continuous."""
+    side = paper.with_mount(SIDEWAYS)
+    at_zero = solve_tensions(side, np.zeros(7))
+    nearby = solve_tensions(side, np.array([0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(at_zero.tensions, nearby.tensions, atol=1e-3)
+    assert at_zero.margin_n == pytest.approx(nearby.margin_n, abs=1e-3)
+    # The paper-coordinate form would call the four shoulder cables equal (302.5 N): it is blind
+    # to the gravity torque about the shoulder's tilt axis there.
+    blind = side.tension_solver.solve(*_q_system(side, side.state(np.zeros(7))))
+    assert np.ptp(blind.tensions[:4]) < 1e-9 and np.ptp(at_zero.tensions[:4]) > 100.0
+
+
+def _special_rows(robot, rng, n):
+    Q = robot.random_q(n, rng)
+    Q[:5, 3] = np.pi / 2  # elbow cables without moment arm
+    Q[5:10, 2] = 0.0  # shoulder at zero bend
+    Q[10:15, 6] = 0.0  # wrist at zero bend
+    return Q
+
+
+@pytest.mark.parametrize("mount", [None, SIDEWAYS])
+def test_batch_balance_system_and_tension_test_equal_single(paper, rng, mount) -> None:
+    robot = paper if mount is None else paper.with_mount(mount)
+    bk = BatchKinematics(robot)
+    force = np.array([3.0, -2.0, -4.9])
+    Q = _special_rows(robot, rng, 300)
+    J_L, rhs = bk.balance_system(bk.placements(Q), force)
+    feasible, margin, _ = robot.tension_solver.solve_batch(J_L, rhs)
+    assert 0.3 < feasible.mean() < 0.95
+    for i, q in enumerate(Q):
+        J1, r1 = balance_system(robot, robot.state(q), force)
+        np.testing.assert_allclose(J_L[i], J1, atol=1e-12)
+        np.testing.assert_allclose(rhs[i], r1, atol=1e-10)
+        lp = robot.tension_solver.solve_lp(J1, r1)
+        assert feasible[i] == lp.feasible
+        if np.isfinite(lp.margin_n):
+            assert margin[i] == pytest.approx(lp.margin_n, rel=1e-7, abs=1e-6)
+
+
+def test_null_vectors_and_closed_form_margin(rng) -> None:
+    for k in (1, 2, 3):
+        A = rng.normal(size=(200, k, k + 1))
+        n = null_vectors(A)
+        assert np.abs(np.einsum("nij,nj->ni", A, n)).max() < 1e-12
+        np.testing.assert_allclose(np.einsum("ni,ni->n", n, n), np.linalg.det(A @ A.transpose(0, 2, 1)))
+    Tp, nvec = rng.uniform(-100, 700, size=(500, 4)), rng.normal(size=(500, 4))
+    lam, margin = line_max_margin(Tp, nvec, 5.0, 600.0)
+
+    def f(x: np.ndarray) -> np.ndarray:  # the margin along the line, a concave function of λ
+        T = Tp + x[:, None] * nvec
+        return np.minimum(T - 5.0, 600.0 - T).min(axis=1)
+
+    np.testing.assert_allclose(f(lam), margin, atol=1e-9)
+    # Concave, so a local maximum is the global one: no step either way does better.
+    for step in (1e-6, 1e-3, 1.0, 100.0):
+        assert np.all(f(lam + step) <= margin + 1e-9) and np.all(f(lam - step) <= margin + 1e-9)

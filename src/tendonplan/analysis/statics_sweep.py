@@ -25,7 +25,7 @@ import numpy as np
 
 from tendonplan.errors import UserInputError
 from tendonplan.robot.model import STANDARD_GRAVITY
-from tendonplan.robot.statics import load_rhs
+from tendonplan.robot.statics import balance_system
 
 if TYPE_CHECKING:
     from tendonplan.robot.model import Robot
@@ -130,11 +130,10 @@ def cable_stretch_sweep(robot: Robot, params: StaticsSweepParams) -> StaticsSwee
     if not (math.isfinite(k) and k > 0.0):
         raise UserInputError(f"--stiffness must be > 0 N/m, got {k}")
     state = robot.state(q)
-    J_L = robot.cables.jacobian(state)
     solver = robot.tension_solver
 
     def tensions(force: np.ndarray) -> tuple[bool, float, np.ndarray]:
-        res = solver.solve(J_L, load_rhs(robot, state, force))
+        res = solver.solve(*balance_system(robot, state, force))
         T = res.tensions if res.tensions is not None else np.full(len(robot.cables), np.nan)
         return res.feasible, res.margin_n, T
 

@@ -24,7 +24,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tendonplan.analysis.batch_statics import CableJacobian, LineTensionTest
 from tendonplan.analysis.ellipse import Ellipse, min_area_ellipse
 from tendonplan.analysis.singularity import (
     NOT_SINGULAR,
@@ -40,7 +39,7 @@ from tendonplan.robot.selfcollision import SelfCollision
 if TYPE_CHECKING:
     from tendonplan.robot.model import Robot
 
-STAGES = ("sample", "kinematics", "sigma", "self_collision", "cables", "gravity", "tension")
+STAGES = ("sample", "kinematics", "sigma", "self_collision", "statics", "tension")
 # Working set of one configuration inside a chunk (placements, J, J_L, blocks), bytes, generous.
 CHUNK_BYTES_PER_SAMPLE = 16_384
 
@@ -172,10 +171,7 @@ class ChunkEvaluator:
         self.self_collision = SelfCollision(robot)
         # A robot without cables (e.g. a Panda) gets the kinematic analyses only.
         self.cables = robot.cables is not None
-        self.cable_jacobian = CableJacobian(robot) if self.cables else None
-        self.tension = LineTensionTest(robot.tension_solver) if self.cables else None
-        # Tip force in the base frame, where the Jacobians are.
-        self.force_base = robot.mount.rotation.T @ np.asarray(params.tip_force_n, float)
+        self.force_world = np.asarray(params.tip_force_n, float) if any(params.tip_force_n) else None
 
     def run(self, index: int, count: int) -> dict[str, object]:
         """Draw chunk `index` and evaluate it (the sampling time goes to the "sample" stage)."""
@@ -205,20 +201,15 @@ class ChunkEvaluator:
         t3 = time.perf_counter()
         collide = self.self_collision.check_state(st)
         t4 = time.perf_counter()
-        if self.cable_jacobian is None or self.tension is None:
+        if not self.cables:
             feasible, margin = np.ones(count, bool), np.full(count, np.nan)
-            t5 = t6 = t7 = t4
+            t5 = t6 = t4
         else:
-            J_L = self.cable_jacobian(st)
+            J_L, rhs = bk.balance_system(st, self.force_world)
             t5 = time.perf_counter()
-            rhs = -bk.gravity_gradient(st)
-            if self.force_base.any():
-                rhs += np.einsum("nij,i->nj", J, self.force_base)
+            feasible, margin, _ = robot.tension_solver.solve_batch(J_L, rhs)
             t6 = time.perf_counter()
-            feasible, margin, _ = self.tension(J_L, rhs)
-            t7 = time.perf_counter()
-        for stage, dt in zip(STAGES[1:], (t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
-                             strict=True):
+        for stage, dt in zip(STAGES[1:], (t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5), strict=True):
             clock[stage] = dt
         # q and world tips are not returned: the caller regenerates them (cheaper than sending them).
         return {"tip_base": tip_base, "sigma_min": sigma,

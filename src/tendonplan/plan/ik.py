@@ -40,7 +40,7 @@ from tendonplan.config import atomic_path, load_dataclass
 from tendonplan.errors import ConfigError, UserInputError
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.model import Robot
-from tendonplan.robot.statics import load_rhs
+from tendonplan.robot.statics import balance_system
 from tendonplan.robot.symbolic import robot_expressions
 
 STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
@@ -188,8 +188,7 @@ def _batch_verdict(robot: Robot, batch: BatchKinematics, Q: np.ndarray) -> _Batc
     sigma = singular_values(batch.tip_jacobians(st))[:, -1]
     margin = np.full(len(Q), math.inf)
     if robot.cables is not None:
-        _, J_L = batch.cable_lengths_and_jacobian(st)
-        _, margin, _ = robot.tension_solver.solve_batch(J_L, -batch.gravity_gradient(st))
+        _, margin, _ = robot.tension_solver.solve_batch(*batch.balance_system(st))
     frame = robot.model.frames[robot.tip_frame_id]
     R_tip = st.R[frame.parentJoint] @ frame.placement.rotation
     axes = R_tip[:, :, 2] @ robot.mount.rotation.T
@@ -461,9 +460,7 @@ class IKSolver:
 
     def _tension_guess(self, q: np.ndarray, force: np.ndarray) -> np.ndarray:
         state = self.robot.state(q)
-        res = self.robot.tension_solver.solve(
-            self.robot.cables.jacobian(state), load_rhs(self.robot, state, force)
-        )
+        res = self.robot.tension_solver.solve(*balance_system(self.robot, state, force))
         lim = self.robot.tension
         T = res.tensions if res.tensions is not None else np.full(self.m, (lim.min_n + lim.max_n) / 2)
         T = np.clip(T, lim.min_n, lim.max_n)
@@ -476,9 +473,7 @@ class IKSolver:
         cos = float(np.clip(state.probe_axis @ tgt.approach, -1.0, 1.0))
         T, margin, reason = None, math.inf, ""
         if self.m:
-            res = self.robot.tension_solver.solve(
-                self.robot.cables.jacobian(state), load_rhs(self.robot, state, tgt.force)
-            )
+            res = self.robot.tension_solver.solve(*balance_system(self.robot, state, tgt.force))
             T, margin, reason = res.tensions, res.margin_n, res.reason
         return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason)
 

@@ -36,6 +36,13 @@ def _apply(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (A.reshape(-1, 3) @ v).reshape(A.shape[:-1])
 
 
+def triple(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """a · (b × c) row-wise for (N, 3) arrays, written out (np.cross is slow on small rows)."""
+    return (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1])
+            + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
+            + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
+
+
 def _skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
@@ -74,6 +81,14 @@ class BatchKinematics:
                         for j in range(1, model.njoints) if model.inertias[j].mass > 0.0]
         self._subtree = [[k for k in range(1, model.njoints) if j in self.supports[k]]
                          for j in range(model.njoints)]
+        cables = robot.cables
+        # Each anchor as a point fixed to a joint: (joint, position in that joint's frame).
+        self._anchors: list[tuple[int, np.ndarray]] = []
+        if cables is not None:
+            for slot, xyz in zip(cables.anchor_slot, cables.anchor_xyz, strict=True):
+                j, Rf, tf = self._frame(cables.frame_ids[slot])
+                self._anchors.append((j, Rf @ xyz + tf))
+            self._segments = self._cable_terms()
 
     def _frame(self, frame_id: int) -> tuple[int, np.ndarray, np.ndarray]:
         f = self.robot.model.frames[frame_id]
@@ -121,17 +136,19 @@ class BatchKinematics:
 
     # --- tip --------------------------------------------------------------------------------
 
+    def _tip_base(self, st: BatchState) -> np.ndarray:
+        j, _, tf = self._tip
+        return st.p[j] + _apply(st.R[j], tf)
+
     def tip_positions(self, st: BatchState) -> np.ndarray:
         """Tip positions in the world (N, 3) (the robot's mount applied)."""
-        j, _, tf = self._tip
-        x = st.p[j] + _apply(st.R[j], tf)
+        x = self._tip_base(st)
         M = self.robot.mount
         return x @ M.rotation.T + M.translation
 
     def tip_jacobians(self, st: BatchState) -> np.ndarray:
         """Base-frame position Jacobians of the tip (N, 3, n)."""
-        j, _, tf = self._tip
-        return self.point_jacobian(st, j, st.p[j] + _apply(st.R[j], tf))
+        return self.point_jacobian(st, self._tip[0], self._tip_base(st))
 
     def tip_and_sigma(self, Q: np.ndarray, chunk: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
         """Tip positions (N, 3) and σmin (N,) for Q (N, n), in chunks."""
@@ -149,25 +166,78 @@ class BatchKinematics:
 
     # --- cables and gravity -----------------------------------------------------------------
 
+    def _cable_terms(self) -> list[tuple[int, int, int, list[tuple[int, int, float]]]]:
+        """Per segment (a, b, cable, [(joint, anchor, ±1)]): the joints that change its length.
+
+        A joint moving both anchors moves them rigidly, so only the symmetric difference of the
+        two anchors' supports contributes, each by ±z_j·((x - p_j) × u) (revolute) or ±z_j·u.
+        """
+        cables = self.robot.cables
+        terms = []
+        for a, b, c in zip(cables.seg_a, cables.seg_b, cables.seg_cable, strict=True):
+            sa, sb = self.supports[self._anchors[a][0]], self.supports[self._anchors[b][0]]
+            joints = [(j, int(b), 1.0) for j in sorted(sb - sa)]
+            joints += [(j, int(a), -1.0) for j in sorted(sa - sb)]
+            terms.append((int(a), int(b), int(c), joints))
+        return terms
+
+    def anchor_positions(self, st: BatchState) -> list[np.ndarray]:
+        """Base-frame positions of every cable anchor, one (N, 3) array per anchor."""
+        N = len(st.q)
+        return [st.p[j] + (st.R[j].reshape(-1, 3) @ local).reshape(N, 3) for j, local in self._anchors]
+
     def cable_lengths_and_jacobian(self, st: BatchState) -> tuple[np.ndarray, np.ndarray]:
         """L (N, m) and J_L (N, m, n) for the robot's cables."""
-        cables = self.robot.cables
-        N, n = len(st.q), self.E.shape[1]
-        joints, xs = [], []
-        for slot, xyz in zip(cables.anchor_slot, cables.anchor_xyz, strict=True):
-            frame_id = cables.frame_ids[slot]
-            joints.append(self._frame(frame_id)[0])
-            xs.append(self.frame_positions(st, frame_id, xyz))
-        L = np.zeros((N, len(cables)))
-        J_L = np.zeros((N, len(cables), n))
-        for a, b, c in zip(cables.seg_a, cables.seg_b, cables.seg_cable, strict=True):
-            d = xs[b] - xs[a]
-            length = np.linalg.norm(d, axis=1)
+        N, m = len(st.q), len(self.robot.cables)
+        x = self.anchor_positions(st)
+        L = np.zeros((N, m))
+        J_u = np.zeros((N, m, self.E.shape[0]))
+        for a, b, c, joints in self._segments:
+            d = x[b] - x[a]
+            length = np.sqrt(np.einsum("ni,ni->n", d, d))
             u = d / length[:, None]
-            Jd = self.point_jacobian(st, joints[b], xs[b]) - self.point_jacobian(st, joints[a], xs[a])
             L[:, c] += length
-            J_L[:, c] += np.einsum("ni,nij->nj", u, Jd)
-        return L, J_L
+            for j, anchor, sign in joints:
+                row = (triple(st.z[j], x[anchor] - st.p[j], u) if self.revolute[j]
+                       else np.einsum("ni,ni->n", st.z[j], u))
+                J_u[:, c, self.idx_q[j]] += sign * row
+        return L, J_u @ self.E
+
+    def balance_system(self, st: BatchState, force_world: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row."""
+        _, J_L = self.cable_lengths_and_jacobian(st)
+        rhs = -self.gravity_gradient(st)
+        force_base = None
+        if force_world is not None:
+            force_base = self.robot.mount.rotation.T @ np.asarray(force_world, float)
+            rhs += np.einsum("nij,i->nj", self.tip_jacobians(st), force_base)
+        if not self.robot.ball_joints:
+            return J_L, rhs
+        x = self.anchor_positions(st)
+        tip = self._tip_base(st)
+        moved_all = self.robot.cables.moved_by(self.robot.ball_joints)
+        for ball, moved in zip(self.robot.ball_joints, moved_all, strict=True):
+            cols, centre = list(ball.coords), st.p[ball.joints[0]]
+            J_L[:, :, cols] = 0.0
+            for a, b, c, _ in self._segments:
+                if moved[a] == moved[b]:
+                    continue  # both anchors turn with the ball, or neither: the length stays
+                d = x[b] - x[a]
+                u = d / np.sqrt(np.einsum("ni,ni->n", d, d))[:, None]
+                sign, anchor = (1.0, b) if moved[b] else (-1.0, a)
+                J_L[:, c, cols] += sign * np.cross(x[anchor] - centre, u)
+            S, M = self._mass_moment(st, ball.moved)
+            rhs[:, cols] = np.cross(S - M * centre, self.gravity)
+            if force_base is not None:
+                rhs[:, cols] += np.cross(tip - centre, force_base)
+        return J_L, rhs
+
+    def _mass_moment(self, st: BatchState, joints: frozenset[int]) -> tuple[np.ndarray, float]:
+        """Σ m_k c_k (N, 3) and Σ m_k over the bodies of `joints`."""
+        bodies = [(j, m, lever) for j, m, lever in self._bodies if j in joints]
+        S = sum(m * (st.p[j] + _apply(st.R[j], lever)) for j, m, lever in bodies)
+        return S, sum(m for _, m, _ in bodies)
 
     def gravity_gradient(self, st: BatchState) -> np.ndarray:
         """∇V (N, n): Σ over bodies k of -m_k gᵀ ∂c_k/∂q, grouped per joint through subtree sums."""

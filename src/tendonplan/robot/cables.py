@@ -16,6 +16,7 @@ from tendonplan.errors import RobotModelError
 from tendonplan.robot.routing import Routing
 
 if TYPE_CHECKING:
+    from tendonplan.robot.joints import BallJoint
     from tendonplan.robot.model import KinematicState, Robot
 
 
@@ -49,6 +50,8 @@ class CableSet:
         self.seg_a = np.concatenate([np.arange(s, e - 1) for s, e in pairwise(starts)])
         self.seg_b = self.seg_a + 1
         self.seg_cable = np.concatenate([np.full(len(c) - 1, i) for i, c in enumerate(anchors)])
+        self.anchor_joint = np.array([robot.model.frames[self.frame_ids[s]].parentJoint
+                                      for s in self.anchor_slot])
         self.structure = self._structure(robot)
 
     @classmethod
@@ -104,6 +107,24 @@ class CableSet:
         J_L = np.zeros((len(self), state.robot.nq))
         np.add.at(J_L, self.seg_cable, rows)
         return np.bincount(self.seg_cable, seg_len, minlength=len(self)), J_L
+
+    def moved_by(self, balls: list[BallJoint]) -> list[np.ndarray]:
+        """Per ball joint, which anchors (A,) it turns."""
+        return [np.isin(self.anchor_joint, list(ball.moved)) for ball in balls]
+
+    def torque_arms(self, anchors: np.ndarray, centre: np.ndarray, moved: np.ndarray) -> np.ndarray:
+        """∂L/∂ω (m, 3): length change per rotation ω of the anchors `moved` about `centre`.
+
+        A segment a -> b with unit u changes by uᵀ(ω × r_b - ω × r_a) = ωᵀ(r_b × u - r_a × u).
+        """
+        d, seg_len = self._segments(anchors)
+        u = d / seg_len[:, None]
+        r = anchors - centre
+        arm = (np.cross(r[self.seg_b], u) * moved[self.seg_b, None]
+               - np.cross(r[self.seg_a], u) * moved[self.seg_a, None])
+        out = np.zeros((len(self), 3))
+        np.add.at(out, self.seg_cable, arm)
+        return out
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
         return self.lengths_and_jacobian(state)[1]

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from tendonplan.errors import RobotModelError, UserInputError
+from tendonplan.robot.joints import BallJoint, find_ball_joints
 from tendonplan.robot.routing import RobotSpec, Routing, load_routing
 
 if TYPE_CHECKING:
@@ -296,6 +297,19 @@ class Robot:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """∇V(q): gradient of the gravity potential in q coordinates (N·m per rad), Eᵀ g_urdf."""
         return self.E.T @ pin.computeGeneralizedGravity(self.model, self._gravity_data, self.E @ q)
+
+    @functools.cached_property
+    def ball_joints(self) -> list[BallJoint]:
+        """Revolute triples about one centre that statics treats as ball joints (joints.py)."""
+        busy = {int(self.model.frames[self.tip_frame_id].parentJoint)}
+        if self.cables is not None:
+            busy |= {int(j) for j in self.cables.anchor_joint}
+        return find_ball_joints(self.model, self.E, busy)
+
+    def subtree_mass_data(self, q: np.ndarray) -> pin.Data:
+        """Data with joint placements, subtree masses and centres of mass (joint frames) at q."""
+        pin.centerOfMass(self.model, self._gravity_data, self.E @ q, True)
+        return self._gravity_data
 
     @functools.cached_property
     def tension_solver(self) -> TensionSolver:

@@ -4,12 +4,24 @@ Virtual work in the actuated coordinates (arm-model.md, "Statics"):
 
     J_Lᵀ(q) T = -∇V(q) + Jᵀ(q) F                                         (1)
 
+At a ball joint hidden in three coordinates (robot.joints.find_ball_joints; the paper arm's
+shoulder and wrist) the coordinate directions lose rank where two axes line up (θb = 0), and (1)
+then misses one torque balance. Its three rows are therefore written as the torques about the
+ball's centre c along the base axes: cable rows r × u, gravity M (c_com - c) × g, tip r_tip × F.
+Wherever the coordinates are regular both forms have the same solutions T; at θb = 0 only this one
+asks the cables for every torque they must hold.
+
 The cables split into blocks that share no coordinate (from the routing's structure). A block whose
-equations (1) leave a one-dimensional null space, T = T_p + λ n, is solved exactly: the feasible λ
-form an interval and the max-margin λ maximises min_i min(T_i - T_min, T_max - T_i), a concave
-piecewise-linear function whose maximum lies where a rising and a falling piece cross. Blocks of
-other shapes go through a linear programme (HiGHS), which is also the general path `solve_lp`.
-The distribution returned is the max-margin one: the tensions as far from both limits as (1) allows.
+equations leave a one-dimensional null space, T = T_p + λ n, is solved exactly. For a full-rank
+k×(k+1) block the null vector is the generalized cross product n_i = (-1)^i det(A without column i)
+(|n|² = det(A Aᵀ), Cauchy–Binet) and T_p = Aᵀ (A Aᵀ)⁻¹ b, with no SVD. Each cable's margin along
+the line is a tent w - s_i |λ - c_i| (w = (T_max - T_min)/2, s_i = |n_i|, c_i the λ that puts it
+mid-range), so the max-margin point is where the binding pair of tents cross:
+t* = w - max_ij |c_i - c_j| s_i s_j / (s_i + s_j). Rows not safely of full rank, or with a cable the
+null motion leaves unchanged, take an SVD path that searches all crossings of rising and falling
+margin pieces; blocks with larger null spaces take a linear programme (HiGHS), which is also the
+general path `solve_lp`. The distribution returned is the max-margin one: the tensions as far from
+both limits as (1) allows.
 """
 
 from __future__ import annotations
@@ -21,6 +33,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from tendonplan.errors import RobotModelError
+from tendonplan.robot.batch import triple
 from tendonplan.robot.routing import TensionLimits
 
 if TYPE_CHECKING:
@@ -29,6 +42,8 @@ if TYPE_CHECKING:
 RANK_RTOL = 1e-9  # relative singular-value cut for the rank of a block of (1)
 RANK_ATOL = 1e-12  # m: a moment arm below this holds no torque (e.g. the elbow cables at α = ±90°)
 CONSISTENCY_TOL = 1e-9  # N·m: residual of (1) above which a block has no solution at all
+RANK_SAFETY = 10.0  # the closed-form path needs a σmin lower bound this far above the rank cut
+FLAT_RTOL = 1e-9  # a null-vector entry below this (relative) is a cable the null motion leaves alone
 
 
 @dataclass(frozen=True)
@@ -77,7 +92,8 @@ def _max_margin_on_line(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: flo
     """max over λ of min_i min(Tp_i + λ n_i - tmin, tmax - Tp_i - λ n_i), batched.
 
     Tp, nvec: (N, m). Returns (λ*, margin*) each (N,). The optimum of this concave piecewise-linear
-    function is at a crossing of a rising piece (slope |n_i|) and a falling one (slope -|n_j|).
+    function is at a crossing of a rising piece (slope |n_i|) and a falling one (slope -|n_j|);
+    unlike `line_max_margin` it allows n_i = 0 (a cable whose margin is flat along the line).
     """
     # Orient each cable's pieces: rise_i(λ) = a_i + |n_i| λ, fall_i(λ) = b_i - |n_i| λ.
     sign = np.where(nvec >= 0.0, 1.0, -1.0)
@@ -98,6 +114,41 @@ def _max_margin_on_line(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: flo
     best = np.argmax(value, axis=1)
     rows = np.arange(len(Tp))
     return lam[rows, best], value[rows, best]
+
+
+def _det(cols: list[np.ndarray]) -> np.ndarray:
+    """Determinants (N,) of the square matrices whose columns are `cols` (each (N, k))."""
+    k = len(cols)
+    if k == 1:
+        return cols[0][:, 0]
+    if k == 2:
+        return cols[0][:, 0] * cols[1][:, 1] - cols[0][:, 1] * cols[1][:, 0]
+    if k == 3:
+        return triple(cols[0], cols[1], cols[2])
+    return np.linalg.det(np.stack(cols, axis=2))
+
+
+def null_vectors(A: np.ndarray) -> np.ndarray:
+    """Generalized cross product n (N, k+1) of A (N, k, k+1): A n = 0, |n|² = det(A Aᵀ)."""
+    k = A.shape[1]
+    cols = [A[:, :, i] for i in range(k + 1)]
+    return np.stack([(-1.0) ** i * _det(cols[:i] + cols[i + 1 :]) for i in range(k + 1)], axis=1)
+
+
+def line_max_margin(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """max over λ of min_i min(T_i - tmin, tmax - T_i), T = Tp + λ n, all n_i ≠ 0; (λ*, margin*)."""
+    w, mid = 0.5 * (tmax - tmin), 0.5 * (tmax + tmin)
+    s = np.abs(nvec)
+    c = (mid - Tp) / nvec
+    i, j = np.triu_indices(Tp.shape[1], 1)
+    ss = s[:, i] + s[:, j]
+    deficit = np.abs(c[:, i] - c[:, j]) * s[:, i] * s[:, j] / ss
+    best = np.argmax(deficit, axis=1)
+    rows = np.arange(len(Tp))
+    bi, bj = i[best], j[best]
+    lam = (s[rows, bi] * c[rows, bi] + s[rows, bj] * c[rows, bj]) / ss[rows, best]
+    return lam, w - deficit[rows, best]
 
 
 class TensionSolver:
@@ -126,8 +177,8 @@ class TensionSolver:
     def solve_batch(self, J_L: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For N configurations: feasible (N,), margin_n (N,), tensions (N, m) (NaN if no solution).
 
-        J_L is (N, m, n), rhs is (N, n) = -∇V + Jᵀ F. Blocks with a one-dimensional null space are
-        exact; rows where a block is rank-deficient fall back to the LP for that block.
+        J_L is (N, m, n), rhs is (N, n), as from `balance_system`. Blocks with a one-dimensional
+        null space are exact; rows where a block has a larger one take the LP for that block.
         """
         N = J_L.shape[0]
         tmin, tmax = self.limits.min_n, self.limits.max_n
@@ -139,36 +190,13 @@ class TensionSolver:
             margin[unheld] = -np.inf
         for cables, coords in self._groups:
             G = len(cables)
-            # A[n, g] = J_L[n, cables[g]][:, coords[g]]ᵀ, stacked as (N·G, nc, mb).
+            # A[n, g] = J_L[n, cables[g]][:, coords[g]]ᵀ, stacked as (N·G, k, mb).
             A = np.swapaxes(J_L[:, cables[:, :, None], coords[:, None, :]], 2, 3)
             b = rhs[:, coords]
-            Tb, mb = self._solve_block_batch(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1),
-                                             tmin, tmax)
+            Tb, mb = _solve_blocks(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1), tmin, tmax)
             T[:, cables.ravel()] = Tb.reshape(N, -1)
             margin = np.minimum(margin, mb.reshape(N, G).min(axis=1))
         return margin >= 0.0, margin, T
-
-    def _solve_block_batch(self, A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
-                           ) -> tuple[np.ndarray, np.ndarray]:
-        N, mb = A.shape[0], A.shape[2]
-        U, S, Vt = np.linalg.svd(A, full_matrices=True)
-        rank = (S > np.maximum(RANK_RTOL * S[:, :1], RANK_ATOL)).sum(axis=1)
-        # Particular least-squares solution T_p = V diag(1/S) Uᵀ b over the kept singular values.
-        inv = np.where(np.arange(S.shape[1])[None] < rank[:, None], 1.0 / np.where(S > 0, S, 1.0), 0.0)
-        coef = np.einsum("nij,ni->nj", U[:, :, : S.shape[1]], b) * inv
-        Tp = np.einsum("nji,nj->ni", Vt[:, : S.shape[1]], coef)
-        residual = np.linalg.norm(np.einsum("nij,nj->ni", A, Tp) - b, axis=1)
-        Tb = np.full((N, mb), np.nan)
-        margin = np.full(N, -np.inf)
-        line = (rank == mb - 1) & (residual <= CONSISTENCY_TOL)
-        if line.any():
-            nvec = Vt[line, -1]
-            lam, m_line = _max_margin_on_line(Tp[line], nvec, tmin, tmax)
-            Tb[line] = Tp[line] + lam[:, None] * nvec
-            margin[line] = m_line
-        for i in np.flatnonzero(~line & (residual <= CONSISTENCY_TOL)):
-            Tb[i], margin[i] = _lp_max_margin(A[i], b[i], tmin, tmax)
-        return Tb, margin
 
     # --- single configuration ---------------------------------------------------------------
 
@@ -210,6 +238,57 @@ class TensionSolver:
         )
 
 
+def _solve_blocks(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Closed form for safely full-rank k×(k+1) blocks (N, k, mb), the SVD path for the rest."""
+    k, mb = A.shape[1], A.shape[2]
+    if mb != k + 1:
+        return _solve_blocks_svd(A, b, tmin, tmax)
+    G = A @ np.swapaxes(A, 1, 2)
+    nvec = null_vectors(A)
+    det = np.einsum("ni,ni->n", nvec, nvec)
+    trace = np.trace(G, axis1=1, axis2=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma_lb = np.sqrt(det / trace ** (k - 1))  # σmin² ≥ det / trace^(k-1)
+    cut = RANK_SAFETY * np.maximum(RANK_RTOL * np.sqrt(trace), RANK_ATOL)
+    s_abs = np.abs(nvec)
+    safe = (sigma_lb > cut) & (s_abs.min(axis=1) > FLAT_RTOL * s_abs.max(axis=1))
+    Tb = np.empty((len(A), mb))
+    margin = np.empty(len(A))
+    if safe.any():
+        As, ns = A[safe], nvec[safe]
+        Tp = np.einsum("nji,nj->ni", As, np.linalg.solve(G[safe], b[safe][..., None])[..., 0])
+        lam, margin[safe] = line_max_margin(Tp, ns, tmin, tmax)
+        Tb[safe] = Tp + lam[:, None] * ns
+    if not safe.all():
+        Tb[~safe], margin[~safe] = _solve_blocks_svd(A[~safe], b[~safe], tmin, tmax)
+    return Tb, margin
+
+
+def _solve_blocks_svd(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Blocks of any rank: SVD particular solution, then the line search or the LP."""
+    N, mb = A.shape[0], A.shape[2]
+    U, S, Vt = np.linalg.svd(A, full_matrices=True)
+    rank = (S > np.maximum(RANK_RTOL * S[:, :1], RANK_ATOL)).sum(axis=1)
+    # Particular least-squares solution T_p = V diag(1/S) Uᵀ b over the kept singular values.
+    inv = np.where(np.arange(S.shape[1])[None] < rank[:, None], 1.0 / np.where(S > 0, S, 1.0), 0.0)
+    coef = np.einsum("nij,ni->nj", U[:, :, : S.shape[1]], b) * inv
+    Tp = np.einsum("nji,nj->ni", Vt[:, : S.shape[1]], coef)
+    residual = np.linalg.norm(np.einsum("nij,nj->ni", A, Tp) - b, axis=1)
+    Tb = np.full((N, mb), np.nan)
+    margin = np.full(N, -np.inf)
+    line = (rank == mb - 1) & (residual <= CONSISTENCY_TOL)
+    if line.any():
+        nvec = Vt[line, -1]
+        lam, m_line = _max_margin_on_line(Tp[line], nvec, tmin, tmax)
+        Tb[line] = Tp[line] + lam[:, None] * nvec
+        margin[line] = m_line
+    for i in np.flatnonzero(~line & (residual <= CONSISTENCY_TOL)):
+        Tb[i], margin[i] = _lp_max_margin(A[i], b[i], tmin, tmax)
+    return Tb, margin
+
+
 def _lp_max_margin(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float) -> tuple[np.ndarray, float]:
     """max t s.t. A T = b, tmin + t ≤ T ≤ tmax - t. Returns (T, t); (NaN, -inf) if A T = b is void."""
     nc, m = A.shape
@@ -226,12 +305,34 @@ def _lp_max_margin(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float) -> tu
     return res.x[:m], float(res.x[-1])
 
 
-def load_rhs(robot: Robot, state: KinematicState, force_world: np.ndarray | None = None) -> np.ndarray:
-    """Right-hand side of (1): -∇V(q) + Jᵀ(q) F, with F the external force on the tip (world, N)."""
+def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(J_L, rhs) of (1) at one state, ball-joint rows as torques about the ball centres.
+
+    J_L is (m, n) and rhs (n,) = -∇V + Jᵀ F, with F the external force on the tip (world, N).
+    """
+    J_L = robot.cables.jacobian(state)
     rhs = -robot.gravity(state.q)
+    force_base = None
     if force_world is not None:
-        rhs = rhs + state.position_jacobian().T @ np.asarray(force_world, float)
-    return rhs
+        force_world = np.asarray(force_world, float)
+        rhs = rhs + state.position_jacobian().T @ force_world
+        force_base = robot.mount.rotation.T @ force_world
+    if not robot.ball_joints:
+        return J_L, rhs
+    data = robot.subtree_mass_data(state.q)
+    anchors = robot.cables.anchor_positions(state)
+    tip = state.placement(robot.tip_frame_id).translation
+    g = robot.model.gravity.linear
+    for ball, moved in zip(robot.ball_joints, robot.cables.moved_by(robot.ball_joints), strict=True):
+        cols, j3 = list(ball.coords), ball.joints[2]
+        centre = data.oMi[ball.joints[0]].translation
+        J_L[:, cols] = robot.cables.torque_arms(anchors, centre, moved)
+        com = data.oMi[j3].act(data.com[j3])  # Pinocchio keeps subtree centres in the joint frame
+        rhs[cols] = data.mass[j3] * np.cross(com - centre, g)
+        if force_base is not None:
+            rhs[cols] += np.cross(tip - centre, force_base)
+    return J_L, rhs
 
 
 def solve_tensions(robot: Robot, q: np.ndarray, force_world: np.ndarray | None = None,
@@ -239,8 +340,6 @@ def solve_tensions(robot: Robot, q: np.ndarray, force_world: np.ndarray | None =
     """Tension test of the robot at q under gravity and an optional tip force ("exact" or "lp")."""
     if robot.cables is None:
         raise RobotModelError(f"robot {robot.name!r} has no cables: give it a routing file")
-    state = robot.state(q)
-    J_L = robot.cables.jacobian(state)
-    rhs = load_rhs(robot, state, force_world)
+    J_L, rhs = balance_system(robot, robot.state(q), force_world)
     solver = robot.tension_solver
     return solver.solve(J_L, rhs) if method == "exact" else solver.solve_lp(J_L, rhs)

@@ -175,8 +175,6 @@ def test_batch_equals_single_and_cropping_culls(worlds: tuple[CollisionWorld, Co
 def test_paper_arm_links_adjacency_and_probe(worlds: tuple[CollisionWorld, CollisionWorld]) -> None:
     world = worlds[0]
     assert world.probe_link == "probe_tip"
-    assert frozenset(("shoulder_fixed", "shoulder_moving")) in world.adjacent
-    assert frozenset(("upper_arm", "wrist_fixed")) not in world.adjacent
     # the wrist shaft starts at the wrist joint centre, where the intermediate link ends
     assert world.touching == [("intermediate", "wrist_moving")]
     assert ("upper_arm", "wrist_fixed") in world.self_pairs
@@ -207,7 +205,7 @@ def test_any_urdf_panda_in_the_tunnel(scenes: tuple[Path, Path]) -> None:
     panda = _panda()
     world = CollisionWorld.for_robot(panda, _empty_scene())
     assert world.probe_link == "panda_hand"
-    assert frozenset(("panda_hand", "panda_leftfinger")) in world.adjacent
+    assert ("panda_hand", "panda_leftfinger") not in world.self_pairs
     folded = np.array([1.87, -0.3, 1.91, -3.04, -0.78, 0.28, 0.88])  # elbow fully folded
     pairs = world.check(folded).pairs
     assert ("panda_link2", "panda_hand") in pairs

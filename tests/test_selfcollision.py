@@ -7,7 +7,14 @@ import pytest
 
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 from tendonplan.robot.arm import PaperArmGeometry
-from tendonplan.robot.selfcollision import SelfCollision, segment_distances, self_collision
+from tendonplan.robot.selfcollision import (
+    ADJACENT,
+    SAME_BODY,
+    TOUCHING,
+    SelfCollision,
+    segment_distances,
+    self_collision,
+)
 
 FOLD = np.radians([0.0, 0.0, 0.0, 110.0, -60.0, 0.0, 60.0])  # elbow and wrist folded back, at limits
 
@@ -22,15 +29,18 @@ def test_paper_arm_pair_rule() -> None:
     tested = {p.names for p in sc.pairs}
     reasons = {e.names: e.reason for e in sc.excluded}
     # Rigid bodies: {shoulder_fixed}, {shoulder_moving, upper_arm}, {intermediate, wrist_fixed},
-    # {wrist_moving, probe}; the universal-joint bodies between them carry no geometry.
-    assert reasons[("shoulder_fixed_0", "shoulder_moving_0")] == "adjacent bodies"
-    assert reasons[("intermediate_0", "wrist_moving_1")] == "adjacent bodies"
-    assert reasons[("shoulder_moving_0", "upper_arm_0")] == "same rigid body"
+    # {wrist_moving, probe}; the universal-joint links between them carry no geometry.
+    assert reasons[("shoulder_fixed_0", "shoulder_moving_0")] == ADJACENT
+    assert reasons[("upper_arm_0", "intermediate_0")] == ADJACENT
+    assert reasons[("shoulder_moving_0", "upper_arm_0")] == SAME_BODY
+    # The wrist shaft passes through the wrist centre, where the intermediate link ends.
+    assert reasons[("intermediate_0", "wrist_moving_1")] == TOUCHING
+    # A folded elbow can bring the wrist's fixed platform onto the upper arm: tested.
+    assert ("upper_arm_0", "wrist_fixed_0") in tested
     assert ("upper_arm_0", "wrist_moving_0") in tested
-    assert ("upper_arm_0", "probe_tip_0") in tested
     assert ("shoulder_fixed_0", "probe_tip_0") in tested
-    assert len(sc.pairs) == 14 and len(sc.pairs) + len(sc.excluded) == 9 * 8 // 2
-    assert sc.neutral_contacts == []
+    assert len(sc.pairs) == 23 and len(sc.pairs) + len(sc.excluded) == 9 * 8 // 2
+    assert [e.links for e in sc.touching] == [("intermediate", "wrist_moving")]
 
 
 def test_rest_pose_kept_and_folded_wrist_rejected() -> None:
@@ -43,10 +53,10 @@ def test_rest_pose_kept_and_folded_wrist_rejected() -> None:
     assert [p.names for p in sc.colliding_pairs(FOLD)] == [("upper_arm_0", "wrist_moving_0")]
     d = dict(zip([p.names for p in sc.pairs], sc.pair_distances(FOLD), strict=True))
     assert d[("upper_arm_0", "wrist_moving_0")] < 0.0 < d[("upper_arm_0", "probe_tip_0")]
-    # With the contract's default radii the same fold stays clear of the upper arm by ~6 cm.
+    # With the contract's default radii the same fold stays clear of the upper arm by ~5 cm.
     default = SelfCollision(paper_arm_robot())
     assert not default.check(FOLD[None])[0]
-    assert 0.05 < default.pair_distances(FOLD).min() < 0.07
+    assert 0.04 < default.pair_distances(FOLD).min() < 0.07
 
 
 def test_broad_phase_never_culls_a_contact(rng) -> None:
@@ -61,7 +71,7 @@ def test_broad_phase_never_culls_a_contact(rng) -> None:
     exact = np.array([bool(sc.colliding_pairs(q)) for q in Q])
     assert np.array_equal(fast, exact)
     assert 20 < exact.sum() < len(Q) - 20  # both outcomes represented
-    assert sc.stats.samples == len(Q) and sc.stats.narrow_calls < sc.stats.pair_tests / 10
+    assert sc.stats.samples == len(Q) and sc.stats.narrow_calls < sc.stats.pair_tests / 4
 
 
 def test_segment_distances_against_dense_sampling(rng) -> None:
@@ -80,11 +90,11 @@ def test_segment_distances_against_dense_sampling(rng) -> None:
 
 
 def test_generic_robot_panda_meshes(panda, rng) -> None:
-    """Any URDF: Panda meshes (BVH) get sphere bounds; touching-at-rest pairs are named, not dropped."""
+    """Any URDF: Panda meshes (BVH) get sphere bounds; touching-at-rest pairs are named, not tested."""
     sc = SelfCollision(panda)
-    assert ("panda_link0_0", "panda_link1_0") in {e.names for e in sc.excluded}
-    assert {p.names for p in sc.neutral_contacts} == {("panda_link5_0", "panda_link7_0"),
-                                                     ("panda_link5_0", "panda_hand_0")}
+    assert ("panda_link0_0", "panda_link1_0") in {e.names for e in sc.excluded if e.reason == ADJACENT}
+    assert {e.names for e in sc.touching} == {("panda_link5_0", "panda_link7_0"),
+                                              ("panda_link5_0", "panda_hand_0")}
     Q = panda.random_q(150, rng)
     assert np.array_equal(sc.check(Q), [bool(sc.colliding_pairs(q)) for q in Q])
 

@@ -1,20 +1,18 @@
 """Self-collision of a robot's own collision geometry, batched: numpy broad phase, coal narrow phase.
 
-Which pairs are tested (derived from the URDF's kinematic tree; nothing is hand-listed). Links joined
-by fixed joints form one rigid body (Pinocchio merges them into the body of one joint), and:
+Which pairs are tested (derived from the URDF; nothing is hand-listed), `self_pair_rule`:
 
-* geometries of the same rigid body are never tested: their relative pose does not depend on q, so
-  a contact there is a modelling fact, not a configuration;
-* two bodies with geometry are *adjacent*, and not tested, when the kinematic path between them
-  passes only through bodies without geometry (the paper arm's universal-joint bodies u1, u2 carry
-  none, so a 3-DOF joint's fixed and moving platforms are adjacent);
-* every other pair is tested. Pairs that touch in the neutral pose are *not* dropped automatically
-  (unlike an SRDF "Default" rule): `SelfCollision.neutral_contacts` names them, so a bad geometry is
-  seen rather than silently allowed.
-
-The rule is applied to rigid bodies, not to URDF links, on purpose: with links, the paper arm's
-intermediate link and the wrist shaft (separated by the geometric wrist_fixed link, which is fixed
-to the intermediate link) would be tested, and they share the universal-joint centre at every q.
+* geometries of one rigid body (links joined by fixed joints, which Pinocchio merges into the body of
+  one joint) are never tested: their relative pose does not depend on q;
+* geometries of *adjacent links* are not tested: links whose path in the URDF's link tree passes
+  only through links without geometry (the paper arm's universal-joint links u1..u3 carry none, so
+  a 3-DOF joint's fixed and moving platforms are adjacent; so are the upper arm and the
+  intermediate link across the elbow);
+* pairs in contact at the reference pose (q = 0 clipped into the limits) are left out as touching
+  by design, like a shaft through a joint centre (the paper arm's intermediate link and wrist shaft;
+  two Panda links whose meshes overlap at rest). They are listed with that reason, never silent;
+* every other pair is tested, e.g. the upper arm against the wrist's fixed platform, which a
+  folded elbow can bring together although both sit on bodies joined by one joint.
 
 Broad phase (culls only, never decides a collision): each geometry is bounded by a capsule (segment
 and radius) fixed to its joint: exact for cylinders and capsules, along the longest axis for a box,
@@ -27,20 +25,23 @@ from __future__ import annotations
 
 import itertools
 import weakref
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import coal
 import numpy as np
+import pinocchio as pin
 
 from tendonplan.robot.batch import DEFAULT_CHUNK, BatchKinematics, BatchState
 
 if TYPE_CHECKING:
-    import pinocchio as pin
-
     from tendonplan.robot.model import Robot
 
 BROAD_MARGIN_M = 1e-6  # slack on the capsule test so that rounding never culls a touching pair
+SAME_BODY = "same rigid body"
+ADJACENT = "adjacent links"
+TOUCHING = "touching at the reference pose"
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,8 @@ class ExcludedPair:
     """A pair of geometry objects left out of the test, with the rule that excludes it."""
 
     names: tuple[str, str]
-    reason: str  # "same rigid body" or "adjacent bodies"
+    reason: str  # SAME_BODY, ADJACENT or TOUCHING
+    links: tuple[str, str]
 
 
 @dataclass
@@ -80,18 +82,104 @@ class _Bound:
     radius: float
 
 
-def _joint_path(parents: list[int], a: int, b: int) -> list[int]:
-    """Joints strictly between joints a and b on the path through the kinematic tree."""
-    def chain(j: int) -> list[int]:
-        out = [j]
-        while out[-1] != 0:
-            out.append(parents[out[-1]])
-        return out
+def self_pair_rule(model: pin.Model, collision_model: pin.GeometryModel, reference_q_urdf: np.ndarray,
+                   contact_margin_m: float = 0.0) -> tuple[list[CollisionPair], list[ExcludedPair]]:
+    """The geometry pairs to test for self-collision and the ones left out, with why (module doc).
 
-    ca, cb = chain(a), chain(b)
-    common = next(j for j in ca if j in set(cb))
-    inner = ca[: ca.index(common)] + cb[: cb.index(common)] + [common]
-    return [j for j in inner if j not in (a, b)]
+    A pair counts as touching at the reference pose when coal finds it closer than
+    `contact_margin_m` there (the clearance the caller will demand of it).
+    """
+    geoms = list(collision_model.geometryObjects)
+    links = [geometry_link(model, g) for g in geoms]
+    adjacent = _adjacent_links(model, collision_model)
+    data, gdata = model.createData(), pin.GeometryData(collision_model)
+    pin.updateGeometryPlacements(model, data, collision_model, gdata, reference_q_urdf)
+    request = coal.CollisionRequest()
+    request.security_margin = contact_margin_m
+    pairs: list[CollisionPair] = []
+    excluded: list[ExcludedPair] = []
+    for i, k in itertools.combinations(range(len(geoms)), 2):
+        names, pair_links = (geoms[i].name, geoms[k].name), (links[i], links[k])
+        if geoms[i].parentJoint == geoms[k].parentJoint:
+            excluded.append(ExcludedPair(names, SAME_BODY, pair_links))
+        elif frozenset(pair_links) in adjacent:
+            excluded.append(ExcludedPair(names, ADJACENT, pair_links))
+        elif coal.collide(geoms[i].geometry, coal_transform(gdata.oMg[i]), geoms[k].geometry,
+                          coal_transform(gdata.oMg[k]), request, coal.CollisionResult()):
+            excluded.append(ExcludedPair(names, TOUCHING, pair_links))
+        else:
+            pairs.append(CollisionPair(i, k, names))
+    return pairs, excluded
+
+
+def coal_transform(M: pin.SE3) -> coal.Transform3s:
+    return coal.Transform3s(M.rotation, M.translation)
+
+
+def geometry_link(model: pin.Model, geom: pin.GeometryObject) -> str:
+    """The URDF link a geometry object belongs to."""
+    return model.frames[_body_frame(model, geom.parentFrame)].name
+
+
+def _body_frame(model: pin.Model, frame: int) -> int:
+    """The BODY frame (link) a frame belongs to: itself, or the first BODY above it."""
+    if model.frames[frame].type == pin.FrameType.BODY:
+        return frame
+    return _parent_link(model, frame)
+
+
+def _parent_link(model: pin.Model, frame: int) -> int:
+    """The first BODY frame above `frame` (0 for the universe)."""
+    seen = {frame}
+    f = model.frames[frame].parentFrame
+    while f != 0 and f not in seen:
+        if model.frames[f].type == pin.FrameType.BODY:
+            return f
+        seen.add(f)
+        f = model.frames[f].parentFrame
+    if f == 0:
+        return 0
+    # A broken chain: buildReducedModel leaves the frames of locked joints as their own parents.
+    # Such a link is rigidly fixed to its joint's body: the last intact BODY frame on that joint.
+    joint = model.frames[frame].parentJoint
+    intact = [k for k in range(frame) if model.frames[k].type == pin.FrameType.BODY
+              and model.frames[k].parentJoint == joint and not _broken(model, k)]
+    return intact[-1] if intact else 0
+
+
+def _broken(model: pin.Model, frame: int) -> bool:
+    seen = {frame}
+    f = model.frames[frame].parentFrame
+    while f != 0:
+        if f in seen:
+            return True
+        seen.add(f)
+        f = model.frames[f].parentFrame
+    return False
+
+
+def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set[frozenset[str]]:
+    """Link pairs with geometry whose kinematic path runs only through links without geometry."""
+    parent: dict[int, int] = {}
+    for f in range(1, model.nframes):
+        if model.frames[f].type == pin.FrameType.BODY:
+            parent[f] = _parent_link(model, f)
+    neighbours: dict[int, set[int]] = {0: set(), **{f: set() for f in parent}}
+    for child, par in parent.items():
+        neighbours[child].add(par)
+        neighbours[par].add(child)
+    with_geometry = {_body_frame(model, g.parentFrame) for g in collision_model.geometryObjects}
+    out: set[frozenset[str]] = set()
+    for start in with_geometry:
+        seen, todo = {start}, deque([start])
+        while todo:
+            for nxt in neighbours[todo.popleft()] - seen:
+                seen.add(nxt)
+                if nxt in with_geometry:
+                    out.add(frozenset((model.frames[start].name, model.frames[nxt].name)))
+                else:
+                    todo.append(nxt)
+    return out
 
 
 def _capsule_bound(geom: pin.GeometryObject) -> _Bound:
@@ -156,19 +244,8 @@ class SelfCollision:
         self.margin_m = margin_m
         self.stats = BroadPhaseStats()
         self._geoms = list(robot.collision_model.geometryObjects)
-        parents = [int(j) for j in robot.model.parents]
-        body = [int(g.parentJoint) for g in self._geoms]  # rigid body = Pinocchio joint
-        geometric = set(body)
-        self.pairs: list[CollisionPair] = []
-        self.excluded: list[ExcludedPair] = []
-        for i, k in itertools.combinations(range(len(self._geoms)), 2):
-            names = (self._geoms[i].name, self._geoms[k].name)
-            if body[i] == body[k]:
-                self.excluded.append(ExcludedPair(names, "same rigid body"))
-            elif not geometric.intersection(_joint_path(parents, body[i], body[k])):
-                self.excluded.append(ExcludedPair(names, "adjacent bodies"))
-            else:
-                self.pairs.append(CollisionPair(i, k, names))
+        reference = robot.E @ np.clip(np.zeros(robot.nq), robot.lower, robot.upper)
+        self.pairs, self.excluded = self_pair_rule(robot.model, robot.collision_model, reference)
         bounds = [_capsule_bound(g) for g in self._geoms]
         self._joint = np.array([bd.joint for bd in bounds], int)
         self._a = np.array([bd.a for bd in bounds]).reshape(-1, 3)
@@ -260,9 +337,9 @@ class SelfCollision:
         return [pair for pair in self.pairs if self._collide(pair.first, pair.second, st.R, st.p, 0)]
 
     @property
-    def neutral_contacts(self) -> list[CollisionPair]:
-        """Tested pairs already in contact at q = 0 (a sign of overlapping geometry, reported)."""
-        return self.colliding_pairs(np.zeros(self.robot.nq))
+    def touching(self) -> list[ExcludedPair]:
+        """Pairs left out because they touch at the reference pose (by design, or bad geometry)."""
+        return [e for e in self.excluded if e.reason == TOUCHING]
 
 
 _CHECKERS: weakref.WeakKeyDictionary[Robot, SelfCollision] = weakref.WeakKeyDictionary()

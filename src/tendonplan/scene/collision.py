@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -30,6 +29,7 @@ import trimesh
 from trimesh.remesh import subdivide_to_size
 
 from tendonplan.errors import UserInputError
+from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule
 from tendonplan.scene.cables import TUBE_SIDES, Cable, cables_mesh, segment_distance
 from tendonplan.scene.scene import Scene
 
@@ -135,9 +135,9 @@ class CollisionWorld:
         """`coordinate_map` E maps planning coordinates to joint values (q_model = E q).
 
         The probe link is `probe_link`, else the link carrying `tip_frame`; it alone may come to
-        the standoff of a cable jacket. Link pairs are tested for self-collision unless adjacent
-        (see `_adjacent_links`), touching at `reference_q` (default 0: touching by design, like
-        a shaft through a joint centre), or named in `allowed_self_pairs`.
+        the standoff of a cable jacket. Self pairs follow `robot.selfcollision.self_pair_rule` at
+        `reference_q` (default 0) with the self clearance as contact margin, minus the link pairs
+        named in `allowed_self_pairs`.
         """
         self.model = model
         self.data = model.createData()
@@ -150,8 +150,9 @@ class CollisionWorld:
         self.link_of: list[str] = []  # per robot geometry
         for g in collision_model.geometryObjects:
             self.geom.addGeometryObject(g.copy())
-            self.link_of.append(model.frames[_body_frame(model, g.parentFrame)].name)
+            self.link_of.append(geometry_link(model, g))
         self.links = list(dict.fromkeys(self.link_of))
+        self.robot_geom = collision_model
         self.probe_link = self._probe_link(probe_link, tip_frame)
         self.reach_m = _reach(model, collision_model)
         self._structure = _StructureSource(scene)
@@ -161,7 +162,6 @@ class CollisionWorld:
             self.geom.addGeometryObject(pin.GeometryObject(name, 0, 0, pin.SE3.Identity(),
                                                            placeholder))
         self.structure_id, self.cables_id = self.geom.ngeoms - 2, self.geom.ngeoms - 1
-        self.adjacent = _adjacent_links(model, collision_model)
         allowed = {frozenset(p) for p in allowed_self_pairs}
         unknown = sorted({n for p in allowed for n in p} - set(self.links))
         if unknown:
@@ -216,26 +216,12 @@ class CollisionWorld:
 
     def _add_self_pairs(self, allowed: set[frozenset[str]], q_ref: np.ndarray) -> list[tuple[str, str]]:
         """Add the self pairs; return the link pairs left out because they touch at q_ref."""
-        data = pin.GeometryData(self.geom)
-        pin.updateGeometryPlacements(self.model, self.data, self.geom, data, self.E @ q_ref)
-        touching: set[tuple[str, str]] = set()
-        candidates = []
-        n = len(self.link_of)
-        for i in range(n):
-            for j in range(i + 1, n):
-                a, b = self.link_of[i], self.link_of[j]
-                if a != b and frozenset((a, b)) not in self.adjacent | allowed:
-                    candidates.append((i, j))
-        for i, j in candidates:
-            req, res = coal.CollisionRequest(), coal.CollisionResult()
-            req.security_margin = self.params.self_clearance_m
-            if coal.collide(self.geom.geometryObjects[i].geometry, _tf(data.oMg[i]),
-                            self.geom.geometryObjects[j].geometry, _tf(data.oMg[j]), req, res):
-                touching.add(tuple(sorted((self.link_of[i], self.link_of[j]))))  # type: ignore[arg-type]
-        for i, j in candidates:
-            if tuple(sorted((self.link_of[i], self.link_of[j]))) not in touching:
-                self._pair(i, j, self.params.self_clearance_m)
-        return sorted(touching)
+        margin = self.params.self_clearance_m
+        pairs, excluded = self_pair_rule(self.model, self.robot_geom, self.E @ q_ref, margin)
+        for pair in pairs:
+            if frozenset((self.link_of[pair.first], self.link_of[pair.second])) not in allowed:
+                self._pair(pair.first, pair.second, margin)
+        return sorted({e.links for e in excluded if e.reason == TOUCHING})
 
     def _pair(self, i: int, j: int, margin: float) -> None:
         self.geom.addCollisionPair(pin.CollisionPair(i, j))
@@ -372,10 +358,6 @@ def nearest_cable(point: np.ndarray, cables: Sequence[Cable]) -> int:
     return int(np.argmin(gaps))
 
 
-def _tf(m: pin.SE3) -> coal.Transform3s:
-    return coal.Transform3s(m.rotation, m.translation)
-
-
 def _reach(model: pin.Model, geom: pin.GeometryModel) -> float:
     """An upper bound on the distance from the base origin to any robot geometry, any q."""
     chain = np.zeros(model.njoints)
@@ -402,64 +384,3 @@ def bvh_model(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:
     bvh.addTriangles(np.ascontiguousarray(faces, dtype=np.int64))
     bvh.endModel()
     return bvh
-
-
-def _body_frame(model: pin.Model, frame: int) -> int:
-    """The BODY frame (link) a frame belongs to: itself, or the first BODY above it."""
-    if model.frames[frame].type == pin.FrameType.BODY:
-        return frame
-    return _parent_link(model, frame)
-
-
-def _parent_link(model: pin.Model, frame: int) -> int:
-    """The first BODY frame above `frame` (0 for the universe)."""
-    seen = {frame}
-    f = model.frames[frame].parentFrame
-    while f != 0 and f not in seen:
-        if model.frames[f].type == pin.FrameType.BODY:
-            return f
-        seen.add(f)
-        f = model.frames[f].parentFrame
-    if f == 0:
-        return 0
-    # A broken chain: buildReducedModel leaves the frames of locked joints as their own parents.
-    # Such a link is rigidly fixed to its joint's body: the last intact BODY frame on that joint.
-    joint = model.frames[frame].parentJoint
-    intact = [k for k in range(frame) if model.frames[k].type == pin.FrameType.BODY
-              and model.frames[k].parentJoint == joint and not _broken(model, k)]
-    return intact[-1] if intact else 0
-
-
-def _broken(model: pin.Model, frame: int) -> bool:
-    seen = {frame}
-    f = model.frames[frame].parentFrame
-    while f != 0:
-        if f in seen:
-            return True
-        seen.add(f)
-        f = model.frames[f].parentFrame
-    return False
-
-
-def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set[frozenset[str]]:
-    """Link pairs with geometry whose kinematic path runs only through links without geometry."""
-    parent: dict[int, int] = {}
-    for f in range(1, model.nframes):
-        if model.frames[f].type == pin.FrameType.BODY:
-            parent[f] = _parent_link(model, f)
-    neighbours: dict[int, set[int]] = {0: set(), **{f: set() for f in parent}}
-    for child, par in parent.items():
-        neighbours[child].add(par)
-        neighbours[par].add(child)
-    with_geometry = {_body_frame(model, g.parentFrame) for g in collision_model.geometryObjects}
-    out: set[frozenset[str]] = set()
-    for start in with_geometry:
-        seen, todo = {start}, deque([start])
-        while todo:
-            for nxt in neighbours[todo.popleft()] - seen:
-                seen.add(nxt)
-                if nxt in with_geometry:
-                    out.add(frozenset((model.frames[start].name, model.frames[nxt].name)))
-                else:
-                    todo.append(nxt)
-    return out

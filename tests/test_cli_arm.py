@@ -82,3 +82,18 @@ def test_arm_summary_json(capsys) -> None:
     data = json.loads(out)
     assert code == 0 and data["dof"] == 7 and data["total_mass_kg"] == pytest.approx(4.7)
     assert len(data["cables"]) == 10 and data["tension_n"] == [5.0, 600.0]
+
+
+def test_fk_on_a_panda_through_the_cli(capsys) -> None:
+    from conftest import PANDA_URDF, SHARE
+
+    args = ["fk", "--json", "--urdf", str(PANDA_URDF), "--package-dir", str(SHARE),
+            "--tip-frame", "panda_hand_tcp", "--lock", "panda_finger_joint1=0",
+            "--lock", "panda_finger_joint2=0", "--", "0", "0", "0", "-1.5", "0", "1.5", "0"]
+    code, out, err = _run(args, capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["cable_lengths"] is None and data["tension_feasible"] is None
+    assert data["within_limits"] is True and data["sigma_min"] > 0.05
+    code, _, err = _run(["fk", "--urdf", str(PANDA_URDF), "--lock", "finger", "--", "0"], capsys)
+    assert code == 2 and "expected JOINT=VALUE" in err

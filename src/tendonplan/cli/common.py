@@ -42,6 +42,10 @@ def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--urdf", type=Path, help="any URDF instead of the paper arm")
     group.add_argument("--routing", type=Path, help="cable-routing TOML for --urdf")
     group.add_argument("--tip-frame", help="frame of the tool tip for --urdf (default: last frame)")
+    group.add_argument("--package-dir", type=Path, action="append", default=[], metavar="DIR",
+                       help="where package:// meshes of --urdf resolve (repeatable; default: its folder)")
+    group.add_argument("--lock", action="append", default=[], metavar="JOINT=VALUE",
+                       help="fix a joint of --urdf at a value (e.g. a gripper finger; repeatable)")
 
 
 def load_robot(args: argparse.Namespace):
@@ -51,9 +55,21 @@ def load_robot(args: argparse.Namespace):
     if args.urdf is not None:
         if args.params is not None:
             raise UserInputError("--params is for the paper arm; do not combine it with --urdf")
-        return Robot.from_urdf(args.urdf, routing=args.routing, tip_frame=args.tip_frame)
+        return Robot.from_urdf(args.urdf, routing=args.routing, tip_frame=args.tip_frame,
+                               package_dirs=args.package_dir or None,
+                               locked_joints=_locked_joints(args.lock))
     params = PaperArmParams.load(args.params) if args.params else PaperArmParams()
     return paper_arm_robot(params)
+
+
+def _locked_joints(items: list[str]) -> dict[str, float]:
+    locked = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UserInputError(f"--lock {item!r}: expected JOINT=VALUE, e.g. panda_finger_joint1=0")
+        locked[name] = parse_vector([value], 1, f"--lock {name}")[0]
+    return locked
 
 
 def parse_vector(values: list[str], size: int, name: str) -> np.ndarray:

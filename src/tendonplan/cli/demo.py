@@ -1,38 +1,53 @@
-"""`tendonplan demo`: the main job on the built-in default, end to end as far as it exists."""
+"""`tendonplan demo`: the built-in default job, end to end as far as the pipeline goes today.
+
+The paper arm: summary, URDF export, the model page's reference poses, the Monte Carlo workspace
+with its figures; the built-in `rect` tunnel: scene files and the collision checks at two carrier
+poses. Everything goes into one folder, with demo.json as the index.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from tendonplan.cli.arm import arm_summary, fk_report
-from tendonplan.cli.common import to_jsonable
+from tendonplan.cli.common import positive_int, to_jsonable
 from tendonplan.config import write_text_atomic
-from tendonplan.robot import PaperArmParams, export_paper_arm, paper_arm_robot
+from tendonplan.errors import UserInputError
+from tendonplan.robot import PaperArmParams, Robot, export_paper_arm, paper_arm_robot
 
 REFERENCE_POSES_DEG = {
     "rest": [0, 0, 0, 0, 0, 0, 0],
     "reference_2": [30, -20, 40, 90, -45, 10, 35],
     "reference_3": [-50, 55, -25, -60, 20, -35, 50],
 }
+# Carrier poses (x, y, yaw) of issue 4's acceptance check, with the arm at q = (0 0 0 0.5 0 0 0).
+CARRIER_CHECKS = {"centre line": (5.0, 0.0, 0.0), "against the left rack": (5.0, 1.05, 0.0)}
+CHECK_Q = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the built-in default job into a folder",
-                       description="Summarise the paper arm, export its URDF and routing, evaluate the "
-                                   "reference poses and draw its workspace, into DIR.")
-    p.add_argument("-o", "--output", type=Path, default=Path("out"), metavar="DIR")
-    p.add_argument("--samples", type=int, default=100_000, help="workspace samples (default 100000)")
+                       description="Summarise the paper arm, export its URDF and routing, evaluate "
+                                   "the reference poses, sample its workspace with figures, build "
+                                   "the rect tunnel and check the arm in it; all into DIR.")
+    p.add_argument("-o", "--output", type=Path, default=Path("out"), metavar="DIR",
+                   help="output folder (default out)")
+    p.add_argument("--samples", type=positive_int, default=100_000,
+                   help="workspace samples (default 100000)")
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from tendonplan.analysis.workspace import WorkspaceOptions, run_workspace
-
-    out = args.output
+    out: Path = args.output
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserInputError(f"-o {out}: cannot create ({exc.strerror})") from None
     params = PaperArmParams()
     robot = paper_arm_robot(params)
     urdf, routing = export_paper_arm(params, out / "urdf")
@@ -41,9 +56,39 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for name, r in poses.items():
         print(f"  {name:<12} tip {np.array2string(r['probe'], precision=4)}  "
               f"sigma_min {r['sigma_min']:.4f}  tension-feasible {r['tension_feasible']}")
-    report = run_workspace(robot, WorkspaceOptions(samples=args.samples), out / "workspace")
-    print(report.summary_text())
-    summary = {"arm": arm_summary(robot), "reference_poses": poses, "workspace": report.as_json()}
-    write_text_atomic(out / "demo.json", json.dumps(to_jsonable(summary), indent=2) + "\n")
-    print(f"wrote {out / 'demo.json'} and the workspace figures in {out / 'workspace'}")
+    index = {"arm": arm_summary(robot), "reference_poses": poses,
+             "workspace": _workspace(robot, args.samples, out / "workspace"),
+             "scene": _scene(robot, out / "scene")}
+    write_text_atomic(out / "demo.json", json.dumps(to_jsonable(index), indent=2) + "\n")
+    print(f"wrote {out / 'demo.json'}")
     return 0
+
+
+def _workspace(robot: Robot, samples: int, out: Path) -> dict[str, Any]:
+    from tendonplan.analysis.plots import workspace_figures
+    from tendonplan.analysis.workspace import WorkspaceParams, analyse_workspace
+
+    result = analyse_workspace(robot, WorkspaceParams(samples=samples))
+    summary = result.summary()
+    summary["files"] = [str(f) for f in workspace_figures(result, out)]
+    print(f"workspace ({samples} samples): yoz ellipse {summary['yoz_minor_axis']:.3f} x "
+          f"{summary['yoz_major_axis']:.3f} m, singular {100 * summary['singular_fraction']:.1f}%, "
+          f"tension-feasible {100 * summary['tension_feasible_fraction']:.1f}%, section covered "
+          f"{100 * summary['section_coverage']:.1f}%; figures in {out}")
+    return summary
+
+
+def _scene(robot: Robot, out: Path) -> dict[str, Any]:
+    from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
+
+    path = build_scene("rect").write(out)
+    world = CollisionWorld.for_robot(robot, load_scene(path))
+    checks = {}
+    for name, (x, y, yaw) in CARRIER_CHECKS.items():
+        world.set_base(CarrierPose(x, y, yaw))
+        result = world.check(CHECK_Q)
+        checks[name] = {"base": [x, y, yaw], **result.as_dict()}
+        verdict = "collides with " + ", ".join(f"{a}-{b}" for a, b in result.pairs[:3]) \
+            if result.collision else f"free, min clearance {result.min_clearance_m:.3f} m"
+        print(f"rect tunnel, base at ({x}, {y}, {yaw}): {verdict}")
+    return {"scene": str(path), "checks": checks}

@@ -43,6 +43,15 @@ def triple(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
             + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b row-wise for (..., 3) arrays (np.cross costs tens of µs of overhead per call)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def _skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
@@ -130,7 +139,7 @@ class BatchKinematics:
         """(N, 3, n) Jacobian in q of points x (N, 3) rigidly attached to `joint`."""
         Ju = np.zeros((len(x), 3, self.E.shape[0]))
         for j in self.supports[joint]:
-            col = np.cross(st.z[j], x - st.p[j]) if self.revolute[j] else st.z[j]
+            col = cross(st.z[j], x - st.p[j]) if self.revolute[j] else st.z[j]
             Ju[:, :, self.idx_q[j]] = col
         return Ju @ self.E
 
@@ -216,7 +225,7 @@ class BatchKinematics:
             return J_L, rhs
         x = self.anchor_positions(st)
         tip = self._tip_base(st)
-        moved_all = self.robot.cables.moved_by(self.robot.ball_joints)
+        moved_all = self.robot.ball_anchor_masks
         for ball, moved in zip(self.robot.ball_joints, moved_all, strict=True):
             cols, centre = list(ball.coords), st.p[ball.joints[0]]
             J_L[:, :, cols] = 0.0
@@ -226,11 +235,11 @@ class BatchKinematics:
                 d = x[b] - x[a]
                 u = d / np.sqrt(np.einsum("ni,ni->n", d, d))[:, None]
                 sign, anchor = (1.0, b) if moved[b] else (-1.0, a)
-                J_L[:, c, cols] += sign * np.cross(x[anchor] - centre, u)
+                J_L[:, c, cols] += sign * cross(x[anchor] - centre, u)
             S, M = self._mass_moment(st, ball.moved)
-            rhs[:, cols] = np.cross(S - M * centre, self.gravity)
+            rhs[:, cols] = cross(S - M * centre, self.gravity)
             if force_base is not None:
-                rhs[:, cols] += np.cross(tip - centre, force_base)
+                rhs[:, cols] += cross(tip - centre, force_base)
         return J_L, rhs
 
     def _mass_moment(self, st: BatchState, joints: frozenset[int]) -> tuple[np.ndarray, float]:
@@ -253,7 +262,7 @@ class BatchKinematics:
             sub = self._subtree[j]
             S, M = mass_moment[:, sub].sum(axis=1), mass[sub].sum()
             if self.revolute[j]:
-                grad_u[:, self.idx_q[j]] = -np.cross(st.z[j], S - M * st.p[j]) @ g
+                grad_u[:, self.idx_q[j]] = -cross(st.z[j], S - M * st.p[j]) @ g
             else:
                 grad_u[:, self.idx_q[j]] = -M * (st.z[j] @ g)
         return grad_u @ self.E

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tendonplan.errors import RobotModelError
+from tendonplan.robot.batch import cross
 from tendonplan.robot.routing import Routing
 
 if TYPE_CHECKING:
@@ -120,8 +121,8 @@ class CableSet:
         d, seg_len = self._segments(anchors)
         u = d / seg_len[:, None]
         r = anchors - centre
-        arm = (np.cross(r[self.seg_b], u) * moved[self.seg_b, None]
-               - np.cross(r[self.seg_a], u) * moved[self.seg_a, None])
+        arm = (cross(r[self.seg_b], u) * moved[self.seg_b, None]
+               - cross(r[self.seg_a], u) * moved[self.seg_a, None])
         out = np.zeros((len(self), 3))
         np.add.at(out, self.seg_cable, arm)
         return out

@@ -306,6 +306,11 @@ class Robot:
             busy |= {int(j) for j in self.cables.anchor_joint}
         return find_ball_joints(self.model, self.E, busy)
 
+    @functools.cached_property
+    def ball_anchor_masks(self) -> list[np.ndarray]:
+        """Per ball joint, which cable anchors (A,) it turns."""
+        return self.cables.moved_by(self.ball_joints) if self.cables is not None else []
+
     def subtree_mass_data(self, q: np.ndarray) -> pin.Data:
         """Data with joint placements, subtree masses and centres of mass (joint frames) at q."""
         pin.centerOfMass(self.model, self._gravity_data, self.E @ q, True)

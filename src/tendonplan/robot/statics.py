@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from tendonplan.errors import RobotModelError
-from tendonplan.robot.batch import triple
+from tendonplan.robot.batch import cross, triple
 from tendonplan.robot.routing import TensionLimits
 
 if TYPE_CHECKING:
@@ -324,14 +324,14 @@ def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray 
     anchors = robot.cables.anchor_positions(state)
     tip = state.placement(robot.tip_frame_id).translation
     g = robot.model.gravity.linear
-    for ball, moved in zip(robot.ball_joints, robot.cables.moved_by(robot.ball_joints), strict=True):
+    for ball, moved in zip(robot.ball_joints, robot.ball_anchor_masks, strict=True):
         cols, j3 = list(ball.coords), ball.joints[2]
         centre = data.oMi[ball.joints[0]].translation
         J_L[:, cols] = robot.cables.torque_arms(anchors, centre, moved)
         com = data.oMi[j3].act(data.com[j3])  # Pinocchio keeps subtree centres in the joint frame
-        rhs[cols] = data.mass[j3] * np.cross(com - centre, g)
+        rhs[cols] = data.mass[j3] * cross(com - centre, g)
         if force_base is not None:
-            rhs[cols] += np.cross(tip - centre, force_base)
+            rhs[cols] += cross(tip - centre, force_base)
     return J_L, rhs
 
 

@@ -177,7 +177,7 @@ kink where the binding pair changes.
   (a reach of about 1.1 m cannot span 2.5 m x 1.8 m), and only {_pct(ws.coverage_feasible.fraction)}
   with the tension constraint. "Sufficient coverage" holds only with the carrier moving the base.
 - No sample is in self-collision with the assumed collision radii (arm-model.md gives none): the
-  folded wrist stays about 6 cm off the upper arm even at the limits. Thicker dielectric bodies (the
+  folded wrist stays about 5 cm off the upper arm even at the limits. Thicker dielectric bodies (the
   paper's flexible insulating covers) would make the filter matter; it is tested on such a variant.
 - About {_pct(1 - summary['tension_feasible_fraction'])} of uniformly sampled configurations
   cannot be held by the cables under gravity ({_pct(1 - weak_feasible)} at T_max = 300 N): the

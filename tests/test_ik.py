@@ -145,3 +145,20 @@ def test_cli(capsys: pytest.CaptureFixture[str], ik: IKSolver) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["ik", "--target", "0", "0", "--approach", "0", "0", "1"])
     assert exc.value.code == 2
+
+
+def test_round_trips_at_theta_b_zero(ik: IKSolver, arm: Robot) -> None:
+    """Where a ball joint's coordinate rows go blind the NLP balances torques as the re-check
+    does, so targets of poses with θb1 = 0 or θb2 = 0 are solved."""
+    rng = np.random.default_rng(21)
+    found = 0
+    while found < 6:
+        q = arm.random_q(1, rng)[0]
+        q[2 if found % 2 else 6] = 0.0
+        st = arm.state(q)
+        if not ik.check(q, st.tip_position, st.probe_axis)[0]:
+            continue
+        found += 1
+        res = ik.solve(st.tip_position, st.probe_axis)
+        assert res.status == "solved", res.reason
+        assert solve_tensions(arm, res.q).margin_n >= ik.params.tension_margin_n - 1e-6

@@ -12,6 +12,7 @@ import pytest
 
 from tendonplan.errors import RobotModelError
 from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.robot.statics import balance_system
 from tendonplan.robot.symbolic import SymbolicModel, robot_expressions
 
 TOL = 1e-10
@@ -176,3 +177,28 @@ def test_rejects_unknown_frame_and_joint() -> None:
     model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
     with pytest.raises(RobotModelError):
         SymbolicModel(model)
+
+
+def test_balance_rows_equal_statics_balance_system() -> None:
+    """The NLP's statics rows are `balance_system`'s, ball joints included, at θb = 0 too."""
+    mount = pin.SE3(pin.rpy.rpyToMatrix(0.2, -0.4, 0.9), np.array([5.0, 0.3, 0.4]))
+    rng = np.random.default_rng(5)
+    for robot in (paper_arm_robot(), paper_arm_robot().with_mount(mount)):
+        ex = robot_expressions(robot)
+        fn, kinematics = ex.balance_function(), ex.functions()
+        for k in range(12):
+            q = robot.random_q(1, rng)[0]
+            if k % 2 == 0:
+                q[2] = 0.0  # shoulder θb = 0: θm1 and θr1 turn about the same axis
+            if k % 3 == 0:
+                q[6] = 0.0  # wrist θb = 0
+            F = rng.normal(scale=5.0, size=3)
+            A, rhs = (np.array(v) for v in fn(q, F))
+            A_ref, rhs_ref = balance_system(robot, robot.state(q), F)
+            np.testing.assert_allclose(A, A_ref, atol=TOL)
+            np.testing.assert_allclose(rhs.ravel(), rhs_ref, atol=TOL)
+            if k % 2 == 0:
+                # The coordinate rows go blind there, the torque rows do not.
+                J_L = np.array(kinematics(q)[4])
+                assert np.linalg.matrix_rank(J_L[:4, :3], tol=1e-9) == 2
+                assert np.linalg.matrix_rank(A[:4, :3], tol=1e-9) == 3

@@ -30,7 +30,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -38,19 +38,17 @@ from scipy.spatial import cKDTree
 
 from tendonplan.config import atomic_path, load_dataclass
 from tendonplan.errors import ConfigError, UserInputError
+from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.model import Robot
 from tendonplan.robot.statics import balance_system
 from tendonplan.robot.symbolic import robot_expressions
 
+if TYPE_CHECKING:
+    from tendonplan.scene.collision import CollisionWorld
+
 STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
 _CFLAGS = "-O1 -fPIC -shared"
-
-
-class CollisionChecker(Protocol):
-    """What the IK needs of a collision world: an exact check of one configuration."""
-
-    def check(self, q: np.ndarray) -> Any: ...  # -> object with .collision, .pairs, .min_clearance_m
 
 
 @dataclass(frozen=True)
@@ -73,10 +71,20 @@ class IKParams:
     seed_direction_m: float = 0.3  # how many metres of tip distance one radian of approach is worth
     ipopt_tol: float = 1e-6
     compile: bool = True  # compile the NLP to C once (cached); falls back if no C compiler
+    clearance_buffer_m: float = 2e-4  # gap the NLP keeps beyond the collision world's margins
+    clearance_rounds: int = 2  # plane sets per start: at the seed, then at a colliding answer
+    section_length_m: float = 0.2  # longest piece of a link that gets planes of its own
     extra: dict[str, float] = field(default_factory=dict)  # further IPOPT options, by name
 
     def __post_init__(self) -> None:
-        positive = ("position_tol_m", "angle_tol_deg", "max_solve_s", "ipopt_tol", "seed_direction_m")
+        positive = (
+            "position_tol_m",
+            "angle_tol_deg",
+            "max_solve_s",
+            "ipopt_tol",
+            "seed_direction_m",
+            "section_length_m",
+        )
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"ik.{name} must be > 0, got {getattr(self, name)}")
@@ -86,10 +94,11 @@ class IKParams:
             "tension_margin_n",
             "posture_weight",
             "margin_weight",
+            "clearance_buffer_m",
         ):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"ik.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("max_starts", "diagnose_starts", "max_iter", "library_size"):
+        for name in ("max_starts", "diagnose_starts", "max_iter", "library_size", "clearance_rounds"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"ik.{name} must be >= 1, got {getattr(self, name)}")
 
@@ -157,6 +166,7 @@ class _Check:
     tensions: np.ndarray | None
     margin_n: float
     tension_reason: str
+    colliding: bool = False  # the exact coal check of the scene (False without a scene)
 
 
 @dataclass(frozen=True)
@@ -226,9 +236,11 @@ class IKSolver:
         self,
         robot: Robot,
         params: IKParams | None = None,
-        collision: CollisionChecker | None = None,
+        collision: CollisionWorld | None = None,
     ) -> None:
-        """`collision` (e.g. a scene CollisionWorld at the carrier pose) re-checks every answer.
+        """`collision`, a scene world for this robot at its carrier pose (the robot's mount),
+        adds clearance rows to the NLP and gives the exact verdict on every answer; it may be
+        moved with `set_base` between solves (the rows read its scene at each start).
 
         A robot with closed-form seeds (`robot.analytic_seeds`, the paper arm's hierarchical IK)
         gets them as starts after the nearest library sample."""
@@ -247,6 +259,12 @@ class IKSolver:
         robot, prm, n, m = self.robot, self.params, self.n, self.m
         ex = robot_expressions(robot)
         q = ex.q
+        # Plane slots per section: the structure and the cables, once per round.
+        self._clearance = (
+            ClearanceRows(robot, ex.model, prm.section_length_m, OBSTACLES * prm.clearance_rounds)
+            if self.collision is not None
+            else None
+        )
         P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
         target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
         q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
@@ -271,7 +289,13 @@ class IKSolver:
             t, s = ca.SX.sym("t", m), ca.SX.sym("s")
             # Statics rows in units of the largest gravity torque at rest, so they are O(1).
             torque_scale = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
-            statics = ca.mtimes(ex.cable_jacobian.T, scale * t) + ex.gravity - ca.mtimes(J.T, F)
+            # The rows of `balance_system` (ball joints as torques about their centres), so the
+            # NLP and the exact re-check agree at θb = 0, where the coordinate rows go blind.
+            statics = (
+                ca.mtimes(ex.balance_jacobian.T, scale * t)
+                - ex.balance_load
+                - ca.mtimes(ex.balance_force, F)
+            )
             groups["statics"] = (statics / torque_scale, 0.0, 0.0)
             groups["margin"] = (
                 ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s),
@@ -290,6 +314,9 @@ class IKSolver:
         M = ca.mtimes(J, J.T) - sigma2 * ca.SX.eye(3)
         minors2 = sum(M[i, i] * M[j, j] - M[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2)))
         groups["sigma"] = (ca.vertcat(ca.trace(M), 10.0 * minors2, 100.0 * ca.det(M)), 0.0, math.inf)
+        if self._clearance is not None:
+            groups["clearance"] = (self._clearance.rows, 0.0, math.inf)
+            P = ca.vertcat(P, self._clearance.params)
 
         g_parts, lbg, ubg, self._rows = [], [], [], {}
         for name, (expr, lo, hi) in groups.items():
@@ -341,32 +368,32 @@ class IKSolver:
         tgt = self._validated(target, approach, force)
         seeds = self._seeds(tgt, seed)
         best: _Check | None = None
-        colliding: tuple[_Check, Any] | None = None
+        colliding: _Check | None = None
         starts = iterations = 0
+        blocked = False
         for q0 in seeds[: self.params.max_starts]:
             if starts == 1 and self.robot.analytic_seeds is not None:
                 # The nearest sample did not lead to a solution: the closed form goes next.
                 seeds[1:1] = self._analytic_seeds(tgt)
-            q, its = self._run(tgt, q0, q0)
-            starts, iterations = starts + 1, iterations + its
-            if q is None:
+            planes, blocked = self._start_planes(tgt, q0)
+            # A target that leaves the probe too close to the scene needs no clearance rows to
+            # fail: the first valid pose found without them says "collision" and where.
+            check, runs, its = self._start(tgt, q0, None if blocked else planes, blocked)
+            starts, iterations = starts + runs, iterations + its
+            if check is None:
                 continue
-            check = self._check(q, tgt)
-            if self._valid(check):
-                hit = self.collision.check(q) if self.collision is not None else None
-                if hit is None or not hit.collision:
-                    return self._result("solved", "", check, t0, starts, iterations)
-                colliding = colliding or (check, hit)
             best = best or check
-        if colliding is not None:
-            # Valid but colliding from every start (the NLP has no clearance rows yet).
-            check, hit = colliding
-            reason = (
-                f"every valid pose found collides: {', '.join(map(' / '.join, hit.pairs))} "
-                f"(min clearance {hit.min_clearance_m * 1000:.3g} mm)"
-            )
-            return self._result("collision", reason, check, t0, starts, iterations)
-        status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best)
+            if self._valid(check):
+                return self._result("solved", "", check, t0, starts, iterations)
+            if self._pose_verdict(check)[0] == "solved":
+                colliding = colliding or check
+                if blocked:
+                    break
+        if blocked and colliding is not None:
+            status, reason = self._verdict(colliding, "the target leaves the probe's end too close "
+                                           "to the scene; a valid pose there collides")
+            return self._result(status, reason, colliding, t0, starts, iterations)
+        status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best, colliding)
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
 
     def check(
@@ -400,7 +427,9 @@ class IKSolver:
             else [np.clip(self.robot.check_q(seed, "seed"), self.robot.lower, self.robot.upper)]
         )
         k = self.params.max_starts + self.params.diagnose_starts
-        seeds += [self.library.q[i] for i in self.library.nearest(tgt.position, tgt.approach, k)]
+        # In a scene, look further and start from the collision-free samples first.
+        near = self.library.nearest(tgt.position, tgt.approach, 3 * k if self.collision else k)
+        seeds += self._free_first([self.library.q[i] for i in near])[:k]
         if not seeds:
             seeds.append((self.robot.lower + self.robot.upper) / 2.0)
         return seeds
@@ -422,7 +451,54 @@ class IKSolver:
         v = _batch_verdict(robot, self._batch, Q)
         ok = (v.sigma_min >= self.params.sigma_required) & (v.margin_n >= self.params.tension_margin_n)
         order = np.lexsort((-v.sigma_min, -np.minimum(v.margin_n, 1e6), ~ok))
-        return [Q[i] for i in order[: self.params.max_starts]]
+        return self._free_first([Q[i] for i in order])[: self.params.max_starts]
+
+    def _free_first(self, Q: list[np.ndarray]) -> list[np.ndarray]:
+        """The collision-free configurations first, each group in its given order."""
+        if self.collision is None or not Q:
+            return Q
+        hit = self.collision.collides_many(np.array(Q))
+        return [Q[i] for i in np.argsort(hit, kind="stable")]
+
+    def _start_planes(self, tgt: _Target, q0: np.ndarray) -> tuple[np.ndarray | None, bool]:
+        """Planes for one start (slots (S, K, 4)): the links at the seed, the tip's at the
+        target; and whether the target itself leaves the probe too close to the scene."""
+        rows = self._clearance
+        if rows is None or self.collision is None:
+            return None, False
+        planes = rows.inactive()
+        tip = rows.tip_joint_at(tgt.position, tgt.approach, q0)
+        first, blocked = rows.planes(self.collision, q0, self.params.clearance_buffer_m, tip)
+        planes[:, :OBSTACLES] = first
+        return planes, blocked < 0.0
+
+    def _add_planes(self, planes: np.ndarray, rnd: int, q: np.ndarray) -> None:
+        assert self._clearance is not None and self.collision is not None
+        new, _ = self._clearance.planes(self.collision, q, self.params.clearance_buffer_m)
+        planes[:, rnd * OBSTACLES : (rnd + 1) * OBSTACLES] = new
+
+    def _start(
+        self, tgt: _Target, q0: np.ndarray, planes: np.ndarray | None, blocked: bool
+    ) -> tuple[_Check | None, int, int]:
+        """One start from q0: (last answer checked or None, IPOPT runs, iterations).
+
+        While the answer is valid but collides, the planes seen from it fill the next slots
+        and IPOPT goes on from it (`clearance_rounds` in all)."""
+        relax = ("clearance",) if blocked else ()
+        rounds = self.params.clearance_rounds if planes is not None else 1
+        check, q_start, iterations = None, q0, 0
+        for rnd in range(rounds):
+            q, its = self._run(tgt, q_start, q0, relax, planes=planes)
+            iterations += its
+            if q is None:
+                return check, rnd + 1, iterations
+            check = self._check(q, tgt)
+            if rnd + 1 == rounds or not check.colliding or self._pose_verdict(check)[0] != "solved":
+                return check, rnd + 1, iterations
+            assert planes is not None
+            self._add_planes(planes, rnd + 1, q)
+            q_start = q
+        return check, rounds, iterations
 
     def _run(
         self,
@@ -431,10 +507,14 @@ class IKSolver:
         q_seed: np.ndarray,
         relax: tuple[str, ...] = (),
         reach: bool = False,
+        planes: np.ndarray | None = None,
     ) -> tuple[np.ndarray | None, int]:
-        """One IPOPT start; `relax` names constraint groups to drop. Returns (q or None, iters)."""
+        """One IPOPT start; `relax` names constraint groups to drop, `planes` are the clearance
+        planes (none: every clearance row holds). Returns (q or None, iterations)."""
         u, w = _perpendicular_basis(tgt.approach)
         p = np.r_[tgt.position, u, w, tgt.approach, tgt.force, q_seed, 1.0 if reach else 0.0]
+        if self._clearance is not None:
+            p = np.r_[p, (planes if planes is not None else self._clearance.inactive()).ravel()]
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         for name in relax:
@@ -475,12 +555,26 @@ class IKSolver:
         if self.m:
             res = self.robot.tension_solver.solve(*balance_system(self.robot, state, tgt.force))
             T, margin, reason = res.tensions, res.margin_n, res.reason
-        return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason)
+        hit = self.collision is not None and self.collision.collides(q)
+        return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason, hit)
 
     def _valid(self, c: _Check) -> bool:
-        return self._verdict(c)[0] == "solved"
+        return self._pose_verdict(c)[0] == "solved" and not c.colliding
 
-    def _verdict(self, c: _Check) -> tuple[str, str]:
+    def _verdict(self, c: _Check, prefix: str = "collides") -> tuple[str, str]:
+        """The pose verdict, then the scene's: "collision" with the pairs and min clearance."""
+        status, reason = self._pose_verdict(c)
+        if status != "solved" or not c.colliding:
+            return status, reason
+        assert self.collision is not None
+        hit = self.collision.check(c.q)  # slow (all distances): only to say why
+        return "collision", (
+            f"{prefix}: {', '.join(map(' / '.join, hit.pairs))} "
+            f"(min clearance {hit.min_clearance_m * 1000:.3g} mm)"
+        )
+
+    def _pose_verdict(self, c: _Check) -> tuple[str, str]:
+        """Reach, limits, σmin and tensions, the scene left out."""
         prm = self.params
         if c.position_error > prm.position_tol_m or c.angle_error_deg > prm.angle_tol_deg:
             return "unreachable", (
@@ -502,15 +596,30 @@ class IKSolver:
         return "solved", ""
 
     def _diagnose(
-        self, tgt: _Target, seeds: list[np.ndarray], best: _Check | None
+        self, tgt: _Target, seeds: list[np.ndarray], best: _Check | None, colliding: _Check | None
     ) -> tuple[str, str, _Check | None, int, int]:
         """Relax the constraints one group at a time; the first group whose removal lets the
-        target be reached is the reason."""
+        target be reached is the reason. `colliding` is a valid pose found colliding."""
         starts = iterations = 0
+        if self.collision is not None:
+            # Without the clearance rows: a valid pose that collides says "collision".
+            for q0 in seeds[: self.params.diagnose_starts if colliding is None else 0]:
+                q, its = self._run(tgt, q0, q0, ("clearance",))
+                starts, iterations = starts + 1, iterations + its
+                check = self._check(q, tgt) if q is not None else None
+                if check is None or self._pose_verdict(check)[0] != "solved":
+                    continue
+                if not check.colliding:
+                    return "solved", "", check, starts, iterations
+                colliding = colliding or check
+            if colliding is not None:
+                status, reason = self._verdict(colliding, "every valid pose found collides")
+                return status, reason, colliding, starts, iterations
+        free = ("clearance",) if self.collision is not None else ()
         levels: list[tuple[str, tuple[str, ...]]] = []
         if self.m:
-            levels.append(("tension-infeasible", ("tension",)))
-        levels.append(("singular", ("tension", "sigma")))
+            levels.append(("tension-infeasible", ("tension", *free)))
+        levels.append(("singular", ("tension", "sigma", *free)))
         for status, relax in levels:
             for q0 in seeds[: self.params.diagnose_starts]:
                 q, its = self._run(tgt, q0, q0, relax)
@@ -527,7 +636,11 @@ class IKSolver:
         closest: _Check | None = None
         for q0 in seeds[: self.params.diagnose_starts]:
             q, its = self._run(
-                tgt, q0, q0, ("tension", "sigma", "statics", "position", "axis", "axis_sign"), reach=True
+                tgt,
+                q0,
+                q0,
+                ("tension", "sigma", "statics", "position", "axis", "axis_sign", *free),
+                reach=True,
             )
             starts, iterations = starts + 1, iterations + its
             if q is not None:

@@ -10,7 +10,7 @@ into `casadi.Function`s (and `.map`-ed for batches).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import TYPE_CHECKING
@@ -113,6 +113,10 @@ class SymbolicModel:
             raise RobotModelError(f"frame {frame!r} is not in the model")
         return self.model.getFrameId(frame)
 
+    def joint_pose(self, joint: int) -> tuple[ca.SX, ca.SX]:
+        """(R, p): a joint frame's orientation and origin in the world (after its motion)."""
+        return self._poses[joint].R, self._poses[joint].p
+
     def frame_pose(self, frame: str) -> tuple[ca.SX, ca.SX]:
         """(R, p): the frame's orientation and origin in the world."""
         f = self.model.frames[self.frame_id(frame)]
@@ -175,6 +179,16 @@ class SymbolicModel:
                 V -= inertia.mass * ca.dot(ca.DM(g), self._poses[i].apply(inertia.lever))
         return V
 
+    def mass_moment(self, joints: Iterable[int]) -> tuple[ca.SX, float]:
+        """(Σ m_k c_k, Σ m_k) over the bodies of `joints`: their first mass moment and mass."""
+        S, M = ca.SX.zeros(3), 0.0
+        for j in joints:
+            inertia = self.model.inertias[j]
+            if inertia.mass != 0.0:
+                S += inertia.mass * self._poses[j].apply(inertia.lever)
+                M += inertia.mass
+        return S, M
+
     def gravity(self) -> ca.SX:
         """Generalized gravity ∇V(q) = Eᵀ g_urdf(q), the torque that holds the arm still."""
         return ca.gradient(self.potential(), self.q)
@@ -188,7 +202,12 @@ class SymbolicModel:
 
 @dataclass(frozen=True)
 class RobotExpressions:
-    """The SX expressions an IK or a planner needs for one robot, all in terms of `q`."""
+    """The SX expressions an IK or a planner needs for one robot, all in terms of `q`.
+
+    The statics system is `balance_jacobianᵀ T = balance_load + balance_force F` (F the tip force
+    in the world), as `statics.balance_system` writes it: the rows of a ball joint's coordinates
+    are torques about its centre along the base axes, the others are virtual work in q.
+    """
 
     q: ca.SX
     tip_position: ca.SX  # 3
@@ -197,6 +216,10 @@ class RobotExpressions:
     cable_lengths: ca.SX  # m
     cable_jacobian: ca.SX  # m x n
     gravity: ca.SX  # n, ∇V(q)
+    balance_jacobian: ca.SX  # m x n: J_L with ball columns ∂L/∂ω about the ball centres
+    balance_load: ca.SX  # n: -∇V, ball rows M (c_com - c) x g
+    balance_force: ca.SX  # n x 3: Jᵀ, ball rows [r_tip]x R_mountᵀ
+    model: SymbolicModel  # for further expressions in the same q (base frame, no mount)
 
     def functions(self) -> ca.Function:
         """One Function q -> (tip_position, tip_rotation, J, L, J_L, grad_V)."""
@@ -210,6 +233,13 @@ class RobotExpressions:
         }
         return ca.Function("robot_kinematics", [self.q], list(outs.values()), ["q"], list(outs))
 
+    def balance_function(self) -> ca.Function:
+        """(q, F) -> (J_L, rhs) of the statics, as `statics.balance_system` returns them."""
+        F = ca.SX.sym("F", 3)
+        rhs = self.balance_load + ca.mtimes(self.balance_force, F)
+        return ca.Function("balance", [self.q, F], [self.balance_jacobian, rhs], ["q", "F"],
+                           ["J_L", "rhs"])
+
 
 def robot_expressions(robot: Robot) -> RobotExpressions:
     """Expressions of a Robot's tip (in the world, through its mount), cables and gravity."""
@@ -217,14 +247,56 @@ def robot_expressions(robot: Robot) -> RobotExpressions:
     R_base, p_base = sym.frame_pose(robot.tip_frame)
     mount_R = ca.DM(robot.mount.rotation)
     p = ca.mtimes(mount_R, p_base) + ca.DM(robot.mount.translation)
-    L = sym.cable_lengths(robot.cables.anchors if robot.cables is not None else ())
+    anchors = robot.cables.anchors if robot.cables is not None else ()
+    L = sym.cable_lengths(anchors)
+    J_L = ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq)
+    J = ca.jacobian(p, sym.q)
+    # the model's gravity vector is already expressed in the base frame (Robot sets it)
+    grad_V = sym.gravity()
+    A, load, force = ca.SX(J_L), -grad_V, ca.SX(J.T)
+    if robot.cables is not None and robot.ball_joints:
+        g = ca.DM(np.asarray(robot.model.gravity.linear, dtype=float))
+        x = [sym.point(frame, xyz) for cable in anchors for frame, xyz in cable]
+        for ball, moved in zip(robot.ball_joints, robot.cables.moved_by(robot.ball_joints),
+                               strict=True):
+            cols = list(ball.coords)
+            _, centre = sym.joint_pose(ball.joints[0])
+            A[:, cols] = _torque_arms(robot, x, centre, moved)
+            S, M = sym.mass_moment(ball.moved)
+            load[cols] = ca.cross(S - M * centre, g)
+            force[cols, :] = ca.mtimes(_skew_sx(p_base - centre), mount_R.T)
     return RobotExpressions(
         q=sym.q,
         tip_position=p,
         tip_rotation=ca.mtimes(mount_R, R_base),
-        position_jacobian=ca.jacobian(p, sym.q),
+        position_jacobian=J,
         cable_lengths=L,
-        cable_jacobian=ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq),
-        # the model's gravity vector is already expressed in the base frame (Robot sets it)
-        gravity=sym.gravity(),
+        cable_jacobian=J_L,
+        gravity=grad_V,
+        balance_jacobian=A,
+        balance_load=load,
+        balance_force=force,
+        model=sym,
     )
+
+
+def _skew_sx(a: ca.SX) -> ca.SX:
+    """[a]x, so that [a]x b = a x b."""
+    return ca.vertcat(
+        ca.horzcat(0.0, -a[2], a[1]), ca.horzcat(a[2], 0.0, -a[0]), ca.horzcat(-a[1], a[0], 0.0)
+    )
+
+
+def _torque_arms(robot: Robot, x: list[ca.SX], centre: ca.SX, moved: np.ndarray) -> ca.SX:
+    """∂L/∂ω (m x 3) of the anchors `moved` turning about `centre` (as `CableSet.torque_arms`)."""
+    cables = robot.cables
+    assert cables is not None
+    rows = [ca.SX.zeros(1, 3) for _ in range(len(cables))]
+    for a, b, c in zip(cables.seg_a, cables.seg_b, cables.seg_cable, strict=True):
+        if moved[a] == moved[b]:
+            continue  # both ends turn with the ball, or neither: the segment keeps its length
+        d = x[b] - x[a]
+        u = d / ca.norm_2(d)
+        sign, k = (1.0, b) if moved[b] else (-1.0, a)
+        rows[c] += sign * ca.cross(x[k] - centre, u).T
+    return ca.vertcat(*rows)

@@ -1,0 +1,131 @@
+"""IK in the built-in `rect` tunnel: clearance rows, the exact coal verdict, blocked targets, CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import trimesh
+
+from tendonplan.cli import main
+from tendonplan.plan.ik import IKParams, IKSolver
+from tendonplan.plan.ik_clearance import robot_sections
+from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.scene import CarrierPose, CollisionWorld, Scene, build_scene, load_scene
+
+BASE = CarrierPose(5.0, 0.0, 0.0)
+# Interpreted: the scene NLP compiles in about 15 s once per machine and solves no slower here.
+PARAMS = IKParams(compile=False)
+
+
+@pytest.fixture(scope="module")
+def scene_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_scene("rect").write(tmp_path_factory.mktemp("rect"))
+
+
+@pytest.fixture(scope="module")
+def arm() -> Robot:
+    return paper_arm_robot().with_mount(BASE.se3())
+
+
+def _world(arm: Robot, scene: Scene) -> CollisionWorld:
+    world = CollisionWorld.for_robot(arm, scene)
+    world.set_base(BASE)
+    return world
+
+
+@pytest.fixture(scope="module")
+def world(arm: Robot, scene_toml: Path) -> CollisionWorld:
+    return _world(arm, load_scene(scene_toml))
+
+
+@pytest.fixture(scope="module")
+def ik(arm: Robot, world: CollisionWorld) -> IKSolver:
+    return IKSolver(arm, PARAMS, collision=world)
+
+
+def _viewpoint(world: CollisionWorld, cable: str, x: float, sector: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tip 3 cm off the jacket of a cable running along +x, in sector `sector` of 16 about its
+    axis (0 faces -y, 4 faces down), probe along the inward normal."""
+    c = next(c for c in world.scene.cables if c.id == cable)
+    axis = np.array([x, c.xyz[0, 1], c.xyz[0, 2]])
+    phi = 2 * np.pi * sector / 16
+    normal = np.array([0.0, -np.cos(phi), -np.sin(phi)])
+    return axis + (c.radius_m + 0.03) * normal, -normal
+
+
+def test_sections_cover_the_moving_links(arm: Robot) -> None:
+    sections = robot_sections(arm, 0.2)
+    geoms = arm.collision_model.geometryObjects
+    assert {geoms[s.geometry].name for s in sections} == {g.name for g in geoms if g.parentJoint}
+    upper = [s for s in sections if geoms[s.geometry].name == "upper_arm_0"]
+    assert len(upper) == 4 and sum(2 * s.half_length for s in upper) == pytest.approx(0.65)
+    probe = next(s for s in sections if geoms[s.geometry].name == "probe_tip_0")
+    assert (probe.radius, probe.half_length, probe.sweep) == (0.008, 0.025, 0.0)  # exact, flat end
+
+
+def test_viewpoint_is_solved_collision_free(ik: IKSolver, world: CollisionWorld) -> None:
+    target, approach = _viewpoint(world, "L3-C", 4.7, 2)  # the underside facing the arm
+    res = ik.solve(target, approach)
+    assert res.status == "solved", res.reason
+    assert res.position_error <= 1e-3 and res.angle_error_deg <= 2.0
+    hit = world.check(res.q)
+    assert not hit.collision
+    probe = hit.clearances["probe_tip"]
+    # the probe alone sits at the standoff (less the tube's facets), every link keeps its gap
+    assert probe.nearest == "cable L3-C" and 0.0265 < probe.distance_m < 0.0301
+    assert all(c.distance_m >= c.required_m for c in hit.clearances.values())
+
+
+def test_clearance_rows_move_the_arm_off_an_obstacle(arm: Robot, scene_toml: Path) -> None:
+    """A small box next to the upper arm of the answer found without a scene: that answer now
+    collides, the clearance rows find another pose of the same viewpoint that does not."""
+    scene = load_scene(scene_toml)
+    target, approach = _viewpoint(_world(arm, scene), "L3-C", 4.7, 2)
+    plain = IKSolver(arm, PARAMS).solve(target, approach)
+    assert plain.solved
+    data = arm.model.createData()
+    pin.forwardKinematics(arm.model, data, arm.E @ plain.q)
+    elbow_end = arm.mount.act(data.oMi[3].act(np.array([0.0, 0.0, 0.735])))
+    box = trimesh.creation.box((0.01, 0.01, 0.01))
+    box.apply_translation(elbow_end + np.array([0.045, 0.0, 0.0]))
+    assert scene.mesh is not None
+    scene.mesh = trimesh.util.concatenate([scene.mesh, box])
+    world = _world(arm, scene)
+    assert world.collides(plain.q)
+    res = IKSolver(arm, PARAMS, collision=world).solve(target, approach)
+    assert res.status == "solved", res.reason
+    assert not world.check(res.q).collision
+    assert np.abs(res.q - plain.q).max() > 0.05
+
+
+def test_targets_inside_the_rack(ik: IKSolver) -> None:
+    # inside the middle-tier bracket at station x = 5.5: reachable, but the probe is in the steel
+    res = ik.solve([5.5, 0.47, 0.825], [0.21, 0.74, -0.64])
+    assert res.status == "collision", res.reason
+    assert "probe_tip / structure" in res.reason and "min clearance" in res.reason
+    assert res.position_error <= 1e-3  # the pose found reaches the target: only the scene fails
+    # inside the rack post at the wall: beyond reach as well
+    post = ik.solve([5.5, 1.22, 0.8], [0.0, 1.0, 0.0])
+    assert post.status in ("collision", "unreachable") and post.reason
+
+
+def test_cli_with_scene(scene_toml: Path, world: CollisionWorld, tmp_path: Path,
+                        capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / "ik.toml"
+    params.write_text("[ik]\ncompile = false\n")
+    target, approach = _viewpoint(world, "L3-C", 4.7, 2)
+    argv = ["ik", "--json", "--target", *map(str, target), "--approach", *map(str, approach),
+            "--scene", str(scene_toml), "--base", "5,0,0", "--ik-params", str(params)]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "solved", out["reason"]
+    assert not world.collides(np.array(out["q"]))
+    assert main(["ik", "--json", "--target", "5.5", "0.47", "0.825", "--approach", "0.21", "0.74",
+                 "-0.64", "--scene", str(scene_toml), "--base", "5,0,0", "--ik-params",
+                 str(params)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "collision" and "probe_tip" in out["reason"]

@@ -1,6 +1,6 @@
 """IK benchmark: tendonplan's tension-feasible IK against the paper's closed form and pyroboplan.
 
-    .venv/bin/python benchmarks/ik.py [--targets 1000] [--restarts 20]
+    .venv/bin/python benchmarks/ik.py [--targets 1000] [--restarts 20] [--no-scene]
 
 Targets are probe poses (tip position and approach) of random configurations of the paper arm that
 pass our checks: within limits, σmin >= 0.06 + margin, tension-feasible under gravity. Reported:
@@ -12,6 +12,12 @@ pass our checks: within limits, σmin >= 0.06 + margin, tension-feasible under g
   made from benchmarks/requirements-peers.txt on first use) with random restarts; its time to a
   *valid* answer is the time until its first answer that passes our checks. pyroboplan needs a full
   pose, so it gets the true roll of the sampled configuration (a help it gets and we do not).
+
+Scene variant: the built-in `rect` tunnel, carrier at (5, 0, 0): viewpoint targets (tip 3 cm off a
+jacket, probe along the inward normal, 16 sectors, 5 cm steps along each cable within 0.7 m of
+the base) kept when a library pose comes within 0.1 m (tip, plus 0.3 m per radian of axis). Ours
+with clearance rows against the same IK without them whose answer is then checked by coal (the
+obvious alternative: solve, then reject). The exact coal check is the verdict for both.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ import numpy as np
 
 if TYPE_CHECKING:
     from tendonplan.plan.ik import IKSolver
+    from tendonplan.robot import Robot
+    from tendonplan.scene import CarrierPose, Scene
 
 HERE = Path(__file__).resolve().parent
 PEERS = HERE / ".venv-peers"
@@ -109,6 +117,7 @@ def main() -> int:
     parser.add_argument("--restarts", type=int, default=20, help="pyroboplan starts per target")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-pyroboplan", action="store_true")
+    parser.add_argument("--no-scene", action="store_true", help="skip the rect-tunnel variant")
     parser.add_argument(
         "--pyroboplan-worker", nargs=4, metavar=("URDF", "TIP", "JOB", "OUT"), help=argparse.SUPPRESS
     )
@@ -243,7 +252,91 @@ def main() -> int:
             f"{pyro_spent.sum() / 1000:.1f} s vs ours {ours_ms.sum() / 1000:.1f} s "
             f"({pyro_spent.sum() / ours_ms.sum():.1f}x)"
         )
+    if not args.no_scene:
+        scene_variant(robot)
     return 0
+
+
+def _viewpoints(scene: Scene, ik: IKSolver, base: CarrierPose) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Viewpoints near the seed library's poses (see the module docstring)."""
+    lib = ik.library
+    out = []
+    for cable in scene.cables:
+        xyz = cable.xyz
+        for x in np.arange(base.x - 0.7, base.x + 0.701, 0.05):
+            i = int(np.clip(np.searchsorted(xyz[:, 0], x), 1, len(xyz) - 1))
+            a, b = xyz[i - 1], xyz[i]
+            t = (b - a) / np.linalg.norm(b - a)
+            centre = a + (x - a[0]) / (b[0] - a[0]) * (b - a)
+            e1 = np.cross(t, [0.0, 0.0, 1.0])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(t, e1)
+            for k in range(16):
+                n = np.cos(2 * np.pi * k / 16) * e1 + np.sin(2 * np.pi * k / 16) * e2
+                p = centre + (cable.radius_m + 0.03) * n
+                gap = np.linalg.norm(lib.tips - p, axis=1) + 0.3 * np.linalg.norm(lib.axes + n, axis=1)
+                if gap.min() <= 0.1:
+                    out.append((p, -n))
+    return out
+
+
+def scene_variant(robot: Robot) -> None:
+    from tendonplan.plan.ik import IKSolver
+    from tendonplan.scene import CarrierPose, CollisionWorld, Scene, build_scene
+
+    base = CarrierPose(5.0, 0.0, 0.0)
+    built = build_scene("rect")
+    scene = Scene("rect", Path("rect"), "mesh", built.cables, built.corridor, mesh=built.structure)
+    arm = robot.with_mount(base.se3())
+    world = CollisionWorld.for_robot(arm, scene)
+    world.set_base(base)
+    t0 = time.perf_counter()
+    ours = IKSolver(arm, collision=world)
+    build_s = time.perf_counter() - t0
+    plain = IKSolver(arm)
+    targets = _viewpoints(scene, plain, base)
+    rows = []
+    for p, d in targets:
+        a = ours.solve(p, d)
+        t1 = time.perf_counter()
+        b = plain.solve(p, d)
+        b_free = b.solved and not world.collides(b.q)
+        b_ms = (time.perf_counter() - t1) * 1000.0
+        assert not a.solved or not world.collides(a.q)
+        rows.append((a.status, a.solve_ms, b.status, b_free, b_ms))
+    status = np.array([str(r[0]) for r in rows])
+    ours_ms = np.array([r[1] for r in rows])
+    plain_status = np.array([r[2] for r in rows])
+    plain_free = np.array([r[3] for r in rows])
+    plain_ms = np.array([r[4] for r in rows])
+    ok = status == "solved"
+    attainable = ok | plain_free
+    n = len(rows)
+    print(
+        f"\nscene variant: rect, carrier (5, 0, 0), {n} viewpoint targets; IK build "
+        f"{build_s:.2f} s, compiled NLP: {ours.compiled}, {len(ours._clearance.sections)} link "
+        f"sections x {ours._clearance.slots} plane slots"
+    )
+    print(f"{'method':<44}{'collision-free':>15}{'median ms':>11}{'p95 ms':>9}")
+    for name, good, ms in (
+        ("tendonplan IK with clearance rows", ok, ours_ms),
+        ("same IK without them, then coal", plain_free, plain_ms),
+    ):
+        p95 = np.percentile(ms, 95, method="inverted_cdf")
+        print(f"{name:<44}{_pct(good.mean()):>15}{np.median(ms):>11.2f}{p95:>9.2f}")
+    print(
+        f"ours solved {ok.sum()} of {attainable.sum()} targets that either method reached collision-"
+        f"free ({_pct(ok.sum() / max(attainable.sum(), 1))}); median on those "
+        f"{np.median(ours_ms[ok]):.2f} ms vs {np.median(plain_ms[ok]):.2f} ms without clearance rows (ratio "
+        f"{np.median(ours_ms[ok]) / np.median(plain_ms[ok]):.2f}x)"
+    )
+    counts = {str(s): int((status == s).sum()) for s in dict.fromkeys(status)}
+    print(f"ours by status: {counts}")
+    collided = (plain_status == "solved") & ~plain_free
+    print(
+        f"without clearance rows {collided.sum()} answers were valid but collided; ours on those: "
+        f"{ {str(s): int((status[collided] == s).sum()) for s in dict.fromkeys(status[collided])} }"
+    )
 
 
 if __name__ == "__main__":

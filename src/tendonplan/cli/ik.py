@@ -26,7 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--target", nargs=3, required=True, metavar=("X", "Y", "Z"))
     p.add_argument("--approach", nargs=3, required=True, metavar=("AX", "AY", "AZ"))
     p.add_argument("--force", nargs=3, metavar=("FX", "FY", "FZ"), help="tip force, N, world")
-    p.add_argument("--scene", type=Path, help="scene TOML: re-check answers for collisions")
+    p.add_argument(
+        "--scene", type=Path, help="scene TOML: keep the links' clearance, checked exactly by coal"
+    )
     p.add_argument("--base", help="carrier pose X,Y,YAW[,Z] in the scene (m, rad); needs --scene")
     p.add_argument("--ik-params", type=Path, help="IK parameters TOML ([ik] table)")
     p.add_argument("--json", action="store_true", help="machine-readable output")

@@ -6,16 +6,21 @@ For a probe target (tip position p*, approach direction d, optional tip force F)
     J_Lᵀ(q) T + ∇V(q) - Jᵀ(q) F = 0,  T_min + s ≤ T ≤ T_max - s,  s ≥ margin,
     J Jᵀ - σ² I ⪰ 0   (σ = σ_threshold + σ_margin),
 
-maximising the tension margin s while staying close to a seed posture. The approach is two
-equalities uᵀz = wᵀz = 0 with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike
-z = d. The singular-value bound is exact and smooth: a symmetric 3×3 matrix is PSD iff its trace,
-the sum of its 2×2 principal minors and its determinant are ≥ 0 (Descartes' rule on the
+(the statics rows as `statics.balance_system` writes them: at a ball joint, torques about its
+centre, which stay full rank at θb = 0) and, with a scene, every link section above the tangent
+planes of the nearby obstacles by its clearance (plan/ik_clearance.py), maximising the tension
+margin s while staying close to a seed posture. The approach is two equalities uᵀz = wᵀz = 0
+with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike z = d. The
+singular-value bound is exact and smooth: a symmetric 3×3 matrix is PSD iff its trace, the sum of
+its 2×2 principal minors and its determinant are ≥ 0 (Descartes' rule on the
 characteristic polynomial). A robot without cables simply has no statics rows.
 
 The NLP is built once per IKSolver; targets, approach, force and seed are parameters, and the
 diagnosis of a failure only changes constraint bounds: relax the tensions (s free), then the
-singular-value bound, then solve for the closest reachable pose. Every answer is re-checked
-independently (Pinocchio FK, SVD, the exact statics test) before it is called solved.
+singular-value bound, then solve for the closest reachable pose (with a scene, the clearance
+rows go first: a valid pose without them that collides is the "collision" verdict). Every answer
+is re-checked independently (Pinocchio FK, SVD, the exact statics test, coal against the scene)
+before it is called solved.
 """
 
 from __future__ import annotations

@@ -119,13 +119,13 @@ def test_cli_with_scene(scene_toml: Path, world: CollisionWorld, tmp_path: Path,
     params.write_text("[ik]\ncompile = false\n")
     target, approach = _viewpoint(world, "L3-C", 4.7, 2)
     argv = ["ik", "--json", "--target", *map(str, target), "--approach", *map(str, approach),
-            "--scene", str(scene_toml), "--base", "5,0,0", "--ik-params", str(params)]
+            "--scene", str(scene_toml), "--base", "5,0,0", "--preset", str(params)]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "solved", out["reason"]
     assert not world.collides(np.array(out["q"]))
     assert main(["ik", "--json", "--target", "5.5", "0.47", "0.825", "--approach", "0.21", "0.74",
-                 "-0.64", "--scene", str(scene_toml), "--base", "5,0,0", "--ik-params",
+                 "-0.64", "--scene", str(scene_toml), "--base", "5,0,0", "--preset",
                  str(params)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "collision" and "probe_tip" in out["reason"]

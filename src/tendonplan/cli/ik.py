@@ -30,22 +30,29 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scene", type=Path, help="scene TOML: keep the links' clearance, checked exactly by coal"
     )
     p.add_argument("--base", help="carrier pose X,Y,YAW[,Z] in the scene (m, rad); needs --scene")
-    p.add_argument("--ik-params", type=Path, help="IK parameters TOML ([ik] table)")
+    p.add_argument("--preset", default="default", metavar="NAME|FILE",
+                   help="planner preset: a name in planners/ (default, contact) or a TOML file with "
+                        "[ik], [clearance], [probe] tables; a [probe] contact force pushes back "
+                        "along the approach unless --force is given")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_ik)
 
 
 def cmd_ik(args: argparse.Namespace) -> int:
-    from tendonplan.plan.ik import IKParams, IKSolver
+    from tendonplan.plan.ik import IKSolver
+    from tendonplan.presets import load_preset
 
     target = parse_vector(args.target, 3, "--target")
     approach = parse_vector(args.approach, 3, "--approach")
     if math.hypot(*approach) < 1e-9:
         raise UserInputError("--approach: must be a non-zero direction")
-    force = parse_vector(args.force, 3, "--force") if args.force else None
     if args.base and not args.scene:
         raise UserInputError("--base places the carrier in a scene; give --scene too")
-    params = IKParams.load(args.ik_params) if args.ik_params else IKParams()
+    preset = load_preset(args.preset)
+    force = parse_vector(args.force, 3, "--force") if args.force else None
+    if force is None and preset.probe.contact_force_n > 0.0:
+        # The sensor presses on the jacket along the approach; the jacket pushes the tip back.
+        force = -preset.probe.contact_force_n * approach / math.hypot(*approach)
     robot = load_robot(args)
     collision = None
     if args.scene:
@@ -54,9 +61,9 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
         pose = CarrierPose.parse(args.base) if args.base else CarrierPose(0.0, 0.0)
         robot = robot.with_mount(pose.se3())
-        collision = CollisionWorld.for_robot(robot, load_scene(args.scene))
+        collision = CollisionWorld.for_robot(robot, load_scene(args.scene), params=preset.clearance)
         collision.set_base(pose)
-    result = IKSolver(robot, params, collision=collision).solve(target, approach, force)
+    result = IKSolver(robot, preset.ik, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:
         print_json(out)

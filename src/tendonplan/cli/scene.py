@@ -64,6 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--standoff", type=finite_float, metavar="M",
                    help="gap the probe keeps from cable jackets (default 0.03 m)")
     c.add_argument("--probe-link", help="link allowed to the standoff (default: the tip's link)")
+    c.add_argument("--preset", default="default", metavar="NAME|FILE",
+                   help="planner preset whose [clearance] table applies (default: default)")
     c.add_argument("--json", action="store_true", help="machine-readable output")
     # nargs="+" (not "*") keeps argparse from matching Q, empty, together with SCENE.
     c.add_argument("q", nargs="+", metavar="Q", help="robot coordinates (after --)")
@@ -144,18 +146,22 @@ def _length(points: list[list[float]] | tuple[tuple[float, ...], ...]) -> float:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from tendonplan.scene.collision import CarrierPose, ClearanceParams, CollisionWorld
+    from dataclasses import replace
+
+    from tendonplan.presets import load_preset
+    from tendonplan.scene.collision import CarrierPose, CollisionWorld
 
     robot = load_robot(args)
     q = parse_vector(args.q, robot.nq, "Q")
     if args.deg:
         q = q * (math.pi / 180.0)
     pose = CarrierPose.parse(args.base, args.deg)
-    defaults = ClearanceParams()
+    preset = load_preset(args.preset).clearance
     try:
-        params = ClearanceParams(
-            clearance_m=defaults.clearance_m if args.clearance is None else args.clearance,
-            probe_standoff_m=defaults.probe_standoff_m if args.standoff is None else args.standoff,
+        params = replace(
+            preset,
+            clearance_m=preset.clearance_m if args.clearance is None else args.clearance,
+            probe_standoff_m=preset.probe_standoff_m if args.standoff is None else args.standoff,
         )
     except ValueError as exc:
         raise UserInputError(f"--clearance/--standoff: {exc}") from None

@@ -50,10 +50,11 @@ class ClearanceParams:
 
     clearance_m: float = 0.05
     probe_standoff_m: float = 0.03
+    probe_tolerance_m: float = 0.001  # the probe may sit this far inside its standoff (IK tolerance)
     self_clearance_m: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("clearance_m", "probe_standoff_m", "self_clearance_m"):
+        for name in ("clearance_m", "probe_standoff_m", "probe_tolerance_m", "self_clearance_m"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -206,10 +207,11 @@ class CollisionWorld:
     def _add_scene_pairs(self) -> None:
         p = self.params
         # A polygonal tube lies outside the round jacket by at most this much; the probe's
-        # margin gives it back, so a probe exactly at the standoff counts as free.
+        # margin gives it back, so a probe at the standoff (within its tolerance) counts as free
+        # on every cable, the thickest (a joint sleeve) included.
         facet = max(max(r for _, r in c.tubes()) for c in self.scene.cables) * (
             1 / math.cos(math.pi / TUBE_SIDES) - 1)
-        probe_margin = max(p.probe_standoff_m - facet - 1e-9, 0.0)
+        probe_margin = max(p.probe_standoff_m - p.probe_tolerance_m - facet, 0.0)
         for i, link in enumerate(self.link_of):
             self._pair(i, self.structure_id, p.clearance_m)
             self._pair(i, self.cables_id, probe_margin if link == self.probe_link else p.clearance_m)

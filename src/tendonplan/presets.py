@@ -1,0 +1,60 @@
+"""Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
+
+A preset holds the parameters of every planning stage that has them, each in its own table
+([ik], [clearance], [probe]); unknown tables and keys are rejected. The dataclass defaults are the
+`default` preset, and a test holds `planners/default.toml` to them, so defaults are tuned in one
+place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tendonplan.config import from_mapping, read_toml
+from tendonplan.errors import ConfigError
+from tendonplan.plan.ik import IKParams
+from tendonplan.scene.collision import ClearanceParams
+
+# planners/ beside src/ in a checkout (and in an editable install).
+PRESET_DIR = Path(__file__).resolve().parents[2] / "planners"
+
+
+@dataclass(frozen=True)
+class ProbeParams:
+    """The sensor at the tip: contact force along the probe axis (N; 0 for non-contact sensing)."""
+
+    contact_force_n: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.contact_force_n <= 100.0:
+            raise ConfigError(f"probe.contact_force_n must be in [0, 100] N, got {self.contact_force_n}")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Every planning stage's parameters, as one named preset."""
+
+    ik: IKParams = field(default_factory=IKParams)
+    clearance: ClearanceParams = field(default_factory=ClearanceParams)
+    probe: ProbeParams = field(default_factory=ProbeParams)
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml")) if PRESET_DIR.is_dir() else []
+
+
+def load_preset(name_or_path: str | Path) -> Preset:
+    """A preset by name (a file in planners/) or by path; `default` needs no file."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        if str(name_or_path) == "default" and not (PRESET_DIR / "default.toml").is_file():
+            return Preset()
+        path = PRESET_DIR / f"{name_or_path}.toml"
+        if not path.is_file():
+            known = ", ".join(preset_names()) or "none found"
+            raise ConfigError(f"unknown preset {str(name_or_path)!r}; presets in {PRESET_DIR}: {known}")
+    try:
+        return from_mapping(Preset, read_toml(path), str(path))
+    except ValueError as exc:  # a stage's own range check
+        raise ConfigError(f"{path}: {exc}") from None

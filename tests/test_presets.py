@@ -1,0 +1,50 @@
+"""Planner presets: the default file is the dataclass defaults; names, files and bad keys."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tendonplan.cli import main
+from tendonplan.errors import ConfigError
+from tendonplan.presets import PRESET_DIR, Preset, load_preset, preset_names
+
+
+def test_default_file_is_the_dataclass_defaults() -> None:
+    assert load_preset(PRESET_DIR / "default.toml") == Preset()
+    assert load_preset("default") == Preset()
+    assert {"default", "contact"} <= set(preset_names())
+
+
+def test_contact_preset_only_adds_the_probe_force() -> None:
+    contact = load_preset("contact")
+    assert contact.probe.contact_force_n == 2.0
+    assert contact.ik == Preset().ik and contact.clearance == Preset().clearance
+
+
+def test_bad_presets_name_the_problem(tmp_path) -> None:
+    with pytest.raises(ConfigError, match=r"unknown preset 'fast'.*default"):
+        load_preset("fast")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ik]\nposition_tol_mm = 1\n")
+    with pytest.raises(ConfigError, match=r"bad.toml.ik: unknown key\(s\) 'position_tol_mm'"):
+        load_preset(bad)
+    bad.write_text("[clearance]\nclearance_m = -1\n")
+    with pytest.raises(ConfigError, match="clearance_m must be >= 0"):
+        load_preset(bad)
+    bad.write_text("[motion]\nplanner = 'RRT'\n")
+    with pytest.raises(ConfigError, match=r"unknown key.*'motion'"):
+        load_preset(bad)
+
+
+def test_contact_preset_loads_the_tip_in_ik(capsys) -> None:
+    """2 N pushing back along the approach changes the tensions the IK reports."""
+    args = ["ik", "--json", "--target", "0.35", "0.1", "0.75", "--approach", "1", "0", "0"]
+    assert main(args) == 0
+    free = json.loads(capsys.readouterr().out)
+    assert main([*args, "--preset", "contact"]) == 0
+    pressed = json.loads(capsys.readouterr().out)
+    assert free["status"] == pressed["status"] == "solved"
+    assert not np.allclose(free["tensions"], pressed["tensions"], atol=1e-3)

@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +109,19 @@ def _mounted_robot(args: argparse.Namespace):
     return load_robot(args).with_mount(mount)
 
 
+def _report(args: argparse.Namespace, summary: dict[str, Any], files: list[Path],
+            figures: Callable[[], list[Path]], printer: Callable[[dict[str, Any]], None]) -> int:
+    """Draw the figures unless --no-plots, list every file written, print JSON or text."""
+    if not args.no_plots:
+        files += figures()
+    summary["files"] = [str(f) for f in files]
+    if args.json:
+        print_json(summary)
+    else:
+        printer(summary)
+    return 0
+
+
 def _write_json(path: Path, data: dict[str, Any]) -> Path:
     return write_text_atomic(path, json.dumps(to_jsonable(data), indent=2) + "\n")
 
@@ -125,16 +139,9 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     summary = result.summary()
     files = [_write_json(out / "workspace.json", summary), _write_samples(out / "workspace_samples.npz",
                                                                             result)]
-    if not args.no_plots:
-        from tendonplan.analysis.plots import workspace_figures
+    from tendonplan.analysis.plots import workspace_figures
 
-        files += workspace_figures(result, out)
-    summary["files"] = [str(f) for f in files]
-    if args.json:
-        print_json(summary)
-    else:
-        _print_workspace(summary)
-    return 0
+    return _report(args, summary, files, lambda: workspace_figures(result, out), _print_workspace)
 
 
 def _write_samples(path: Path, result) -> Path:
@@ -195,16 +202,9 @@ def cmd_statics(args: argparse.Namespace) -> int:
         summary["force_joint_torques_nm"] = joint_torques(robot, sweep.q, force)
     files = [_write_json(out / "statics.json", summary), _write_sweep_csv(out / "fig8_cable_stretch.csv",
                                                                          sweep)]
-    if not args.no_plots:
-        from tendonplan.analysis.plots import cable_stretch_figure
+    from tendonplan.analysis.plots import cable_stretch_figure
 
-        files.append(cable_stretch_figure(sweep, out))
-    summary["files"] = [str(f) for f in files]
-    if args.json:
-        print_json(summary)
-    else:
-        _print_statics(summary)
-    return 0
+    return _report(args, summary, files, lambda: [cable_stretch_figure(sweep, out)], _print_statics)
 
 
 def _write_sweep_csv(path: Path, sweep) -> Path:

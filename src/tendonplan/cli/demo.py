@@ -1,8 +1,9 @@
 """`tendonplan demo`: the built-in default job, end to end as far as the pipeline goes today.
 
 The paper arm: summary, URDF export, the model page's reference poses, the Monte Carlo workspace
-with its figures; the built-in `rect` tunnel: scene files and the collision checks at two carrier
-poses. Everything goes into one folder, with demo.json as the index.
+with its figures; the built-in `rect` tunnel: scene files, the collision checks at two carrier
+poses, and the IK of a ring of viewpoints around one cable from the centre-line stop. Everything
+goes into one folder, with demo.json as the index.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from tendonplan.cli.arm import arm_summary, fk_report
 from tendonplan.cli.common import positive_int, to_jsonable
 from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
+from tendonplan.presets import Preset, load_preset
 from tendonplan.robot import PaperArmParams, Robot, export_paper_arm, paper_arm_robot
 
 REFERENCE_POSES_DEG = {
@@ -28,6 +30,9 @@ REFERENCE_POSES_DEG = {
 # Carrier poses (x, y, yaw) of issue 4's acceptance check, with the arm at q = (0 0 0 0.5 0 0 0).
 CARRIER_CHECKS = {"centre line": (5.0, 0.0, 0.0), "against the left rack": (5.0, 1.05, 0.0)}
 CHECK_Q = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+# A ring of viewpoints (inspection-domain.md: 8 sectors of 45°, 3 cm standoff) around the right
+# rack's top-tier inner cable, 0.3 m behind the carrier stop on the centre line.
+RING_CABLE, RING_X_M, RING_SECTORS = "L3-C", 4.7, 8
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output folder (default out)")
     p.add_argument("--samples", type=positive_int, default=100_000,
                    help="workspace samples (default 100000)")
+    p.add_argument("--preset", default="default", metavar="NAME|FILE",
+                   help="planner preset for the IK and clearances (default: default)")
     p.set_defaults(func=cmd_demo)
 
 
@@ -58,7 +65,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"sigma_min {r['sigma_min']:.4f}  tension-feasible {r['tension_feasible']}")
     index = {"arm": arm_summary(robot), "reference_poses": poses,
              "workspace": _workspace(robot, args.samples, out / "workspace"),
-             "scene": _scene(robot, out / "scene")}
+             "scene": _scene(robot, out / "scene", load_preset(args.preset))}
     write_text_atomic(out / "demo.json", json.dumps(to_jsonable(index), indent=2) + "\n")
     print(f"wrote {out / 'demo.json'}")
     return 0
@@ -78,11 +85,11 @@ def _workspace(robot: Robot, samples: int, out: Path) -> dict[str, Any]:
     return summary
 
 
-def _scene(robot: Robot, out: Path) -> dict[str, Any]:
+def _scene(robot: Robot, out: Path, preset: Preset) -> dict[str, Any]:
     from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
 
     path = build_scene("rect").write(out)
-    world = CollisionWorld.for_robot(robot, load_scene(path))
+    world = CollisionWorld.for_robot(robot, load_scene(path), params=preset.clearance)
     checks = {}
     for name, (x, y, yaw) in CARRIER_CHECKS.items():
         world.set_base(CarrierPose(x, y, yaw))
@@ -91,4 +98,33 @@ def _scene(robot: Robot, out: Path) -> dict[str, Any]:
         verdict = "collides with " + ", ".join(f"{a}-{b}" for a, b in result.pairs[:3]) \
             if result.collision else f"free, min clearance {result.min_clearance_m:.3f} m"
         print(f"rect tunnel, base at ({x}, {y}, {yaw}): {verdict}")
-    return {"scene": str(path), "checks": checks}
+    world.set_base(CarrierPose(*CARRIER_CHECKS["centre line"]))
+    return {"scene": str(path), "checks": checks, "viewpoints": _viewpoint_ring(robot, world, preset)}
+
+
+def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, Any]]:
+    """IK (tensions, σmin, clearance, exact coal verdict) for each viewpoint of the ring."""
+    from tendonplan.plan.ik import IKSolver
+
+    mounted = robot.with_mount(world.base.se3())
+    ik = IKSolver(mounted, preset.ik, collision=world)
+    cable = next(c for c in world.scene.cables if c.id == RING_CABLE)
+    xyz = np.asarray(cable.points, float)
+    k = int(np.clip(np.searchsorted(xyz[:, 0], RING_X_M), 1, len(xyz) - 1))
+    tangent = (xyz[k] - xyz[k - 1]) / np.linalg.norm(xyz[k] - xyz[k - 1])
+    centre = xyz[k - 1] + tangent * (RING_X_M - xyz[k - 1, 0]) / tangent[0]
+    side = np.cross(tangent, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(side, tangent)
+    out = []
+    for sector in range(RING_SECTORS):
+        phi = 2.0 * np.pi * sector / RING_SECTORS
+        normal = np.cos(phi) * side + np.sin(phi) * up  # outward from the jacket
+        target = centre + (cable.radius_m + preset.clearance.probe_standoff_m) * normal
+        result = ik.solve(target, -normal)
+        out.append({"sector_deg": np.degrees(phi), "target": target, "approach": -normal,
+                    **result.to_json()})
+    counts = {status: sum(v["status"] == status for v in out) for status in {v["status"] for v in out}}
+    print(f"viewpoints around {RING_CABLE} at x = {RING_X_M} m from the stop at "
+          f"{CARRIER_CHECKS['centre line']}: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+    return out

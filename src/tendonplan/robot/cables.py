@@ -51,6 +51,7 @@ class CableSet:
         self.seg_a = np.concatenate([np.arange(s, e - 1) for s, e in pairwise(starts)])
         self.seg_b = self.seg_a + 1
         self.seg_cable = np.concatenate([np.full(len(c) - 1, i) for i, c in enumerate(anchors)])
+        self._one_segment_each = len(self.seg_cable) == len(anchors)
         self.anchor_joint = np.array([robot.model.frames[self.frame_ids[s]].parentJoint
                                       for s in self.anchor_slot])
         self.structure = self._structure(robot)
@@ -81,7 +82,8 @@ class CableSet:
     def anchor_positions(self, state: KinematicState) -> np.ndarray:
         """World-of-base positions of all anchors, (A, 3)."""
         # Every frame transforms every anchor in one product; keep each anchor's own frame.
-        H = np.array([state.placement(f).homogeneous for f in self.frame_ids])
+        oMf = state.frame_placements()
+        H = np.array([oMf[f].homogeneous for f in self.frame_ids])
         return (H @ self._anchor_h)[self.anchor_slot, :3, self._anchor_index]
 
     def _segments(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +93,8 @@ class CableSet:
     def lengths(self, state: KinematicState) -> np.ndarray:
         """L(q), one length per cable (m)."""
         _, seg_len = self._segments(self.anchor_positions(state))
+        if self._one_segment_each:
+            return seg_len
         return np.bincount(self.seg_cable, seg_len, minlength=len(self))
 
     def lengths_and_jacobian(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:

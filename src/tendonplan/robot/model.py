@@ -78,6 +78,10 @@ class KinematicState:
         """Placement of a frame in the robot's base frame."""
         return self._data().oMf[frame_id]
 
+    def frame_placements(self) -> pin.StdVec_SE3:
+        """Every frame's placement in the base frame (index by frame id)."""
+        return self._data().oMf
+
     def frame_jacobian(self, frame_id: int) -> np.ndarray:
         """6×n Jacobian of a frame origin (linear; angular) in base-aligned axes, q coordinates."""
         if not self._has_jacobians:

@@ -19,6 +19,7 @@ from tendonplan.analysis.statics_sweep import (
 )
 from tendonplan.analysis.workspace import (
     ChunkEvaluator,
+    ChunkStore,
     TunnelSection,
     WorkspaceParams,
     analyse_workspace,
@@ -230,3 +231,23 @@ def test_workspace_of_a_robot_without_cables(panda) -> None:
     assert 0 < s["self_collision_rejected"] < s["samples"] == 1500
     assert s["accepted"] + s["self_collision_rejected"] == 1500
     assert s["yoz_major_axis"] > s["yoz_minor_axis"] > 0.5
+
+
+def test_interrupted_run_resumes_from_its_chunks(paper, tmp_path) -> None:
+    """Chunks already on disk are not evaluated again, and the result equals a straight run."""
+    params = WorkspaceParams(samples=3000, seed=3, chunk=1000, workers=1)
+    straight = sample_workspace(paper, params)
+    folder = tmp_path / "chunks"
+    store = ChunkStore(folder, paper, params)
+    part = ChunkEvaluator(paper, params).run(1, 1000)  # as if the run had stopped after chunk 1
+    marked = dict(part, sigma_min=np.full(1000, -1.0))  # a value no evaluation gives
+    store.save(1, marked)
+    resumed = sample_workspace(paper, params, checkpoint=folder)
+    assert np.all(resumed.sigma_min[1000:2000] == -1.0)  # taken from disk, not recomputed
+    np.testing.assert_array_equal(resumed.sigma_min[:1000], straight.sigma_min[:1000])
+    np.testing.assert_array_equal(resumed.tension_feasible, straight.tension_feasible)
+    assert not folder.exists()  # a finished run leaves no chunks behind
+    # Chunks of another run (other seed) are discarded, not mixed in.
+    ChunkStore(folder, paper, params).save(0, marked)
+    other = WorkspaceParams(samples=3000, seed=4, chunk=1000, workers=1)
+    assert np.all(sample_workspace(paper, other, checkpoint=folder).sigma_min >= 0.0)

@@ -6,6 +6,10 @@ processes. Each chunk is evaluated in batch (no Python loop per sample): placeme
 tip and position Jacobian (σmin, w = Π σ_i), self-collision (capsule broad phase, coal exact),
 J_L and ∇V, and the exact tension test of `J_Lᵀ T = -∇V + Jᵀ F` with T in the robot's limits.
 
+A run given a checkpoint folder saves each chunk there as it completes and, started again with the
+same robot and settings, evaluates only the chunks still missing: an interrupted long run resumes
+where it stopped and ends with the same numbers as an uninterrupted one.
+
 A robot without cables gets everything but the tension test (its fraction is then None).
 Statistics are over the *accepted* samples (not in self-collision). The yoz projection is in the
 base frame; the tunnel-section coverage places the base where the carrier holds it (`TunnelSection`)
@@ -14,9 +18,14 @@ and counts grid cells of the section hit by at least one projected accepted tip 
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 import os
+import shutil
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +41,7 @@ from tendonplan.analysis.singularity import (
     lost_directions,
     singular_summary,
 )
+from tendonplan.config import atomic_path, write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.selfcollision import SelfCollision
@@ -264,18 +274,84 @@ def check_samples(samples: int, nq: int, params: WorkspaceParams) -> None:
         )
 
 
-def sample_workspace(robot: Robot, params: WorkspaceParams) -> WorkspaceSamples:
-    """Evaluate `params.samples` uniform configurations, in chunks, over `params.workers` processes."""
+class ChunkStore:
+    """Finished chunks of one run on disk (one .npz each), keyed by what makes the run."""
+
+    def __init__(self, folder: Path, robot: Robot, params: WorkspaceParams) -> None:
+        self.folder = folder
+        run = {"params": dataclasses.asdict(dataclasses.replace(params, workers=1)),
+               "robot": robot.name, "lower": robot.lower.tolist(), "upper": robot.upper.tolist(),
+               "mount": robot.mount.homogeneous.tolist(),
+               "tension": dataclasses.asdict(robot.tension) if robot.tension else None}
+        self.key = hashlib.sha256(json.dumps(run, sort_keys=True).encode()).hexdigest()[:16]
+        marker = folder / "run.key"
+        if marker.is_file() and marker.read_text() != self.key:
+            shutil.rmtree(folder)  # another run's chunks: of no use to this one
+        folder.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(marker, self.key)
+
+    def _path(self, index: int) -> Path:
+        return self.folder / f"chunk_{index:06d}.npz"
+
+    def load(self, index: int) -> dict[str, object] | None:
+        try:
+            with np.load(self._path(index)) as data:
+                part: dict[str, object] = {k: data[k] for k in data.files if not k.startswith("clock_")}
+                part["clock"] = {k[6:]: float(data[k]) for k in data.files if k.startswith("clock_")}
+                return part
+        except (OSError, ValueError, KeyError):
+            return None  # missing or cut short by the interruption: evaluate it again
+
+    def save(self, index: int, part: dict[str, object]) -> None:
+        arrays = {k: v for k, v in part.items() if k != "clock"}
+        arrays |= {f"clock_{k}": np.float64(v) for k, v in part["clock"].items()}
+        with atomic_path(self._path(index)) as tmp, tmp.open("wb") as fh:
+            np.savez(fh, **arrays)
+
+    def clear(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def sample_workspace(robot: Robot, params: WorkspaceParams, checkpoint: Path | None = None
+                     ) -> WorkspaceSamples:
+    """Evaluate `params.samples` uniform configurations, in chunks, over `params.workers` processes.
+
+    With `checkpoint`, finished chunks are kept in that folder until the run completes, and a
+    repeated call evaluates only the missing ones (module docstring).
+    """
     check_samples(params.samples, robot.nq, params)
     counts = [min(params.chunk, params.samples - s) for s in range(0, params.samples, params.chunk)]
     start = time.perf_counter()  # wall time of the whole run, regenerating q included
-    if params.workers <= 1 or len(counts) == 1:
+    store = ChunkStore(checkpoint, robot, params) if checkpoint is not None else None
+    parts: dict[int, dict[str, object]] = {}
+    if store is not None:
+        parts = {i: part for i in range(len(counts)) if (part := store.load(i)) is not None}
+    todo = [i for i in range(len(counts)) if i not in parts]
+    for i, part in zip(todo, _evaluate_chunks(robot, params, todo, [counts[i] for i in todo]),
+                       strict=True):
+        parts[i] = part
+        if store is not None:
+            store.save(i, part)
+    if store is not None:
+        store.clear()
+    return _assemble(robot, params, counts, [parts[i] for i in range(len(counts))], start)
+
+
+def _evaluate_chunks(robot: Robot, params: WorkspaceParams, indices: list[int], counts: list[int]
+                     ) -> Iterator[dict[str, object]]:
+    """The chunks' results in order, each as soon as it and those before it are done."""
+    if params.workers <= 1 or len(indices) <= 1:
         evaluator = ChunkEvaluator(robot, params)
-        parts = [evaluator.run(i, c) for i, c in enumerate(counts)]
-    else:
-        with ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
-                                 initargs=(robot, params)) as pool:
-            parts = list(pool.map(_run_chunk, range(len(counts)), counts))
+        yield from (evaluator.run(i, c) for i, c in zip(indices, counts, strict=True))
+        return
+    with ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
+                             initargs=(robot, params)) as pool:
+        yield from pool.map(_run_chunk, indices, counts)
+
+
+def _assemble(robot: Robot, params: WorkspaceParams, counts: list[int],
+              parts: list[dict[str, object]], start: float) -> WorkspaceSamples:
+    """One WorkspaceSamples from the chunks' results, q regenerated from the chunk seeds."""
     clock = dict.fromkeys(STAGES, 0.0)
     for part in parts:
         for stage, dt in part["clock"].items():
@@ -302,9 +378,10 @@ def section_coverage(tip_world: np.ndarray, base_world: np.ndarray, section: Tun
     return SectionCoverage(float(hit.mean()), hit, section)
 
 
-def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "upright") -> WorkspaceResult:
+def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "upright",
+                      checkpoint: Path | None = None) -> WorkspaceResult:
     """The full workspace analysis: samples, yoz ellipse, coverage, singular classes."""
-    s = sample_workspace(robot, params)
+    s = sample_workspace(robot, params, checkpoint)
     acc = s.accepted
     if acc.sum() < 3:
         raise UserInputError(f"the ellipse fit needs at least 3 samples free of self-collision; got "

@@ -25,6 +25,7 @@ from tendonplan.config import atomic_path, write_text_atomic
 from tendonplan.errors import UserInputError
 
 DEFAULT_OUT = Path("out/analysis")
+CHECKPOINT = ".workspace_chunks"  # finished chunks of a run in progress, inside -o
 
 
 def _samples(text: str) -> int:
@@ -50,7 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "(coal, pairs from the URDF); report the tip cloud, its yoz projection with the "
             "minimum-area enclosing ellipse, the covered fraction of the tunnel section, σmin and "
             "manipulability, the singular fraction and kinds, and the tension-feasible fraction "
-            "under gravity. Writes workspace.json, workspace_samples.npz and PNG figures into -o."
+            "under gravity. Writes workspace.json, workspace_samples.npz and PNG figures into -o. "
+            "An interrupted run, started again with the same arguments, resumes from the chunks "
+            "it had finished."
         ),
     )
     add_robot_arguments(w)
@@ -135,7 +138,7 @@ def cmd_workspace(args: argparse.Namespace) -> int:
                              tip_force_n=force)
     check_samples(params.samples, robot.nq, params)  # refuse before touching the disk
     out = _output_dir(args.output)
-    result = analyse_workspace(robot, params, mount=args.mount)
+    result = analyse_workspace(robot, params, mount=args.mount, checkpoint=out / CHECKPOINT)
     summary = result.summary()
     files = [_write_json(out / "workspace.json", summary), _write_samples(out / "workspace_samples.npz",
                                                                             result)]

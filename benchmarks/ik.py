@@ -259,24 +259,19 @@ def main() -> int:
 
 def _viewpoints(scene: Scene, ik: IKSolver, base: CarrierPose) -> list[tuple[np.ndarray, np.ndarray]]:
     """Viewpoints near the seed library's poses (see the module docstring)."""
+    from tendonplan.plan.targets import point_on, ring
+
     lib = ik.library
     out = []
     for cable in scene.cables:
-        xyz = cable.xyz
-        for x in np.arange(base.x - 0.7, base.x + 0.701, 0.05):
-            i = int(np.clip(np.searchsorted(xyz[:, 0], x), 1, len(xyz) - 1))
-            a, b = xyz[i - 1], xyz[i]
-            t = (b - a) / np.linalg.norm(b - a)
-            centre = a + (x - a[0]) / (b[0] - a[0]) * (b - a)
-            e1 = np.cross(t, [0.0, 0.0, 1.0])
-            e1 /= np.linalg.norm(e1)
-            e2 = np.cross(t, e1)
-            for k in range(16):
-                n = np.cos(2 * np.pi * k / 16) * e1 + np.sin(2 * np.pi * k / 16) * e2
-                p = centre + (cable.radius_m + 0.03) * n
-                gap = np.linalg.norm(lib.tips - p, axis=1) + 0.3 * np.linalg.norm(lib.axes + n, axis=1)
+        for s_m in np.arange(0.0, cable.length_m, 0.05):
+            if abs(point_on(cable, s_m)[0][0] - base.x) > 0.7:
+                continue
+            for vp in ring(cable, s_m, sectors=16):
+                gap = (np.linalg.norm(lib.tips - vp.position, axis=1)
+                       + 0.3 * np.linalg.norm(lib.axes - vp.approach, axis=1))
                 if gap.min() <= 0.1:
-                    out.append((p, -n))
+                    out.append((vp.position, vp.approach))
     return out
 
 

@@ -13,6 +13,7 @@ import trimesh
 from tendonplan.cli import main
 from tendonplan.plan.ik import IKParams, IKSolver
 from tendonplan.plan.ik_clearance import robot_sections
+from tendonplan.plan.targets import ring
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.scene import CarrierPose, CollisionWorld, Scene, build_scene, load_scene
 
@@ -48,13 +49,11 @@ def ik(arm: Robot, world: CollisionWorld) -> IKSolver:
 
 
 def _viewpoint(world: CollisionWorld, cable: str, x: float, sector: int) -> tuple[np.ndarray, np.ndarray]:
-    """Tip 3 cm off the jacket of a cable running along +x, in sector `sector` of 16 about its
-    axis (0 faces -y, 4 faces down), probe along the inward normal."""
+    """Tip 3 cm off the jacket of a cable running along +x from the tunnel start, in sector
+    `sector` of 16 about its axis (0 faces -y, 4 faces down), probe along the inward normal."""
     c = next(c for c in world.scene.cables if c.id == cable)
-    axis = np.array([x, c.xyz[0, 1], c.xyz[0, 2]])
-    phi = 2 * np.pi * sector / 16
-    normal = np.array([0.0, -np.cos(phi), -np.sin(phi)])
-    return axis + (c.radius_m + 0.03) * normal, -normal
+    vp = ring(c, x - c.xyz[0, 0], sectors=16)[sector]
+    return vp.position, vp.approach
 
 
 def test_sections_cover_the_moving_links(arm: Robot) -> None:

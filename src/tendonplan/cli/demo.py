@@ -105,24 +105,16 @@ def _scene(robot: Robot, out: Path, preset: Preset) -> dict[str, Any]:
 def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, Any]]:
     """IK (tensions, σmin, clearance, exact coal verdict) for each viewpoint of the ring."""
     from tendonplan.plan.ik import IKSolver
+    from tendonplan.plan.targets import ring
 
     mounted = robot.with_mount(world.base.se3())
     ik = IKSolver(mounted, preset.ik, collision=world)
     cable = next(c for c in world.scene.cables if c.id == RING_CABLE)
-    xyz = np.asarray(cable.points, float)
-    k = int(np.clip(np.searchsorted(xyz[:, 0], RING_X_M), 1, len(xyz) - 1))
-    tangent = (xyz[k] - xyz[k - 1]) / np.linalg.norm(xyz[k] - xyz[k - 1])
-    centre = xyz[k - 1] + tangent * (RING_X_M - xyz[k - 1, 0]) / tangent[0]
-    side = np.cross(tangent, [0.0, 0.0, 1.0])
-    side /= np.linalg.norm(side)
-    up = np.cross(side, tangent)
+    s_m = RING_X_M - cable.xyz[0, 0]  # the cable runs straight along +x from the tunnel start
     out = []
-    for sector in range(RING_SECTORS):
-        phi = 2.0 * np.pi * sector / RING_SECTORS
-        normal = np.cos(phi) * side + np.sin(phi) * up  # outward from the jacket
-        target = centre + (cable.radius_m + preset.clearance.probe_standoff_m) * normal
-        result = ik.solve(target, -normal)
-        out.append({"sector_deg": np.degrees(phi), "target": target, "approach": -normal,
+    for vp in ring(cable, s_m, RING_SECTORS, preset.clearance.probe_standoff_m):
+        result = ik.solve(vp.position, vp.approach)
+        out.append({"sector": vp.sector, "target": vp.position, "approach": vp.approach,
                     **result.to_json()})
     counts = {status: sum(v["status"] == status for v in out) for status in {v["status"] for v in out}}
     print(f"viewpoints around {RING_CABLE} at x = {RING_X_M} m from the stop at "

@@ -234,6 +234,23 @@ class SeedLibrary:
         return np.atleast_1d(idx)
 
 
+@dataclass(frozen=True)
+class _TensionTerms:
+    groups: dict[str, tuple[ca.SX, float, float]]
+    variables: list[ca.SX]
+    lower: list[float]
+    upper: list[float]
+    margin_objective: ca.SX
+    regulariser: ca.SX
+
+
+def _singular_rows(J: ca.SX, sigma: float) -> ca.SX:
+    """σmin(J) ≥ σ as J Jᵀ - σ² I ⪰ 0: its trace, sum of 2×2 principal minors and det ≥ 0."""
+    M = ca.mtimes(J, J.T) - sigma**2 * ca.SX.eye(3)
+    minors2 = sum(M[i, i] * M[j, j] - M[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2)))
+    return ca.vertcat(ca.trace(M), 10.0 * minors2, 100.0 * ca.det(M))
+
+
 class IKSolver:
     """Tension-feasible, non-singular IK for one Robot; the IPOPT solver is built once and reused."""
 
@@ -261,9 +278,8 @@ class IKSolver:
     # --- the NLP ----------------------------------------------------------------------------
 
     def _build(self) -> None:
-        robot, prm, n, m = self.robot, self.params, self.n, self.m
+        robot, prm, n = self.robot, self.params, self.n
         ex = robot_expressions(robot)
-        q = ex.q
         # Plane slots per section: the structure and the cables, once per round.
         self._clearance = (
             ClearanceRows(robot, ex.model, prm.section_length_m, OBSTACLES * prm.clearance_rounds)
@@ -273,56 +289,66 @@ class IKSolver:
         P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
         target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
         q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
-        z = ex.tip_rotation[:, 2]
-        J = ex.position_jacobian
-        rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
         # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
         # instead of constraining it, and drops the other terms.
         keep = 1.0 - reach_weight
+        z = ex.tip_rotation[:, 2]
+        rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
         task_error = ca.sumsqr(ex.tip_position - target) / 1e-6 + (1.0 - ca.dot(d, z)) / 1.5e-4
-        objective = keep * prm.posture_weight * ca.sumsqr((q - q_seed) / rng_q)
+        objective = keep * prm.posture_weight * ca.sumsqr((ex.q - q_seed) / rng_q)
         objective += reach_weight * task_error
         groups: dict[str, tuple[ca.SX, float, float]] = {
             "position": (ex.tip_position - target, 0.0, 0.0),
             "axis": (ca.vertcat(ca.dot(u, z), ca.dot(w, z)), 0.0, 0.0),
             "axis_sign": (ca.dot(d, z), 0.0, math.inf),
         }
-        x_parts, lbx, ubx = [q], list(robot.lower), list(robot.upper)
-        if m:
-            lim = robot.tension
-            scale = lim.max_n  # tensions enter scaled to O(1)
-            t, s = ca.SX.sym("t", m), ca.SX.sym("s")
-            # Statics rows in units of the largest gravity torque at rest, so they are O(1).
-            torque_scale = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
-            # The rows of `balance_system` (ball joints as torques about their centres), so the
-            # NLP and the exact re-check agree at θb = 0, where the coordinate rows go blind.
-            statics = (
-                ca.mtimes(ex.balance_jacobian.T, scale * t)
-                - ex.balance_load
-                - ca.mtimes(ex.balance_force, F)
-            )
-            groups["statics"] = (statics / torque_scale, 0.0, 0.0)
-            groups["margin"] = (
-                ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s),
-                0.0,
-                math.inf,
-            )
-            half = (lim.max_n - lim.min_n) / 2.0
-            objective -= keep * prm.margin_weight * s * scale / half
-            # A small pull to mid-range fixes T in the null space of J_Lᵀ (better conditioning).
-            objective += 1e-3 * ca.sumsqr(t - (lim.max_n + lim.min_n) / (2.0 * scale))
-            x_parts += [t, s]
-            lbx += [0.0] * m + [prm.tension_margin_n / scale]
-            ubx += [1.0] * m + [half / scale]
-            self._tension_scale = scale
-        sigma2 = prm.sigma_required**2
-        M = ca.mtimes(J, J.T) - sigma2 * ca.SX.eye(3)
-        minors2 = sum(M[i, i] * M[j, j] - M[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2)))
-        groups["sigma"] = (ca.vertcat(ca.trace(M), 10.0 * minors2, 100.0 * ca.det(M)), 0.0, math.inf)
+        x_parts, lbx, ubx = [ex.q], list(robot.lower), list(robot.upper)
+        if self.m:
+            tension = self._tension_terms(ex, F)
+            objective += keep * tension.margin_objective + tension.regulariser
+            groups |= tension.groups
+            x_parts += tension.variables
+            lbx += tension.lower
+            ubx += tension.upper
+        groups["sigma"] = (_singular_rows(ex.position_jacobian, prm.sigma_required), 0.0, math.inf)
         if self._clearance is not None:
             groups["clearance"] = (self._clearance.rows, 0.0, math.inf)
             P = ca.vertcat(P, self._clearance.params)
+        self._lbx, self._ubx = np.array(lbx), np.array(ubx)
+        self._make_solver(ca.vertcat(*x_parts), P, objective, groups)
 
+    def _tension_terms(self, ex: Any, F: ca.SX) -> _TensionTerms:
+        """Tensions t (scaled by T_max) and the common margin s: statics rows, bounds, objective."""
+        robot, prm, n, m = self.robot, self.params, self.n, self.m
+        lim = robot.tension
+        scale = lim.max_n  # tensions enter scaled to O(1)
+        t, s = ca.SX.sym("t", m), ca.SX.sym("s")
+        # Statics rows in units of the largest gravity torque at rest, so they are O(1).
+        torque_scale = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
+        # The rows of `balance_system` (ball joints as torques about their centres), so the
+        # NLP and the exact re-check agree at θb = 0, where the coordinate rows go blind.
+        statics = (
+            ca.mtimes(ex.balance_jacobian.T, scale * t) - ex.balance_load - ca.mtimes(ex.balance_force, F)
+        )
+        half = (lim.max_n - lim.min_n) / 2.0
+        self._tension_scale = scale
+        return _TensionTerms(
+            groups={
+                "statics": (statics / torque_scale, 0.0, 0.0),
+                "margin": (ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s), 0.0, math.inf),
+            },
+            variables=[t, s],
+            lower=[0.0] * m + [prm.tension_margin_n / scale],
+            upper=[1.0] * m + [half / scale],
+            margin_objective=-prm.margin_weight * s * scale / half,
+            # A small pull to mid-range fixes T in the null space of J_Lᵀ (better conditioning).
+            regulariser=1e-3 * ca.sumsqr(t - (lim.max_n + lim.min_n) / (2.0 * scale)),
+        )
+
+    def _make_solver(self, x: ca.SX, P: ca.SX, objective: ca.SX,
+                     groups: dict[str, tuple[ca.SX, float, float]]) -> None:
+        """Stack the constraint groups (rows named for the diagnosis), then build IPOPT once."""
+        prm = self.params
         g_parts, lbg, ubg, self._rows = [], [], [], {}
         for name, (expr, lo, hi) in groups.items():
             start = sum(e.numel() for e in g_parts)
@@ -330,9 +356,7 @@ class IKSolver:
             g_parts.append(expr)
             lbg += [lo] * expr.numel()
             ubg += [hi] * expr.numel()
-        self._lbx, self._ubx = np.array(lbx), np.array(ubx)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        x = ca.vertcat(*x_parts)
         opts = {
             "print_time": False,
             "error_on_fail": False,

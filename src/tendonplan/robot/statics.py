@@ -26,6 +26,7 @@ both limits as (1) allows.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -135,13 +136,19 @@ def null_vectors(A: np.ndarray) -> np.ndarray:
     return np.stack([(-1.0) ** i * _det(cols[:i] + cols[i + 1 :]) for i in range(k + 1)], axis=1)
 
 
+@functools.lru_cache(maxsize=16)
+def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs i < j of m cables (cached: building them costs more than a small solve)."""
+    return np.triu_indices(m, 1)
+
+
 def line_max_margin(Tp: np.ndarray, nvec: np.ndarray, tmin: float, tmax: float
                     ) -> tuple[np.ndarray, np.ndarray]:
     """max over λ of min_i min(T_i - tmin, tmax - T_i), T = Tp + λ n, all n_i ≠ 0; (λ*, margin*)."""
     w, mid = 0.5 * (tmax - tmin), 0.5 * (tmax + tmin)
     s = np.abs(nvec)
     c = (mid - Tp) / nvec
-    i, j = np.triu_indices(Tp.shape[1], 1)
+    i, j = _pairs(Tp.shape[1])
     ss = s[:, i] + s[:, j]
     deficit = np.abs(c[:, i] - c[:, j]) * s[:, i] * s[:, j] / ss
     best = np.argmax(deficit, axis=1)

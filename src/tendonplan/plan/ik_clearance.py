@@ -33,6 +33,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from tendonplan.robot.shapes import bounding_cylinder
 from tendonplan.robot.symbolic import SymbolicModel
 
 if TYPE_CHECKING:
@@ -69,32 +70,14 @@ class Section:
         return (0.0,) if self.half_length == 0.0 else (-1.0, 1.0)
 
 
-def _cylinder_frame(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float, float, float]:
-    """(centre, axis, r, h, ρ) of a shape in its own frame, bounding it where it is no cylinder."""
-    if isinstance(geometry, coal.Cylinder):
-        return np.zeros(3), np.array([0.0, 0.0, 1.0]), geometry.radius, geometry.halfLength, 0.0
-    if isinstance(geometry, coal.Capsule):
-        return np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, geometry.halfLength, geometry.radius
-    if isinstance(geometry, coal.Sphere):
-        return np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, geometry.radius
-    if isinstance(geometry, coal.Box):
-        lo, hi = -np.asarray(geometry.halfSide), np.asarray(geometry.halfSide)
-    else:  # meshes, convex hulls, ellipsoids...: their local bounding box
-        geometry.computeLocalAABB()
-        lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
-    half = (hi - lo) / 2.0
-    k = int(np.argmax(half))
-    others = np.delete(half, k)
-    return (lo + hi) / 2.0, np.eye(3)[k], float(np.hypot(*others)), float(half[k]), 0.0
-
-
 def robot_sections(robot: Robot, max_length_m: float) -> list[Section]:
     """Sections of every collision geometry that moves with q (those on the base cannot)."""
     out = []
     for i, g in enumerate(robot.collision_model.geometryObjects):
         if g.parentJoint == 0:
             continue
-        c, a, r, h, rho = _cylinder_frame(g.geometry)
+        cyl = bounding_cylinder(g.geometry)
+        c, a, r, h, rho = cyl.centre, cyl.axis, cyl.radius, cyl.half_length, cyl.sweep
         R, p = g.placement.rotation, g.placement.translation
         centre, axis = p + R @ c, R @ a
         pieces = max(1, math.ceil(2.0 * h / max_length_m))

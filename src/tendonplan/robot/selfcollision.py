@@ -15,10 +15,10 @@ Which pairs are tested (derived from the URDF; nothing is hand-listed), `self_pa
   folded elbow can bring together although both sit on bodies joined by one joint.
 
 Broad phase (culls only, never decides a collision): each geometry is bounded by a capsule (segment
-and radius) fixed to its joint: exact for cylinders and capsules, along the longest axis for a box,
-a sphere around the local AABB otherwise. A pair is a candidate when the capsules' bounding spheres
-overlap and then the segment-segment distance is below the radii's sum plus `margin_m`, all in numpy
-over the batch from `BatchKinematics` placements. Candidates go to coal's exact `collide`.
+and radius) fixed to its joint, the hull of its `robot.shapes.bounding_cylinder`. A pair is a
+candidate when the capsules' bounding spheres overlap and then the segment-segment distance is
+below the radii's sum plus `margin_m`, all in numpy over the batch from `BatchKinematics`
+placements. Candidates go to coal's exact `collide`.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import numpy as np
 import pinocchio as pin
 
 from tendonplan.robot.batch import DEFAULT_CHUNK, BatchKinematics, BatchState
+from tendonplan.robot.shapes import bounding_cylinder
 
 if TYPE_CHECKING:
     from tendonplan.robot.model import Robot
@@ -183,29 +184,12 @@ def _adjacent_links(model: pin.Model, collision_model: pin.GeometryModel) -> set
 
 
 def _capsule_bound(geom: pin.GeometryObject) -> _Bound:
-    """Capsule containing the shape, expressed in the frame of its parent joint."""
-    shape = geom.geometry
-    if isinstance(shape, coal.Cylinder | coal.Capsule):
-        half, radius = np.array([0.0, 0.0, shape.halfLength]), shape.radius
-        a_loc, b_loc = -half, half
-    elif isinstance(shape, coal.Sphere):
-        a_loc = b_loc = np.zeros(3)
-        radius = shape.radius
-    elif isinstance(shape, coal.Box):
-        h = np.asarray(shape.halfSide, float)
-        k = int(np.argmax(h))
-        a_loc = np.zeros(3)
-        a_loc[k] = -h[k]
-        b_loc = -a_loc
-        radius = float(np.linalg.norm(np.delete(h, k)))
-    else:
-        shape.computeLocalAABB()
-        lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
-        a_loc = b_loc = 0.5 * (lo + hi)
-        radius = 0.5 * float(np.linalg.norm(hi - lo))
+    """Capsule containing the shape (the hull of its bounding cylinder), in its joint's frame."""
+    cyl = bounding_cylinder(geom.geometry)
+    a_loc, b_loc = cyl.segment()
     M = geom.placement
     return _Bound(int(geom.parentJoint), M.rotation @ a_loc + M.translation,
-                  M.rotation @ b_loc + M.translation, float(radius))
+                  M.rotation @ b_loc + M.translation, cyl.radius + cyl.sweep)
 
 
 def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:

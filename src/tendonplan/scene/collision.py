@@ -29,6 +29,7 @@ import trimesh
 from trimesh.remesh import subdivide_to_size
 
 from tendonplan.errors import UserInputError
+from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule
 from tendonplan.scene.cables import TUBE_SIDES, Cable, cables_mesh, segment_distance
 from tendonplan.scene.scene import Scene
@@ -366,7 +367,7 @@ def _reach(model: pin.Model, geom: pin.GeometryModel) -> float:
     for j in range(1, model.njoints):
         joint = model.joints[j]
         stroke = 0.0
-        if "P" in joint.shortname().removeprefix("JointModel"):  # prismatic: add its stroke
+        if joint_kind(joint)[0] == "prismatic":  # add its stroke
             lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
             stroke = float(max(abs(lo), abs(hi)))
         chain[j] = chain[model.parents[j]] + np.linalg.norm(model.jointPlacements[j].translation) + stroke

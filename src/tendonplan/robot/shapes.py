@@ -1,0 +1,48 @@
+"""The cylinder that bounds a collision shape: the one primitive the broad phases reason with."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BoundingCylinder:
+    """A cylinder (radius r, half-length h) about an axis through a centre, swept by a sphere ρ.
+
+    Exact for cylinders (ρ = 0), capsules (r = 0) and spheres (r = h = 0); a box gets the cylinder
+    about its longest axis, any other shape (meshes, hulls) that of its local bounding box.
+    Coordinates are in the shape's own frame. Its capsule hull is the segment centre ± h·axis with
+    radius r + ρ.
+    """
+
+    centre: np.ndarray
+    axis: np.ndarray
+    radius: float
+    half_length: float
+    sweep: float
+
+    def segment(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.centre - self.half_length * self.axis, self.centre + self.half_length * self.axis
+
+
+def bounding_cylinder(shape: coal.CollisionGeometry) -> BoundingCylinder:
+    """The bounding cylinder of a coal shape (class docstring)."""
+    z = np.array([0.0, 0.0, 1.0])
+    if isinstance(shape, coal.Cylinder):
+        return BoundingCylinder(np.zeros(3), z, shape.radius, shape.halfLength, 0.0)
+    if isinstance(shape, coal.Capsule):
+        return BoundingCylinder(np.zeros(3), z, 0.0, shape.halfLength, shape.radius)
+    if isinstance(shape, coal.Sphere):
+        return BoundingCylinder(np.zeros(3), z, 0.0, 0.0, shape.radius)
+    if isinstance(shape, coal.Box):
+        lo, hi = -np.asarray(shape.halfSide, float), np.asarray(shape.halfSide, float)
+    else:
+        shape.computeLocalAABB()
+        lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
+    half = (hi - lo) / 2.0
+    k = int(np.argmax(half))
+    return BoundingCylinder((lo + hi) / 2.0, np.eye(3)[k], float(np.hypot(*np.delete(half, k))),
+                            float(half[k]), 0.0)

@@ -195,16 +195,27 @@ class BatchKinematics:
         N = len(st.q)
         return [st.p[j] + (st.R[j].reshape(-1, 3) @ local).reshape(N, 3) for j, local in self._anchors]
 
-    def cable_lengths_and_jacobian(self, st: BatchState) -> tuple[np.ndarray, np.ndarray]:
-        """L (N, m) and J_L (N, m, n) for the robot's cables."""
-        N, m = len(st.q), len(self.robot.cables)
+    def _segment_geometry(self, st: BatchState) -> tuple[list[np.ndarray], ...]:
+        """Anchor positions, and per segment its length (N,) and unit direction (N, 3)."""
         x = self.anchor_positions(st)
-        L = np.zeros((N, m))
-        J_u = np.zeros((N, m, self.E.shape[0]))
-        for a, b, c, joints in self._segments:
+        lengths, units = [], []
+        for a, b, _, _ in self._segments:
             d = x[b] - x[a]
             length = np.sqrt(np.einsum("ni,ni->n", d, d))
-            u = d / length[:, None]
+            lengths.append(length)
+            units.append(d / length[:, None])
+        return x, lengths, units
+
+    def cable_lengths_and_jacobian(self, st: BatchState) -> tuple[np.ndarray, np.ndarray]:
+        """L (N, m) and J_L (N, m, n) for the robot's cables."""
+        return self._cable_system(st, *self._segment_geometry(st))
+
+    def _cable_system(self, st: BatchState, x: list[np.ndarray], lengths: list[np.ndarray],
+                      units: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        N, m = len(st.q), len(self.robot.cables)
+        L = np.zeros((N, m))
+        J_u = np.zeros((N, m, self.E.shape[0]))
+        for (_, _, c, joints), length, u in zip(self._segments, lengths, units, strict=True):
             L[:, c] += length
             for j, anchor, sign in joints:
                 row = (triple(st.z[j], x[anchor] - st.p[j], u) if self.revolute[j]
@@ -215,7 +226,8 @@ class BatchKinematics:
     def balance_system(self, st: BatchState, force_world: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
         """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row."""
-        _, J_L = self.cable_lengths_and_jacobian(st)
+        x, lengths, units = self._segment_geometry(st)
+        _, J_L = self._cable_system(st, x, lengths, units)
         rhs = -self.gravity_gradient(st)
         force_base = None
         if force_world is not None:
@@ -223,17 +235,13 @@ class BatchKinematics:
             rhs += np.einsum("nij,i->nj", self.tip_jacobians(st), force_base)
         if not self.robot.ball_joints:
             return J_L, rhs
-        x = self.anchor_positions(st)
         tip = self._tip_base(st)
-        moved_all = self.robot.ball_anchor_masks
-        for ball, moved in zip(self.robot.ball_joints, moved_all, strict=True):
+        for ball, moved in zip(self.robot.ball_joints, self.robot.ball_anchor_masks, strict=True):
             cols, centre = list(ball.coords), st.p[ball.joints[0]]
             J_L[:, :, cols] = 0.0
-            for a, b, c, _ in self._segments:
+            for (a, b, c, _), u in zip(self._segments, units, strict=True):
                 if moved[a] == moved[b]:
                     continue  # both anchors turn with the ball, or neither: the length stays
-                d = x[b] - x[a]
-                u = d / np.sqrt(np.einsum("ni,ni->n", d, d))[:, None]
                 sign, anchor = (1.0, b) if moved[b] else (-1.0, a)
                 J_L[:, c, cols] += sign * cross(x[anchor] - centre, u)
             S, M = self._mass_moment(st, ball.moved)

@@ -34,9 +34,12 @@ def test_fk_json_reference_row(capsys) -> None:
     assert len(data["cable_lengths"]) == 10 and len(data["elbow"]) == 3
 
 
-def test_fk_negative_values_without_separator(capsys) -> None:
-    code, out, _ = _run(["fk", "--json", "-0.1", "0.2", "-0.3", "0.4", "-0.5", "0.1", "-0.2"], capsys)
-    assert code == 0 and json.loads(out)["within_limits"] is True
+def test_fk_negative_values_without_separator(paper, capsys) -> None:
+    q = [-0.1, 0.2, -0.3, 0.4, -0.5, 0.1, -0.2]
+    code, out, _ = _run(["fk", "--json", *map(str, q)], capsys)
+    data = json.loads(out)
+    assert code == 0 and data["within_limits"] is True and data["q"] == q
+    np.testing.assert_allclose(data["probe"], paper.tip_position(np.array(q)), atol=1e-12)
 
 
 def test_fk_outside_limits_still_computes(capsys) -> None:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 from pathlib import Path
 
 import coal
@@ -13,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import trimesh
+from conftest import PANDA_URDF, SHARE
 
 from tendonplan.cli import main
 from tendonplan.robot import Robot, paper_arm_robot
@@ -192,12 +191,8 @@ def test_self_collision_of_a_folded_pose() -> None:
 
 
 def _panda() -> Robot:
-    site = next(p for p in sys.path if p.endswith("site-packages"))
-    share = os.path.join(site, "cmeel.prefix", "share")
-    urdf = os.path.join(share, "example-robot-data/robots/panda_description/urdf/panda.urdf")
-    if not os.path.isfile(urdf):
-        pytest.skip("example-robot-data not installed")
-    return Robot.from_urdf(urdf, package_dirs=[share], tip_frame="panda_hand_tcp",
+    """The Panda with its fingers open (2 cm each), so they are geometry of their own."""
+    return Robot.from_urdf(PANDA_URDF, package_dirs=[SHARE], tip_frame="panda_hand_tcp",
                            locked_joints={"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02})
 
 

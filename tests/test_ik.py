@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-import sysconfig
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PANDA_URDF, SHARE
 
 from tendonplan.cli import main
 from tendonplan.errors import ConfigError, UserInputError
@@ -16,9 +16,6 @@ from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.paper_ik import approach_seeds
 from tendonplan.robot.statics import solve_tensions
-
-SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
-PANDA_URDF = SHARE / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import pytest
 from tendonplan.cli import main
 from tendonplan.errors import ConfigError
 from tendonplan.presets import PRESET_DIR, Preset, load_preset, preset_names
+from tendonplan.robot.statics import solve_tensions
 
 
 def test_default_file_is_the_dataclass_defaults() -> None:
@@ -39,12 +40,14 @@ def test_bad_presets_name_the_problem(tmp_path) -> None:
         load_preset(bad)
 
 
-def test_contact_preset_loads_the_tip_in_ik(capsys) -> None:
-    """2 N pushing back along the approach changes the tensions the IK reports."""
+def test_contact_preset_loads_the_tip_in_ik(paper, capsys) -> None:
+    """The jacket pushes the tip back along -approach with 2 N: the reported tensions hold that."""
     args = ["ik", "--json", "--target", "0.35", "0.1", "0.75", "--approach", "1", "0", "0"]
-    assert main(args) == 0
-    free = json.loads(capsys.readouterr().out)
     assert main([*args, "--preset", "contact"]) == 0
     pressed = json.loads(capsys.readouterr().out)
-    assert free["status"] == pressed["status"] == "solved"
-    assert not np.allclose(free["tensions"], pressed["tensions"], atol=1e-3)
+    assert pressed["status"] == "solved"
+    q = np.array(pressed["q"])
+    held = solve_tensions(paper, q, force_world=np.array([-2.0, 0.0, 0.0]))
+    np.testing.assert_allclose(pressed["tensions"], held.tensions, atol=1e-6)
+    free = solve_tensions(paper, q)
+    assert np.abs(free.tensions - held.tensions).max() > 0.1  # the force is not negligible

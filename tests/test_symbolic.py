@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import sysconfig
-from pathlib import Path
-
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import PANDA_URDF, SHARE
 
 from tendonplan.errors import RobotModelError
 from tendonplan.robot import Robot, paper_arm_robot
@@ -16,8 +14,6 @@ from tendonplan.robot.statics import balance_system
 from tendonplan.robot.symbolic import SymbolicModel, robot_expressions
 
 TOL = 1e-10
-SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
-PANDA_URDF = SHARE / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
 
 
 def _random_se3(rng: np.random.Generator) -> pin.SE3:

@@ -12,7 +12,7 @@ import numpy as np
 from tendonplan.cli.common import add_robot_arguments, load_robot, parse_vector, print_json
 from tendonplan.errors import UserInputError
 from tendonplan.robot import PaperArmParams, Robot, export_paper_arm
-from tendonplan.robot.statics import solve_tensions
+from tendonplan.robot.statics import balance_system
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -131,7 +131,7 @@ def fk_report(robot: Robot, q: np.ndarray) -> dict[str, Any]:
         out["elbow"] = (robot.mount * state.placement(robot.frame_id(robot.elbow_frame))).translation
     if robot.cables:
         out["cable_lengths"] = robot.cables.lengths(state)
-        result = solve_tensions(robot, q)
+        result = robot.tension_solver.solve(*balance_system(robot, state))
         out["tension_feasible"] = result.feasible
         out["tensions"] = result.tensions if result.feasible else None
         out["tension_margin_n"] = result.margin_n if math.isfinite(result.margin_n) else None

@@ -39,9 +39,6 @@ class PaperArmMasses:
     wrist_moving_kg: float = 0.5
     probe_kg: float = 0.4
 
-    def total_kg(self) -> float:
-        return sum(vars(self).values())
-
 
 @dataclass(frozen=True)
 class PaperArmGeometry:

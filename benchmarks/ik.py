@@ -1,6 +1,6 @@
 """IK benchmark: tendonplan's tension-feasible IK against the paper's closed form and pyroboplan.
 
-    .venv/bin/python benchmarks/ik.py [--targets 1000] [--restarts 20] [--no-scene]
+    .venv/bin/python benchmarks/ik.py [--targets 1000] [--restarts 20] [--no-scene] [--interpreted]
 
 Targets are probe poses (tip position and approach) of random configurations of the paper arm that
 pass our checks: within limits, σmin >= 0.06 + margin, tension-feasible under gravity. Reported:
@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from tendonplan.plan.ik import IKSolver
+    from tendonplan.plan.ik import IKParams, IKSolver
     from tendonplan.robot import Robot
     from tendonplan.scene import CarrierPose, Scene
 
@@ -118,6 +118,8 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-pyroboplan", action="store_true")
     parser.add_argument("--no-scene", action="store_true", help="skip the rect-tunnel variant")
+    parser.add_argument("--interpreted", action="store_true",
+                        help="run the NLP interpreted (as on a machine without a C compiler)")
     parser.add_argument(
         "--pyroboplan-worker", nargs=4, metavar=("URDF", "TIP", "JOB", "OUT"), help=argparse.SUPPRESS
     )
@@ -127,14 +129,15 @@ def main() -> int:
         pyroboplan_worker(Path(urdf), tip, Path(job), Path(out), args.restarts, args.seed)
         return 0
 
-    from tendonplan.plan.ik import IKSolver, _batch_verdict
+    from tendonplan.plan.ik import IKParams, IKSolver, _batch_verdict
     from tendonplan.robot import PaperArmParams, export_paper_arm, paper_arm_robot
     from tendonplan.robot.paper_ik import hierarchical_ik
 
     params = PaperArmParams()
     robot = paper_arm_robot(params)
+    ik_params = IKParams(compile=not args.interpreted)
     t0 = time.perf_counter()
-    ik = IKSolver(robot)
+    ik = IKSolver(robot, ik_params)
     build_s = time.perf_counter() - t0
     prm = ik.params
     rng = np.random.default_rng(args.seed)
@@ -253,7 +256,7 @@ def main() -> int:
             f"({pyro_spent.sum() / ours_ms.sum():.1f}x)"
         )
     if not args.no_scene:
-        scene_variant(robot)
+        scene_variant(robot, ik_params)
     return 0
 
 
@@ -275,7 +278,7 @@ def _viewpoints(scene: Scene, ik: IKSolver, base: CarrierPose) -> list[tuple[np.
     return out
 
 
-def scene_variant(robot: Robot) -> None:
+def scene_variant(robot: Robot, ik_params: IKParams) -> None:
     from tendonplan.plan.ik import IKSolver
     from tendonplan.scene import CarrierPose, CollisionWorld, Scene, build_scene
 
@@ -286,9 +289,9 @@ def scene_variant(robot: Robot) -> None:
     world = CollisionWorld.for_robot(arm, scene)
     world.set_base(base)
     t0 = time.perf_counter()
-    ours = IKSolver(arm, collision=world)
+    ours = IKSolver(arm, ik_params, collision=world)
     build_s = time.perf_counter() - t0
-    plain = IKSolver(arm)
+    plain = IKSolver(arm, ik_params)
     targets = _viewpoints(scene, plain, base)
     rows = []
     for p, d in targets:

@@ -117,8 +117,9 @@ class BuiltScene:
     cables: tuple[Cable, ...]
     corridor: Corridor
 
-    def write(self, directory: Path) -> Path:
+    def write(self, directory: str | Path) -> Path:
         """DIR/scene.toml, the mesh with cables as tunnel.ply and tunnel.glb, and cables.toml."""
+        directory = Path(directory)
         full = scene_mesh_with_cables(self.structure, self.cables)
         for name in ("tunnel.ply", "tunnel.glb"):
             with atomic_path(directory / name) as tmp:

@@ -285,9 +285,7 @@ def scene_variant(robot: Robot, ik_params: IKParams) -> None:
     base = CarrierPose(5.0, 0.0, 0.0)
     built = build_scene("rect")
     scene = Scene("rect", Path("rect"), "mesh", built.cables, built.corridor, mesh=built.structure)
-    arm = robot.with_mount(base.se3())
-    world = CollisionWorld.for_robot(arm, scene)
-    world.set_base(base)
+    arm, world = CollisionWorld.on_carrier(robot, scene, base)
     t0 = time.perf_counter()
     ours = IKSolver(arm, ik_params, collision=world)
     build_s = time.perf_counter() - t0

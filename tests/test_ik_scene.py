@@ -128,3 +128,14 @@ def test_cli_with_scene(scene_toml: Path, world: CollisionWorld, tmp_path: Path,
                  str(params)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "collision" and "probe_tip" in out["reason"]
+
+
+def test_mount_and_carrier_pose_must_agree(scene_toml: Path) -> None:
+    """The IK's world frame is the robot's mount; the scene check's is the carrier pose."""
+    scene = load_scene(scene_toml)
+    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, BASE)
+    assert arm.mount.isApprox(world.base.se3())
+    ik = IKSolver(arm, PARAMS, collision=world)
+    world.set_base(CarrierPose(4.0, 0.0, 0.0))  # moved the carrier but not the robot
+    with pytest.raises(ValueError, match="on_carrier"):
+        ik.solve([4.7, 0.5864, 1.2464], [0.0, 0.7071, 0.7071])

@@ -99,16 +99,17 @@ def _scene(robot: Robot, out: Path, preset: Preset) -> dict[str, Any]:
             if result.collision else f"free, min clearance {result.min_clearance_m:.3f} m"
         print(f"rect tunnel, base at ({x}, {y}, {yaw}): {verdict}")
     world.set_base(CarrierPose(*CARRIER_CHECKS["centre line"]))
-    return {"scene": str(path), "checks": checks, "viewpoints": _viewpoint_ring(robot, world, preset)}
+    mounted = robot.with_mount(world.base.se3())
+    return {"scene": str(path), "checks": checks, "viewpoints": _viewpoint_ring(mounted, world, preset)}
 
 
 def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, Any]]:
-    """IK (tensions, σmin, clearance, exact coal verdict) for each viewpoint of the ring."""
+    """IK (tensions, σmin, clearance, exact coal verdict) for each viewpoint of the ring, with
+    `robot` mounted where `world` has its base."""
     from tendonplan.plan.ik import IKSolver
     from tendonplan.plan.targets import ring
 
-    mounted = robot.with_mount(world.base.se3())
-    ik = IKSolver(mounted, preset.ik, collision=world)
+    ik = IKSolver(robot, preset.ik, collision=world)
     cable = next(c for c in world.scene.cables if c.id == RING_CABLE)
     s_m = RING_X_M - cable.xyz[0, 0]  # the cable runs straight along +x from the tunnel start
     out = []

@@ -60,9 +60,8 @@ def cmd_ik(args: argparse.Namespace) -> int:
         from tendonplan.scene.scene import load_scene
 
         pose = CarrierPose.parse(args.base) if args.base else CarrierPose(0.0, 0.0)
-        robot = robot.with_mount(pose.se3())
-        collision = CollisionWorld.for_robot(robot, load_scene(args.scene), params=preset.clearance)
-        collision.set_base(pose)
+        robot, collision = CollisionWorld.on_carrier(robot, load_scene(args.scene), pose,
+                                                     params=preset.clearance)
     result = IKSolver(robot, preset.ik, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:

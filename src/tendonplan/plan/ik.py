@@ -442,6 +442,12 @@ class IKSolver:
                 raise UserInputError(f"{name} must be 3 finite numbers, got {v!r}")
             return a
 
+        world = self.collision
+        if world is not None and not self.robot.mount.isApprox(world.base.se3(), 1e-9):
+            raise ValueError(  # a programming error, not a user's: the two frames must be one
+                "the robot's mount and the collision world's carrier pose differ; build both "
+                "with CollisionWorld.on_carrier(robot, scene, pose)"
+            )
         d = vec(approach, "approach")
         norm = float(np.linalg.norm(d))
         if norm < 1e-9:

@@ -184,6 +184,15 @@ class CollisionWorld:
         kwargs.setdefault("reference_q", np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
         return cls(robot.model, robot.collision_model, scene, coordinate_map=robot.E, **kwargs)
 
+    @classmethod
+    def on_carrier(cls, robot: Robot, scene: Scene, pose: CarrierPose, **kwargs: Any
+                   ) -> tuple[Robot, CollisionWorld]:
+        """The robot mounted at the carrier pose and its world there: one pose for both, so the
+        IK's world frame and the collision check's cannot disagree."""
+        world = cls.for_robot(robot, scene, **kwargs)
+        world.set_base(pose)
+        return robot.with_mount(pose.se3()), world
+
     # --- set-up ---------------------------------------------------------------------------
 
     def _probe_link(self, probe_link: str | None, tip_frame: str | None) -> str | None:

@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(BIN)/tendonplan demo -o out
+	$(BIN)/tendonplan demo -o out/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

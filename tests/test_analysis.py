@@ -246,7 +246,7 @@ def test_interrupted_run_resumes_from_its_chunks(paper, tmp_path) -> None:
     assert np.all(resumed.sigma_min[1000:2000] == -1.0)  # taken from disk, not recomputed
     np.testing.assert_array_equal(resumed.sigma_min[:1000], straight.sigma_min[:1000])
     np.testing.assert_array_equal(resumed.tension_feasible, straight.tension_feasible)
-    assert not folder.exists()  # a finished run leaves no chunks behind
+    assert folder.exists()  # the caller removes the chunks once its outputs are in place
     # Chunks of another run (other seed) are discarded, not mixed in.
     ChunkStore(folder, paper, params).save(0, marked)
     other = WorkspaceParams(samples=3000, seed=4, chunk=1000, workers=1)

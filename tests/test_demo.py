@@ -25,7 +25,9 @@ def test_demo_writes_the_default_job(tmp_path, capsys) -> None:
                                                                 "fig11e_yoz_projection.png"))
     checks = index["scene"]["checks"]
     assert checks["centre line"]["collision"] is False
-    assert checks["against the left rack"]["collision"] is True
+    assert "collision" not in checks["against the left rack"]  # no verdict where no carrier stands
+    assert "0.8 m outside the corridor" in checks["against the left rack"]["refused"]
+    assert json.loads((out / ".tendonplan.json").read_text())["kind"] == "demo"
     assert (out / "urdf" / "paper_arm.urdf").is_file()
     ring = index["scene"]["viewpoints"]
     assert len(ring) == 8 and {v["status"] for v in ring} <= set(STATUSES)

@@ -308,16 +308,14 @@ class ChunkStore:
         with atomic_path(self._path(index)) as tmp, tmp.open("wb") as fh:
             np.savez(fh, **arrays)
 
-    def clear(self) -> None:
-        shutil.rmtree(self.folder, ignore_errors=True)
-
 
 def sample_workspace(robot: Robot, params: WorkspaceParams, checkpoint: Path | None = None
                      ) -> WorkspaceSamples:
     """Evaluate `params.samples` uniform configurations, in chunks, over `params.workers` processes.
 
-    With `checkpoint`, finished chunks are kept in that folder until the run completes, and a
-    repeated call evaluates only the missing ones (module docstring).
+    With `checkpoint`, finished chunks are kept in that folder, and a repeated call evaluates only
+    the missing ones (module docstring); removing the folder is the caller's, after its outputs
+    are safely written.
     """
     check_samples(params.samples, robot.nq, params)
     counts = [min(params.chunk, params.samples - s) for s in range(0, params.samples, params.chunk)]
@@ -332,8 +330,7 @@ def sample_workspace(robot: Robot, params: WorkspaceParams, checkpoint: Path | N
         parts[i] = part
         if store is not None:
             store.save(i, part)
-    if store is not None:
-        store.clear()
+    # The chunks stay: the caller removes them once its outputs are in place (outputs.py).
     return _assemble(robot, params, counts, [parts[i] for i in range(len(counts))], start)
 
 

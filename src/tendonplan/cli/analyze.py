@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,10 +21,12 @@ from tendonplan.cli.common import (
     to_jsonable,
 )
 from tendonplan.config import atomic_path, write_text_atomic
-from tendonplan.errors import UserInputError
+from tendonplan.outputs import OutputSet, output_set
 
 DEFAULT_OUT = Path("out/analysis")
-CHECKPOINT = ".workspace_chunks"  # finished chunks of a run in progress, inside -o
+CHECKPOINT = ".workspace_chunks"  # finished chunks of a run in progress, in the staging folder
+WORKSPACE_FILES = ("workspace.json", "workspace_samples.npz", "*.png")
+STATICS_FILES = ("statics.json", "fig8_cable_stretch.csv", "fig8_cable_stretch.png")
 
 
 def _samples(text: str) -> int:
@@ -94,17 +95,6 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
-def _output_dir(path: Path) -> Path:
-    """Create the folder and prove it writable before any long computation."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        raise UserInputError(f"-o {path}: cannot write there ({exc.strerror or exc})") from None
-    return path
-
-
 def _mounted_robot(args: argparse.Namespace):
     from tendonplan.analysis.mounts import parse_mount
 
@@ -112,12 +102,10 @@ def _mounted_robot(args: argparse.Namespace):
     return load_robot(args).with_mount(mount)
 
 
-def _report(args: argparse.Namespace, summary: dict[str, Any], files: list[Path],
-            figures: Callable[[], list[Path]], printer: Callable[[dict[str, Any]], None]) -> int:
-    """Draw the figures unless --no-plots, list every file written, print JSON or text."""
-    if not args.no_plots:
-        files += figures()
-    summary["files"] = [str(f) for f in files]
+def _report(args: argparse.Namespace, summary: dict[str, Any], out: OutputSet,
+            printer: Callable[[dict[str, Any]], None]) -> int:
+    """List every file written (the set now in place), print JSON or text."""
+    summary["files"] = [str(f) for f in out.files]
     if args.json:
         print_json(summary)
     else:
@@ -137,14 +125,18 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     params = WorkspaceParams(samples=args.samples, seed=args.seed, workers=args.workers,
                              tip_force_n=force)
     check_samples(params.samples, robot.nq, params)  # refuse before touching the disk
-    out = _output_dir(args.output)
-    result = analyse_workspace(robot, params, mount=args.mount, checkpoint=out / CHECKPOINT)
-    summary = result.summary()
-    files = [_write_json(out / "workspace.json", summary), _write_samples(out / "workspace_samples.npz",
-                                                                            result)]
     from tendonplan.analysis.plots import workspace_figures
 
-    return _report(args, summary, files, lambda: workspace_figures(result, out), _print_workspace)
+    with output_set(args.output, "workspace", robot.name, WORKSPACE_FILES,
+                    keep_on_failure=(CHECKPOINT,)) as out:
+        result = analyse_workspace(robot, params, mount=args.mount,
+                                   checkpoint=out.staging / CHECKPOINT)
+        summary = result.summary()
+        _write_json(out.staging / "workspace.json", summary)
+        _write_samples(out.staging / "workspace_samples.npz", result)
+        if not args.no_plots:
+            workspace_figures(result, out.staging)
+    return _report(args, summary, out, _print_workspace)
 
 
 def _write_samples(path: Path, result) -> Path:
@@ -195,19 +187,21 @@ def cmd_statics(args: argparse.Namespace) -> int:
     if args.loads_kg:
         params = StaticsSweepParams(params.pose_deg, tuple(args.loads_kg))
     params = StaticsSweepParams(params.pose_deg, params.loads_kg, args.stiffness)
-    out = _output_dir(args.output)
-    sweep = cable_stretch_sweep(robot, params)
-    summary = sweep.summary()
-    summary["mount"] = args.mount
-    if args.force:
-        force = parse_vector(args.force, 3, "--force")
-        summary["force_n"] = force
-        summary["force_joint_torques_nm"] = joint_torques(robot, sweep.q, force)
-    files = [_write_json(out / "statics.json", summary), _write_sweep_csv(out / "fig8_cable_stretch.csv",
-                                                                         sweep)]
+    force = parse_vector(args.force, 3, "--force") if args.force else None
     from tendonplan.analysis.plots import cable_stretch_figure
 
-    return _report(args, summary, files, lambda: [cable_stretch_figure(sweep, out)], _print_statics)
+    with output_set(args.output, "statics", robot.name, STATICS_FILES) as out:
+        sweep = cable_stretch_sweep(robot, params)
+        summary = sweep.summary()
+        summary["mount"] = args.mount
+        if force is not None:
+            summary["force_n"] = force
+            summary["force_joint_torques_nm"] = joint_torques(robot, sweep.q, force)
+        _write_json(out.staging / "statics.json", summary)
+        _write_sweep_csv(out.staging / "fig8_cable_stretch.csv", sweep)
+        if not args.no_plots:
+            cable_stretch_figure(sweep, out.staging)
+    return _report(args, summary, out, _print_statics)
 
 
 def _write_sweep_csv(path: Path, sweep) -> Path:

@@ -10,8 +10,9 @@ from typing import Any
 import numpy as np
 
 from tendonplan.cli.common import add_robot_arguments, load_robot, parse_vector, print_json
-from tendonplan.errors import UserInputError
+from tendonplan.outputs import output_set
 from tendonplan.robot import PaperArmParams, Robot, export_paper_arm
+from tendonplan.robot.arm import ROUTING_NAME, URDF_NAME
 from tendonplan.robot.statics import balance_system
 
 
@@ -45,11 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_urdf(args: argparse.Namespace) -> int:
     params = PaperArmParams.load(args.params) if args.params else PaperArmParams()
-    try:
-        urdf, routing = export_paper_arm(params, args.output)
-    except OSError as exc:
-        raise UserInputError(f"{args.output}: cannot write ({exc.strerror})") from None
-    print(f"wrote {urdf}\nwrote {routing}")
+    with output_set(args.output, "urdf", "paper_arm", (URDF_NAME, ROUTING_NAME)) as out:
+        export_paper_arm(params, out.staging)
+    for path in out.files:
+        print(f"wrote {path}")
     return 0
 
 

@@ -18,16 +18,19 @@ import numpy as np
 from tendonplan.cli.arm import arm_summary, fk_report
 from tendonplan.cli.common import positive_int, to_jsonable
 from tendonplan.config import write_text_atomic
-from tendonplan.errors import UserInputError
+from tendonplan.outputs import output_set
 from tendonplan.presets import Preset, load_preset
 from tendonplan.robot import PaperArmParams, Robot, export_paper_arm, paper_arm_robot
 
+DEFAULT_OUT = Path("out/demo")
+DEMO_FILES = ("demo.json", "urdf", "workspace", "scene")
 REFERENCE_POSES_DEG = {
     "rest": [0, 0, 0, 0, 0, 0, 0],
     "reference_2": [30, -20, 40, 90, -45, 10, 35],
     "reference_3": [-50, 55, -25, -60, 20, -35, 50],
 }
-# Carrier poses (x, y, yaw) of issue 4's acceptance check, with the arm at q = (0 0 0 0.5 0 0 0).
+# Carrier poses (x, y, yaw) of issue 4's acceptance check, with the arm at q = (0 0 0 0.5 0 0 0);
+# the second is outside the corridor, so the demo shows its refusal.
 CARRIER_CHECKS = {"centre line": (5.0, 0.0, 0.0), "against the left rack": (5.0, 1.05, 0.0)}
 CHECK_Q = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
 # A ring of viewpoints (inspection-domain.md: 8 sectors of 45°, 3 cm standoff) around the right
@@ -40,8 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Summarise the paper arm, export its URDF and routing, evaluate "
                                    "the reference poses, sample its workspace with figures, build "
                                    "the rect tunnel and check the arm in it; all into DIR.")
-    p.add_argument("-o", "--output", type=Path, default=Path("out"), metavar="DIR",
-                   help="output folder (default out)")
+    p.add_argument("-o", "--output", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"output folder, replaced whole by each run (default {DEFAULT_OUT})")
     p.add_argument("--samples", type=positive_int, default=100_000,
                    help="workspace samples (default 100000)")
     p.add_argument("--preset", default="default", metavar="NAME|FILE",
@@ -50,49 +53,56 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    out: Path = args.output
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserInputError(f"-o {out}: cannot create ({exc.strerror})") from None
+    preset = load_preset(args.preset)
+    with output_set(args.output, "demo", "paper_arm in rect", DEMO_FILES) as staged:
+        index = _run(staged.staging, args.samples, preset)
+        write_text_atomic(staged.staging / "demo.json", json.dumps(to_jsonable(index), indent=2) + "\n")
+    print(f"wrote {staged.path / 'demo.json'} and the files it lists (under {staged.path})")
+    return 0
+
+
+def _run(out: Path, samples: int, preset: Preset) -> dict[str, Any]:
+    """Every part of the demo into `out` (paths in the index are relative to it)."""
     params = PaperArmParams()
     robot = paper_arm_robot(params)
-    urdf, routing = export_paper_arm(params, out / "urdf")
-    print(f"paper arm: {robot.nq} DOF, {robot.total_mass():.2f} kg; wrote {urdf} and {routing}")
+    export_paper_arm(params, out / "urdf")
+    print(f"paper arm: {robot.nq} DOF, {robot.total_mass():.2f} kg; URDF and cable routing in urdf/")
     poses = {name: fk_report(robot, np.radians(q)) for name, q in REFERENCE_POSES_DEG.items()}
     for name, r in poses.items():
         print(f"  {name:<12} tip {np.array2string(r['probe'], precision=4)}  "
               f"sigma_min {r['sigma_min']:.4f}  tension-feasible {r['tension_feasible']}")
-    index = {"arm": arm_summary(robot), "reference_poses": poses,
-             "workspace": _workspace(robot, args.samples, out / "workspace"),
-             "scene": _scene(robot, out / "scene", load_preset(args.preset))}
-    write_text_atomic(out / "demo.json", json.dumps(to_jsonable(index), indent=2) + "\n")
-    print(f"wrote {out / 'demo.json'}")
-    return 0
+    return {"arm": arm_summary(robot), "reference_poses": poses,
+            "workspace": _workspace(robot, samples, out, "workspace"),
+            "scene": _scene(robot, out, "scene", preset)}
 
 
-def _workspace(robot: Robot, samples: int, out: Path) -> dict[str, Any]:
+def _workspace(robot: Robot, samples: int, root: Path, folder: str) -> dict[str, Any]:
     from tendonplan.analysis.plots import workspace_figures
     from tendonplan.analysis.workspace import WorkspaceParams, analyse_workspace
 
     result = analyse_workspace(robot, WorkspaceParams(samples=samples))
     summary = result.summary()
-    summary["files"] = [str(f) for f in workspace_figures(result, out)]
+    summary["files"] = [str(f.relative_to(root)) for f in workspace_figures(result, root / folder)]
     print(f"workspace ({samples} samples): yoz ellipse {summary['yoz_minor_axis']:.3f} x "
           f"{summary['yoz_major_axis']:.3f} m, singular {100 * summary['singular_fraction']:.1f}%, "
           f"tension-feasible {100 * summary['tension_feasible_fraction']:.1f}%, section covered "
-          f"{100 * summary['section_coverage']:.1f}%; figures in {out}")
+          f"{100 * summary['section_coverage']:.1f}%; figures in {folder}/")
     return summary
 
 
-def _scene(robot: Robot, out: Path, preset: Preset) -> dict[str, Any]:
-    from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
+def _scene(robot: Robot, root: Path, folder: str, preset: Preset) -> dict[str, Any]:
+    from tendonplan.scene import CarrierPose, CarrierPoseError, CollisionWorld, build_scene, load_scene
 
-    path = build_scene("rect").write(out)
+    path = build_scene("rect").write(root / folder)
     world = CollisionWorld.for_robot(robot, load_scene(path), params=preset.clearance)
     checks = {}
     for name, (x, y, yaw) in CARRIER_CHECKS.items():
-        world.set_base(CarrierPose(x, y, yaw))
+        try:
+            world.set_base(CarrierPose(x, y, yaw))
+        except CarrierPoseError as exc:  # the corridor refuses it: no verdict about the arm there
+            checks[name] = {"base": [x, y, yaw], "refused": str(exc)}
+            print(f"rect tunnel, base at ({x}, {y}, {yaw}): refused, {exc}")
+            continue
         result = world.check(CHECK_Q)
         checks[name] = {"base": [x, y, yaw], **result.as_dict()}
         verdict = "collides with " + ", ".join(f"{a}-{b}" for a, b in result.pairs[:3]) \
@@ -100,7 +110,8 @@ def _scene(robot: Robot, out: Path, preset: Preset) -> dict[str, Any]:
         print(f"rect tunnel, base at ({x}, {y}, {yaw}): {verdict}")
     world.set_base(CarrierPose(*CARRIER_CHECKS["centre line"]))
     mounted = robot.with_mount(world.base.se3())
-    return {"scene": str(path), "checks": checks, "viewpoints": _viewpoint_ring(mounted, world, preset)}
+    return {"scene": str(path.relative_to(root)), "checks": checks,
+            "viewpoints": _viewpoint_ring(mounted, world, preset)}
 
 
 def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, Any]]:

@@ -9,8 +9,19 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tendonplan.cli.common import add_robot_arguments, finite_float, load_robot, parse_vector, print_json
+from tendonplan.cli.common import (
+    BASE_HELP,
+    add_robot_arguments,
+    finite_float,
+    load_robot,
+    parse_vector,
+    print_json,
+)
 from tendonplan.errors import UserInputError
+from tendonplan.outputs import output_set
+
+# What a scene folder holds (built: a mesh, scanned: a cloud), for refusing a foreign folder.
+SCENE_FILES = ("scene.toml", "cables.toml", "cables.json", "tunnel.ply", "tunnel.glb", "cloud.ply")
 
 if TYPE_CHECKING:  # the scene modules load trimesh and coal: imported in the commands only
     from tendonplan.scene.scene import Scene
@@ -55,10 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "and required gap. Write a negative X as --base=-1,0,0.")
     _scene_arguments(c)
     add_robot_arguments(c)
-    c.add_argument("--base", required=True, metavar="X,Y,YAW[,Z]",
-                   help="carrier pose: arm base at (X, Y), yaw about +Z, mast height Z "
-                        "(default 0.4 m)")
-    c.add_argument("--deg", action="store_true", help="YAW and Q in degrees")
+    c.add_argument("--base", required=True, metavar="X,Y,YAW[,Z[,TILT]]", help=BASE_HELP)
+    c.add_argument("--deg", action="store_true", help="YAW, TILT and Q in degrees")
     c.add_argument("--clearance", type=finite_float, metavar="M",
                    help="gap every link keeps (default 0.05 m)")
     c.add_argument("--standoff", type=finite_float, metavar="M",
@@ -93,7 +102,9 @@ def cmd_build(args: argparse.Namespace) -> int:
     if args.length is not None and args.length <= 0:
         raise UserInputError(f"--length must be > 0, got {args.length}")
     built = build_scene(args.kind, args.length, args.params)
-    path = built.write(args.output)
+    with output_set(args.output, "scene", built.name, SCENE_FILES) as staged:
+        built.write(staged.staging)
+    path = staged.path / "scene.toml"
     out = {"scene": path, "triangles": len(built.structure.faces), "cables": len(built.cables)}
     if args.json:
         print_json(out)
@@ -105,10 +116,13 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_scan(args: argparse.Namespace) -> int:
     from tendonplan.config import load_dataclass
     from tendonplan.scene.scan import LidarParams
-    from tendonplan.scene.scene import load_scene, write_scan_scene
+    from tendonplan.scene.scene import load_scene, scan_scene_name, write_scan_scene
 
     params = load_dataclass(LidarParams, args.params) if args.params else LidarParams()
-    path = write_scan_scene(load_scene(args.scene), args.output, params)
+    scene = load_scene(args.scene)
+    with output_set(args.output, "scene", scan_scene_name(scene), SCENE_FILES) as staged:
+        write_scan_scene(scene, staged.staging, params)
+    path = staged.path / "scene.toml"
     if args.json:
         print_json({"scene": path, "cloud": path.parent / "cloud.ply"})
     else:
@@ -149,13 +163,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from tendonplan.presets import load_preset
-    from tendonplan.scene.collision import CarrierPose, CollisionWorld
+    from tendonplan.scene.collision import CarrierPose, CollisionWorld, check_carrier_pose
 
     robot = load_robot(args)
     q = parse_vector(args.q, robot.nq, "Q")
     if args.deg:
         q = q * (math.pi / 180.0)
-    pose = CarrierPose.parse(args.base, args.deg)
     preset = load_preset(args.preset).clearance
     try:
         params = replace(
@@ -165,7 +178,10 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise UserInputError(f"--clearance/--standoff: {exc}") from None
-    world = CollisionWorld.for_robot(robot, _load(args), probe_link=args.probe_link, params=params)
+    scene = _load(args)
+    pose = CarrierPose.parse(args.base, args.deg, default_z=scene.corridor.mast_min_m)
+    check_carrier_pose(scene, pose)  # before the world is built: a refusal costs nothing
+    world = CollisionWorld.for_robot(robot, scene, probe_link=args.probe_link, params=params)
     world.set_base(pose)
     result = world.check(q)
     if args.json:

@@ -53,6 +53,9 @@ CABLES_FORMAT = (
 CABLE_FILE_NAMES = ("cables.toml", "cables.json")
 
 
+POSE_TOL_M = 1e-9  # a pose on the corridor's edge is in it, whatever the rounding
+
+
 class SceneError(UserInputError):
     """A scene cannot be used as given; the message names the file, the key and the value."""
 
@@ -97,6 +100,47 @@ class Corridor:
     @property
     def length_m(self) -> float:
         return float(np.linalg.norm(np.diff(np.asarray(self.centerline), axis=0), axis=1).sum())
+
+    def pose_violation(self, x: float, y: float, z: float) -> str | None:
+        """Why the carrier cannot hold the arm base at (x, y) with the mast at z, or None.
+
+        The corridor is the band within half_width_m of the centre line, cut square at its two
+        ends (the carrier does not drive past them); the mast runs from mast_min_m to mast_max_m.
+        """
+        if not all(math.isfinite(v) for v in (x, y, z)):
+            return f"carrier pose ({x}, {y}, {z}) is not finite"
+        if not self.mast_min_m - POSE_TOL_M <= z <= self.mast_max_m + POSE_TOL_M:
+            return (f"mast height {z:g} m is outside the carrier's range "
+                    f"{self.mast_min_m:g}..{self.mast_max_m:g} m")
+        offset, beyond = self._locate(np.array([x, y]))
+        if beyond > POSE_TOL_M:
+            return f"carrier at ({x:g}, {y:g}) is {beyond:.3g} m beyond the end of the corridor"
+        if offset > self.half_width_m + POSE_TOL_M:
+            return (f"carrier at ({x:g}, {y:g}) is {offset - self.half_width_m:.3g} m outside the "
+                    f"corridor (half width {self.half_width_m:g} m about its centre line)")
+        return None
+
+    def _locate(self, p: np.ndarray) -> tuple[float, float]:
+        """Distance from p to the centre line, and how far p lies past its start or end (m)."""
+        xy = np.asarray(self.centerline, dtype=float)
+        a, d = xy[:-1], np.diff(xy, axis=0)
+        length2 = np.maximum((d * d).sum(axis=1), 1e-300)
+        t = ((p - a) * d).sum(axis=1) / length2
+        gap = a + np.clip(t, 0.0, 1.0)[:, None] * d - p
+        gaps = np.hypot(gap[:, 0], gap[:, 1])  # no overflow for absurd poses (1e300 m)
+        k = int(np.argmin(gaps))
+        length = math.sqrt(length2[k])
+        past = 0.0
+        if k == 0 and t[0] < 0.0:
+            past = -t[0] * length
+        if k == len(d) - 1 and t[-1] > 1.0:
+            past = (t[-1] - 1.0) * length
+        if past == 0.0:
+            return float(gaps[k]), 0.0
+        # Past an end the gap includes the overshoot; the offset is across the end segment's line
+        # (a cross product, not a difference of squares, so huge poses do not overflow).
+        r = p - a[k]
+        return abs(float(r[0] * d[k, 1] - r[1] * d[k, 0])) / length, float(past)
 
 
 @dataclass(frozen=True)
@@ -302,6 +346,11 @@ def scene_mesh_with_cables(structure: trimesh.Trimesh, cables: tuple[Cable, ...]
     return trimesh.util.concatenate([structure, cables_mesh(cables)[0]])
 
 
+def scan_scene_name(scene: Scene) -> str:
+    """The name of the scene a simulated scan of `scene` writes."""
+    return f"{scene.name}-scan"
+
+
 def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
     """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
     DIR/scene.toml, DIR/cloud.ply and the same cables."""
@@ -318,6 +367,6 @@ def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None =
     points = simulate_lidar(load_mesh(scene.source), stations, params)
     with atomic_path(directory / "cloud.ply") as tmp:
         save_cloud_ply(points, tmp)
-    spec = SceneSpec(f"{scene.name}-scan", GeometrySpec(cloud="cloud.ply"), "cables.toml",
+    spec = SceneSpec(scan_scene_name(scene), GeometrySpec(cloud="cloud.ply"), "cables.toml",
                      scene.corridor)
     return write_scene(directory, spec, scene.cables)

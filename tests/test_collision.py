@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import coal
@@ -31,10 +32,16 @@ def scenes(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return mesh_toml, scan_toml
 
 
+def _wide(scene: Scene) -> Scene:
+    """The scene with a corridor across the whole tunnel floor: geometry tests put the base
+    where no carrier can stand (into the racks), which the real corridor refuses."""
+    return replace(scene, corridor=replace(scene.corridor, half_width_m=1.2))
+
+
 @pytest.fixture(scope="module")
 def worlds(scenes: tuple[Path, Path]) -> tuple[CollisionWorld, CollisionWorld]:
     robot = paper_arm_robot()
-    return tuple(CollisionWorld.for_robot(robot, load_scene(p)) for p in scenes)  # type: ignore[return-value]
+    return tuple(CollisionWorld.for_robot(robot, _wide(load_scene(p))) for p in scenes)  # type: ignore[return-value]
 
 
 def _empty_scene() -> Scene:
@@ -115,6 +122,7 @@ def test_carrier_yaw_turns_the_base() -> None:
     assert world.collides(np.array([0.3, -1.0]))
     assert CarrierPose.parse("1,2,90", deg=True) == CarrierPose(1.0, 2.0, math.pi / 2, 0.4)
     assert CarrierPose.parse("1,2,0,0.8").z == 0.8
+    assert CarrierPose.parse("1,2,0,0.8,-90", deg=True).tilt == pytest.approx(-math.pi / 2)
 
 
 def test_acceptance_poses_mesh_and_scan(worlds: tuple[CollisionWorld, CollisionWorld]) -> None:
@@ -204,7 +212,7 @@ def test_any_urdf_panda_in_the_tunnel(scenes: tuple[Path, Path]) -> None:
     folded = np.array([1.87, -0.3, 1.91, -3.04, -0.78, 0.28, 0.88])  # elbow fully folded
     pairs = world.check(folded).pairs
     assert ("panda_link2", "panda_hand") in pairs
-    tunnel = CollisionWorld.for_robot(panda, load_scene(scenes[0]),
+    tunnel = CollisionWorld.for_robot(panda, _wide(load_scene(scenes[0])),
                                       params=ClearanceParams(clearance_m=0.02))
     tunnel.set_base(CarrierPose(5.0, 0.0, 0.0))
     ready = np.array([0, -0.785, 0, -2.356, 0, 1.571, 0.785])
@@ -222,12 +230,16 @@ def test_cli_check_json(scenes: tuple[Path, Path], capsys: pytest.CaptureFixture
     assert list(out["clearances"]) == ["shoulder_fixed", "shoulder_moving", "upper_arm",
                                        "intermediate", "wrist_fixed", "wrist_moving", "probe_tip"]
     assert out["clearances"]["probe_tip"]["required_m"] == 0.05  # nearest is the structure
-    for toml in (mesh, scan):
+    # Against the left rack: where the arm would collide and no carrier can stand; the verdict
+    # is a refusal, never "collision-free" or "collides".
+    for toml, name in ((mesh, "rect"), (scan, "rect-scan")):
         assert main(["scene", "check", str(toml), "--base", "5,1.05,0", "--deg", "--json", "--",
-                     "0", "0", "0", str(math.degrees(0.5)), "0", "0", "0"]) == 0
-        out = json.loads(capsys.readouterr().out)
-        assert out["collision"] is True and ["upper_arm", "cable L1-A"] in out["pairs"]
-        assert out["min_clearance"] < 0
+                     "0", "0", "0", str(math.degrees(0.5)), "0", "0", "0"]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == ""
+        assert captured.err.strip() == (f"tendonplan: error: carrier pose of scene {name!r}: carrier at "
+                                        "(5, 1.05) is 0.8 m outside the corridor (half width 0.25 m "
+                                        "about its centre line)")
 
 
 def test_cli_check_bad_input(scenes: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:

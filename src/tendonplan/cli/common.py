@@ -13,6 +13,10 @@ import numpy as np
 
 from tendonplan.errors import UserInputError
 
+BASE_HELP = ("carrier pose in the scene: arm base at (X, Y) m, YAW about +Z (rad), mast height Z "
+             "(default: the corridor's lowest), mast-head TILT about the carrier's forward axis "
+             "(rad); refused outside the scene's corridor or mast range")
+
 
 def finite_float(text: str) -> float:
     """argparse type: a finite float (NaN and inf are refused with the value named)."""

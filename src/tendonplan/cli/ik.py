@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from tendonplan.cli.common import add_robot_arguments, load_robot, parse_vector, print_json
+from tendonplan.cli.common import BASE_HELP, add_robot_arguments, load_robot, parse_vector, print_json
 from tendonplan.errors import UserInputError
 
 
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scene", type=Path, help="scene TOML: keep the links' clearance, checked exactly by coal"
     )
-    p.add_argument("--base", help="carrier pose X,Y,YAW[,Z] in the scene (m, rad); needs --scene")
+    p.add_argument("--base", metavar="X,Y,YAW[,Z[,TILT]]", help=BASE_HELP + "; needs --scene")
     p.add_argument("--preset", default="default", metavar="NAME|FILE",
                    help="planner preset: a name in planners/ (default, contact) or a TOML file with "
                         "[ik], [clearance], [probe] tables; a [probe] contact force pushes back "
@@ -56,12 +56,15 @@ def cmd_ik(args: argparse.Namespace) -> int:
     robot = load_robot(args)
     collision = None
     if args.scene:
-        from tendonplan.scene.collision import CarrierPose, CollisionWorld
+        from tendonplan.scene.collision import CarrierPose, CollisionWorld, check_carrier_pose
         from tendonplan.scene.scene import load_scene
 
-        pose = CarrierPose.parse(args.base) if args.base else CarrierPose(0.0, 0.0)
-        robot, collision = CollisionWorld.on_carrier(robot, load_scene(args.scene), pose,
-                                                     params=preset.clearance)
+        scene = load_scene(args.scene)
+        start = scene.corridor.centerline[0]
+        pose = (CarrierPose.parse(args.base, default_z=scene.corridor.mast_min_m) if args.base
+                else CarrierPose(start[0], start[1], 0.0, scene.corridor.mast_min_m))
+        check_carrier_pose(scene, pose)  # before the world is built: a refusal costs nothing
+        robot, collision = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
     result = IKSolver(robot, preset.ik, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:

@@ -6,7 +6,14 @@ collision.py (the robot against the scene in coal).
 """
 
 from tendonplan.scene.cables import Cable, CableJoint
-from tendonplan.scene.collision import CarrierPose, CheckResult, ClearanceParams, CollisionWorld
+from tendonplan.scene.collision import (
+    CarrierPose,
+    CarrierPoseError,
+    CheckResult,
+    ClearanceParams,
+    CollisionWorld,
+    check_carrier_pose,
+)
 from tendonplan.scene.scan import LidarParams, ScanError
 from tendonplan.scene.scene import Corridor, Scene, SceneError, load_scene, write_scan_scene
 from tendonplan.scene.tunnel import build_scene
@@ -15,6 +22,7 @@ __all__ = [
     "Cable",
     "CableJoint",
     "CarrierPose",
+    "CarrierPoseError",
     "CheckResult",
     "ClearanceParams",
     "CollisionWorld",
@@ -24,6 +32,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "build_scene",
+    "check_carrier_pose",
     "load_scene",
     "write_scan_scene",
 ]

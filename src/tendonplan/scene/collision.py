@@ -62,32 +62,51 @@ class ClearanceParams:
 
 @dataclass(frozen=True)
 class CarrierPose:
-    """The arm base in the scene frame: x, y (m), yaw about +Z (rad), mast height z (m); +Z up."""
+    """The arm base in the scene frame: x, y (m), yaw about +Z (rad), mast height z (m), and the
+    mast head's tilt about the carrier's forward axis (rad);
+    scene_T_base = Trans(x, y, z) · Rz(yaw) · Rx(tilt)."""
 
     x: float
     y: float
     yaw: float = 0.0
     z: float = 0.4
+    tilt: float = 0.0
 
     @classmethod
     def parse(cls, text: str, deg: bool = False, default_z: float = 0.4) -> CarrierPose:
-        """`X,Y,YAW` or `X,Y,YAW,Z`; YAW in degrees if `deg`."""
+        """`X,Y,YAW`, `X,Y,YAW,Z` or `X,Y,YAW,Z,TILT`; YAW and TILT in degrees if `deg`."""
         parts = text.split(",")
-        if len(parts) not in (3, 4):
-            raise UserInputError(f"--base {text!r}: expected X,Y,YAW or X,Y,YAW,Z")
+        if len(parts) not in (3, 4, 5):
+            raise UserInputError(f"--base {text!r}: expected X,Y,YAW or X,Y,YAW,Z or X,Y,YAW,Z,TILT")
         try:
             values = [float(p) for p in parts]
         except ValueError:
             raise UserInputError(f"--base {text!r}: not all numbers") from None
         if not all(math.isfinite(v) for v in values):
             raise UserInputError(f"--base {text!r}: values must be finite")
+        if len(values) == 3:
+            values.append(default_z)
         if deg:
             values[2] = math.radians(values[2])
-        return cls(*values) if len(values) == 4 else cls(*values, z=default_z)
+            if len(values) == 5:
+                values[4] = math.radians(values[4])
+        return cls(*values)
 
     def se3(self) -> pin.SE3:
         """scene_T_base."""
-        return pin.SE3(pin.utils.rotate("z", self.yaw), np.array([self.x, self.y, self.z]))
+        rotation = pin.utils.rotate("z", self.yaw) @ pin.utils.rotate("x", self.tilt)
+        return pin.SE3(rotation, np.array([self.x, self.y, self.z]))
+
+
+class CarrierPoseError(UserInputError):
+    """A carrier pose the carrier cannot take: outside the scene's corridor or its mast range."""
+
+
+def check_carrier_pose(scene: Scene, pose: CarrierPose) -> None:
+    """Refuse a pose outside `scene`'s corridor or mast range, with the reason."""
+    reason = scene.corridor.pose_violation(pose.x, pose.y, pose.z)
+    if reason is not None:
+        raise CarrierPoseError(f"carrier pose of scene {scene.name!r}: {reason}")
 
 
 @dataclass(frozen=True)
@@ -174,7 +193,8 @@ class CollisionWorld:
         self._add_scene_pairs()
         q_ref = np.zeros(self.E.shape[1]) if reference_q is None else np.asarray(reference_q, float)
         self.touching = self._add_self_pairs(allowed, q_ref)
-        self.set_base(CarrierPose(0.0, 0.0, 0.0, 0.0))
+        start = scene.corridor.centerline[0]
+        self.set_base(CarrierPose(start[0], start[1], 0.0, scene.corridor.mast_min_m))
 
     @classmethod
     def for_robot(cls, robot: Robot, scene: Scene, **kwargs: Any) -> CollisionWorld:
@@ -243,7 +263,12 @@ class CollisionWorld:
     # --- queries --------------------------------------------------------------------------
 
     def set_base(self, pose: CarrierPose) -> None:
-        """Put the arm base at `pose`: crop the scene to the robot's reach, place it in the base frame."""
+        """Put the arm base at `pose`: crop the scene to the robot's reach, place it in the base frame.
+
+        A pose outside the scene's corridor or mast range raises CarrierPoseError: the arm cannot
+        be there, so no verdict about it may be given.
+        """
+        check_carrier_pose(self.scene, pose)
         self.base = pose
         centre = np.array([pose.x, pose.y, pose.z])
         radius = self.reach_m + max(self.margins) + REPORT_RANGE_M

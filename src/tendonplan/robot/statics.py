@@ -38,6 +38,8 @@ from tendonplan.robot.batch import cross, triple
 from tendonplan.robot.routing import TensionLimits
 
 if TYPE_CHECKING:
+    import pinocchio as pin
+
     from tendonplan.robot.model import KinematicState, Robot
 
 RANK_RTOL = 1e-9  # relative singular-value cut for the rank of a block of (1)
@@ -335,11 +337,23 @@ def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray 
         cols, j3 = list(ball.coords), ball.joints[2]
         centre = data.oMi[ball.joints[0]].translation
         J_L[:, cols] = robot.cables.torque_arms(anchors, centre, moved)
-        com = data.oMi[j3].act(data.com[j3])  # Pinocchio keeps subtree centres in the joint frame
-        rhs[cols] = data.mass[j3] * cross(com - centre, g)
+        rhs[cols] = cross(_mass_moment(data, j3, centre), g)
         if force_base is not None:
             rhs[cols] += cross(tip - centre, force_base)
     return J_L, rhs
+
+
+def _mass_moment(data: pin.Data, joint: int, centre: np.ndarray) -> np.ndarray:
+    """M (c_com - c) of the subtree of `joint` about `centre`; zero for a massless subtree.
+
+    Pinocchio stores the subtree centre as Σ m_k c_k / M, which is 0/0 = NaN when M = 0: the
+    product M · NaN would put NaN into the load rows, although a massless subtree has no weight.
+    """
+    mass = float(data.mass[joint])
+    if mass == 0.0:
+        return np.zeros(3)
+    com = data.oMi[joint].act(data.com[joint])  # Pinocchio keeps subtree centres in the joint frame
+    return mass * (com - centre)
 
 
 def solve_tensions(robot: Robot, q: np.ndarray, force_world: np.ndarray | None = None,

@@ -52,6 +52,21 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def split_magnitude(v: np.ndarray) -> tuple[np.ndarray, int]:
+    """(v / 2^e, e) with the largest |entry| of v / 2^e in [0.5, 1): a load built from the scaled
+    vector and multiplied back by `unscale` is the exact product rounded once. A force near the
+    float limit then gives a torque that is huge or, past the float range, ±inf (a load no cable
+    holds), never an intermediate overflow like inf - inf = NaN."""
+    _, e = np.frexp(np.abs(v).max(initial=0.0))
+    return np.ldexp(v, -e), int(e)
+
+
+def unscale(x: np.ndarray, e: int) -> np.ndarray:
+    """x · 2^e; beyond the float range the value is ±inf, which is what it then means."""
+    with np.errstate(over="ignore"):
+        return np.ldexp(x, e)
+
+
 def _skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
@@ -229,10 +244,11 @@ class BatchKinematics:
         x, lengths, units = self._segment_geometry(st)
         _, J_L = self._cable_system(st, x, lengths, units)
         rhs = -self.gravity_gradient(st)
-        force_base = None
+        force_base, e = None, 0
         if force_world is not None:
-            force_base = self.robot.mount.rotation.T @ np.asarray(force_world, float)
-            rhs += np.einsum("nij,i->nj", self.tip_jacobians(st), force_base)
+            unit, e = split_magnitude(np.asarray(force_world, float))
+            force_base = self.robot.mount.rotation.T @ unit
+            rhs += unscale(np.einsum("nij,i->nj", self.tip_jacobians(st), force_base), e)
         if not self.robot.ball_joints:
             return J_L, rhs
         tip = self._tip_base(st)
@@ -247,7 +263,7 @@ class BatchKinematics:
             S, M = self._mass_moment(st, ball.moved)
             rhs[:, cols] = cross(S - M * centre, self.gravity)
             if force_base is not None:
-                rhs[:, cols] += cross(tip - centre, force_base)
+                rhs[:, cols] += unscale(cross(tip - centre, force_base), e)
         return J_L, rhs
 
     def _mass_moment(self, st: BatchState, joints: frozenset[int]) -> tuple[np.ndarray, float]:

@@ -22,6 +22,11 @@ null motion leaves unchanged, take an SVD path that searches all crossings of ri
 margin pieces; blocks with larger null spaces take a linear programme (HiGHS), which is also the
 general path `solve_lp`. The distribution returned is the max-margin one: the tensions as far from
 both limits as (1) allows.
+
+Degenerate input gets the same answer on every path: a massless subtree has no weight (not
+Pinocchio's 0/0 centre), loads above LOAD_SCALE are solved in scaled units (so 1e20 N is a finite
+deficit, not HiGHS's "infinite"), a load past the float range is infeasible with that reason, and
+a NaN system is infeasible, never silently "feasible".
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import linprog
 
-from tendonplan.errors import RobotModelError
-from tendonplan.robot.batch import cross, triple
+from tendonplan.errors import RobotModelError, UserInputError
+from tendonplan.robot.batch import cross, split_magnitude, triple, unscale
 from tendonplan.robot.routing import TensionLimits
 
 if TYPE_CHECKING:
@@ -47,6 +52,11 @@ RANK_ATOL = 1e-12  # m: a moment arm below this holds no torque (e.g. the elbow 
 CONSISTENCY_TOL = 1e-9  # N·m: residual of (1) above which a block has no solution at all
 RANK_SAFETY = 10.0  # the closed-form path needs a σmin lower bound this far above the rank cut
 FLAT_RTOL = 1e-9  # a null-vector entry below this (relative) is a cable the null motion leaves alone
+# N·m: a block whose load is larger is solved in units where it is this large. T, the load and the
+# limits scale together (the problem is homogeneous), so the answer is the same, but the closed
+# form cannot overflow, HiGHS stays below 1e20 (which it reads as infinite) and CONSISTENCY_TOL
+# becomes relative to the load.
+LOAD_SCALE = 1e3
 
 
 @dataclass(frozen=True)
@@ -193,6 +203,13 @@ class TensionSolver:
         tmin, tmax = self.limits.min_n, self.limits.max_n
         T = np.full((N, self.n_cables), np.nan)
         margin = np.full(N, np.inf)
+        # A NaN system has no verdict and a load past the float range (±inf) is held by no cable:
+        # both are infeasible, and are solved as zero so that no NaN reaches a comparison.
+        bad = ~(np.isfinite(J_L).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1))
+        if bad.any():
+            margin[bad] = -np.inf
+            J_L = np.where(bad[:, None, None], 0.0, J_L)
+            rhs = np.where(bad[:, None], 0.0, rhs)
         if self.uncabled.size:
             # Coordinates no cable acts on must carry no load at all.
             unheld = np.abs(rhs[:, self.uncabled]).max(axis=1) > CONSISTENCY_TOL
@@ -202,9 +219,10 @@ class TensionSolver:
             # A[n, g] = J_L[n, cables[g]][:, coords[g]]ᵀ, stacked as (N·G, k, mb).
             A = np.swapaxes(J_L[:, cables[:, :, None], coords[:, None, :]], 2, 3)
             b = rhs[:, coords]
-            Tb, mb = _solve_blocks(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1), tmin, tmax)
+            Tb, mb = _solve_scaled(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1), tmin, tmax)
             T[:, cables.ravel()] = Tb.reshape(N, -1)
             margin = np.minimum(margin, mb.reshape(N, G).min(axis=1))
+        T[bad] = np.nan
         return margin >= 0.0, margin, T
 
     # --- single configuration ---------------------------------------------------------------
@@ -216,25 +234,50 @@ class TensionSolver:
 
     def solve_lp(self, J_L: np.ndarray, rhs: np.ndarray) -> TensionResult:
         """General path: one LP over all cables (maximise the common margin t)."""
-        T, margin = _lp_max_margin(J_L.T, rhs, self.limits.min_n, self.limits.max_n)
+        if not (np.isfinite(J_L).all() and np.isfinite(rhs).all()):
+            return self._result(False, np.full(self.n_cables, np.nan), -np.inf, J_L, rhs)
+        # Entries off the routing's structure are rounding noise (1e-17), which the exact path
+        # never reads; after `_lp_max_margin` scales a row with a tiny moment arm to unit norm
+        # they would couple cables that do not act on that coordinate.
+        A = np.where(self.structure, J_L, 0.0).T
+        T, margin = _lp_max_margin(A, rhs, self.limits.min_n, self.limits.max_n)
         return self._result(margin >= 0.0, T, margin, J_L, rhs)
+
+    def _refusal(self, J_L: np.ndarray, rhs: np.ndarray) -> str:
+        """Why no tensions can be computed or can hold the load before any solve; "" if none."""
+        names = self.coordinate_names
+        if np.isnan(rhs).any() or not np.isfinite(J_L).all():
+            return "the statics are not numbers (NaN load or non-finite J_L): no verdict but infeasible"
+        beyond = [names[j] for j in np.flatnonzero(np.isinf(rhs))]
+        if beyond:
+            return f"the load on {', '.join(beyond)} is beyond the float range: no tensions hold it"
+        unheld = [f"{names[j]} ({rhs[j]:.3g} N·m)" for j in self.uncabled
+                  if abs(rhs[j]) > CONSISTENCY_TOL]
+        if unheld:
+            return f"no cable acts on {', '.join(unheld)}, yet the load drives it"
+        return ""
 
     def _result(self, feasible: bool, T: np.ndarray, margin: float, J_L: np.ndarray,
                 rhs: np.ndarray) -> TensionResult:
-        unheld = [f"{self.coordinate_names[j]} ({rhs[j]:.3g} N·m)" for j in self.uncabled
-                  if abs(rhs[j]) > CONSISTENCY_TOL]
-        if unheld:
-            return TensionResult(False, None, -np.inf, np.inf,
-                                 f"no cable acts on {', '.join(unheld)}, yet the load drives it")
-        if not np.all(np.isfinite(T)):
+        refused = self._refusal(J_L, rhs)
+        if refused:
+            return TensionResult(False, None, -np.inf, np.inf, refused)
+        if np.isnan(T).any():
             stuck = [self.coordinate_names[j] for block in self.blocks
-                     if not np.all(np.isfinite(T[block.cables])) for j in block.coords]
+                     if np.isnan(T[block.cables]).any() for j in block.coords]
             return TensionResult(
                 False, None, -np.inf, np.inf,
                 f"no tensions balance the load on {', '.join(stuck)}: the cables have no moment arm "
                 "there (J_Lᵀ T = -∇V + Jᵀ F has no solution)",
             )
-        residual = float(np.linalg.norm(J_L.T @ T - rhs))
+        if np.isinf(T).any():
+            return TensionResult(
+                False, None, -np.inf, np.inf,
+                f"the load (largest {np.abs(rhs).max():.3g} N·m) needs tensions beyond the float "
+                f"range to balance; limits [{self.limits.min_n:g}, {self.limits.max_n:g}] N",
+            )
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge deficit may overflow
+            residual = float(np.linalg.norm(J_L.T @ T - rhs))
         if feasible:
             return TensionResult(True, T, margin, residual)
         lim = self.limits
@@ -245,6 +288,24 @@ class TensionSolver:
             f"best balance leaves cable {worst + 1} {side}: {T[worst]:.3g} N for limits "
             f"[{lim.min_n:g}, {lim.max_n:g}] N (margin {margin:.3g} N)",
         )
+
+
+def _solve_scaled(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """`_solve_blocks`, with each block whose load exceeds LOAD_SCALE solved in scaled units."""
+    scale = np.abs(b).max(axis=1, initial=0.0) / LOAD_SCALE
+    big = np.flatnonzero(scale > 1.0)
+    if not big.size:
+        return _solve_blocks(A, b, tmin, tmax)
+    Tb, margin = np.empty((len(A), A.shape[2])), np.empty(len(A))
+    small = scale <= 1.0
+    Tb[small], margin[small] = _solve_blocks(A[small], b[small], tmin, tmax)
+    for i in big:  # rare (loads above a kN·m): one at a time, as the limits scale per block
+        s = scale[i]
+        Ti, mi = _solve_blocks(A[i : i + 1], b[i : i + 1] / s, tmin / s, tmax / s)
+        with np.errstate(over="ignore"):  # past the float range a tension is ±inf: so be it
+            Tb[i], margin[i] = Ti[0] * s, mi[0] * s
+    return Tb, margin
 
 
 def _solve_blocks(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
@@ -299,7 +360,34 @@ def _solve_blocks_svd(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
 
 
 def _lp_max_margin(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float) -> tuple[np.ndarray, float]:
-    """max t s.t. A T = b, tmin + t ≤ T ≤ tmax - t. Returns (T, t); (NaN, -inf) if A T = b is void."""
+    """max t s.t. A T = b, tmin + t ≤ T ≤ tmax - t. Returns (T, t); (NaN, -inf) if A T = b is void.
+
+    HiGHS drops matrix entries below 1e-9, calls residuals below 1e-7 zero and reads values of 1e20
+    as infinite, so the rows are prepared to make it decide as the exact path does: loads above
+    LOAD_SCALE in scaled units; a row without moment arm (norm ≤ RANK_ATOL) decided here with
+    CONSISTENCY_TOL, then dropped; the other rows at unit norm (same solutions), so that a 1e-10 m
+    moment arm still binds the tensions.
+    """
+    s = max(1.0, float(np.abs(b).max(initial=0.0)) / LOAD_SCALE)
+    b, tmin, tmax = b / s, tmin / s, tmax / s
+    norms = np.linalg.norm(A, axis=1)
+    dead = norms <= RANK_ATOL
+    if np.any(np.abs(b[dead]) > CONSISTENCY_TOL):
+        return np.full(A.shape[1], np.nan), -np.inf
+    A, b = A[~dead] / norms[~dead, None], b[~dead] / norms[~dead]
+    T, t = _highs_max_margin(A, b, tmin, tmax)
+    if np.isfinite(t) and len(b):
+        # HiGHS meets A T = b to its 1e-7 tolerance; one least-squares step brings the residual
+        # to rounding (moving T by as little), and the margin is then that of the T returned.
+        T = T - np.linalg.lstsq(A, A @ T - b, rcond=RANK_RTOL)[0]
+        t = float(np.minimum(T - tmin, tmax - T).min())
+    with np.errstate(over="ignore"):
+        return T * s, t * s
+
+
+def _highs_max_margin(A: np.ndarray, b: np.ndarray, tmin: float, tmax: float
+                      ) -> tuple[np.ndarray, float]:
+    """The LP of `_lp_max_margin` as HiGHS gets it."""
     nc, m = A.shape
     # Variables [T (m), t]; minimise -t. t has no lower bound: a negative optimum is the deficit.
     c = np.zeros(m + 1)
@@ -322,11 +410,11 @@ def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray 
     """
     J_L = robot.cables.jacobian(state)
     rhs = -robot.gravity(state.q)
-    force_base = None
+    force_base, e = None, 0
     if force_world is not None:
-        force_world = np.asarray(force_world, float)
-        rhs = rhs + state.position_jacobian().T @ force_world
-        force_base = robot.mount.rotation.T @ force_world
+        unit, e = split_magnitude(np.asarray(force_world, float))
+        rhs = rhs + unscale(state.position_jacobian().T @ unit, e)
+        force_base = robot.mount.rotation.T @ unit
     if not robot.ball_joints:
         return J_L, rhs
     data = robot.subtree_mass_data(state.q)
@@ -339,7 +427,7 @@ def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray 
         J_L[:, cols] = robot.cables.torque_arms(anchors, centre, moved)
         rhs[cols] = cross(_mass_moment(data, j3, centre), g)
         if force_base is not None:
-            rhs[cols] += cross(tip - centre, force_base)
+            rhs[cols] += unscale(cross(tip - centre, force_base), e)
     return J_L, rhs
 
 
@@ -361,6 +449,11 @@ def solve_tensions(robot: Robot, q: np.ndarray, force_world: np.ndarray | None =
     """Tension test of the robot at q under gravity and an optional tip force ("exact" or "lp")."""
     if robot.cables is None:
         raise RobotModelError(f"robot {robot.name!r} has no cables: give it a routing file")
+    q = robot.check_q(q)
+    if force_world is not None:
+        force_world = np.asarray(force_world, float)
+        if force_world.shape != (3,) or not np.isfinite(force_world).all():
+            raise UserInputError(f"force must be 3 finite numbers (N), got {force_world!r}")
     J_L, rhs = balance_system(robot, robot.state(q), force_world)
     solver = robot.tension_solver
     return solver.solve(J_L, rhs) if method == "exact" else solver.solve_lp(J_L, rhs)

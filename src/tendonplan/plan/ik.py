@@ -33,7 +33,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +53,8 @@ if TYPE_CHECKING:
     from tendonplan.scene.collision import CollisionWorld
 
 STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
+# N·m (relative above 1 N·m of load): how well an answer's own tensions must balance the load.
+STATICS_TOL_N_M = 1e-6
 _CFLAGS = "-O1 -fPIC -shared"
 
 
@@ -186,6 +188,115 @@ def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = np.cross(d, helper)
     u /= np.linalg.norm(u)
     return u, np.cross(d, u)
+
+
+def _target_of(target: Any, approach: Any, force: Any) -> _Target:
+    """A target from user input: 3 finite numbers each, a non-zero approach (made unit)."""
+
+    def vec(v: Any, name: str) -> np.ndarray:
+        a = np.asarray(v, dtype=float).reshape(-1)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise UserInputError(f"{name} must be 3 finite numbers, got {v!r}")
+        return a
+
+    d = vec(approach, "approach")
+    norm = float(np.linalg.norm(d))
+    if norm < 1e-9:
+        raise UserInputError(f"approach must be a non-zero direction, got {approach!r}")
+    F = np.zeros(3) if force is None else vec(force, "force")
+    return _Target(vec(target, "target"), d / norm, F)
+
+
+def _measure(robot: Robot, q: np.ndarray, tgt: _Target) -> _Check:
+    """The re-check's numbers, independent of the NLP: Pinocchio FK, the SVD of J, the exact
+    statics test under the target's force (its max-margin tensions). The scene is left out."""
+    state = robot.state(q)
+    err = float(np.linalg.norm(state.tip_position - tgt.position))
+    cos = float(np.clip(state.probe_axis @ tgt.approach, -1.0, 1.0))
+    T, margin, reason = None, math.inf, ""
+    if robot.cables is not None:
+        res = robot.tension_solver.solve(*balance_system(robot, state, tgt.force))
+        T, margin, reason = res.tensions, res.margin_n, res.reason
+    return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason)
+
+
+def _judge(robot: Robot, prm: IKParams, c: _Check) -> tuple[str, str]:
+    """Reach, limits, σmin and tensions of a measured pose, the scene left out."""
+    if c.position_error > prm.position_tol_m or c.angle_error_deg > prm.angle_tol_deg:
+        return "unreachable", (
+            f"pose misses the target by {c.position_error * 1000:.3g} mm and "
+            f"{c.angle_error_deg:.3g}° (tolerances {prm.position_tol_m * 1000:g} mm, "
+            f"{prm.angle_tol_deg:g}°)"
+        )
+    violations = robot.limit_violations(c.q, tol=1e-9)
+    if violations:
+        return "unreachable", f"joint limit: {violations[0]}"
+    if c.sigma_min < prm.sigma_required - 1e-6:
+        return "singular", (
+            f"σmin = {c.sigma_min:.4g} < {prm.sigma_required:g} "
+            f"(threshold {prm.sigma_threshold:g} + margin {prm.sigma_margin:g})"
+        )
+    if c.margin_n < prm.tension_margin_n - 1e-6:
+        # Six digits: a margin just short of the requirement must not print as equal to it.
+        reason = c.tension_reason or f"tension margin {c.margin_n:.6g} N"
+        return "tension-infeasible", (f"{reason}; required margin {prm.tension_margin_n:g} N")
+    return "solved", ""
+
+
+def _judge_tensions(robot: Robot, q: np.ndarray, tensions: Any, force: np.ndarray,
+                    prm: IKParams) -> tuple[str, str]:
+    """Whether an answer's own tensions balance the load under `force` and keep the margin."""
+    m = len(robot.cables) if robot.cables is not None else 0
+    T = np.asarray(tensions, dtype=float).reshape(-1)
+    if T.shape != (m,) or not np.all(np.isfinite(T)):
+        raise UserInputError(f"tensions must be {m} finite numbers (N), got {tensions!r}")
+    if not m:
+        return "solved", ""
+    J_L, rhs = balance_system(robot, robot.state(q), force)
+    residual = float(np.abs(J_L.T @ T - rhs).max())
+    if residual > STATICS_TOL_N_M * max(1.0, float(np.abs(rhs).max())):
+        return "tension-infeasible", (
+            f"the answer's tensions do not balance the load: |J_Lᵀ T - rhs| = {residual:.3g} N·m "
+            f"(tolerance {STATICS_TOL_N_M:g} N·m)"
+        )
+    lim = robot.tension
+    margins = np.minimum(T - lim.min_n, lim.max_n - T)
+    worst = int(np.argmin(margins))
+    if margins[worst] < prm.tension_margin_n - 1e-6:
+        return "tension-infeasible", (
+            f"the answer's tensions leave cable {worst + 1} at {T[worst]:.6g} N, "
+            f"{margins[worst]:.3g} N inside [{lim.min_n:g}, {lim.max_n:g}] N; "
+            f"required margin {prm.tension_margin_n:g} N"
+        )
+    return "solved", ""
+
+
+def pose_verdict(
+    robot: Robot,
+    q: np.ndarray,
+    tensions: np.ndarray | None,
+    target: np.ndarray | list[float],
+    approach: np.ndarray | list[float],
+    force: np.ndarray | list[float] | None = None,
+    params: IKParams | None = None,
+) -> tuple[str, str]:
+    """The independent re-check that IKSolver runs on every IPOPT answer, callable on its own.
+
+    Judges a candidate answer q for a probe target (world, m), approach (world, any length) and
+    tip force (world, N) from q alone, whatever the NLP claimed: FK reach and probe axis (a
+    reversed probe misses by 180°), joint limits, σmin against threshold + margin, and the exact
+    statics test under `force` (the max-margin tensions must keep the tension margin). If the
+    answer carries tensions of its own (e.g. the NLP's), they must also balance that load to
+    STATICS_TOL_N_M and keep the margin. The scene is left out (IKSolver adds its coal check).
+    Returns (status, reason): "solved" and "", or a failure status of STATUSES and why.
+    """
+    prm = params or IKParams()
+    q = robot.check_q(q)
+    tgt = _target_of(target, approach, force)
+    status, reason = _judge(robot, prm, _measure(robot, q, tgt))
+    if status == "solved" and tensions is not None:
+        return _judge_tensions(robot, q, tensions, tgt.force, prm)
+    return status, reason
 
 
 @dataclass(frozen=True)
@@ -436,24 +547,13 @@ class IKSolver:
     # --- internals --------------------------------------------------------------------------
 
     def _validated(self, target: Any, approach: Any, force: Any) -> _Target:
-        def vec(v: Any, name: str) -> np.ndarray:
-            a = np.asarray(v, dtype=float).reshape(-1)
-            if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise UserInputError(f"{name} must be 3 finite numbers, got {v!r}")
-            return a
-
         world = self.collision
         if world is not None and not self.robot.mount.isApprox(world.base.se3(), 1e-9):
             raise ValueError(  # a programming error, not a user's: the two frames must be one
                 "the robot's mount and the collision world's carrier pose differ; build both "
                 "with CollisionWorld.on_carrier(robot, scene, pose)"
             )
-        d = vec(approach, "approach")
-        norm = float(np.linalg.norm(d))
-        if norm < 1e-9:
-            raise UserInputError(f"approach must be a non-zero direction, got {approach!r}")
-        F = np.zeros(3) if force is None else vec(force, "force")
-        return _Target(vec(target, "target"), d / norm, F)
+        return _target_of(target, approach, force)
 
     def _seeds(self, tgt: _Target, seed: np.ndarray | None) -> list[np.ndarray]:
         seeds = (
@@ -583,15 +683,8 @@ class IKSolver:
         return np.r_[T, s] / self._tension_scale
 
     def _check(self, q: np.ndarray, tgt: _Target) -> _Check:
-        state = self.robot.state(q)
-        err = float(np.linalg.norm(state.tip_position - tgt.position))
-        cos = float(np.clip(state.probe_axis @ tgt.approach, -1.0, 1.0))
-        T, margin, reason = None, math.inf, ""
-        if self.m:
-            res = self.robot.tension_solver.solve(*balance_system(self.robot, state, tgt.force))
-            T, margin, reason = res.tensions, res.margin_n, res.reason
         hit = self.collision is not None and self.collision.collides(q)
-        return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason, hit)
+        return replace(_measure(self.robot, q, tgt), colliding=hit)
 
     def _valid(self, c: _Check) -> bool:
         return self._pose_verdict(c)[0] == "solved" and not c.colliding
@@ -609,26 +702,8 @@ class IKSolver:
         )
 
     def _pose_verdict(self, c: _Check) -> tuple[str, str]:
-        """Reach, limits, σmin and tensions, the scene left out."""
-        prm = self.params
-        if c.position_error > prm.position_tol_m or c.angle_error_deg > prm.angle_tol_deg:
-            return "unreachable", (
-                f"pose misses the target by {c.position_error * 1000:.3g} mm and "
-                f"{c.angle_error_deg:.3g}° (tolerances {prm.position_tol_m * 1000:g} mm, "
-                f"{prm.angle_tol_deg:g}°)"
-            )
-        violations = self.robot.limit_violations(c.q, tol=1e-9)
-        if violations:
-            return "unreachable", f"joint limit: {violations[0]}"
-        if c.sigma_min < prm.sigma_required - 1e-6:
-            return "singular", (
-                f"σmin = {c.sigma_min:.4g} < {prm.sigma_required:g} "
-                f"(threshold {prm.sigma_threshold:g} + margin {prm.sigma_margin:g})"
-            )
-        if c.margin_n < prm.tension_margin_n - 1e-6:
-            reason = c.tension_reason or f"tension margin {c.margin_n:.3g} N"
-            return "tension-infeasible", (f"{reason}; required margin {prm.tension_margin_n:g} N")
-        return "solved", ""
+        """Reach, limits, σmin and tensions, the scene left out (`pose_verdict`'s judgement)."""
+        return _judge(self.robot, self.params, c)
 
     def _diagnose(
         self, tgt: _Target, seeds: list[np.ndarray], best: _Check | None, colliding: _Check | None

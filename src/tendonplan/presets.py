@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tendonplan.config import from_mapping, read_toml
+from tendonplan.config import Checked, checked, from_mapping, ge, le, read_toml
 from tendonplan.errors import ConfigError
 from tendonplan.plan.ik import IKParams
 from tendonplan.scene.collision import ClearanceParams
@@ -21,14 +21,10 @@ PRESET_DIR = Path(__file__).resolve().parents[2] / "planners"
 
 
 @dataclass(frozen=True)
-class ProbeParams:
+class ProbeParams(Checked):
     """The sensor at the tip: contact force along the probe axis (N; 0 for non-contact sensing)."""
 
-    contact_force_n: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.contact_force_n <= 100.0:
-            raise ConfigError(f"probe.contact_force_n must be in [0, 100] N, got {self.contact_force_n}")
+    contact_force_n: float = checked(0.0, ge(0.0), le(100.0))
 
 
 @dataclass(frozen=True)
@@ -54,7 +50,5 @@ def load_preset(name_or_path: str | Path) -> Preset:
         if not path.is_file():
             known = ", ".join(preset_names()) or "none found"
             raise ConfigError(f"unknown preset {str(name_or_path)!r}; presets in {PRESET_DIR}: {known}")
-    try:
-        return from_mapping(Preset, read_toml(path), str(path))
-    except ValueError as exc:  # a stage's own range check
-        raise ConfigError(f"{path}: {exc}") from None
+    # Every table's rules run as it is built; from_mapping names the file, table and key.
+    return from_mapping(Preset, read_toml(path), str(path))

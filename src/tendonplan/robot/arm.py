@@ -18,8 +18,20 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from tendonplan.config import load_dataclass, to_toml, write_text_atomic
-from tendonplan.errors import ConfigError
+from tendonplan.config import (
+    LENGTH,
+    Checked,
+    Rule,
+    above,
+    checked,
+    ge,
+    gt,
+    le,
+    load_dataclass,
+    to_toml,
+    write_text_atomic,
+)
+from tendonplan.robot.routing import MAX_TENSION_N
 
 COORDINATES = ("theta_m1", "theta_r1", "theta_b1", "alpha", "theta_m2", "theta_r2", "theta_b2")
 URDF_NAME = "paper_arm.urdf"
@@ -27,68 +39,57 @@ ROUTING_NAME = "paper_arm.routing.toml"
 TIP_FRAME = "probe_tip"
 
 
+# What physics allows the paper arm besides lengths: bodies of some mass (a tonne would not
+# hang from cables), angles its joints can turn, tensions a cable holds.
+_MASS: tuple[Rule, ...] = (ge(0.0), le(1000.0))
+_CABLE_JOINT_ANGLE: tuple[Rule, ...] = (gt(0.0), le(90.0))  # the paper's cable joints bend < 90°
+
+
 @dataclass(frozen=True)
-class PaperArmMasses:
+class PaperArmMasses(Checked):
     """Point masses of the paper arm's bodies in kg (arm-model.md mass split, an assumption)."""
 
-    shoulder_fixed_kg: float = 1.0
-    shoulder_moving_kg: float = 0.6
-    upper_arm_kg: float = 1.4
-    intermediate_kg: float = 0.4
-    wrist_fixed_kg: float = 0.4
-    wrist_moving_kg: float = 0.5
-    probe_kg: float = 0.4
+    shoulder_fixed_kg: float = checked(1.0, *_MASS)
+    shoulder_moving_kg: float = checked(0.6, *_MASS)
+    upper_arm_kg: float = checked(1.4, *_MASS)
+    intermediate_kg: float = checked(0.4, *_MASS)
+    wrist_fixed_kg: float = checked(0.4, *_MASS)
+    wrist_moving_kg: float = checked(0.5, *_MASS)
+    probe_kg: float = checked(0.4, *_MASS)
 
 
 @dataclass(frozen=True)
-class PaperArmGeometry:
+class PaperArmGeometry(Checked):
     """Collision radii and thicknesses in m (assumptions: the paper gives no body sizes)."""
 
-    platform_radius_m: float = 0.06
-    platform_thickness_m: float = 0.01
-    shaft_radius_m: float = 0.012
-    upper_arm_radius_m: float = 0.02
-    intermediate_radius_m: float = 0.02
-    probe_radius_m: float = 0.008
+    platform_radius_m: float = checked(0.06, *LENGTH)
+    platform_thickness_m: float = checked(0.01, *LENGTH)
+    shaft_radius_m: float = checked(0.012, *LENGTH)
+    upper_arm_radius_m: float = checked(0.02, *LENGTH)
+    intermediate_radius_m: float = checked(0.02, *LENGTH)
+    probe_radius_m: float = checked(0.008, *LENGTH)
 
 
 @dataclass(frozen=True)
-class PaperArmParams:
+class PaperArmParams(Checked):
     """Dimensions, limits, cable and mass parameters of the paper arm (defaults: arm-model.md)."""
 
-    joint_height_m: float = 0.15  # h
-    anchor_radius_m: float = 0.05  # p = q = d / 2
-    elbow_bracket_m: float = 0.05  # k1
-    intermediate_link_m: float = 0.10  # k2
-    upper_arm_m: float = 0.65  # l
-    probe_length_m: float = 0.05  # l_probe (assumption)
-    bend_direction_limit_deg: float = 60.0  # |θm|
-    roll_limit_deg: float = 60.0  # |θr|
-    bend_limit_deg: float = 60.0  # |θb|
-    elbow_limit_deg: float = 110.0  # |α|
-    cable_stiffness_n_per_m: float = 1000.0
-    tension_min_n: float = 5.0
-    tension_max_n: float = 600.0
-    joint_speed_rad_s: float = 1.0
+    joint_height_m: float = checked(0.15, *LENGTH)  # h
+    anchor_radius_m: float = checked(0.05, *LENGTH)  # p = q = d / 2
+    elbow_bracket_m: float = checked(0.05, *LENGTH)  # k1
+    intermediate_link_m: float = checked(0.10, *LENGTH)  # k2
+    upper_arm_m: float = checked(0.65, *LENGTH)  # l
+    probe_length_m: float = checked(0.05, *LENGTH)  # l_probe (assumption)
+    bend_direction_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θm|
+    roll_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θr|
+    bend_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θb|
+    elbow_limit_deg: float = checked(110.0, gt(0.0), le(180.0))  # |α|
+    cable_stiffness_n_per_m: float = checked(1000.0, gt(0.0))
+    tension_min_n: float = checked(5.0, ge(0.0), le(MAX_TENSION_N))
+    tension_max_n: float = checked(600.0, above("tension_min_n"), le(MAX_TENSION_N))
+    joint_speed_rad_s: float = checked(1.0, gt(0.0), le(100.0))
     masses: PaperArmMasses = field(default_factory=PaperArmMasses)
     geometry: PaperArmGeometry = field(default_factory=PaperArmGeometry)
-
-    def __post_init__(self) -> None:
-        lengths = ("joint_height_m", "anchor_radius_m", "elbow_bracket_m", "intermediate_link_m",
-                   "upper_arm_m", "probe_length_m")
-        for name in lengths:
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"{name} must be > 0 m, got {getattr(self, name)}")
-        for name in ("bend_direction_limit_deg", "roll_limit_deg", "bend_limit_deg"):
-            if not 0.0 < getattr(self, name) <= 90.0:
-                raise ConfigError(f"{name} must be in (0, 90] degrees, got {getattr(self, name)}")
-        if not 0.0 < self.elbow_limit_deg <= 180.0:
-            raise ConfigError(f"elbow_limit_deg must be in (0, 180], got {self.elbow_limit_deg}")
-        if not 0.0 <= self.tension_min_n < self.tension_max_n:
-            raise ConfigError(
-                f"need 0 <= tension_min_n < tension_max_n, got {self.tension_min_n}, "
-                f"{self.tension_max_n}"
-            )
 
     @classmethod
     def load(cls, path: str | Path) -> PaperArmParams:

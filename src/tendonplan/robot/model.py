@@ -198,6 +198,7 @@ class Robot:
             models = pin.buildModelsFromUrdf(str(urdf), package_dirs=dirs)
         except (RuntimeError, ValueError) as exc:
             raise RobotModelError(f"{urdf}: cannot load URDF: {exc}") from None
+        _check_urdf_limits(models[0], urdf, locked_joints or {})
         if isinstance(routing, str | Path):
             routing = load_routing(routing)
         return cls._assemble(models, routing, tip_frame, locked_joints, mount, urdf)
@@ -338,6 +339,20 @@ class Robot:
 
 def _one_dof_joints(model: pin.Model) -> list[int]:
     return [j for j in range(1, model.njoints) if model.joints[j].nq == 1]
+
+
+def _check_urdf_limits(model: pin.Model, urdf: Path, locked: dict[str, float]) -> None:
+    """Refuse a joint whose URDF limits are swapped or leave it no range: Pinocchio keeps them as
+    written, and a swapped pair silently turned round would hide a typo in the robot's file."""
+    for j in _one_dof_joints(model):
+        name, i = model.names[j], model.joints[j].idx_q
+        lo, hi = float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
+        if lo > hi:
+            raise RobotModelError(f"{urdf}: joint {name!r}: <limit> lower={lo:g} > upper={hi:g}; "
+                                  "a URDF needs lower < upper")
+        if lo == hi and name not in locked:
+            raise RobotModelError(f"{urdf}: joint {name!r}: <limit> lower = upper = {lo:g}, so it "
+                                  f"cannot move; lock it (--lock {name}={lo:g}) or widen its limits")
 
 
 def _lock_joints(model, collision, visual, locked: dict[str, float], urdf: Path):

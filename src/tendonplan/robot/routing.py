@@ -13,12 +13,28 @@ optional except that a cable needs at least two anchors.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from tendonplan.config import from_mapping, read_toml
-from tendonplan.errors import RobotModelError
+from tendonplan.config import (
+    MAX_LENGTH_M,
+    Checked,
+    ParamError,
+    above,
+    checked,
+    each,
+    from_mapping,
+    ge,
+    gt,
+    le,
+    min_items,
+    n_items,
+    read_toml,
+    rules,
+)
+
+MAX_TENSION_N = 1e6  # no robot's cable holds a meganewton
 
 
 @dataclass(frozen=True)
@@ -29,50 +45,63 @@ class JointMapEntry:
     coefficients: dict[str, float]
 
 
+def _distinct(names: list[str], _spec: Any) -> str | None:
+    return None if len(set(names)) == len(names) else "has duplicate names"
+
+
+def _one_per_coordinate(values: list[float], spec: RobotSpec) -> str | None:
+    """Limits are optional, but if given there is one per coordinate."""
+    n = len(spec.coordinates)
+    return None if not values or len(values) == n else f"must have one value per coordinate ({n})"
+
+
+def _above_lower(upper: list[float], spec: RobotSpec) -> None:
+    """Each coordinate's upper limit above its lower one (a swapped pair is refused, not fixed)."""
+    for i, (lo, hi) in enumerate(zip(spec.lower_rad, upper, strict=False)):
+        if not hi > lo:
+            name = spec.coordinates[i] if i < len(spec.coordinates) else "?"
+            raise ParamError(f"[{i}]", f"({name}) must be > lower_rad[{i}] = {lo!r}", hi)
+
+
 @dataclass(frozen=True)
-class RobotSpec:
+class RobotSpec(Checked):
     """Actuated coordinates of a robot: names, limits in rad, and their map to URDF joints."""
 
     name: str = ""
     tip_frame: str = ""
     elbow_frame: str = ""  # optional: a frame reported as the elbow point (the paper arm's C)
-    coordinates: list[str] = field(default_factory=list)
-    lower_rad: list[float] = field(default_factory=list)
-    upper_rad: list[float] = field(default_factory=list)
+    coordinates: list[str] = field(default_factory=list, metadata=rules(_distinct))
+    lower_rad: list[float] = field(default_factory=list, metadata=rules(_one_per_coordinate))
+    upper_rad: list[float] = field(default_factory=list,
+                                   metadata=rules(_one_per_coordinate, _above_lower))
     joint_map: list[JointMapEntry] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
-class TensionLimits:
+class TensionLimits(Checked):
     """Admissible cable tensions (N) and the cables' axial stiffness (N/m)."""
 
-    min_n: float = 5.0
-    max_n: float = 600.0
-    stiffness_n_per_m: float = 1000.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.min_n < self.max_n:
-            raise RobotModelError(
-                f"tension limits need 0 <= min_n < max_n, got min_n={self.min_n}, max_n={self.max_n}"
-            )
-        if self.stiffness_n_per_m <= 0.0:
-            raise RobotModelError(f"stiffness_n_per_m must be > 0, got {self.stiffness_n_per_m}")
+    min_n: float = checked(5.0, ge(0.0), le(MAX_TENSION_N))
+    max_n: float = checked(600.0, above("min_n"), le(MAX_TENSION_N))
+    stiffness_n_per_m: float = checked(1000.0, gt(0.0))
 
 
 @dataclass(frozen=True)
-class Anchor:
+class Anchor(Checked):
     """A cable anchor: a point fixed to a frame (link or URDF frame), xyz in that frame (m)."""
 
     frame: str
-    xyz: tuple[float, float, float]
+    # an anchor on the robot, so within an arm's reach of its frame
+    xyz: tuple[float, float, float] = field(
+        metadata=rules(n_items(3), each(ge(-MAX_LENGTH_M), le(MAX_LENGTH_M))))
 
 
 @dataclass(frozen=True)
-class CableSpec:
+class CableSpec(Checked):
     """A cable as a polyline of anchors; its length is the sum of its straight segments."""
 
     name: str
-    anchors: list[Anchor]
+    anchors: list[Anchor] = field(metadata=rules(min_items(2)))
 
 
 @dataclass(frozen=True)
@@ -85,23 +114,6 @@ class Routing:
 
 
 def load_routing(path: str | Path) -> Routing:
-    """Read and check a routing file; errors name the file and the offending key."""
-    routing = from_mapping(Routing, read_toml(path), str(path))
-    for i, cable in enumerate(routing.cables):
-        where = f"{path}: cables[{i}] ({cable.name!r})"
-        if len(cable.anchors) < 2:
-            raise RobotModelError(f"{where}: a cable needs at least 2 anchors, got {len(cable.anchors)}")
-        for anchor in cable.anchors:
-            if len(anchor.xyz) != 3 or not all(math.isfinite(c) for c in anchor.xyz):
-                raise RobotModelError(f"{where}: anchor xyz must be 3 finite numbers, got {anchor.xyz}")
-    spec = routing.robot
-    n = len(spec.coordinates)
-    for key in ("lower_rad", "upper_rad"):
-        values = getattr(spec, key)
-        if values and len(values) != n:
-            raise RobotModelError(
-                f"{path}: robot.{key} has {len(values)} values for {n} coordinates"
-            )
-    if len(set(spec.coordinates)) != n:
-        raise RobotModelError(f"{path}: robot.coordinates has duplicate names")
-    return routing
+    """Read and check a routing file; errors name the file and the offending key (the rules
+    of each table above: limits in order, tensions min < max, cables of two anchors or more)."""
+    return from_mapping(Routing, read_toml(path), str(path))

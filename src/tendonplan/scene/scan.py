@@ -17,6 +17,19 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from tendonplan.config import (
+    LENGTH,
+    MAX_TUNNEL_M,
+    Checked,
+    above,
+    checked,
+    fits_memory,
+    ge,
+    gt,
+    le,
+    lt,
+    memory_complaint,
+)
 from tendonplan.errors import UserInputError
 
 CHUNK = 1 << 20
@@ -154,23 +167,28 @@ def _npy_chunks(path: Path) -> Iterator[np.ndarray]:
 def _text_chunks(path: Path, offset: int = 0, columns: tuple[int, int, int] = (0, 1, 2),
                  rows: int | None = None) -> Iterator[np.ndarray]:
     """Up to `rows` whitespace- or comma-separated rows from byte `offset`; a non-numeric first
-    row of a bare text file (offset 0) is its header."""
+    row of a bare text file (offset 0) is its header. Fewer than the `rows` a header promises
+    is a truncated file, refused like a truncated binary one."""
     with path.open("rb") as fh:
         fh.seek(offset)
         lines_in = itertools.islice((raw.decode("utf-8", "replace") for raw in fh if raw.strip()),
                                     rows)
-        first = True
+        first, seen = True, 0
         while True:
             lines = [ln.replace(",", " ") for ln in itertools.islice(lines_in, CHUNK)]
             if first and offset == 0 and lines and not _is_numeric_row(lines[0]):
                 lines = lines[1:]
             first = False
             if not lines:
-                return
+                break
+            seen += len(lines)
             try:
                 yield np.loadtxt(lines, usecols=columns, ndmin=2, dtype=float)
             except ValueError as exc:
                 raise ScanError(f"{path}: bad row in the point data: {exc}") from None
+    if rows is not None and seen < rows:
+        raise ScanError(f"{path}: file is truncated: header promises {rows} points, "
+                        f"file has {seen} rows of point data")
 
 
 def _is_numeric_row(line: str) -> bool:
@@ -333,29 +351,43 @@ def _check_file(path: Path, suffixes: tuple[str, ...], what: str) -> None:
 # --- simulated LiDAR ----------------------------------------------------------------------
 
 
+# Peak memory of a simulated scan: per ray of one station (directions, hits, ranges, the ray
+# caster's copies), 256 B measured, and per point kept (float64 x, y, z in the station list and
+# again stacked, then float32 for the PLY), 60 B; rounded up.
+RAY_SCRATCH_BYTES = 320
+POINT_BYTES = 64
+
+
+def _scan_memory(p: LidarParams, stations: int = 1) -> tuple[float, str]:
+    rays = p.rays_per_station()
+    return rays * (RAY_SCRATCH_BYTES + stations * POINT_BYTES), f"{stations} station(s) of {rays:.3g} rays"
+
+
 @dataclass(frozen=True)
-class LidarParams:
+class LidarParams(Checked):
     """A simulated tunnel LiDAR: stations along the corridor, a spherical ray grid, noise (m, deg)."""
 
-    station_spacing_m: float = 1.0
-    height_m: float = 0.9  # above the floor
-    azimuth_step_deg: float = 0.5
-    elevation_min_deg: float = -85.0
-    elevation_max_deg: float = 85.0
-    elevation_step_deg: float = 0.5
-    max_range_m: float = 30.0
-    range_noise_m: float = 0.005  # standard deviation along the ray
-    dropout: float = 0.02  # fraction of returns lost; written as NaN rows like an organised cloud
-    seed: int = 0
+    # a scan station is a stop of the carrier: a centimetre apart at the closest
+    station_spacing_m: float = checked(1.0, ge(0.01), le(MAX_TUNNEL_M))
+    height_m: float = checked(0.9, *LENGTH)  # above the floor
+    azimuth_step_deg: float = checked(0.5, gt(0.0), le(360.0))
+    elevation_min_deg: float = checked(-85.0, ge(-90.0), le(90.0))
+    elevation_max_deg: float = checked(85.0, above("elevation_min_deg"), le(90.0))
+    # the last of the ray grid's fields: one station's rays must fit in memory
+    elevation_step_deg: float = checked(0.5, gt(0.0), le(180.0), fits_memory(
+        _scan_memory, "azimuth_step_deg", "elevation_min_deg", "elevation_max_deg"))
+    max_range_m: float = checked(30.0, gt(0.0), le(1000.0))  # long-range LiDARs reach ~1 km
+    range_noise_m: float = checked(0.005, ge(0.0), le(1.0))  # standard deviation along the ray
+    # fraction of returns lost; written as NaN rows like an organised cloud
+    dropout: float = checked(0.02, ge(0.0), lt(1.0))
+    seed: int = checked(0, ge(0))  # numpy's generators refuse negative seeds
 
-    def __post_init__(self) -> None:
-        for name in ("station_spacing_m", "azimuth_step_deg", "elevation_step_deg", "max_range_m"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.dropout < 1.0 or self.range_noise_m < 0.0:
-            raise ValueError("need 0 <= dropout < 1 and range_noise_m >= 0")
-        if not -90.0 <= self.elevation_min_deg < self.elevation_max_deg <= 90.0:
-            raise ValueError("need -90 <= elevation_min_deg < elevation_max_deg <= 90")
+    def rays_per_station(self) -> int:
+        """How many rays `directions()` makes (up to float rounding), without making them."""
+        az = math.ceil(360.0 / self.azimuth_step_deg)
+        el = math.floor((self.elevation_max_deg - self.elevation_min_deg + 1e-9)
+                        / self.elevation_step_deg) + 1
+        return az * el
 
     def directions(self) -> np.ndarray:
         """Unit ray directions of one station, (n, 3)."""
@@ -368,7 +400,12 @@ class LidarParams:
 
 def simulate_lidar(mesh: trimesh.Trimesh, stations: np.ndarray, params: LidarParams) -> np.ndarray:
     """Points a LiDAR at each station (n, 3) would return from `mesh`: first hits (occlusion),
-    range noise, the max range, and dropouts as NaN rows."""
+    range noise, the max range, and dropouts as NaN rows. A scan that would not fit in memory
+    is refused before the first ray."""
+    complaint = memory_complaint(*_scan_memory(params, len(stations)))
+    if complaint is not None:
+        raise ScanError(f"simulated scan (stations x rays) {complaint}; raise station_spacing_m, "
+                        "azimuth_step_deg or elevation_step_deg")
     caster = _ray_caster(mesh)
     rng = np.random.default_rng(params.seed)
     directions = params.directions()

@@ -22,7 +22,26 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from tendonplan.config import atomic_path, load_dataclass
+from tendonplan.config import (
+    LENGTH,
+    MAX_LENGTH_M,
+    MAX_TUNNEL_M,
+    Checked,
+    ParamError,
+    Rule,
+    above,
+    atomic_path,
+    checked,
+    each,
+    fits_memory,
+    ge,
+    gt,
+    le,
+    load_dataclass,
+    min_items,
+    rules,
+)
+from tendonplan.errors import ConfigError
 from tendonplan.scene.cables import Cable, CableJoint
 from tendonplan.scene.scan import save_mesh
 from tendonplan.scene.scene import (
@@ -40,21 +59,31 @@ KINDS = ("rect", "shield")
 CURVE_STEP_M = 0.05
 ARC_STEP_M = 0.25
 PHASES = "ABC"
+SHIELD_PROFILE_POINTS = 65  # points of the shield lining's arc
+BOX_TRIANGLES = 12  # a post or a bracket
+# Peak memory per structure triangle of building and writing a tunnel (the mesh, the cables'
+# tubes, the PLY and GLB exports): 0.6-1.2 KiB measured for 1-3 km tunnels; twice that, to be safe.
+BYTES_PER_TRIANGLE = 2048
+_FRACTION: tuple[Rule, ...] = (ge(0.0), le(1.0))
+_TUNNEL_LENGTH: tuple[Rule, ...] = (gt(0.0), le(MAX_TUNNEL_M))
 
 
 @dataclass(frozen=True)
-class RackParams:
+class RackParams(Checked):
     """Wall racks and the circuits on them (m, kV): stations, bracket tiers, cable layout."""
 
-    spacing_m: float = 1.0
-    bracket_depth_m: float = 0.8  # from the wall; must carry the outer phase (see validate)
-    bracket_width_m: float = 0.05  # along the tunnel
-    bracket_thickness_m: float = 0.05
-    tier_heights_m: tuple[float, ...] = (0.45, 0.85, 1.25)  # bracket top surfaces
-    cable_radius_m: float = 0.06
-    cable_spacing_m: float = 0.2  # centre to centre
-    wall_gap_m: float = 0.2  # wall to the centre of the nearest cable
-    voltage_kv: float = 220.0
+    # brackets one spacing apart must not overlap
+    spacing_m: float = checked(1.0, *LENGTH, above("bracket_width_m"))
+    bracket_depth_m: float = checked(0.8, *LENGTH)  # from the wall; must carry the outer phase (validate)
+    bracket_width_m: float = checked(0.05, *LENGTH)  # along the tunnel
+    bracket_thickness_m: float = checked(0.05, *LENGTH)
+    # bracket top surfaces
+    tier_heights_m: tuple[float, ...] = field(default=(0.45, 0.85, 1.25),
+                                              metadata=rules(min_items(1), each(*LENGTH)))
+    cable_radius_m: float = checked(0.06, *LENGTH)
+    cable_spacing_m: float = checked(0.2, *LENGTH)  # centre to centre
+    wall_gap_m: float = checked(0.2, *LENGTH)  # wall to the centre of the nearest cable
+    voltage_kv: float = checked(220.0, ge(0.0), le(1200.0))  # 1100 kV: the highest in service
 
     def stations(self, length_m: float) -> np.ndarray:
         """Positions s of the bracket stations along the tunnel."""
@@ -77,35 +106,80 @@ class RackParams:
                              f"{2 * r + self.bracket_thickness_m:.3f} m")
 
 
+def _triangles(length: float, rack: RackParams, posts: int, arc_length: float,
+               profile_points: int) -> float:
+    """Structure triangles of a tunnel: a post and a bracket per tier at every station on both
+    walls, and the lining swept through its samples (the ends and the arc's)."""
+    boxes = 2 * (length / rack.spacing_m) * (len(rack.tier_heights_m) + posts)
+    return BOX_TRIANGLES * boxes + 2 * profile_points * (2 + arc_length / ARC_STEP_M)
+
+
+def _memory(triangles: float, rack: RackParams) -> tuple[float, str]:
+    """Bytes and what they hold; the rack (built, so checked, already) sets the station count."""
+    return (triangles * BYTES_PER_TRIANGLE,
+            f"{triangles:.3g} structure triangles at rack.spacing_m = {rack.spacing_m!r}")
+
+
+def _rect_memory(p: RectTunnelParams) -> tuple[float, str]:
+    return _memory(_triangles(p.length_m, p.rack, 1, 0.0, 4), p.rack)
+
+
+def _shield_memory(p: ShieldTunnelParams) -> tuple[float, str]:
+    return _memory(_triangles(p.length_m, p.rack, 0, p.length_m / 2, SHIELD_PROFILE_POINTS), p.rack)
+
+
+
+
+def _inside_lining(depth: float, p: ShieldTunnelParams) -> str | None:
+    radius = p.diameter_m / 2
+    return None if depth < radius else f"must be < the lining's radius diameter_m / 2 = {radius!r}"
+
+
+def _bend_keeps_lining(angle_deg: float, p: ShieldTunnelParams) -> str | None:
+    """The bend's centre-line radius must exceed the lining's, or its inner side folds over."""
+    if angle_deg == 0.0:
+        return None
+    radius = (p.length_m / 2) / math.radians(abs(angle_deg))
+    if radius > p.diameter_m / 2:
+        return None
+    return (f"bends the centre line to a radius of {radius:.3g} m over length_m / 2, inside the "
+            f"lining (diameter_m / 2 = {p.diameter_m / 2!r})")
+
+
 @dataclass(frozen=True)
-class RectTunnelParams:
+class RectTunnelParams(Checked):
     """The rectangular tunnel (m): section, racks, and where its drop and joint bay are."""
 
-    length_m: float = 10.0
-    width_m: float = 2.5
-    height_m: float = 1.8
-    post_section_m: float = 0.06  # square posts against the wall, one per bracket station
+    length_m: float = checked(10.0, *_TUNNEL_LENGTH, fits_memory(_rect_memory))
+    width_m: float = checked(2.5, *LENGTH)
+    height_m: float = checked(1.8, *LENGTH)
+    post_section_m: float = checked(0.06, *LENGTH)  # square posts against the wall, one per station
     rack: RackParams = field(default_factory=RackParams)
-    drop_at: float = 0.6  # fraction of the length, snapped to the middle of a bracket span
-    drop_length_m: float = 0.8
-    joint_at: float = 0.3  # fraction of the length, snapped to the middle of a bracket span
-    joint_length_m: float = 0.9  # fits between two brackets
-    joint_radius_m: float = 0.125
-    joint_bay_offset_m: float = 0.1  # the jointed phase moves this far from its neighbour
-    bend_length_m: float = 0.8  # each S-bend of the drop and of the joint bay
-    corridor_half_width_m: float = 0.25
+    # fraction of the length, snapped to the middle of a bracket span
+    drop_at: float = checked(0.6, *_FRACTION)
+    drop_length_m: float = checked(0.8, *LENGTH)
+    # fraction of the length, snapped to the middle of a bracket span
+    joint_at: float = checked(0.3, *_FRACTION)
+    joint_length_m: float = checked(0.9, *LENGTH)  # fits between two brackets
+    joint_radius_m: float = checked(0.125, *LENGTH)
+    # the jointed phase moves this far from its neighbour
+    joint_bay_offset_m: float = checked(0.1, ge(0.0), le(MAX_LENGTH_M))
+    bend_length_m: float = checked(0.8, *LENGTH)  # each S-bend of the drop and of the joint bay
+    corridor_half_width_m: float = checked(0.25, *LENGTH)
 
 
 @dataclass(frozen=True)
-class ShieldTunnelParams:
+class ShieldTunnelParams(Checked):
     """The circular shield tunnel (m, deg): lining, floor fill, a plan bend in its middle half."""
 
-    length_m: float = 10.0
-    diameter_m: float = 3.0
-    floor_depth_m: float = 0.4  # invert fill: the floor lies this far above the lining bottom
-    bend_angle_deg: float = 15.0  # left turn over the middle half of the length
+    length_m: float = checked(10.0, *_TUNNEL_LENGTH, fits_memory(_shield_memory))
+    diameter_m: float = checked(3.0, *LENGTH)
+    # invert fill: the floor lies this far above the lining bottom
+    floor_depth_m: float = checked(0.4, gt(0.0), _inside_lining)
+    # turn over the middle half of the length (left positive)
+    bend_angle_deg: float = checked(15.0, ge(-180.0), le(180.0), _bend_keeps_lining)
     rack: RackParams = field(default_factory=RackParams)
-    corridor_half_width_m: float = 0.25
+    corridor_half_width_m: float = checked(0.25, *LENGTH)
 
 
 @dataclass
@@ -182,7 +256,10 @@ def build_scene(kind: str, length_m: float | None = None, params: Path | None = 
     cls = RectTunnelParams if kind == "rect" else ShieldTunnelParams
     p = load_dataclass(cls, params) if params else cls()
     if length_m is not None:
-        p = dataclasses.replace(p, length_m=length_m)
+        try:
+            p = dataclasses.replace(p, length_m=length_m)
+        except ParamError as exc:
+            raise ConfigError(f"--length: {exc}") from None
     return rect_tunnel(p) if isinstance(p, RectTunnelParams) else shield_tunnel(p)
 
 
@@ -250,9 +327,7 @@ def shield_tunnel(p: ShieldTunnelParams) -> BuiltScene:
     rack = p.rack
     rack.validate()
     radius = p.diameter_m / 2
-    centre_z = radius - p.floor_depth_m
-    if not 0.0 < p.floor_depth_m < radius:
-        raise SceneError(f"floor_depth_m={p.floor_depth_m} must lie in (0, {radius})")
+    centre_z = radius - p.floor_depth_m  # floor_depth_m < radius: ShieldTunnelParams checks it
     top = rack.tier_heights_m[-1] + 2 * rack.cable_radius_m
     if rack.tier_heights_m[0] - rack.bracket_thickness_m <= 0 or top >= centre_z + radius:
         raise SceneError(f"tier_heights_m={list(rack.tier_heights_m)} must lie inside the lining")
@@ -263,7 +338,7 @@ def shield_tunnel(p: ShieldTunnelParams) -> BuiltScene:
 
     floor_half = float(wall(0.0))
     phi0 = math.atan2(-centre_z, floor_half)
-    phi = np.linspace(phi0, math.pi - phi0, 65)
+    phi = np.linspace(phi0, math.pi - phi0, SHIELD_PROFILE_POINTS)
     arc = np.column_stack([radius * np.cos(phi), centre_z + radius * np.sin(phi)])
     parts = [_sweep(line, line.samples(), arc)]
     for side in (1.0, -1.0):

@@ -110,11 +110,21 @@ def test_batch_matches_single(paper, rng) -> None:
 
 
 def test_degenerate_block_falls_back_to_lp(paper) -> None:
-    """At θb = 0 the shoulder block loses rank (2-D null space): the LP must still balance it."""
+    """At θb = 0 the paper-coordinate shoulder block loses rank (2-D null space) and the exact
+    path hands it to the LP; the ball-joint rows keep it full rank (closed form). Both agree."""
     q = np.array([0.3, 0.2, 0.0, 0.6, 0.1, -0.2, 0.4])
-    result = solve_tensions(paper, q)
-    lp = solve_tensions(paper, q, method="lp")
+    solver, block = paper.tension_solver, paper.tension_solver.blocks[0]
+    J_q, rhs_q = _q_system(paper, paper.state(q))
+    assert np.linalg.matrix_rank(J_q[block.cables][:, block.coords], tol=1e-9) == 2
+    fallback, lp_q = solver.solve(J_q, rhs_q), solver.solve_lp(J_q, rhs_q)
+    assert fallback.feasible == lp_q.feasible
+    assert fallback.margin_n == pytest.approx(lp_q.margin_n, abs=1e-6)
+    assert fallback.residual < 1e-9
+    J_L, _ = balance_system(paper, paper.state(q))
+    assert np.linalg.matrix_rank(J_L[block.cables][:, block.coords], tol=1e-9) == 3
+    result, lp = solve_tensions(paper, q), solve_tensions(paper, q, method="lp")
     assert result.feasible == lp.feasible
+    assert result.margin_n == pytest.approx(lp.margin_n, abs=1e-6)
     assert result.residual < 1e-9
 
 

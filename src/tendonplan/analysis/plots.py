@@ -102,7 +102,7 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
     # World y, z from the base origin: the view along the tunnel, where the section is.
     rel = s.tip_world[idx] - result.mount_pose[:3, 3]
     ax.scatter(rel[:, 1], rel[:, 2], s=0.3, c="tab:blue", alpha=0.4, label="tip projection")
-    if result.base_aligned:  # the ellipse is fitted in the base yoz plane
+    if result.base_aligned and result.ellipse is not None:  # fitted in the base yoz plane
         e = result.ellipse.boundary()
         ax.plot(e[:, 0], e[:, 1], "r-", label=f"min-area ellipse {result.ellipse.minor_axis:.2f} m x "
                 f"{result.ellipse.major_axis:.2f} m")

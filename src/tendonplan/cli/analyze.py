@@ -18,6 +18,7 @@ from tendonplan.cli.common import (
     parse_vector,
     positive_int,
     print_json,
+    seed_int,
     to_jsonable,
 )
 from tendonplan.config import atomic_path, write_text_atomic
@@ -59,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_robot_arguments(w)
     w.add_argument("--samples", type=_samples, default=100_000, help="number of samples (default 1e5)")
-    w.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    w.add_argument("--seed", type=seed_int, default=0, help="random seed, >= 0 (default 0)")
     w.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     _add_common(w)
     w.add_argument("--tip-force", nargs=3, metavar=("FX", "FY", "FZ"),
@@ -156,8 +157,9 @@ def _write_samples(path: Path, result) -> Path:
 def _print_workspace(s: dict[str, Any]) -> None:
     print(f"samples: {s['samples']}  accepted: {s['accepted']} "
           f"(self-collision rejected {s['self_collision_rejected']})")
-    print(f"yoz ellipse (min-area enclosing): minor {s['yoz_minor_axis']:.3f} m, "
-          f"major {s['yoz_major_axis']:.3f} m; extent y {s['yoz_extent_y']:.3f} m, "
+    ellipse = (s["yoz_ellipse_reason"] if s["yoz_minor_axis"] is None else
+               f"minor {s['yoz_minor_axis']:.3f} m, major {s['yoz_major_axis']:.3f} m")
+    print(f"yoz ellipse (min-area enclosing): {ellipse}; extent y {s['yoz_extent_y']:.3f} m, "
           f"z {s['yoz_extent_z']:.3f} m")
     print(f"tunnel section covered: {100 * s['section_coverage']:.1f}% "
           f"(tension-feasible tips: {_pct(s['section_coverage_tension_feasible'])})")

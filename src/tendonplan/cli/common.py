@@ -7,11 +7,20 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from tendonplan.errors import UserInputError
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with errors on one line (`PROG: error: MESSAGE`, exit 2): no usage block above
+    it, so scripts and people read the cause first; `--help` still shows the usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
 
 BASE_HELP = ("carrier pose in the scene: arm base at (X, Y) m, YAW about +Z (rad), mast height Z "
              "(default: the corridor's lowest), mast-head TILT about the carrier's forward axis "
@@ -30,12 +39,25 @@ def finite_float(text: str) -> float:
 
 
 def positive_int(text: str) -> int:
+    """argparse type: an integer > 0."""
+    return _bounded_int(text, 1)
+
+
+def seed_int(text: str) -> int:
+    """argparse type: a random seed, 0 ≤ seed < 2**63 (numpy's generators take no negative seed)."""
+    value = _bounded_int(text, 0)
+    if value >= 2**63:
+        raise argparse.ArgumentTypeError(f"must be < 2**63, got {value}")
+    return value
+
+
+def _bounded_int(text: str, low: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be {'> 0' if low == 1 else f'>= {low}'}, got {value}")
     return value
 
 
@@ -56,6 +78,13 @@ def load_robot(args: argparse.Namespace):
     """The Robot the arguments name (the paper arm unless --urdf)."""
     from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
 
+    if args.urdf is None:
+        given = [flag for flag, value in (("--routing", args.routing), ("--tip-frame", args.tip_frame),
+                                          ("--package-dir", args.package_dir), ("--lock", args.lock))
+                 if value]
+        if given:
+            raise UserInputError(f"{', '.join(given)} describe(s) a --urdf robot; the paper arm "
+                                 "takes --params only (give --urdf FILE, or drop them)")
     if args.urdf is not None:
         if args.params is not None:
             raise UserInputError("--params is for the paper arm; do not combine it with --urdf")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from tendonplan.errors import RobotModelError, UserInputError
+from tendonplan.native import captured_stderr
 from tendonplan.robot.joints import BallJoint, find_ball_joints
 from tendonplan.robot.routing import RobotSpec, Routing, load_routing
 
@@ -88,7 +90,7 @@ class KinematicState:
             self._has_jacobians = True
             self._compute()
         J = pin.getFrameJacobian(self.robot.model, self._data(), frame_id, LWA)
-        return J @ self.robot.E
+        return J.reshape(6, -1) @ self.robot.E  # a 1-DoF model's 6×1 arrives as a vector
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -194,10 +196,17 @@ class Robot:
         if not urdf.is_file():
             raise RobotModelError(f"{urdf}: URDF file not found")
         dirs = [str(d) for d in (package_dirs or [urdf.parent])]
-        try:
-            models = pin.buildModelsFromUrdf(str(urdf), package_dirs=dirs)
-        except (RuntimeError, ValueError) as exc:
-            raise RobotModelError(f"{urdf}: cannot load URDF: {exc}") from None
+        with captured_stderr() as native:
+            try:
+                models = pin.buildModelsFromUrdf(str(urdf), package_dirs=dirs)
+            except (RuntimeError, ValueError) as exc:
+                error: Exception | None = exc
+            else:
+                error = None
+        if error is not None:
+            raise RobotModelError(f"{urdf}: cannot load URDF: {native.first_error() or error}") from None
+        if native.text.strip():  # warnings of a model that loaded: pass them on, as they came
+            sys.stderr.write(native.text)
         _check_urdf_limits(models[0], urdf, locked_joints or {})
         if isinstance(routing, str | Path):
             routing = load_routing(routing)
@@ -364,6 +373,9 @@ def _lock_joints(model, collision, visual, locked: dict[str, float], urdf: Path)
         j = model.getJointId(name)
         q_ref[model.joints[j].idx_q] = value
         ids.append(j)
+    if len(set(ids)) >= len(_one_dof_joints(model)):
+        raise RobotModelError(f"{urdf}: --lock fixes every joint ({', '.join(locked)}); "
+                              "at least one must stay free to move")
     models = pin.buildReducedModel(model, [collision, visual], ids, q_ref)
     reduced, (collision, visual) = models
     return reduced, collision, visual

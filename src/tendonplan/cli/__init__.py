@@ -8,6 +8,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from tendonplan import interrupts
 from tendonplan.errors import TendonplanError
 
 # Each module defines `register(subparsers)`; its sub-commands set `func(args) -> int`.
@@ -44,21 +45,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        # SIGINT/SIGTERM raise Interrupted, also out of an IPOPT solve that swallowed them.
+        with interrupts.handling():
+            return int(args.func(args) or 0)
     except TendonplanError as exc:
         if args.debug:
             raise
         print(f"tendonplan: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("tendonplan: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _stopped(exc)
     except BrokenPipeError:
         # The reader went away (`| head`): stop quietly, and keep Python's exit flush quiet too.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 
 
+def _stopped(exc: KeyboardInterrupt) -> int:
+    """One line, no traceback (even with --debug: the user asked to stop); 130 SIGINT, 143 SIGTERM."""
+    code = interrupts.exit_code(exc)
+    print(interrupts.message(code - 128), file=sys.stderr)
+    return code
+
+
 def run() -> None:
     """Console-script entry point."""
-    sys.exit(main())
+    # For the whole process: a signal during start-up or interpreter exit is handled as well.
+    interrupts.install()
+    try:
+        code = main()
+    except KeyboardInterrupt as exc:  # during the imports and parsing, before main's own `try`
+        code = _stopped(exc)
+    sys.exit(code)

@@ -62,6 +62,7 @@ from tendonplan.config import (
     string,
 )
 from tendonplan.errors import UserInputError
+from tendonplan.interrupts import raise_if_interrupted
 from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.model import Robot
@@ -721,6 +722,9 @@ class IKSolver:
             sol = self._nlp(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         except RuntimeError:  # a NaN in an evaluation, or IPOPT giving up abnormally
             return None, 0
+        finally:
+            # CasADi turns Ctrl-C into an aborted solve and returns normally: stop here instead.
+            raise_if_interrupted(self._nlp)
         stats = self._nlp.stats()
         iters = int(stats.get("iter_count", 0))
         x = np.array(sol["x"]).ravel()

@@ -18,6 +18,7 @@ and counts grid cells of the section hit by at least one projected accepted tip 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -33,6 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tendonplan import interrupts
 from tendonplan.analysis.ellipse import Ellipse, min_area_ellipse
 from tendonplan.analysis.singularity import (
     NOT_SINGULAR,
@@ -231,7 +233,8 @@ class ChunkEvaluator:
 _EVALUATOR: ChunkEvaluator | None = None
 
 
-def _init_worker(robot: Robot, params: WorkspaceParams) -> None:
+def _init_worker(robot: Robot, params: WorkspaceParams, parent: int) -> None:
+    interrupts.become_worker(parent)  # first: quiet on Ctrl-C, gone with the parent
     global _EVALUATOR
     _EVALUATOR = ChunkEvaluator(robot, params)
 
@@ -325,11 +328,12 @@ def sample_workspace(robot: Robot, params: WorkspaceParams, checkpoint: Path | N
     if store is not None:
         parts = {i: part for i in range(len(counts)) if (part := store.load(i)) is not None}
     todo = [i for i in range(len(counts)) if i not in parts]
-    for i, part in zip(todo, _evaluate_chunks(robot, params, todo, [counts[i] for i in todo]),
-                       strict=True):
-        parts[i] = part
-        if store is not None:
-            store.save(i, part)
+    # closing(): an interrupt here (e.g. in store.save) stops the worker pool at once as well.
+    with contextlib.closing(_evaluate_chunks(robot, params, todo, [counts[i] for i in todo])) as done:
+        for i, part in zip(todo, done, strict=True):
+            parts[i] = part
+            if store is not None:
+                store.save(i, part)
     # The chunks stay: the caller removes them once its outputs are in place (outputs.py).
     return _assemble(robot, params, counts, [parts[i] for i in range(len(counts))], start)
 
@@ -341,9 +345,30 @@ def _evaluate_chunks(robot: Robot, params: WorkspaceParams, indices: list[int], 
         evaluator = ChunkEvaluator(robot, params)
         yield from (evaluator.run(i, c) for i, c in zip(indices, counts, strict=True))
         return
-    with ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
-                             initargs=(robot, params)) as pool:
-        yield from pool.map(_run_chunk, indices, counts)
+    pool = ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
+                               initargs=(robot, params, os.getpid()))
+    try:
+        with interrupts.signals_blocked():  # the workers are forked here, by the first submits
+            results = pool.map(_run_chunk, indices, counts)
+        yield from results
+    except BaseException:  # an interrupt, a failed chunk, or the consumer closing us
+        _stop_pool(pool)
+        raise
+    pool.shutdown()
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Drop the queued chunks and end the running ones now instead of waiting for them (finished
+    chunks are already with the caller, or in its checkpoint folder)."""
+    workers = list((pool._processes or {}).values())  # no public handle on them before Python 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for w in workers:
+        w.terminate()  # SIGTERM, which the workers leave at its default: they end, silently
+    for w in workers:
+        w.join(timeout=5.0)
+        if w.is_alive():
+            w.kill()
+            w.join(timeout=5.0)
 
 
 def _assemble(robot: Robot, params: WorkspaceParams, counts: list[int],

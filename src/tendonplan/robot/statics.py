@@ -32,6 +32,7 @@ a NaN system is infeasible, never silently "feasible".
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -203,10 +204,15 @@ class TensionSolver:
         tmin, tmax = self.limits.min_n, self.limits.max_n
         T = np.full((N, self.n_cables), np.nan)
         margin = np.full(N, np.inf)
-        # A NaN system has no verdict and a load past the float range (±inf) is held by no cable:
-        # both are infeasible, and are solved as zero so that no NaN reaches a comparison.
-        bad = ~(np.isfinite(J_L).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1))
-        if bad.any():
+        # Fast path: every load finite and at most LOAD_SCALE (a NaN fails the comparison), and
+        # J_L finite (its entries are metres: the sum cannot overflow, NaN and inf survive it).
+        plain = float(np.abs(rhs).max(initial=0.0)) <= LOAD_SCALE and math.isfinite(J_L.sum())
+        solve = _solve_blocks if plain else _solve_scaled
+        bad = None
+        if not plain:
+            # A NaN system has no verdict and a load past the float range (±inf) is held by no
+            # cable: both are infeasible, and are solved as zero so that no NaN reaches a test.
+            bad = ~(np.isfinite(J_L).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1))
             margin[bad] = -np.inf
             J_L = np.where(bad[:, None, None], 0.0, J_L)
             rhs = np.where(bad[:, None], 0.0, rhs)
@@ -219,10 +225,11 @@ class TensionSolver:
             # A[n, g] = J_L[n, cables[g]][:, coords[g]]ᵀ, stacked as (N·G, k, mb).
             A = np.swapaxes(J_L[:, cables[:, :, None], coords[:, None, :]], 2, 3)
             b = rhs[:, coords]
-            Tb, mb = _solve_scaled(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1), tmin, tmax)
+            Tb, mb = solve(A.reshape(N * G, *A.shape[2:]), b.reshape(N * G, -1), tmin, tmax)
             T[:, cables.ravel()] = Tb.reshape(N, -1)
             margin = np.minimum(margin, mb.reshape(N, G).min(axis=1))
-        T[bad] = np.nan
+        if bad is not None:
+            T[bad] = np.nan
         return margin >= 0.0, margin, T
 
     # --- single configuration ---------------------------------------------------------------
@@ -246,9 +253,11 @@ class TensionSolver:
     def _refusal(self, J_L: np.ndarray, rhs: np.ndarray) -> str:
         """Why no tensions can be computed or can hold the load before any solve; "" if none."""
         names = self.coordinate_names
-        if np.isnan(rhs).any() or not np.isfinite(J_L).all():
+        # Fast test (a NaN fails the comparison, a sum of metres cannot overflow); exact if not.
+        finite = float(np.abs(rhs).max(initial=0.0)) < math.inf and math.isfinite(J_L.sum())
+        if not finite and (np.isnan(rhs).any() or not np.isfinite(J_L).all()):
             return "the statics are not numbers (NaN load or non-finite J_L): no verdict but infeasible"
-        beyond = [names[j] for j in np.flatnonzero(np.isinf(rhs))]
+        beyond = [] if finite else [names[j] for j in np.flatnonzero(np.isinf(rhs))]
         if beyond:
             return f"the load on {', '.join(beyond)} is beyond the float range: no tensions hold it"
         unheld = [f"{names[j]} ({rhs[j]:.3g} N·m)" for j in self.uncabled
@@ -262,22 +271,13 @@ class TensionSolver:
         refused = self._refusal(J_L, rhs)
         if refused:
             return TensionResult(False, None, -np.inf, np.inf, refused)
-        if np.isnan(T).any():
-            stuck = [self.coordinate_names[j] for block in self.blocks
-                     if np.isnan(T[block.cables]).any() for j in block.coords]
-            return TensionResult(
-                False, None, -np.inf, np.inf,
-                f"no tensions balance the load on {', '.join(stuck)}: the cables have no moment arm "
-                "there (J_Lᵀ T = -∇V + Jᵀ F has no solution)",
-            )
-        if np.isinf(T).any():
-            return TensionResult(
-                False, None, -np.inf, np.inf,
-                f"the load (largest {np.abs(rhs).max():.3g} N·m) needs tensions beyond the float "
-                f"range to balance; limits [{self.limits.min_n:g}, {self.limits.max_n:g}] N",
-            )
-        with np.errstate(over="ignore", invalid="ignore"):  # a huge deficit may overflow
+        if not np.isfinite(T).all():
+            return self._unsolved(T, rhs)
+        if margin > -1e150:  # |T| < 1e150 N: neither J_Lᵀ T nor the norm's squares overflow
             residual = float(np.linalg.norm(J_L.T @ T - rhs))
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                residual = float(np.linalg.norm(J_L.T @ T - rhs))
         if feasible:
             return TensionResult(True, T, margin, residual)
         lim = self.limits
@@ -287,6 +287,23 @@ class TensionSolver:
             False, T, margin, residual,
             f"best balance leaves cable {worst + 1} {side}: {T[worst]:.3g} N for limits "
             f"[{lim.min_n:g}, {lim.max_n:g}] N (margin {margin:.3g} N)",
+        )
+
+    def _unsolved(self, T: np.ndarray, rhs: np.ndarray) -> TensionResult:
+        """A block with no solution (NaN tensions), or one that needs tensions past the float
+        range (±inf): infeasible, with which."""
+        if np.isnan(T).any():
+            stuck = [self.coordinate_names[j] for block in self.blocks
+                     if np.isnan(T[block.cables]).any() for j in block.coords]
+            return TensionResult(
+                False, None, -np.inf, np.inf,
+                f"no tensions balance the load on {', '.join(stuck)}: the cables have no moment arm "
+                "there (J_Lᵀ T = -∇V + Jᵀ F has no solution)",
+            )
+        return TensionResult(
+            False, None, -np.inf, np.inf,
+            f"the load (largest {np.abs(rhs).max():.3g} N·m) needs tensions beyond the float "
+            f"range to balance; limits [{self.limits.min_n:g}, {self.limits.max_n:g}] N",
         )
 
 

@@ -123,6 +123,9 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
     return value
 
 
+_KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+
+
 def _coerce_union(args: tuple[Any, ...], value: Any, where: str) -> Any:
     """The first member of a union the value fits, in the order written (`int | float | str`)."""
     if value is None and type(None) in args:
@@ -135,7 +138,7 @@ def _coerce_union(args: tuple[Any, ...], value: Any, where: str) -> Any:
             errors.append(exc)
     if len(errors) == 1:
         raise errors[0]
-    names = " or ".join(getattr(a, "__name__", str(a)) for a in args if a is not type(None))
+    names = " or ".join(_KIND_NAMES.get(a, str(a)) for a in args if a is not type(None))
     raise ConfigError(f"{where}: expected {names}, got {value!r}")
 
 
@@ -159,8 +162,9 @@ class ParamError(ConfigError):
         self.key, self.text, self.value = key, text, value
 
     def under(self, prefix: str) -> ParamError:
-        """The same error one level up: `extra.tol` inside `extra`, `xyz[2]` inside `xyz`."""
-        sep = "" if self.key.startswith("[") else "."
+        """The same error one level up: `extra.tol` inside `extra`, `xyz[2]` inside `xyz`, and
+        the field itself for the empty key."""
+        sep = "" if not self.key or self.key.startswith("[") else "."
         return ParamError(f"{prefix}{sep}{self.key}", self.text, self.value)
 
 
@@ -177,14 +181,18 @@ def checked(default: Any, *checks: Rule) -> Any:
 def validate(obj: Any) -> None:
     """Run every field's rules on dataclass `obj`; the first broken one raises ParamError."""
     for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        for rule in f.metadata.get(_RULES, ()):
-            try:
-                complaint = rule(value, obj)
-            except ParamError as exc:  # a rule over the items of a table or an array
-                raise exc.under(f.name) from None
-            if complaint is not None:
-                raise ParamError(f.name, complaint, value)
+        try:
+            _apply(f.metadata.get(_RULES, ()), getattr(obj, f.name), obj, "")
+        except ParamError as exc:  # keyed within the field ("" for the value itself)
+            raise exc.under(f.name) from None
+
+
+def _apply(checks: Sequence[Rule], value: Any, obj: Any, key: str) -> None:
+    """Run `checks` on one value in order; the first complaint raises ParamError for `key`."""
+    for check in checks:
+        complaint = check(value, obj)
+        if complaint is not None:
+            raise ParamError(key, complaint, value)
 
 
 class Checked:
@@ -201,20 +209,24 @@ def _rule(ok: Callable[[Any], bool], text: str) -> Rule:
     return rule
 
 
+def _bound(x: float) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"  # an integer bound exactly (2147483647)
+
+
 def gt(bound: float) -> Rule:
-    return _rule(lambda v: v > bound, f"must be > {bound:g}")
+    return _rule(lambda v: v > bound, f"must be > {_bound(bound)}")
 
 
 def ge(bound: float) -> Rule:
-    return _rule(lambda v: v >= bound, f"must be >= {bound:g}")
+    return _rule(lambda v: v >= bound, f"must be >= {_bound(bound)}")
 
 
 def lt(bound: float) -> Rule:
-    return _rule(lambda v: v < bound, f"must be < {bound:g}")
+    return _rule(lambda v: v < bound, f"must be < {_bound(bound)}")
 
 
 def le(bound: float) -> Rule:
-    return _rule(lambda v: v <= bound, f"must be <= {bound:g}")
+    return _rule(lambda v: v <= bound, f"must be <= {_bound(bound)}")
 
 
 def one_of(*choices: str) -> Rule:
@@ -253,10 +265,7 @@ def each(*checks: Rule) -> Rule:
 
     def rule(values: Sequence[Any], obj: Any) -> None:
         for i, item in enumerate(values):
-            for check in checks:
-                complaint = check(item, obj)
-                if complaint is not None:
-                    raise ParamError(f"[{i}]", complaint, item)
+            _apply(checks, item, obj, f"[{i}]")
 
     return rule
 
@@ -270,10 +279,7 @@ def options(known: Mapping[str, Sequence[Rule]], what: str) -> Rule:
             if name not in known:
                 raise ParamError(name, f"is not an {what} tendonplan knows (known: "
                                        f"{', '.join(sorted(known))})", value)
-            for check in known[name]:
-                complaint = check(value, obj)
-                if complaint is not None:
-                    raise ParamError(name, complaint, value)
+            _apply(known[name], value, obj, name)
 
     return rule
 

@@ -42,7 +42,9 @@ TIP_FRAME = "probe_tip"
 # What physics allows the paper arm besides lengths: bodies of some mass (a tonne would not
 # hang from cables), angles its joints can turn, tensions a cable holds.
 _MASS: tuple[Rule, ...] = (ge(0.0), le(1000.0))
-_CABLE_JOINT_ANGLE: tuple[Rule, ...] = (gt(0.0), le(90.0))  # the paper's cable joints bend < 90°
+# A joint limit below 0.1° is a locked joint, not a limit (and a subnormal one is 0 rad).
+MIN_LIMIT_DEG = 0.1
+_CABLE_JOINT_ANGLE: tuple[Rule, ...] = (ge(MIN_LIMIT_DEG), le(90.0))  # the paper's bend < 90°
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,7 @@ class PaperArmParams(Checked):
     bend_direction_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θm|
     roll_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θr|
     bend_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θb|
-    elbow_limit_deg: float = checked(110.0, gt(0.0), le(180.0))  # |α|
+    elbow_limit_deg: float = checked(110.0, ge(MIN_LIMIT_DEG), le(180.0))  # |α|
     cable_stiffness_n_per_m: float = checked(1000.0, gt(0.0))
     tension_min_n: float = checked(5.0, ge(0.0), le(MAX_TENSION_N))
     tension_max_n: float = checked(600.0, above("tension_min_n"), le(MAX_TENSION_N))

@@ -132,7 +132,7 @@ def _shield_memory(p: ShieldTunnelParams) -> tuple[float, str]:
 
 def _inside_lining(depth: float, p: ShieldTunnelParams) -> str | None:
     radius = p.diameter_m / 2
-    return None if depth < radius else f"must be < the lining's radius diameter_m / 2 = {radius!r}"
+    return None if depth < radius else f"must be < diameter_m / 2 = {radius!r} (the lining's radius)"
 
 
 def _bend_keeps_lining(angle_deg: float, p: ShieldTunnelParams) -> str | None:

@@ -43,7 +43,7 @@ from tendonplan.analysis.singularity import (
     lost_directions,
     singular_summary,
 )
-from tendonplan.config import atomic_path, write_text_atomic
+from tendonplan.config import atomic_path, available_memory_bytes, write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.robot.batch import BatchKinematics, singular_values
 from tendonplan.robot.selfcollision import SelfCollision
@@ -54,6 +54,7 @@ if TYPE_CHECKING:
 STAGES = ("sample", "kinematics", "sigma", "self_collision", "statics", "tension")
 # Working set of one configuration inside a chunk (placements, J, J_L, blocks), bytes, generous.
 CHUNK_BYTES_PER_SAMPLE = 16_384
+WORKER_PROCESS_BYTES = 64 * 2**20  # an interpreter with numpy, Pinocchio, coal, less its chunk
 
 
 @dataclass(frozen=True)
@@ -110,19 +111,30 @@ class SectionCoverage:
     section: TunnelSection
 
 
+DEGENERATE_YOZ = "the tips span no area in the base yoz plane: no ellipse"
+
+
 @dataclass
 class WorkspaceResult:
     """Monte Carlo workspace with its yoz ellipse, section coverage and singularity counts."""
 
     params: WorkspaceParams
     samples: WorkspaceSamples
-    ellipse: Ellipse
+    ellipse: Ellipse | None  # None when the tips span no area in yoz (a planar arm in xy)
     coverage: SectionCoverage
     coverage_feasible: SectionCoverage
     singular: dict[str, object]
     mount: str = "upright"
     mount_pose: np.ndarray = field(default_factory=lambda: np.eye(4))  # world_T_base
     has_cables: bool = True
+
+    def _ellipse_summary(self) -> dict[str, object]:
+        e = self.ellipse
+        if e is None:
+            return {"yoz_minor_axis": None, "yoz_major_axis": None, "yoz_ellipse_center": None,
+                    "yoz_ellipse_angle_deg": None, "yoz_ellipse_reason": DEGENERATE_YOZ}
+        return {"yoz_minor_axis": e.minor_axis, "yoz_major_axis": e.major_axis,
+                "yoz_ellipse_center": list(e.center), "yoz_ellipse_angle_deg": math.degrees(e.angle_rad)}
 
     @property
     def base_aligned(self) -> bool:
@@ -138,10 +150,7 @@ class WorkspaceResult:
             "samples": len(s.q),
             "accepted": n_acc,
             "self_collision_rejected": int(s.self_collision.sum()),
-            "yoz_minor_axis": self.ellipse.minor_axis,
-            "yoz_major_axis": self.ellipse.major_axis,
-            "yoz_ellipse_center": list(self.ellipse.center),
-            "yoz_ellipse_angle_deg": math.degrees(self.ellipse.angle_rad),
+            **self._ellipse_summary(),
             "yoz_extent_y": float(np.ptp(yz[:, 0])) if n_acc else 0.0,
             "yoz_extent_z": float(np.ptp(yz[:, 1])) if n_acc else 0.0,
             "singular_fraction": _fraction(s.singular_class[acc] != NOT_SINGULAR),
@@ -247,33 +256,32 @@ def _run_chunk(index: int, count: int) -> dict[str, object]:
 # --- the run -------------------------------------------------------------------------------------
 
 
-def memory_needed_bytes(samples: int, nq: int, params: WorkspaceParams) -> int:
-    """Peak memory of a run: per-sample results (twice: chunks and their concatenation) + chunks."""
+def memory_needed_bytes(samples: int, nq: int, params: WorkspaceParams) -> tuple[int, int]:
+    """Peak memory of a run: the per-sample results (twice: chunks and their concatenation), and
+    the worker processes (each an interpreter with the robot and one chunk: 188 MiB peak RSS
+    measured at the default chunk of 8192)."""
     per_sample = 8 * nq + 6 * 8 + 4 * 8 + 3  # q, tips, σ/w/margin, flags and class
-    return 2 * per_sample * samples + max(1, params.workers) * params.chunk * CHUNK_BYTES_PER_SAMPLE
-
-
-def available_memory_bytes() -> int:
-    """MemAvailable from /proc/meminfo (Linux), else physical memory."""
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    per_worker = WORKER_PROCESS_BYTES + params.chunk * CHUNK_BYTES_PER_SAMPLE
+    return 2 * per_sample * samples, max(1, params.workers) * per_worker
 
 
 def check_samples(samples: int, nq: int, params: WorkspaceParams) -> None:
     """Refuse a sample count ≤ 0 or one that does not fit in memory, saying what it would need."""
     if samples <= 0:
         raise UserInputError(f"--samples must be > 0, got {samples}")
-    need, have = memory_needed_bytes(samples, nq, params), available_memory_bytes()
-    if need > have:
+    results, workers = memory_needed_bytes(samples, nq, params)
+    have = available_memory_bytes()
+    if workers > have / 2:  # the workers alone: blame --workers, not --samples
+        fit = max(1, int(params.workers * have / 2 / workers))
         raise UserInputError(
-            f"--samples {samples} would need about {need / 2**30:.1f} GiB of memory; "
-            f"{have / 2**30:.1f} GiB is available (at most about "
-            f"{int(samples * have / need):d} samples fit)"
+            f"--workers {params.workers} would need about {workers / 2**30:.1f} GiB of memory "
+            f"({workers / max(1, params.workers) / 2**20:.0f} MiB each); {have / 2**30:.1f} GiB is "
+            f"available (at most about {fit} workers fit; this machine has {os.cpu_count()} cores)")
+    if results + workers > have:
+        fit = int(samples * (have - workers) / results)
+        raise UserInputError(
+            f"--samples {samples} would need about {(results + workers) / 2**30:.1f} GiB of memory; "
+            f"{have / 2**30:.1f} GiB is available (at most about {fit:d} samples fit)"
         )
 
 
@@ -408,7 +416,10 @@ def analyse_workspace(robot: Robot, params: WorkspaceParams, mount: str = "uprig
     if acc.sum() < 3:
         raise UserInputError(f"the ellipse fit needs at least 3 samples free of self-collision; got "
                              f"{int(acc.sum())} of {len(acc)} (more --samples, or check the geometry)")
-    ellipse = min_area_ellipse(s.tip_base[acc][:, 1:])
+    try:
+        ellipse: Ellipse | None = min_area_ellipse(s.tip_base[acc][:, 1:])
+    except ValueError:  # the tips lie on a line or a point of the yoz plane
+        ellipse = None
     base = robot.mount.translation
     coverage = section_coverage(s.tip_world[acc], base, params.section)
     feasible = acc & s.tension_feasible

@@ -98,7 +98,7 @@ def test_bad_input(ik: IKSolver) -> None:
     with pytest.raises(UserInputError):
         ik.solve([0.3, np.nan, 0.8], [0.0, 0.0, 1.0])
     far = ik.solve([30.0, 0.0, 1.0], [1.0, 0.0, 0.0])
-    assert far.status == "unreachable" and "closest pose" in far.reason
+    assert far.status == "unreachable" and "30.02 m from the arm base" in far.reason and far.starts == 0
     target, approach = _valid_targets(ik, 1, seed=5)[0]
     heavy = ik.solve(target, approach, force=[0.0, 0.0, -1e6])
     assert heavy.status == "tension-infeasible", heavy.reason

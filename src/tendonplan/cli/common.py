@@ -7,11 +7,15 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
 from tendonplan.errors import UserInputError
+
+if TYPE_CHECKING:
+    from tendonplan.robot import Robot
+    from tendonplan.scene.collision import CollisionWorld
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -139,3 +143,18 @@ def to_jsonable(obj: Any) -> Any:
 def print_json(obj: Any) -> None:
     json.dump(to_jsonable(obj), sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def robot_on_carrier(robot: Robot, scene_path: str | Path, base: str | None, clearance: Any,
+                     deg: bool = False) -> tuple[Robot, CollisionWorld]:
+    """The robot mounted at the carrier pose `base` (default: the corridor's start, lowest mast)
+    and its collision world there; a pose outside the corridor is refused before any world is built."""
+    from tendonplan.scene.collision import CarrierPose, CollisionWorld, check_carrier_pose
+    from tendonplan.scene.scene import load_scene
+
+    scene = load_scene(scene_path)
+    start = scene.corridor.centerline[0]
+    pose = (CarrierPose.parse(base, deg, default_z=scene.corridor.mast_min_m) if base
+            else CarrierPose(start[0], start[1], 0.0, scene.corridor.mast_min_m))
+    check_carrier_pose(scene, pose)
+    return CollisionWorld.on_carrier(robot, scene, pose, params=clearance)

@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
-from tendonplan.cli.common import BASE_HELP, add_robot_arguments, load_robot, parse_vector, print_json
+import numpy as np
+
+from tendonplan.cli.common import (
+    BASE_HELP,
+    add_robot_arguments,
+    load_robot,
+    parse_vector,
+    print_json,
+    robot_on_carrier,
+)
 from tendonplan.errors import UserInputError
 
 
@@ -44,7 +52,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
     target = parse_vector(args.target, 3, "--target")
     approach = parse_vector(args.approach, 3, "--approach")
-    if math.hypot(*approach) < 1e-9:
+    if not approach.any():
         raise UserInputError("--approach: must be a non-zero direction")
     if args.base and not args.scene:
         raise UserInputError("--base places the carrier in a scene; give --scene too")
@@ -52,19 +60,12 @@ def cmd_ik(args: argparse.Namespace) -> int:
     force = parse_vector(args.force, 3, "--force") if args.force else None
     if force is None and preset.probe.contact_force_n > 0.0:
         # The sensor presses on the jacket along the approach; the jacket pushes the tip back.
-        force = -preset.probe.contact_force_n * approach / math.hypot(*approach)
+        unit = approach / np.max(np.abs(approach))  # scaled first: 1e300 or 1e-320 stay finite
+        force = -preset.probe.contact_force_n * unit / np.linalg.norm(unit)
     robot = load_robot(args)
     collision = None
     if args.scene:
-        from tendonplan.scene.collision import CarrierPose, CollisionWorld, check_carrier_pose
-        from tendonplan.scene.scene import load_scene
-
-        scene = load_scene(args.scene)
-        start = scene.corridor.centerline[0]
-        pose = (CarrierPose.parse(args.base, default_z=scene.corridor.mast_min_m) if args.base
-                else CarrierPose(start[0], start[1], 0.0, scene.corridor.mast_min_m))
-        check_carrier_pose(scene, pose)  # before the world is built: a refusal costs nothing
-        robot, collision = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
+        robot, collision = robot_on_carrier(robot, args.scene, args.base, preset.clearance)
     result = IKSolver(robot, preset.ik, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:

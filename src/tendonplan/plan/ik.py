@@ -79,6 +79,7 @@ _CFLAGS = "-O1 -fPIC -shared"
 
 
 IPOPT_INT_MAX = 2**31 - 1  # IPOPT's Index is a C int
+MAX_TIP_FORCE_N = 1e6  # per component: far past any sensor's push, well inside the float range
 # Peak memory of one seed-library sample (batch placements, Jacobians, statics): 3.5 KiB measured
 # for the paper arm's 7 joints.
 SEED_SAMPLE_BYTES = 4096
@@ -257,11 +258,16 @@ def _target_of(target: Any, approach: Any, force: Any) -> _Target:
         return a
 
     d = vec(approach, "approach")
-    norm = float(np.linalg.norm(d))
-    if norm < 1e-9:
+    scale = float(np.max(np.abs(d)))
+    if scale == 0.0:
         raise UserInputError(f"approach must be a non-zero direction, got {approach!r}")
+    d = d / scale  # first to a largest component of 1: no overflow (1e300) or underflow (1e-320)
     F = np.zeros(3) if force is None else vec(force, "force")
-    return _Target(vec(target, "target"), d / norm, F)
+    magnitude = float(np.max(np.abs(F)))
+    if magnitude > MAX_TIP_FORCE_N:
+        raise UserInputError(f"force {magnitude:g} N on the probe tip is beyond any sensor's load "
+                             f"(at most {MAX_TIP_FORCE_N:g} N per component)")
+    return _Target(vec(target, "target"), d / np.linalg.norm(d), F)
 
 
 def _measure(robot: Robot, q: np.ndarray, tgt: _Target) -> _Check:
@@ -563,6 +569,11 @@ class IKSolver:
         """
         t0 = time.perf_counter()
         tgt = self._validated(target, approach, force)
+        distance = math.hypot(*(tgt.position - self.robot.mount.translation))  # no overflow at 1e300
+        if not distance <= self.robot.reach_m:  # no seed, no NLP: nothing near can get there
+            return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
+                                f"point of the arm gets farther than {self.robot.reach_m:.4g} m",
+                                None, t0, 0, 0)
         seeds = self._seeds(tgt, seed)
         best: _Check | None = None
         colliding: _Check | None = None

@@ -339,6 +339,13 @@ class Robot:
             raise RobotModelError(f"robot {self.name!r} has no cables: give it a routing file")
         return TensionSolver(self.cables.structure, self.tension, self.coordinate_names)
 
+    @functools.cached_property
+    def reach_m(self) -> float:
+        """An upper bound on the distance from the base origin to any point of the arm, any q (m)."""
+        from tendonplan.robot.shapes import reach_bound
+
+        return reach_bound(self.model, self.collision_model)
+
     def total_mass(self) -> float:
         return float(sum(inertia.mass for inertia in self.model.inertias))
 

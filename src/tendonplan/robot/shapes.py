@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import coal
 import numpy as np
+import pinocchio as pin
+
+from tendonplan.robot.joints import joint_kind
 
 
 @dataclass(frozen=True)
@@ -46,3 +49,36 @@ def bounding_cylinder(shape: coal.CollisionGeometry) -> BoundingCylinder:
     k = int(np.argmax(half))
     return BoundingCylinder((lo + hi) / 2.0, np.eye(3)[k], float(np.hypot(*np.delete(half, k))),
                             float(half[k]), 0.0)
+
+
+def link_extents(model: pin.Model, geom: pin.GeometryModel) -> np.ndarray:
+    """Per joint: the farthest any of its geometry (bounding cylinders) or frame origins lies
+    from the joint's origin (m)."""
+    extent = np.zeros(model.njoints)
+    for g in geom.geometryObjects:
+        cyl = bounding_cylinder(g.geometry)
+        reach = (np.linalg.norm(g.placement.translation + g.placement.rotation @ cyl.centre)
+                 + float(np.hypot(cyl.radius, cyl.half_length)) + cyl.sweep)
+        extent[g.parentJoint] = max(extent[g.parentJoint], reach)
+    for f in model.frames:  # the tip and other frames are points too
+        extent[f.parentJoint] = max(extent[f.parentJoint], float(np.linalg.norm(f.placement.translation)))
+    return extent
+
+
+def chain_distance_bound(model: pin.Model, j: int, k: int) -> float:
+    """An upper bound on |o_k − o_j| over all q, for joint k at or beyond joint j (0: the base):
+    the link offsets between them, plus the strokes of the prismatic joints in between."""
+    total, i = 0.0, k
+    while i != j:
+        total += float(np.linalg.norm(model.jointPlacements[i].translation))
+        if joint_kind(model.joints[i])[0] == "prismatic":
+            q = model.joints[i].idx_q
+            total += float(max(abs(model.lowerPositionLimit[q]), abs(model.upperPositionLimit[q])))
+        i = model.parents[i]
+    return total
+
+
+def reach_bound(model: pin.Model, geom: pin.GeometryModel) -> float:
+    """An upper bound on the distance from the base origin to any point of the robot, any q."""
+    extent = link_extents(model, geom)
+    return max(chain_distance_bound(model, 0, k) + extent[k] for k in range(model.njoints))

@@ -29,8 +29,8 @@ import trimesh
 from trimesh.remesh import subdivide_to_size
 
 from tendonplan.errors import UserInputError
-from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule
+from tendonplan.robot.shapes import reach_bound
 from tendonplan.scene.cables import TUBE_SIDES, Cable, cables_mesh, segment_distance
 from tendonplan.scene.scene import Scene
 
@@ -175,7 +175,7 @@ class CollisionWorld:
         self.links = list(dict.fromkeys(self.link_of))
         self.robot_geom = collision_model
         self.probe_link = self._probe_link(probe_link, tip_frame)
-        self.reach_m = _reach(model, collision_model)
+        self.reach_m = reach_bound(model, collision_model)
         self._structure = _StructureSource(scene)
         self._cables = _StructureSource.for_cables(scene)
         placeholder = coal.Sphere(1e-6)  # replaced by the cropped scene at each set_base
@@ -393,24 +393,6 @@ def nearest_cable(point: np.ndarray, cables: Sequence[Cable]) -> int:
     gaps = [min(float(segment_distance(point[None], a, b)[0]) - r
                 for xyz, r in c.tubes() for a, b in itertools.pairwise(xyz)) for c in cables]
     return int(np.argmin(gaps))
-
-
-def _reach(model: pin.Model, geom: pin.GeometryModel) -> float:
-    """An upper bound on the distance from the base origin to any robot geometry, any q."""
-    chain = np.zeros(model.njoints)
-    for j in range(1, model.njoints):
-        joint = model.joints[j]
-        stroke = 0.0
-        if joint_kind(joint)[0] == "prismatic":  # add its stroke
-            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
-            stroke = float(max(abs(lo), abs(hi)))
-        chain[j] = chain[model.parents[j]] + np.linalg.norm(model.jointPlacements[j].translation) + stroke
-    out = 0.0
-    for g in geom.geometryObjects:
-        g.geometry.computeLocalAABB()
-        extent = np.linalg.norm(g.geometry.aabb_center) + g.geometry.aabb_radius
-        out = max(out, chain[g.parentJoint] + np.linalg.norm(g.placement.translation) + extent)
-    return float(out)
 
 
 def bvh_model(vertices: np.ndarray, faces: np.ndarray) -> coal.BVHModelOBBRSS:

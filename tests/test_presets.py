@@ -16,7 +16,7 @@ from tendonplan.robot.statics import solve_tensions
 def test_default_file_is_the_dataclass_defaults() -> None:
     assert load_preset(PRESET_DIR / "default.toml") == Preset()
     assert load_preset("default") == Preset()
-    assert {"default", "contact"} <= set(preset_names())
+    assert {"default", "contact", "fast", "thorough"} <= set(preset_names())
 
 
 def test_contact_preset_only_adds_the_probe_force() -> None:
@@ -26,8 +26,8 @@ def test_contact_preset_only_adds_the_probe_force() -> None:
 
 
 def test_bad_presets_name_the_problem(tmp_path) -> None:
-    with pytest.raises(ConfigError, match=r"unknown preset 'fast'.*default"):
-        load_preset("fast")
+    with pytest.raises(ConfigError, match=r"unknown preset 'fastest'.*default"):
+        load_preset("fastest")
     bad = tmp_path / "bad.toml"
     bad.write_text("[ik]\nposition_tol_mm = 1\n")
     with pytest.raises(ConfigError, match=r"bad.toml.ik: unknown key\(s\) 'position_tol_mm'"):

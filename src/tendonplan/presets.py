@@ -1,7 +1,7 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe]); unknown tables and keys are rejected. The dataclass defaults are the
+([ik], [clearance], [probe], [plan]); unknown tables and keys are rejected. The dataclass defaults are the
 `default` preset, and a test holds `planners/default.toml` to them, so defaults are tuned in one
 place.
 """
@@ -14,6 +14,7 @@ from pathlib import Path
 from tendonplan.config import Checked, checked, from_mapping, ge, le, read_toml
 from tendonplan.errors import ConfigError
 from tendonplan.plan.ik import IKParams
+from tendonplan.plan.motion import MotionParams
 from tendonplan.scene.collision import ClearanceParams
 
 # planners/ beside src/ in a checkout (and in an editable install).
@@ -34,6 +35,7 @@ class Preset:
     ik: IKParams = field(default_factory=IKParams)
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     probe: ProbeParams = field(default_factory=ProbeParams)
+    plan: MotionParams = field(default_factory=MotionParams)
 
 
 def preset_names() -> list[str]:

@@ -9,14 +9,15 @@ import sys
 from collections.abc import Sequence
 
 from tendonplan import interrupts
+from tendonplan.cli.common import OneLineParser
 from tendonplan.errors import TendonplanError
 
 # Each module defines `register(subparsers)`; its sub-commands set `func(args) -> int`.
-COMMAND_MODULES = ("arm", "scene", "analyze", "ik", "demo")
+COMMAND_MODULES = ("arm", "scene", "analyze", "ik", "plan", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(  # sub-parsers inherit its class, so every error is one line
         prog="tendonplan",
         description=(
             "Motion and inspection planning for tendon-driven, self-insulating robot arms "

@@ -1,0 +1,315 @@
+"""Collision-free, non-singular, tension-feasible motion between two configurations, with OMPL.
+
+The only module that imports `ompl`. The planner works in the robot's actuated coordinates
+(a real-vector space with the coordinate limits as bounds) and never knows which robot it plans
+for: validity comes from `plan.validity` terms, and every motion OMPL asks about is checked by
+`ValidityChecker.segment_valid`, registered as OMPL's MotionValidator, at states no farther apart
+than `resolution_m` of workspace travel of any link point. OMPL's own motion resolution (1 % of
+the space's extent) therefore decides nothing.
+
+A query runs, in order: the start and the goal verdicts (each failure names its check); the
+barriers (coordinate bands where no state holds, such as the paper arm's elbow at α = ±90°,
+where the elbow cables' moment arm ∝ cos α vanishes): a start and a goal on opposite sides are
+"disconnected" at once; the straight segment, returned when valid; then the OMPL planner with
+the time budget, only an exact solution accepted (OMPL reports approximate ones as solved too);
+then shortcutting and vertex reduction through the same motion validator, and a last check of
+every returned segment.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from tendonplan.config import Checked, checked, ge, gt, le, one_of
+from tendonplan.errors import UserInputError
+from tendonplan.plan.barriers import Barrier, find_barriers
+from tendonplan.plan.validity import (
+    CollisionTerm,
+    LimitsTerm,
+    SigmaTerm,
+    StateTerm,
+    TensionTerm,
+    ValidityChecker,
+    Verdict,
+)
+
+if TYPE_CHECKING:
+    from tendonplan.robot import Robot
+    from tendonplan.scene.collision import CollisionWorld
+
+PLANNERS = ("RRTConnect", "BITstar", "AORRTC", "RRTstar")
+
+
+@dataclass(frozen=True)
+class MotionParams(Checked):
+    """The [plan] table of a preset: planner, budgets, margins, motion resolution (units in names)."""
+
+    planner: str = checked("RRTConnect", one_of(*PLANNERS))
+    time_limit_s: float = checked(1.0, gt(0.0), le(3600.0))  # OMPL's budget for one query
+    simplify_s: float = checked(0.2, ge(0.0), le(3600.0))  # shortcutting budget after a solution
+    resolution_m: float = checked(0.01, gt(0.0), le(1.0))  # largest travel of any link point per check
+    sigma_threshold: float = checked(0.06, ge(0.0))  # the paper's singular region: σmin < 0.06
+    sigma_margin: float = checked(0.005, ge(0.0))  # kept above it (below the IK's, so IK answers start)
+    tension_margin_n: float = checked(0.5, ge(0.0))  # every cable this far inside [T_min, T_max]
+    range_rad: float = checked(0.0, ge(0.0), le(100.0))  # tree step; 0 = OMPL's default (20 % of extent)
+    singular_weight: float = checked(1.0, ge(0.0))  # optimal planners: cost per unit length near σ limit
+    barrier_samples: int = checked(400, ge(0), le(100_000))  # per probed value; 0 = no barrier search
+    seed: int = checked(1, ge(1), le(2**32 - 1))  # OMPL's seed (it refuses 0)
+
+    @property
+    def sigma_required(self) -> float:
+        return self.sigma_threshold + self.sigma_margin
+
+
+class MotionStatus(StrEnum):
+    SOLVED = "solved"
+    START_INVALID = "start-invalid"
+    GOAL_INVALID = "goal-invalid"
+    DISCONNECTED = "disconnected"
+    TIMEOUT = "timeout"
+
+
+@dataclass
+class MotionResult:
+    """A planned motion: waypoints whose straight segments in q are all valid, or why none."""
+
+    status: MotionStatus
+    reason: str
+    waypoints: np.ndarray  # (K, n): first the start, last the goal; empty unless solved
+    solve_ms: float
+    checks: int  # states validated for this query
+    planner: str
+    seed: int
+    raw_waypoints: int = 0  # before simplification
+
+    @property
+    def solved(self) -> bool:
+        return self.status is MotionStatus.SOLVED
+
+    @property
+    def length(self) -> float:
+        """Joint-space length Σ |q_{k+1} − q_k| (rad, for revolute coordinates)."""
+        return float(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1).sum()) if self.solved else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"status": str(self.status), "reason": self.reason,
+                "waypoints": self.waypoints.tolist(), "length": self.length,
+                "solve_ms": self.solve_ms, "checks": self.checks, "planner": self.planner,
+                "seed": self.seed, "raw_waypoints": self.raw_waypoints}
+
+
+@dataclass
+class _Query:
+    start: np.ndarray
+    goal: np.ndarray
+    seed: int
+    t0: float = field(default_factory=time.perf_counter)
+    checks0: int = 0
+
+
+def default_terms(robot: Robot, world: CollisionWorld | None, params: MotionParams,
+                  force_world: np.ndarray | None = None) -> list[StateTerm]:
+    """Limits, σmin, tensions (a robot with cables), collision (with a world), cheapest first."""
+    terms: list[StateTerm] = [LimitsTerm(robot), SigmaTerm(robot, params.sigma_required)]
+    if robot.cables is not None:
+        terms.append(TensionTerm(robot, params.tension_margin_n, force_world))
+    if world is not None:
+        terms.append(CollisionTerm(world))
+    return terms
+
+
+class MotionPlanner:
+    """One robot (mounted at its carrier pose) and one collision world; many queries.
+
+    `world`, when given, must be at the carrier pose where `robot` is mounted (as
+    `CollisionWorld.on_carrier` builds both). `terms` replaces the default checks (for example
+    to plan without σmin or tensions, to measure what they cost).
+    """
+
+    def __init__(self, robot: Robot, world: CollisionWorld | None = None,
+                 params: MotionParams | None = None, *, force_world: np.ndarray | None = None,
+                 terms: Sequence[StateTerm] | None = None) -> None:
+        if world is not None and not robot.mount.isApprox(world.base.se3(), 1e-9):
+            raise UserInputError("the robot's mount and the collision world's carrier pose differ; "
+                                 "build both with CollisionWorld.on_carrier")
+        self.robot = robot
+        self.world = world
+        self.params = params or MotionParams()
+        chosen = list(terms) if terms is not None else default_terms(robot, world, self.params,
+                                                                     force_world)
+        self.checker = ValidityChecker(robot, chosen, self.params.resolution_m)
+        self.barriers: list[Barrier] = find_barriers(self.checker, self.params.barrier_samples)
+        self._ompl = _OmplSetup(robot, self.checker, self.params)
+
+    def plan(self, q_start: Any, q_goal: Any, seed: int | None = None) -> MotionResult:
+        """A motion from q_start to q_goal (robot coordinates); malformed input raises UserInputError."""
+        query = _Query(self.robot.check_q(q_start, "start"), self.robot.check_q(q_goal, "goal"),
+                       self.params.seed if seed is None else seed, checks0=self.checker.states_checked)
+        if not 1 <= query.seed < 2**32:
+            raise UserInputError(f"seed must be in 1..{2**32 - 1} (OMPL refuses 0), got {query.seed}")
+        for name, q, status in (("start", query.start, MotionStatus.START_INVALID),
+                                ("goal", query.goal, MotionStatus.GOAL_INVALID)):
+            verdict = self.checker.check_state(q)
+            if not verdict.valid:
+                return self._result(query, status, f"{name} invalid ({verdict.term}): {verdict.reason}")
+        for barrier in self.barriers:
+            if barrier.separates(query.start, query.goal):
+                return self._result(query, MotionStatus.DISCONNECTED, barrier.reason(query.start, query.goal))
+        if self.checker.segment_valid(query.start, query.goal):
+            return self._result(query, MotionStatus.SOLVED, "", np.array([query.start, query.goal]), 2)
+        raw = self._ompl.solve(query.start, query.goal, query.seed)
+        if raw is None:
+            spent = time.perf_counter() - query.t0
+            return self._result(query, MotionStatus.TIMEOUT,
+                                f"no exact solution in {spent:.3f} s ({self.params.planner}, "
+                                f"{self.checker.states_checked - query.checks0} states checked, "
+                                f"{self._ompl.vertices} tree vertices)")
+        waypoints, raw_count = raw
+        self._assert_valid(waypoints)
+        return self._result(query, MotionStatus.SOLVED, "", waypoints, raw_count)
+
+    def check_path(self, waypoints: np.ndarray) -> Verdict:
+        """The first failure along the straight segments of a path, or a valid verdict."""
+        for a, b in itertools.pairwise(waypoints):
+            verdict = self.checker.check_segment(a, b)
+            if not verdict.valid:
+                return verdict
+        return Verdict(True)
+
+    def _assert_valid(self, waypoints: np.ndarray) -> None:
+        verdict = self.check_path(waypoints)
+        if not verdict.valid:  # OMPL validated each segment through the same checker
+            raise AssertionError(f"planner returned an invalid segment: {verdict.reason}")
+
+    def _result(self, query: _Query, status: MotionStatus, reason: str,
+                waypoints: np.ndarray | None = None, raw_count: int = 0) -> MotionResult:
+        return MotionResult(status, reason,
+                            np.zeros((0, self.robot.nq)) if waypoints is None else waypoints,
+                            1e3 * (time.perf_counter() - query.t0),
+                            self.checker.states_checked - query.checks0, self.params.planner,
+                            query.seed, raw_count)
+
+
+class _OmplSetup:
+    """The OMPL space, its validity and motion checkers, built once; a planner per query."""
+
+    def __init__(self, robot: Robot, checker: ValidityChecker, params: MotionParams) -> None:
+        from ompl import base as ob
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        self.ob, self.ou = ob, ou
+        self.params = params
+        self.n = robot.nq
+        self.space = ob.RealVectorStateSpace(self.n)
+        bounds = ob.RealVectorBounds(self.n)
+        for i, (lo, hi) in enumerate(zip(robot.lower, robot.upper, strict=True)):
+            bounds.setLow(i, float(lo))
+            bounds.setHigh(i, float(hi))
+        self.space.setBounds(bounds)
+        self.si = ob.SpaceInformation(self.space)
+        self.si.setStateValidityChecker(lambda s: checker.is_valid(self.array(s)))
+        self.validator = _make_motion_validator(ob, self.si, checker, self.array)
+        self.si.setMotionValidator(self.validator)
+        self.si.setup()
+        self.objective = _objective(ob, self.si, robot, checker, params)
+        self.vertices = 0
+
+    def array(self, state: Any) -> np.ndarray:
+        return np.fromiter((state[i] for i in range(self.n)), dtype=float, count=self.n)
+
+    def _state(self, q: np.ndarray) -> Any:
+        s = self.si.allocState()
+        for i, v in enumerate(q):
+            s[i] = float(v)
+        return s
+
+    def solve(self, start: np.ndarray, goal: np.ndarray, seed: int) -> tuple[np.ndarray, int] | None:
+        from ompl import geometric as og
+
+        ob, ou = self.ob, self.ou
+        # A fresh seed sequence, planner and simplifier per query: the same seed, the same path.
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)  # re-seeding after the first sample is warned about
+        ou.RNG.setSeed(seed)
+        ou.setLogLevel(level)
+        pdef = ob.ProblemDefinition(self.si)
+        pdef.setStartAndGoalStates(self._state(start), self._state(goal))
+        if self.objective is not None:
+            pdef.setOptimizationObjective(self.objective)
+        planner = getattr(og, self.params.planner)(self.si)
+        if self.params.range_rad > 0.0:
+            planner.setRange(self.params.range_rad)
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+        planner.solve(self.params.time_limit_s)
+        data = ob.PlannerData(self.si)
+        planner.getPlannerData(data)
+        self.vertices = data.numVertices()
+        if not pdef.hasExactSolution():  # an approximate path is a failure here
+            return None
+        path = pdef.getSolutionPath()
+        raw = path.getStateCount()
+        self._simplify(og, path)
+        Q = np.array([self.array(path.getState(i)) for i in range(path.getStateCount())])
+        Q[0], Q[-1] = start, goal  # exactly the query's ends (OMPL copies them, to the last bit)
+        return Q, raw
+
+    def _simplify(self, og: Any, path: Any) -> None:
+        """Shortcut and drop vertices within the budget; every change passes the motion validator."""
+        budget = self.params.simplify_s
+        if budget <= 0.0:
+            return
+        simplifier = og.PathSimplifier(self.si)
+        deadline = time.perf_counter() + budget
+        while time.perf_counter() < deadline:
+            changed = simplifier.shortcutPath(path) if hasattr(simplifier, "shortcutPath") \
+                else simplifier.partialShortcutPath(path)
+            changed = simplifier.reduceVertices(path) or changed
+            if not changed or path.getStateCount() <= 2:
+                break
+
+
+def _make_motion_validator(ob: Any, si: Any, checker: ValidityChecker, array: Any) -> Any:
+    class SegmentValidator(ob.MotionValidator):
+        """Every motion OMPL asks about, checked at `resolution_m` of workspace travel."""
+
+        def checkMotion(self, s1: Any, s2: Any, *last_valid: Any) -> bool:
+            return checker.segment_valid(array(s1), array(s2))
+
+    return SegmentValidator(si)
+
+
+def _objective(ob: Any, si: Any, robot: Robot, checker: ValidityChecker, params: MotionParams) -> Any:
+    """Path length plus a penalty for length spent near the singular region (optimal planners)."""
+    if params.planner == "RRTConnect" or params.singular_weight <= 0.0:
+        return None
+    sigma = next((t for t in checker.terms if isinstance(t, SigmaTerm)), None)
+    length = ob.PathLengthOptimizationObjective(si)
+    if sigma is None:
+        return length
+    floor, weight = params.sigma_required, params.singular_weight
+
+    class SingularPenalty(ob.StateCostIntegralObjective):
+        """Cost 1 + w·(σ_ref/σ − 1)⁺ per unit length, σ_ref = 3 × the required σmin."""
+
+        def __init__(self, si: Any) -> None:
+            super().__init__(si, True)
+
+        def stateCost(self, s: Any) -> Any:
+            q = np.fromiter((s[i] for i in range(robot.nq)), dtype=float, count=robot.nq)
+            value = robot.sigma_min(q)
+            return ob.Cost(weight * max(3.0 * floor / max(value, 1e-9) - 1.0, 0.0))
+
+    combined = ob.MultiOptimizationObjective(si)
+    combined.addObjective(length, 1.0)
+    combined.addObjective(SingularPenalty(si), 1.0)
+    return combined
+

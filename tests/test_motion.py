@@ -1,0 +1,239 @@
+"""Motion planning: every returned segment passes an independent dense re-check; failures name
+their check; barriers are reported at once; the same seed gives the same path; any robot."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tendonplan.cli import main
+from tendonplan.plan.motion import MotionParams, MotionPlanner, MotionStatus
+from tendonplan.plan.validity import LimitsTerm, ValidityChecker, joint_levers
+from tendonplan.robot import Robot
+from tendonplan.robot.statics import balance_system
+from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
+
+# IK answers (plan/ik.py, default preset) for viewpoints of plan/targets.py from the stop (5, 0, 0)
+# in `rect`: under the top tier's inner cables on both racks, and on top of the right rack's
+# bottom-tier inner cable, between tiers 1 and 2.
+UNDER_L3C = [-0.9678269870517063, 0.5056438892978938, -0.5902006426640252, -0.5676139760993523,
+             -0.7738694351132377, 0.24696713794350267, 0.5772651303394581]
+UNDER_R3C = [0.8934983030450054, 0.31649274905450303, -0.6158004377330487, 0.5676139760993447,
+             0.624564991609121, 1.0195216772018878, 0.25810403910679935]
+ON_R1C = [1.0404876836201402, 0.25461011160269864, -0.9733898703430558, 1.4297036673390036,
+          0.8301656115245596, 0.955998533157453, -1.0471972471694801]
+FINE_M = 0.0025  # the independent re-check's step: four times finer than the planner's 1 cm
+
+
+def independent_check(robot: Robot, world: CollisionWorld | None, waypoints: np.ndarray,
+                      params: MotionParams) -> list[str]:
+    """Every segment at FINE_M of workspace travel, by other code than the planner's batch paths:
+    Pinocchio FK and SVD per state, the HiGHS LP of the statics, coal's full distance check."""
+    levers = joint_levers(robot)
+    problems = []
+    for a, b in itertools.pairwise(waypoints):
+        n = max(1, math.ceil(float(np.abs(robot.E @ (b - a)) @ levers) / FINE_M))
+        for s in np.linspace(0.0, 1.0, n + 1):
+            q = (1 - s) * a + s * b
+            state = robot.state(q)
+            if not robot.within_limits(q):
+                problems.append(f"limits at {q}")
+            if state.sigma_min < params.sigma_required:
+                problems.append(f"σmin {state.sigma_min} at {q}")
+            if robot.cables is not None:
+                lp = robot.tension_solver.solve_lp(*balance_system(robot, state))
+                if not lp.margin_n >= params.tension_margin_n - 1e-6:
+                    problems.append(f"tension margin {lp.margin_n} at {q}")
+            if world is not None and world.collides(q):  # one state at a time, every pair at its margin
+                problems.append(f"collision {world.check(q).pairs} at {q}")
+    return problems
+
+
+@pytest.fixture(scope="module")
+def free_planner(paper) -> MotionPlanner:
+    return MotionPlanner(paper, params=MotionParams(time_limit_s=2.0))
+
+
+@pytest.fixture(scope="module")
+def rect_planner(paper, tmp_path_factory: pytest.TempPathFactory) -> MotionPlanner:
+    scene = load_scene(build_scene("rect").write(tmp_path_factory.mktemp("rect")))
+    robot, world = CollisionWorld.on_carrier(paper, scene, CarrierPose(5.0, 0.0, 0.0))
+    return MotionPlanner(robot, world, MotionParams(time_limit_s=5.0))
+
+
+def _valid_pairs(planner: MotionPlanner, n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    Q = planner.robot.random_q(4000, rng)
+    ok = list(Q[planner.checker.valid_mask(Q)])
+    pairs = [(a, b) for a, b in zip(ok[0::2], ok[1::2], strict=False)
+             if not any(bar.separates(a, b) for bar in planner.barriers)]
+    assert len(pairs) >= n
+    return pairs[:n]
+
+
+def test_free_space_paths_pass_the_dense_check(free_planner: MotionPlanner) -> None:
+    solved = 0
+    for a, b in _valid_pairs(free_planner, 3, seed=3):
+        result = free_planner.plan(a, b)
+        assert result.status is MotionStatus.SOLVED, result.reason
+        np.testing.assert_array_equal(result.waypoints[0], a)
+        np.testing.assert_array_equal(result.waypoints[-1], b)
+        assert independent_check(free_planner.robot, None, result.waypoints, free_planner.params) == []
+        solved += 1
+    assert solved == 3
+
+
+def test_between_rack_tiers_and_across_the_tunnel(rect_planner: MotionPlanner) -> None:
+    # From under the top tier's cable (between tiers 2 and 3) to on top of the bottom tier's
+    # (between tiers 1 and 2), then across the tunnel, where the straight motion hits the rack.
+    for a, b, straight in [(UNDER_R3C, ON_R1C, True), (UNDER_L3C, UNDER_R3C, False)]:
+        result = rect_planner.plan(a, b)
+        assert result.status is MotionStatus.SOLVED, result.reason
+        assert rect_planner.checker.segment_valid(np.array(a), np.array(b)) is straight
+        assert (len(result.waypoints) == 2) is straight
+        problems = independent_check(rect_planner.robot, rect_planner.world, result.waypoints,
+                                     rect_planner.params)
+        assert problems == []
+
+
+def test_a_singular_middle_is_never_one_segment(free_planner: MotionPlanner) -> None:
+    """Both ends valid, the straight segment through the stretched arm (α = 0) singular."""
+    a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
+    b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])
+    assert free_planner.checker.is_valid(a) and free_planner.checker.is_valid(b)
+    mid = free_planner.checker.check_segment(a, b)
+    assert not mid.valid and mid.term == "sigma"
+    result = free_planner.plan(a, b)
+    assert result.status is MotionStatus.SOLVED and len(result.waypoints) > 2
+    assert independent_check(free_planner.robot, None, result.waypoints, free_planner.params) == []
+
+
+def test_a_tension_infeasible_middle_is_never_one_segment(free_planner: MotionPlanner) -> None:
+    checker = free_planner.checker
+    rng = np.random.default_rng(11)
+    for _ in range(2000):  # bounded search for a pair whose straight segment fails on tension
+        a, b = checker.robot.random_q(2, rng)
+        if checker.is_valid(a) and checker.is_valid(b) and not any(
+                bar.separates(a, b) for bar in free_planner.barriers):
+            verdict = checker.check_segment(a, b)
+            if not verdict.valid and verdict.term == "tension":
+                break
+    else:
+        pytest.fail("no pair with a tension-infeasible middle in 2000 draws")
+    result = free_planner.plan(a, b)
+    assert result.status is MotionStatus.SOLVED and len(result.waypoints) > 2
+    assert independent_check(free_planner.robot, None, result.waypoints, free_planner.params) == []
+
+
+@pytest.mark.parametrize(("start", "status", "term"), [
+    ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], MotionStatus.START_INVALID, "singular: σmin 0.0000"),
+    ([0.3, 0.4, -0.5, math.pi / 2, 0.2, 0.1, 0.3], MotionStatus.START_INVALID, "tension-infeasible"),
+    ([0.3, 0.4, -0.5, 2.5, 0.2, 0.1, 0.3], MotionStatus.START_INVALID, "alpha = 2.5 rad is outside"),
+])
+def test_invalid_ends_are_refused_with_their_check(free_planner: MotionPlanner, start: list[float],
+                                                   status: MotionStatus, term: str) -> None:
+    goal = _valid_pairs(free_planner, 1, seed=5)[0][0]
+    result = free_planner.plan(start, goal)
+    assert result.status is status and term in result.reason and result.checks <= 2
+    back = free_planner.plan(goal, start)
+    assert back.status is MotionStatus.GOAL_INVALID and term in back.reason
+
+
+def test_the_elbow_barrier_is_reported_at_once(free_planner: MotionPlanner) -> None:
+    """α = ±90° holds no state under gravity (moment arm ∝ cos α): a start and a goal on either
+    side are disconnected, with no search."""
+    assert {round(math.degrees(b.middle)) for b in free_planner.barriers} == {-90, 90}
+    assert all(b.name == "alpha" and b.term == "tension" for b in free_planner.barriers)
+    a = np.array([0.3, 0.4, -0.5, 1.2, 0.2, 0.1, 0.3])
+    b = np.array([0.3, 0.4, -0.5, 1.8, 0.2, 0.1, 0.3])
+    assert free_planner.checker.is_valid(a) and free_planner.checker.is_valid(b)
+    result = free_planner.plan(a, b)
+    assert result.status is MotionStatus.DISCONNECTED and result.solve_ms < 1000
+    assert "alpha = 90.0° separates the start" in result.reason
+    # the barrier is real: along the straight segment the tension check fails near 90°
+    verdict = free_planner.checker.check_segment(a, b)
+    assert verdict.term == "tension" and abs(math.degrees(verdict.q[3]) - 90) < 10
+
+
+def test_same_seed_same_path_and_a_timeout_says_what_it_did(paper) -> None:
+    planner = MotionPlanner(paper, params=MotionParams(simplify_s=0.0, barrier_samples=0))
+    a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
+    b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])
+    first, again, other = planner.plan(a, b, seed=7), planner.plan(a, b, seed=7), planner.plan(a, b, seed=8)
+    np.testing.assert_array_equal(first.waypoints, again.waypoints)
+    assert first.waypoints.shape != other.waypoints.shape or not np.array_equal(first.waypoints,
+                                                                                 other.waypoints)
+    hopeless = MotionPlanner(paper, params=MotionParams(time_limit_s=0.05, barrier_samples=0))
+    c = np.array([0.3, 0.4, -0.5, 1.2, 0.2, 0.1, 0.3])
+    d = np.array([0.3, 0.4, -0.5, 1.8, 0.2, 0.1, 0.3])  # across the barrier: no path exists
+    result = hopeless.plan(c, d)
+    assert result.status is MotionStatus.TIMEOUT
+    assert "no exact solution in" in result.reason and "states checked" in result.reason
+
+
+def test_segment_resolution_bounds_every_point_travel(paper) -> None:
+    """Between two checked states no geometry point moves more than the resolution."""
+    checker = ValidityChecker(paper, [LimitsTerm(paper)], resolution_m=0.01)
+    rng = np.random.default_rng(2)
+    frames = [f for f in range(paper.model.nframes)]
+    for a, b in paper.random_q(40, rng).reshape(20, 2, 7):
+        Q = checker.segment_states(a, b)
+        for frame in frames:
+            p = np.array([paper.state(q, jacobians=False).placement(frame).translation for q in Q])
+            assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() <= 0.01 + 1e-12
+
+
+def test_panda_plans_through_the_same_code(panda: Robot) -> None:
+    planner = MotionPlanner(panda, params=MotionParams(time_limit_s=2.0))
+    assert not any(t.name == "tension" for t in planner.checker.terms)
+    for a, b in _valid_pairs(planner, 3, seed=1):
+        result = planner.plan(a, b)
+        assert result.status is MotionStatus.SOLVED, result.reason
+        assert independent_check(panda, None, result.waypoints, planner.params) == []
+
+
+def test_cli_plan_json(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["plan", "--json", "--deg", "--start", "11.5", "17.2", "17.2", "-34.4", "0", "0", "0",
+            "--goal", "11.5", "17.2", "17.2", "34.4", "0", "0", "0", "--seed", "3"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "solved" and out["seed"] == 3 and out["preset"] == "default"
+    assert len(out["waypoints"]) > 2 and out["length"] > math.radians(68.8)
+    np.testing.assert_allclose(out["waypoints"][0], np.radians([11.5, 17.2, 17.2, -34.4, 0, 0, 0]))
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["waypoints"] == out["waypoints"]
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--start", "0", "0", "--goal", *["0"] * 7], "--start: expected 7 values, got 2"),
+    (["--start", *["0"] * 6, "nan", "--goal", *["0"] * 7], "--start[6]"),
+    (["--start", *["0"] * 3, "3", *["0"] * 3, "--goal", *["0"] * 7], "alpha = 3 rad is outside"),
+    (["--start", *["0"] * 7, "--goal", *["0"] * 7, "--time-limit", "0"], "--time-limit"),
+    (["--start", *["0"] * 7, "--goal", *["0"] * 7, "--base", "5,0,0"], "give --scene too"),
+    (["--start", *["0"] * 7, "--goal", *["0"] * 7, "--preset", "nonesuch"], "unknown preset"),
+    (["--start", *["0"] * 7, "--goal", *["0"] * 7, "--seed", "0"], "seed must be in 1.."),
+])
+def test_cli_plan_bad_input(capsys: pytest.CaptureFixture[str], extra: list[str], message: str) -> None:
+    try:
+        code = main(["plan", *extra])
+    except SystemExit as exc:
+        code = int(exc.code)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
+def test_presets_differ_only_in_plan() -> None:
+    from tendonplan.presets import PRESET_DIR, load_preset
+
+    default = load_preset("default")
+    for name in ("fast", "thorough"):
+        preset = load_preset(PRESET_DIR / f"{name}.toml")
+        assert preset.ik == default.ik and preset.clearance == default.clearance
+        assert preset.plan != default.plan
+    assert load_preset("thorough").plan.planner == "BITstar"
+    assert Path(PRESET_DIR / "fast.toml").is_file()

@@ -237,3 +237,26 @@ def test_presets_differ_only_in_plan() -> None:
         assert preset.plan != default.plan
     assert load_preset("thorough").plan.planner == "BITstar"
     assert Path(PRESET_DIR / "fast.toml").is_file()
+
+
+def test_ctrl_c_stops_a_long_plan_at_once(tmp_path: Path) -> None:
+    """SIGINT inside OMPL's search (a Python validity callback under C++) stops the command with
+    130 and one line; OMPL's teardown noise stays off the terminal."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    preset = tmp_path / "slow.toml"
+    preset.write_text("[plan]\nplanner = \"BITstar\"\ntime_limit_s = 60.0\nbarrier_samples = 0\n")
+    across = ["0.3", "0.4", "-0.5", "{}", "0.2", "0.1", "0.3"]  # across the elbow barrier
+    argv = [sys.executable, "-m", "tendonplan", "plan", "--json", "--preset", str(preset),
+            "--start", *[a.format("1.2") for a in across], "--goal", *[a.format("1.8") for a in across]]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)  # imports, the planner's set-up, then well into the search
+    assert proc.poll() is None
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and time.monotonic() - sent < 5.0
+    assert out == "" and err.strip() == "tendonplan: interrupted"

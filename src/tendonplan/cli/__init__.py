@@ -77,4 +77,10 @@ def run() -> None:
         code = main()
     except KeyboardInterrupt as exc:  # during the imports and parsing, before main's own `try`
         code = _stopped(exc)
+    if "ompl" in sys.modules:
+        # OMPL 2's nanobind bindings report reference "leaks" at interpreter teardown, dozens of
+        # lines on the user's terminal: everything is written, so leave without the teardown.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     sys.exit(code)

@@ -204,7 +204,9 @@ class _OmplSetup:
         from ompl import base as ob
         from ompl import util as ou
 
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        # Errors only: OMPL's info lines, and its warning that a combined objective has no
+        # cost-to-go heuristic (the binding takes no Python one), are not the user's business.
+        ou.setLogLevel(ou.LogLevel.LOG_ERROR)
         self.ob, self.ou = ob, ou
         self.params = params
         self.n = robot.nq

@@ -78,6 +78,30 @@ def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
                        help="fix a joint of --urdf at a value (e.g. a gripper finger; repeatable)")
 
 
+ROBOT_KEYS = ("params", "urdf", "routing", "tip_frame", "package_dir", "lock")
+
+
+def robot_record(args: argparse.Namespace) -> dict[str, Any]:
+    """The robot arguments as data (absolute paths), so a later command rebuilds the same robot."""
+    def path(p: Path | None) -> str | None:
+        return None if p is None else str(Path(p).resolve())
+
+    return {"params": path(args.params), "urdf": path(args.urdf), "routing": path(args.routing),
+            "tip_frame": args.tip_frame, "package_dir": [path(d) for d in args.package_dir],
+            "lock": list(args.lock)}
+
+
+def robot_from_record(record: dict[str, Any], where: str):
+    """The Robot a `robot_record` names; `where` (a file) is named in any error."""
+    if not isinstance(record, dict) or set(record) != set(ROBOT_KEYS):
+        raise UserInputError(f"{where}: 'robot' must be a table with keys {', '.join(ROBOT_KEYS)}")
+    paths = {k: None if record[k] is None else Path(record[k]) for k in ("params", "urdf", "routing")}
+    args = argparse.Namespace(**paths, tip_frame=record["tip_frame"],
+                              package_dir=[Path(d) for d in record["package_dir"]],
+                              lock=list(record["lock"]))
+    return load_robot(args)
+
+
 def load_robot(args: argparse.Namespace):
     """The Robot the arguments name (the paper arm unless --urdf)."""
     from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -14,6 +16,7 @@ from tendonplan.cli.common import (
     parse_vector,
     print_json,
     robot_on_carrier,
+    robot_record,
 )
 from tendonplan.errors import UserInputError
 
@@ -80,7 +83,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
         robot, world = robot_on_carrier(robot, args.scene, args.base, preset.clearance, args.deg)
     planner = MotionPlanner(robot, world, params)
     result = planner.plan(start, goal, seed=args.seed)
-    out = result.to_json() | {"preset": args.preset}
+    out = result.to_json() | {
+        "preset": args.preset,
+        # what made the plan, so `tendonplan time` rebuilds the same robot, scene and carrier pose
+        "robot": robot_record(args),
+        "scene": None if world is None else str(Path(args.scene).resolve()),
+        "base": None if world is None else asdict(world.base),
+    }
     if args.json:
         print_json(out)
         return 0

@@ -1,7 +1,7 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe], [plan]); unknown tables and keys are rejected. The dataclass defaults are the
+([ik], [clearance], [probe], [plan], [timing]); unknown tables and keys are rejected. The dataclass defaults are the
 `default` preset, and a test holds `planners/default.toml` to them, so defaults are tuned in one
 place.
 """
@@ -15,6 +15,7 @@ from tendonplan.config import Checked, checked, from_mapping, ge, le, read_toml
 from tendonplan.errors import ConfigError
 from tendonplan.plan.ik import IKParams
 from tendonplan.plan.motion import MotionParams
+from tendonplan.plan.timing import TimingParams
 from tendonplan.scene.collision import ClearanceParams
 
 # planners/ beside src/ in a checkout (and in an editable install).
@@ -36,6 +37,7 @@ class Preset:
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     probe: ProbeParams = field(default_factory=ProbeParams)
     plan: MotionParams = field(default_factory=MotionParams)
+    timing: TimingParams = field(default_factory=TimingParams)
 
 
 def preset_names() -> list[str]:

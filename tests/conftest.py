@@ -33,3 +33,24 @@ def panda() -> Robot:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261212)
+
+
+_exit_status = 0
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    global _exit_status
+    _exit_status = int(exitstatus)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Leave without interpreter teardown once OMPL is loaded: its nanobind bindings print dozens
+    of reference-"leak" lines at exit, after pytest's summary, where they would be the run's last
+    words (the CLI does the same, cli.run)."""
+    import os
+    import sys
+
+    if "ompl" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_exit_status)

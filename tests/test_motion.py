@@ -161,7 +161,7 @@ def test_the_elbow_barrier_is_reported_at_once(free_planner: MotionPlanner) -> N
 
 
 def test_same_seed_same_path_and_a_timeout_says_what_it_did(paper) -> None:
-    planner = MotionPlanner(paper, params=MotionParams(simplify_s=0.0, barrier_samples=0))
+    planner = MotionPlanner(paper, params=MotionParams(simplify_rounds=0, barrier_samples=0))
     a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
     b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])
     first, again, other = planner.plan(a, b, seed=7), planner.plan(a, b, seed=7), planner.plan(a, b, seed=8)

@@ -1,9 +1,9 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe], [plan], [timing]); unknown tables and keys are rejected. The dataclass defaults are the
-`default` preset, and a test holds `planners/default.toml` to them, so defaults are tuned in one
-place.
+([ik], [clearance], [probe], [plan], [timing]); unknown tables and keys are rejected. The
+dataclass defaults are the `default` preset, and a test holds `planners/default.toml` to them,
+so defaults are tuned in one place.
 """
 
 from __future__ import annotations

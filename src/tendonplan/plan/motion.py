@@ -53,7 +53,9 @@ class MotionParams(Checked):
 
     planner: str = checked("RRTConnect", one_of(*PLANNERS))
     time_limit_s: float = checked(1.0, gt(0.0), le(3600.0))  # OMPL's budget for one query
-    simplify_s: float = checked(0.2, ge(0.0), le(3600.0))  # shortcutting budget after a solution
+    # shortcut + vertex-reduction passes after a solution (a count, not seconds: the same seed
+    # must give the same path on a busy machine too)
+    simplify_rounds: int = checked(5, ge(0), le(1000))
     resolution_m: float = checked(0.01, gt(0.0), le(1.0))  # largest travel of any link point per check
     sigma_threshold: float = checked(0.06, ge(0.0))  # the paper's singular region: σmin < 0.06
     sigma_margin: float = checked(0.005, ge(0.0))  # kept above it (below the IK's, so IK answers start)
@@ -265,15 +267,11 @@ class _OmplSetup:
         return Q, raw
 
     def _simplify(self, og: Any, path: Any) -> None:
-        """Shortcut and drop vertices within the budget; every change passes the motion validator."""
-        budget = self.params.simplify_s
-        if budget <= 0.0:
-            return
+        """Shortcut and drop vertices, a pass at a time until nothing changes or the rounds are
+        spent; every change passes the motion validator."""
         simplifier = og.PathSimplifier(self.si)
-        deadline = time.perf_counter() + budget
-        while time.perf_counter() < deadline:
-            changed = simplifier.shortcutPath(path) if hasattr(simplifier, "shortcutPath") \
-                else simplifier.partialShortcutPath(path)
+        for _ in range(self.params.simplify_rounds):
+            changed = simplifier.ropeShortcutPath(path)
             changed = simplifier.reduceVertices(path) or changed
             if not changed or path.getStateCount() <= 2:
                 break

@@ -342,6 +342,7 @@ def sample_workspace(robot: Robot, params: WorkspaceParams, checkpoint: Path | N
             parts[i] = part
             if store is not None:
                 store.save(i, part)
+            interrupts.raise_if_interrupted()  # a signal something swallowed: stop at this chunk
     # The chunks stay: the caller removes them once its outputs are in place (outputs.py).
     return _assemble(robot, params, counts, [parts[i] for i in range(len(counts))], start)
 
@@ -356,9 +357,10 @@ def _evaluate_chunks(robot: Robot, params: WorkspaceParams, indices: list[int], 
     pool = ProcessPoolExecutor(max_workers=params.workers, initializer=_init_worker,
                                initargs=(robot, params, os.getpid()))
     try:
-        with interrupts.signals_blocked():  # the workers are forked here, by the first submits
-            results = pool.map(_run_chunk, indices, counts)
-        yield from results
+        with interrupts.signals_blocked():  # the workers are forked here, by the first submit
+            futures = [pool.submit(_run_chunk, i, c) for i, c in zip(indices, counts, strict=True)]
+        for future in futures:
+            yield future.result()
     except BaseException:  # an interrupt, a failed chunk, or the consumer closing us
         _stop_pool(pool)
         raise
@@ -366,10 +368,15 @@ def _evaluate_chunks(robot: Robot, params: WorkspaceParams, indices: list[int], 
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Drop the queued chunks and end the running ones now instead of waiting for them (finished
-    chunks are already with the caller, or in its checkpoint folder)."""
-    workers = list((pool._processes or {}).values())  # no public handle on them before Python 3.14
-    pool.shutdown(wait=False, cancel_futures=True)
+    """End the running chunks now instead of waiting for them; the queued ones then fail with
+    BrokenProcessPool, unrun (finished chunks are with the caller, or in its checkpoint folder).
+
+    Not cancel_futures: on Python < 3.12 the pool's thread, cleaning up after the killed workers,
+    sets an exception on every pending future and dies with a traceback on a cancelled one.
+    """
+    # No public handle on the workers or the results pipe before Python 3.14: the pool's own.
+    workers = list((pool._processes or {}).values())
+    results = pool._result_queue
     for w in workers:
         w.terminate()  # SIGTERM, which the workers leave at its default: they end, silently
     for w in workers:
@@ -377,6 +384,14 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
         if w.is_alive():
             w.kill()
             w.join(timeout=5.0)
+    # A worker ended while sending a chunk (0.4 MB by default, many pipe-fulls) leaves half a
+    # message, and the pool's thread waiting for the rest forever. With the workers gone ours is the
+    # last write end: closing it turns that wait into an end of file, handled as a broken pool.
+    if results is not None:
+        results._writer.close()
+    # Join the pool's thread here: left running into interpreter exit, Python 3.11's exit hook
+    # can race with its cleanup (a traceback from a closed pipe).
+    pool.shutdown(wait=True)
 
 
 def _assemble(robot: Robot, params: WorkspaceParams, counts: list[int],

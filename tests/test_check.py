@@ -39,11 +39,6 @@ RATE_HZ = 100.0
 LIMITS = {"joint_speed_rad_s": 1.0, "joint_accel_rad_s2": 2.0, "cable_speed_m_s": 0.015,
           "cable_accel_m_s2": 0.5, "tension_min_n": 5.0, "tension_max_n": 600.0, "sigma_min": 0.065,
           "tension_margin_n": 0.5}
-# report/trajectory.py's read_trajectory splits the table into 7 pieces (t first) and unpacks 6:
-# every read raises ValueError. The fix is `_, q, dq, L, dL, T, Lcmd = np.split(...)` there (not
-# this module's file); strict, so these tests fail as soon as the reader works and this goes.
-READER_BUG = pytest.mark.xfail(raises=ValueError, strict=True,
-                               reason="read_trajectory unpacks np.split's 7 pieces into 6")
 PAPER_RECORD = {"params": None, "urdf": None, "routing": None, "tip_frame": None, "package_dir": [],
                 "lock": []}
 
@@ -290,7 +285,6 @@ def test_a_robot_without_cables(panda) -> None:
 # --- files and the command line ------------------------------------------------------------------
 
 
-@READER_BUG
 def test_csv_round_trip(safe: Trajectory, tmp_path: Path) -> None:
     csv_path, json_path = write_trajectory(safe, tmp_path / "move.csv")
     back = read_trajectory(csv_path)
@@ -300,7 +294,6 @@ def test_csv_round_trip(safe: Trajectory, tmp_path: Path) -> None:
     assert json.loads(json_path.read_text())["samples"] == 201
 
 
-@READER_BUG
 def test_check_file_reads_what_was_written(safe: Trajectory, tmp_path: Path) -> None:
     csv_path, _ = write_trajectory(safe, tmp_path / "move.csv")
     assert check_file(csv_path).ok
@@ -312,7 +305,6 @@ def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
     return code, captured.out, captured.err
 
 
-@READER_BUG
 def test_cli_exit_codes(safe: Trajectory, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     good, _ = write_trajectory(safe, tmp_path / "good.csv")
     code, out, _ = _run(["check", str(good), "--json"], capsys)
@@ -361,7 +353,6 @@ def test_cli_malformed_csv(safe: Trajectory, tmp_path: Path, capsys: pytest.Capt
     assert len(err.splitlines()) == 1 and message in err and err.startswith("tendonplan: error:")
 
 
-@READER_BUG
 def test_cli_bad_setup(safe: Trajectory, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     good, json_path = write_trajectory(safe, tmp_path / "good.csv")
     code, out, err = _run(["check", str(good), "--base", "5,2,0"], capsys)  # 1.75 m off the corridor
@@ -371,7 +362,6 @@ def test_cli_bad_setup(safe: Trajectory, tmp_path: Path, capsys: pytest.CaptureF
     assert code == 2 and "no metadata JSON" in err and len(err.splitlines()) == 1
 
 
-@READER_BUG
 def test_cli_base_override_moves_the_arm(safe: Trajectory, tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     # The same motion from a stop 0.2 m to the left: the probe comes too close to cable L3-C.

@@ -131,7 +131,7 @@ def read_trajectory(csv_path: str | Path) -> Trajectory:
         k = int(np.argmax(~(np.diff(t) > 0))) + 3  # file line of the first non-increasing time
         raise TrajectoryFileError(f"{csv_path}: line {k}: t must increase, got {t[k - 2]!r}")
     cut = np.cumsum([1, n, n, m, m, m])
-    q, dq, L, dL, T, Lcmd = np.split(data, cut, axis=1)
+    _, q, dq, L, dL, T, Lcmd = np.split(data, cut, axis=1)
     return Trajectory(t, q, dq, L, dL, T, Lcmd, _metadata(csv_path))
 
 

@@ -27,14 +27,14 @@ MAX_POINTS = 60_000
 DPI = 120
 
 
-def _figure(**kwargs: object) -> Figure:
+def new_figure(**kwargs: object) -> Figure:
     """A Figure on an Agg canvas (no pyplot state: safe in any process or thread)."""
     fig = Figure(layout="constrained", **kwargs)
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=DPI)
     return path
@@ -47,7 +47,7 @@ def _subset(n: int, max_points: int) -> np.ndarray:
 
 
 def _views(title: str) -> tuple[Figure, np.ndarray]:
-    fig = _figure(figsize=(12, 5))
+    fig = new_figure(figsize=(12, 5))
     axes = fig.subplots(1, 2)
     fig.suptitle(title)
     for ax, (u, v) in zip(axes, (("y", "z"), ("x", "z")), strict=True):
@@ -65,21 +65,21 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
     tip = s.tip_base[idx]
     paths = []
 
-    fig = _figure(figsize=(7, 6))
+    fig = new_figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     ax.scatter(tip[:, 0], tip[:, 1], tip[:, 2], s=0.3, c=tip[:, 2], cmap="viridis")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.set_title(f"Workspace point cloud ({len(acc)} accepted of {len(s.q)} samples)")
-    paths.append(_save(fig, out_dir / "fig11b_workspace_cloud.png"))
+    paths.append(save_figure(fig, out_dir / "fig11b_workspace_cloud.png"))
 
     fig, axes = _views("Manipulability w = sqrt(det J Jᵀ) (Figure 11c)")
     order = np.argsort(s.manipulability[idx])  # draw high w last so it is visible
     for ax, (i, j) in zip(axes, ((1, 2), (0, 2)), strict=True):
         sc = ax.scatter(tip[order, i], tip[order, j], s=0.5, c=s.manipulability[idx][order], cmap="jet")
     fig.colorbar(sc, ax=axes, label="w (m³/rad³)")
-    paths.append(_save(fig, out_dir / "fig11c_manipulability.png"))
+    paths.append(save_figure(fig, out_dir / "fig11c_manipulability.png"))
 
     fig, axes = _views(f"Singular region σmin < {result.params.singularity.sigma_min_threshold:g} "
                        "(Figure 11d)")
@@ -94,9 +94,9 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
             if hit.any():
                 ax.scatter(tip[hit, i], tip[hit, j], s=0.8, c=colours[label], label=label)
     axes[0].legend(loc="lower left", markerscale=8, fontsize=8)
-    paths.append(_save(fig, out_dir / "fig11d_singular.png"))
+    paths.append(save_figure(fig, out_dir / "fig11d_singular.png"))
 
-    fig = _figure(figsize=(8, 6.5))
+    fig = new_figure(figsize=(8, 6.5))
     ax = fig.subplots()
     sec = result.params.section
     # World y, z from the base origin: the view along the tunnel, where the section is.
@@ -115,7 +115,7 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
     ax.set_ylabel("world z from the base (m)")
     ax.set_title(f"yoz projection of the workspace (Figure 11e), mount {result.mount}")
     ax.legend(loc="lower left", fontsize=8, markerscale=8)
-    paths.append(_save(fig, out_dir / "fig11e_yoz_projection.png"))
+    paths.append(save_figure(fig, out_dir / "fig11e_yoz_projection.png"))
 
     if not result.has_cables:
         return paths
@@ -127,13 +127,13 @@ def workspace_figures(result: WorkspaceResult, out_dir: Path, max_points: int = 
         hb = ax.hexbin(every[:, i], every[:, j], C=ok, reduce_C_function=np.mean, gridsize=45,
                        cmap="RdYlGn", vmin=0.0, vmax=1.0, mincnt=3)
     fig.colorbar(hb, ax=axes, label="tension-feasible fraction")
-    paths.append(_save(fig, out_dir / "tension_feasible.png"))
+    paths.append(save_figure(fig, out_dir / "tension_feasible.png"))
     return paths
 
 
 def cable_stretch_figure(sweep: StaticsSweep, out_dir: Path) -> Path:
     """Figure 8: change of each cable's length (mm) against the end load (kg)."""
-    fig = _figure(figsize=(8, 5))
+    fig = new_figure(figsize=(8, 5))
     ax = fig.subplots()
     for i, name in enumerate(sweep.cable_names):
         ax.plot(sweep.loads_kg, 1000.0 * sweep.delta_length_m[:, i], marker="o", ms=3, label=name)
@@ -143,4 +143,4 @@ def cable_stretch_figure(sweep: StaticsSweep, out_dir: Path) -> Path:
                  f"q = {np.round(np.degrees(sweep.q), 1).tolist()} deg", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(ncol=5, fontsize=8)
-    return _save(fig, out_dir / "fig8_cable_stretch.png")
+    return save_figure(fig, out_dir / "fig8_cable_stretch.png")

@@ -1,0 +1,253 @@
+"""The fast collision screen: it never calls free a state coal calls colliding, and the term's
+verdict is coal's on every state (paper arm, Panda, a sphere at known gaps from a box)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from tendonplan.plan.fast_collision import (
+    FastCollisionTerm,
+    Grid,
+    cable_capsules,
+    cables_field,
+    cover_cylinder,
+    mesh_field,
+)
+from tendonplan.plan.validity import StateBatch
+from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.robot.batch import BatchKinematics
+from tendonplan.robot.shapes import BoundingCylinder
+from tendonplan.scene.cables import Cable, cables_mesh
+from tendonplan.scene.collision import CarrierPose, CollisionWorld
+from tendonplan.scene.scene import Corridor, Scene, load_scene
+from tendonplan.scene.tunnel import build_scene
+
+CENTRE = CarrierPose(5.0, 0.0, 0.0)
+# Bases beside the racks and cables (the corridor is widened to allow them), one yawed and tilted.
+NEAR_RACKS = (CarrierPose(5.0, 0.5, 0.0, 0.6), CarrierPose(5.0, -0.5, 0.0, 0.8),
+              CarrierPose(4.8, 0.25, 0.7, 1.0, 0.2))
+BASE_IN_RACK = CarrierPose(5.0, 0.7, 0.0, 0.4)  # the shoulder's fixed platform is within the clearance
+
+
+@pytest.fixture(scope="module")
+def rect(tmp_path_factory: pytest.TempPathFactory) -> Scene:
+    scene = load_scene(build_scene("rect").write(tmp_path_factory.mktemp("rect")))
+    return replace(scene, corridor=replace(scene.corridor, half_width_m=1.2))
+
+
+@pytest.fixture(scope="module")
+def paper_term(rect: Scene) -> tuple[Robot, FastCollisionTerm]:
+    robot, world = CollisionWorld.on_carrier(paper_arm_robot(), rect, CENTRE)
+    return robot, FastCollisionTerm(world)
+
+
+def check_against_coal(robot: Robot, term: FastCollisionTerm, Q: np.ndarray) -> tuple[float, float]:
+    """Assert the screen frees no state coal calls colliding and the term's verdict is coal's;
+    return the fractions of states the screen proves free, and that coal calls free."""
+    kinematics = BatchKinematics(robot)
+    coal = term.world.collides_many(Q)
+    _, free = term.screen(StateBatch(Q, kinematics))
+    assert not np.any(free & coal), f"{int(np.sum(free & coal))} colliding states called free"
+    np.testing.assert_array_equal(term.valid_many(StateBatch(Q, kinematics)), ~coal)
+    return float(free.mean()), float(1.0 - coal.mean())
+
+
+def boundary_states(world: CollisionWorld, Q: np.ndarray, steps: int = 12) -> np.ndarray:
+    """States on both sides of coal's collision boundary: bisect between free and colliding
+    states of Q until they are 2^-steps of the segment apart."""
+    hit = world.collides_many(Q)
+    n = min(int(hit.sum()), int((~hit).sum()))
+    lo, hi = Q[~hit][:n], Q[hit][:n]  # lo free, hi colliding
+    for _ in range(steps):
+        mid = (lo + hi) / 2.0
+        m = world.collides_many(mid)
+        hi = np.where(m[:, None], mid, hi)
+        lo = np.where(m[:, None], lo, mid)
+    return np.vstack([lo, hi])
+
+
+# --- (a) the paper arm in the rect tunnel ---------------------------------------------------
+
+
+def test_random_states_never_freed_when_colliding(paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    robot, term = paper_term
+    term.world.set_base(CENTRE)
+    Q = robot.random_q(20_000, np.random.default_rng(1))
+    free, coal_free = check_against_coal(robot, term, Q)
+    print(f"\npaper arm, 20000 random states at {CENTRE}: screen frees {free:.1%}, coal {coal_free:.1%}")
+    assert free >= 0.7 * coal_free  # the screen is worth having: most free states skip coal
+
+
+def test_states_near_racks_and_on_the_boundary(paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    robot, term = paper_term
+    rng = np.random.default_rng(2)
+    total = 0
+    for pose in NEAR_RACKS:
+        term.world.set_base(pose)
+        Q = robot.random_q(2_000, rng)
+        Q = np.vstack([Q, boundary_states(term.world, Q[:500], steps=10)])
+        free, coal_free = check_against_coal(robot, term, Q)
+        total += len(Q)
+        print(f"\n{len(Q)} states at {pose}: screen frees {free:.1%}, coal {coal_free:.1%}")
+    assert total >= 5_000
+
+
+def test_a_pose_whose_base_collides_is_decided_without_coal(
+        paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    robot, term = paper_term
+    term.world.set_base(BASE_IN_RACK)
+    Q = robot.random_q(300, np.random.default_rng(3))
+    assert term.pose_screen().base_collides
+    sent = term.stats.full_coal
+    check_against_coal(robot, term, Q)
+    assert term.stats.full_coal == sent
+
+
+def test_fields_follow_the_carrier_pose(paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    robot, term = paper_term
+    term.world.set_base(CENTRE)
+    at_centre = term.pose_screen()
+    term.world.set_base(NEAR_RACKS[0])
+    assert term.pose_screen() is not at_centre
+    check_against_coal(robot, term, robot.random_q(500, np.random.default_rng(4)))
+    term.world.set_base(CENTRE)
+    assert term.pose_screen() is at_centre  # cached per pose
+
+
+# --- (b) hand-built distances ---------------------------------------------------------------
+
+
+def test_mesh_field_is_exact_at_nodes_and_a_lower_bound_between() -> None:
+    grid, cap = Grid.cube(0.8, 0.02), 0.2
+    centre, half = np.array([0.3, 0.1, -0.2]), np.array([0.2, 0.15, 0.1])
+    box = trimesh.creation.box(2 * half)
+    box.apply_translation(centre)
+    field = mesh_field(grid, np.asarray(box.vertices), np.asarray(box.faces), cap)
+
+    def exact(x: np.ndarray) -> np.ndarray:  # distance to the box's surface
+        q = np.abs(x - centre) - half
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+        return np.where(q.max(axis=-1) > 0.0, outside, -q.max(axis=-1))
+
+    nodes = grid.nodes(np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1))
+    np.testing.assert_allclose(field, np.minimum(exact(nodes), cap), atol=1e-12)
+    x = np.random.default_rng(5).uniform(-0.8, 0.8, (3, 50_000))
+    flat, gap2 = grid.nearest(x)
+    bound = field[flat] - np.sqrt(gap2)
+    assert np.all(bound <= exact(x.T) + 1e-12)
+    near = exact(x.T) < cap - grid.spacing
+    assert np.all(exact(x.T)[near] - bound[near] <= math.sqrt(3.0) * grid.spacing)
+
+
+SLIDER = """<robot name="slider">
+  <link name="base"/>
+  <link name="ball">
+    <inertial><mass value="1"/><inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <joint name="slide" type="prismatic">
+    <parent link="base"/><child link="ball"/><axis xyz="1 0 0"/>
+    <limit lower="-0.5" upper="0.5" effort="1" velocity="1"/>
+  </joint>
+</robot>"""
+
+
+def test_a_sphere_at_known_gaps_from_a_box() -> None:
+    """A ball of radius 5 cm slides along the base x axis towards a wall whose face is at
+    x = 0.5 m: its gap is 0.45 − q, coal calls it colliding below the 5 cm clearance."""
+    wall = trimesh.creation.box((0.4, 2.0, 2.0))
+    wall.apply_translation((0.7, 0.0, 0.5))  # face at scene x = 0.5, the base at z = 0.5
+    far = Cable("far", ((100.0, 5.0, 0.0), (101.0, 5.0, 0.0)), 0.06)
+    scene = Scene("wall", Path("none"), "mesh", (far,), Corridor(((-1.0, 0.0), (1.0, 0.0))), mesh=wall)
+    robot, world = CollisionWorld.on_carrier(Robot.from_urdf_string(SLIDER, tip_frame="ball"), scene,
+                                             CarrierPose(0.0, 0.0, 0.0, 0.5))
+    term = FastCollisionTerm(world)
+    q = np.linspace(0.2, 0.5, 3001)[:, None]
+    gap = 0.45 - q[:, 0]
+    _, free = term.screen(StateBatch(q, BatchKinematics(robot)))
+    margin = world.params.clearance_m
+    assert np.all(gap[free] > margin)  # never free within the clearance
+    assert np.all(free[gap > margin + math.sqrt(3.0) * term.spacing_m])  # and tight to √3 spacings
+    np.testing.assert_array_equal(term.valid_many(StateBatch(q, BatchKinematics(robot))),
+                                  ~world.collides_many(q))
+
+
+def test_cable_field_stays_below_the_distance_to_the_cable_mesh(rect: Scene) -> None:
+    """Cable L2-C bends and carries a joint sleeve: its capsules hold its tube mesh."""
+    cable = next(c for c in rect.cables if c.joint)
+    mesh = cables_mesh([cable])[0]
+    a, b, radius = cable_capsules([cable])
+    points = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, 5000, seed=6)[0]])
+    inside = np.zeros(len(points), bool)
+    for s0, s1, r in zip(a, b, radius, strict=True):
+        t = np.clip((points - s0) @ (s1 - s0) / ((s1 - s0) @ (s1 - s0)), 0.0, 1.0)
+        inside |= np.linalg.norm(points - (s0 + t[:, None] * (s1 - s0)), axis=1) <= r + 1e-12
+    assert inside.all()
+    centre = np.asarray(mesh.vertices).mean(axis=0)
+    base_T_scene = CarrierPose(*centre[:2], 0.3, centre[2]).se3().inverse()
+    grid, cap = Grid.cube(0.6, 0.02), 0.15
+    moved = np.asarray(mesh.vertices) @ base_T_scene.rotation.T + base_T_scene.translation
+    exact = mesh_field(grid, moved, np.asarray(mesh.faces), cap)
+    assert np.all(cables_field(grid, [cable], base_T_scene, cap) <= exact + 1e-12)
+
+
+@pytest.mark.parametrize("cyl", [
+    BoundingCylinder(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.02, 0.325, 0.0),  # a rod
+    BoundingCylinder(np.array([0.1, 0, 0]), np.array([0.0, 1.0, 0.0]), 0.06, 0.005, 0.0),  # a disc
+    BoundingCylinder(np.zeros(3), np.array([0.6, 0.0, 0.8]), 0.12, 0.1, 0.0),  # fat, oblique
+    BoundingCylinder(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.0, 0.2, 0.03),  # a capsule
+    BoundingCylinder(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0.04),  # a sphere
+])
+def test_spheres_cover_the_bounding_cylinder(cyl: BoundingCylinder) -> None:
+    rng = np.random.default_rng(7)
+    n = 20_000
+    e1 = np.cross(cyl.axis, [0.3, 0.5, 0.7])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(cyl.axis, e1)
+    rho, phi = cyl.radius * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
+    ball = rng.normal(size=(n, 3))
+    ball *= (cyl.sweep * rng.random(n) ** (1 / 3) / np.linalg.norm(ball, axis=1))[:, None]
+    points = (cyl.centre + rng.uniform(-1, 1, n)[:, None] * cyl.half_length * cyl.axis
+              + (rho * np.cos(phi))[:, None] * e1 + (rho * np.sin(phi))[:, None] * e2 + ball)
+    centres, radius = cover_cylinder(cyl, 0.03)
+    nearest = np.min(np.linalg.norm(points[:, None] - centres[None], axis=2), axis=1)
+    assert np.all(nearest <= radius + 1e-12)
+
+
+def test_a_scan_scene_as_an_octree(rect: Scene) -> None:
+    """The structure as coal's OcTree of 2 cm voxels (surface samples of the rect tunnel); a
+    3 cm grid, to check another spacing too."""
+    points = trimesh.sample.sample_surface(rect.mesh, 200_000, seed=9)[0]
+    points = points[np.abs(points[:, 0] - 5.0) < 1.8]
+    voxels = (np.unique(np.floor(points / 0.02), axis=0) + 0.5) * 0.02
+    scan = replace(rect, kind="cloud", mesh=None, voxels=voxels, voxel_m=0.02)
+    robot, world = CollisionWorld.on_carrier(paper_arm_robot(), scan, CENTRE)
+    term = FastCollisionTerm(world, spacing_m=0.03)
+    free, coal_free = check_against_coal(robot, term, robot.random_q(2_000, np.random.default_rng(10)))
+    print(f"\nscan (OcTree), 2000 random states: screen frees {free:.1%}, coal {coal_free:.1%}")
+    assert free >= 0.7 * coal_free
+
+
+# --- (c) the Panda --------------------------------------------------------------------------
+
+
+def test_panda_against_the_same_scene(panda: Robot, rect: Scene) -> None:
+    """No cables on the arm, meshes bounded by fat cylinders: the capsule screen seldom clears
+    its self pairs, so coal checks those alone where the spheres cleared the scene."""
+    robot, world = CollisionWorld.on_carrier(panda, rect, CENTRE)
+    term = FastCollisionTerm(world)
+    rng = np.random.default_rng(8)
+    for pose, n in ((CENTRE, 2_000), (CarrierPose(5.0, -0.25, 0.0, 0.7), 1_000)):
+        world.set_base(pose)
+        Q = robot.random_q(n, rng)
+        scene_clear, _ = term.screen(StateBatch(Q, BatchKinematics(robot)))
+        free, coal_free = check_against_coal(robot, term, Q)
+        print(f"\nPanda, {n} states at {pose}: scene pairs cleared {scene_clear.mean():.1%}, "
+              f"all pairs {free:.1%}, coal free {coal_free:.1%}")
+    assert term.stats.self_coal > 0.3 * term.stats.states

@@ -26,8 +26,8 @@ scene part if d(x) > R + m for each of its spheres; the two fields and their mar
 link's to cables is smaller) enter as one slack field min(f_s − m_s, f_c − m_c) per margin pair.
 A state's scene pairs are clear if every sphere has f(n) − m − R − `SLACK_M` > |x − n| (SLACK_M
 absorbs float32 rounding and coal's tolerance); cap = R_max + m_max + spacing is enough for a
-capped node to clear any sphere near it, so no value above cap is ever needed. Spheres on the base joint never move:
-coal checks those geometries once per pose (`base_collides`).
+capped node to clear any sphere near it, so no value above cap is ever needed. Spheres on the
+base joint never move: coal checks those geometries once per pose (`base_collides`).
 
 Verdict. A state is FREE if its scene pairs are clear and every self pair's capsules are
 farther apart than their radii and the pair's margin (`SelfScreen`); if only the scene pairs are
@@ -63,7 +63,7 @@ FIELD_EDGE_M = 0.25  # segments are cut to this: their grid boxes stay close to 
 INSIDE_TOL_M = 1e-9  # a node projecting this close outside a face still takes its plane distance
 COPLANAR_TOL = 1e-9  # |n1 × n2| of two faces counted as one plane
 PAIR_CHUNK = 1 << 16  # (node, primitive) pairs evaluated per numpy block: stays in cache
-CHUNK = 1024  # states per screen block: its (3, spheres, states) arrays stay in cache
+CHUNK = 2048  # states per screen block: its (3, spheres, states) arrays stay in cache
 POSES_CACHED = 4
 
 

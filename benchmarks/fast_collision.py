@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sysconfig
 import tempfile
 import time
 from collections.abc import Callable
@@ -55,7 +56,10 @@ def segment_states(robot: Robot, world: CollisionWorld, count: int, rng: np.rand
     return np.vstack([checker.segment_states(free[2 * k], free[2 * k + 1]) for k in range(count)])
 
 
-def rows_for(label: str, robot: Robot, term: FastCollisionTerm, Q: np.ndarray, repeat: int) -> list[tuple]:
+Row = tuple[str, int, float, float, str]
+
+
+def rows_for(label: str, robot: Robot, term: FastCollisionTerm, Q: np.ndarray, repeat: int) -> list[Row]:
     """(label, states, µs per state, ratio to coal, note) for coal, FK, screen and term on Q."""
     kinematics, world = BatchKinematics(robot), term.world
     coal = best_us(lambda: world.collides_many(Q), len(Q), repeat)
@@ -92,7 +96,7 @@ def build_times(robot: Robot, scene: Scene) -> str:
 
 
 def panda() -> Robot | None:
-    share = Path(next(p for p in os.sys.path if p.endswith("site-packages"))) / "cmeel.prefix" / "share"
+    share = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
     urdf = share / "example-robot-data/robots/panda_description/urdf/panda.urdf"
     if not urdf.is_file():
         return None

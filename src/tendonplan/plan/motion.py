@@ -30,6 +30,7 @@ import numpy as np
 from tendonplan.config import Checked, checked, ge, gt, le, one_of
 from tendonplan.errors import UserInputError
 from tendonplan.plan.barriers import Barrier, find_barriers
+from tendonplan.plan.fast_collision import FastCollisionTerm
 from tendonplan.plan.validity import (
     CollisionTerm,
     LimitsTerm,
@@ -63,6 +64,7 @@ class MotionParams(Checked):
     range_rad: float = checked(0.0, ge(0.0), le(100.0))  # tree step; 0 = OMPL's default (20 % of extent)
     singular_weight: float = checked(1.0, ge(0.0))  # optimal planners: cost per unit length near σ limit
     barrier_samples: int = checked(400, ge(0), le(100_000))  # per probed value; 0 = no barrier search
+    collision_screen: bool = True  # the distance-field screen before coal (same verdicts, faster)
     seed: int = checked(1, ge(1), le(2**32 - 1))  # OMPL's seed (it refuses 0)
 
     @property
@@ -118,12 +120,14 @@ class _Query:
 
 def default_terms(robot: Robot, world: CollisionWorld | None, params: MotionParams,
                   force_world: np.ndarray | None = None) -> list[StateTerm]:
-    """Limits, σmin, tensions (a robot with cables), collision (with a world), cheapest first."""
+    """Limits, σmin, collision (with a world), tensions (a robot with cables), cheapest per state
+    first (measured on 1 cm segments of the paper arm: 0.2, 0.6 and 1.2 ms per 33 states). The
+    collision term is coal's exact verdict, behind the distance-field screen unless turned off."""
     terms: list[StateTerm] = [LimitsTerm(robot), SigmaTerm(robot, params.sigma_required)]
+    if world is not None:
+        terms.append(FastCollisionTerm(world) if params.collision_screen else CollisionTerm(world))
     if robot.cables is not None:
         terms.append(TensionTerm(robot, params.tension_margin_n, force_world))
-    if world is not None:
-        terms.append(CollisionTerm(world))
     return terms
 
 

@@ -7,8 +7,17 @@ import math
 import numpy as np
 import pytest
 
+from tendonplan.config import ParamError
 from tendonplan.errors import UserInputError
-from tendonplan.plan.targets import jacket_radius, point_on, ring
+from tendonplan.plan.targets import (
+    ViewpointParams,
+    jacket_radii,
+    jacket_radius,
+    point_on,
+    ring,
+    ring_positions,
+    viewpoints,
+)
 from tendonplan.scene.cables import Cable, CableJoint
 
 
@@ -50,3 +59,44 @@ def test_out_of_range_is_a_user_error() -> None:
         ring(_bent(), 5.0)
     with pytest.raises(UserInputError, match="sectors must be >= 1"):
         ring(_bent(), 1.0, sectors=0)
+
+
+def test_rings_along_the_whole_cable() -> None:
+    p = ViewpointParams()
+    np.testing.assert_allclose(ring_positions(1.0, p), np.arange(0.05, 1.0, 0.1), atol=1e-12)  # 10 rings
+    s = ring_positions(1.03, p)  # 0.93 m between the end rings: 11 rings 0.093 m apart
+    assert len(s) == 11 and s[0] == 0.05 and s[-1] == pytest.approx(0.98)
+    np.testing.assert_allclose(np.diff(s), 0.093, atol=1e-12)
+    np.testing.assert_allclose(ring_positions(0.08, p), [0.04])  # shorter than two margins
+
+
+def test_viewpoints_carry_ids_and_nominal_footprints() -> None:
+    cable = _bent()
+    vps = viewpoints(cable)
+    assert len(vps) == 8 * 40 and len({v.id for v in vps}) == len(vps)
+    assert vps[0].id == "B/s0000/k0" and vps[-1].id == "B/s0039/k7"
+    for vp in vps[8:16]:  # ring 1 is the same as `ring` at its arc length
+        twin = ring(cable, vp.s_m)[vp.sector]
+        np.testing.assert_array_equal(vp.position, twin.position)
+        np.testing.assert_array_equal(vp.approach, twin.approach)
+    # Rings 0.1 m apart from s = 0.05: four well inside the sleeve (2.75..3.25 m), the rest off it.
+    near = {v.footprint.jacket_radius_m for v in vps if abs(v.s_m - 3.0) < 0.2}
+    far = {v.footprint.jacket_radius_m for v in vps if abs(v.s_m - 3.0) > 0.3}
+    assert sum(abs(v.s_m - 3.0) < 0.2 for v in vps) == 8 * 4 and near == {0.125} and far == {0.06}
+    foot = vps[8 + 3].footprint  # ring 1, sector 3: 135° from side (-y), towards down
+    assert (foot.s_m, foot.phi_rad, foot.radius_m) == (vps[8].s_m, 3 * math.pi / 4, 0.05)
+    np.testing.assert_allclose(foot.side, [0, -1, 0])
+    np.testing.assert_allclose(foot.turned, [0, 0, -1])
+
+
+def test_jacket_radii_match_jacket_radius() -> None:
+    cable = _bent()
+    s = np.linspace(0.0, 4.0, 81)
+    np.testing.assert_array_equal(jacket_radii(cable, s), [jacket_radius(cable, float(v)) for v in s])
+
+
+def test_bad_viewpoint_params_are_param_errors() -> None:
+    with pytest.raises(ParamError, match="sectors must be >= 1"):
+        ViewpointParams(sectors=0)
+    with pytest.raises(ParamError, match="axial_step_m must be > 0"):
+        ViewpointParams(axial_step_m=0.0)

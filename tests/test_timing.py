@@ -11,6 +11,7 @@ from tendonplan.plan.timing import (
     CableModel,
     PathTimer,
     TimingParams,
+    implied_accelerations,
     zonotope_facets,
     zonotope_facets_batch,
 )
@@ -115,16 +116,9 @@ def test_exported_lengths_speeds_and_tensions_are_consistent(paper, timed) -> No
     kin, model = BatchKinematics(paper), CableModel(paper)
     st = kin.placements(traj.q)
     A, _ = kin.balance_system(st)
-    # q̈ is piecewise constant (TOPPRA's constant-acceleration steps): at each sample one of the
-    # one-sided differences of q̇ lies within one step, so it is exact there.
-    dt = np.diff(traj.t_s)[:, None]
-    step = np.diff(traj.dq, axis=0) / dt
-    worst = []
-    for ddq in (np.vstack([step, step[-1:]]), np.vstack([step[:1], step])):
-        w = model.rows(st, traj.dq, ddq)
-        worst.append(np.abs(np.einsum("nmj,nm->nj", A, traj.tensions_n) - w).max(axis=1))
-    off = np.minimum(*worst)[1:-1] > 1e-6
-    assert off.sum() <= 2 * (len(WAYPOINTS) - 1)  # the samples at the ends of the segments
+    # the tensions hold the dynamics at the accelerations the samples imply (central differences)
+    w = model.rows(st, traj.dq, implied_accelerations(traj.t_s, traj.dq))
+    assert np.abs(np.einsum("nmj,nm->nj", A, traj.tensions_n) - w).max() < 1e-6
     np.testing.assert_allclose(traj.motor_lengths_m,
                                traj.cable_lengths_m - traj.tensions_n / paper.tension.stiffness_n_per_m)
 
@@ -167,3 +161,15 @@ def test_a_state_no_tension_holds_is_infeasible(paper) -> None:
     assert not result.timed and result.reason.startswith("segment 0:")
     q90 = np.array([0.3, 0.4, -0.5, np.pi / 2, 0.2, 0.1, 0.3])
     assert not paper.tension_solver.solve_lp(*balance_system(paper, paper.state(q90))).feasible
+
+
+def test_cable_grid_is_never_another_paths(paper) -> None:
+    """The grid cache compares the path itself: a freed path's id, reused by the next, once gave
+    the next segment the previous one's cable data."""
+    import toppra
+
+    model, grid = CableModel(paper), np.linspace(0.0, 1.0, 11)
+    for k in range(20):  # new paths in a loop: CPython hands freed ids out again
+        path = toppra.SplineInterpolator([0.0, 1.0], np.vstack([WAYPOINTS[0], WAYPOINTS[1] * (1 + 0.01 * k)]))
+        fresh = CableModel(paper).grid(path, grid)
+        np.testing.assert_array_equal(model.grid(path, grid).L_s, fresh.L_s)

@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 
 toppra.setup_logging("WARNING")
 FD_STEP = 1e-6  # along s, for the directional derivative of J_L
+FALLBACK_SCALES = (1.0, 0.9, 0.8)  # of the safety-scaled limits, tried in turn
 
 
 @dataclass(frozen=True)
@@ -114,12 +115,14 @@ class CableModel:
         self.robot = robot
         self.kin = BatchKinematics(robot)
         self.data = robot.model.createData()
-        self._cache: tuple[int, bytes, _Grid] | None = None
+        self._cache: tuple[Any, bytes, _Grid] | None = None
 
     def grid(self, path: Any, gridpoints: np.ndarray) -> _Grid:
-        key = (id(path), np.asarray(gridpoints).tobytes())
-        if self._cache is None or self._cache[:2] != key:
-            self._cache = (*key, self._compute(path, gridpoints))
+        # The path object itself is kept and compared, not its id(): a freed path's id is reused
+        # by the next one, which then got the previous segment's cable data.
+        grid = np.asarray(gridpoints).tobytes()
+        if self._cache is None or self._cache[0] is not path or self._cache[1] != grid:
+            self._cache = (path, grid, self._compute(path, gridpoints))
         return self._cache[2]
 
     def _compute(self, path: Any, s: np.ndarray) -> _Grid:
@@ -347,8 +350,10 @@ class PathTimer:
 
     def __post_init__(self) -> None:
         self.cables = CableModel(self.robot) if self.robot.cables is not None else None
-        self.constraints = timing_constraints(self.robot, self.params, self.cables,
-                                              self.params.safety)
+        # The limits TOPPRA runs on: the preset's safety first, then tighter where a segment's
+        # samples still break a full limit on the finest grid.
+        self.constraint_sets = [timing_constraints(self.robot, self.params, self.cables, scale)
+                                for scale in (self.params.safety * f for f in FALLBACK_SCALES)]
         self.kin = BatchKinematics(self.robot)
 
     def time(self, waypoints: np.ndarray) -> TimingResult:
@@ -360,34 +365,36 @@ class PathTimer:
             if np.array_equal(a, b):
                 continue
             seg = self._segment(a, b)
-            if seg is None:
-                return TimingResult(TimingStatus.INFEASIBLE,
-                                    f"segment {k}: TOPPRA finds no parameterization within the "
-                                    "limits (a state along it no tension in the box holds at rest)",
-                                    None, _ms(t0), len(W) - 1)
+            if isinstance(seg, str):
+                return TimingResult(TimingStatus.INFEASIBLE, f"segment {k}: {seg}", None, _ms(t0),
+                                    len(W) - 1)
             segments.append(seg)
         traj = self._trajectory(segments, W[0])
         return TimingResult(TimingStatus.TIMED, "", traj, _ms(t0), len(W) - 1)
 
-    def _segment(self, a: np.ndarray, b: np.ndarray) -> _Segment | None:
-        """TOPPRA on one straight segment; where a sample between the grid points breaks a limit
-        (the constraints hold at the grid points only), again on a grid twice as fine."""
+    def _segment(self, a: np.ndarray, b: np.ndarray) -> _Segment | str:
+        """TOPPRA on one straight segment, or why not. The constraints hold at the grid points
+        only: where a sample between them breaks a full limit, the segment is timed again on a
+        grid twice as fine, then on tighter limits."""
         path = toppra.SplineInterpolator([0.0, 1.0], np.vstack([a, b]))
-        intervals = self.params.grid_points
-        for _ in range(self.params.refinements + 1):
-            algo = toppra.algorithm.TOPPRA(self.constraints, path,
-                                           gridpoints=np.linspace(0.0, 1.0, intervals + 1),
-                                           parametrizer="ParametrizeConstAccel")
-            traj = algo.compute_trajectory(0.0, 0.0)
-            if traj is None:
-                return None
-            dt = 1.0 / self.params.control_rate_hz
-            t = np.append(np.arange(0.0, traj.duration, dt), traj.duration)
-            seg = _Segment(t, traj(t), traj(t, 1), traj(t, 2))
-            if self._within_limits(seg):
-                return seg
-            intervals *= 2
-        return seg  # the checker names what it breaks
+        for k, constraints in enumerate(self.constraint_sets):
+            intervals = self.params.grid_points
+            for _ in range(self.params.refinements + 1 if k == 0 else 1):
+                grid = np.linspace(0.0, 1.0, intervals + 1)
+                algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid,
+                                               parametrizer="ParametrizeConstAccel")
+                traj = algo.compute_trajectory(0.0, 0.0)
+                if traj is None:
+                    return ("TOPPRA finds no parameterization within the limits (a state along it "
+                            "no tension in the box holds at rest)")
+                dt = 1.0 / self.params.control_rate_hz
+                t = np.append(np.arange(0.0, traj.duration, dt), traj.duration)
+                seg = _Segment(t, traj(t), traj(t, 1), traj(t, 2))
+                if self._within_limits(seg):
+                    return seg
+                intervals *= 2
+        return (f"its samples break a limit between the grid points on grids up to "
+                f"{intervals // 2} intervals and limits down to {FALLBACK_SCALES[-1]:g} × the safety")
 
     def _within_limits(self, seg: _Segment) -> bool:
         """The samples' joint and cable speeds and tensions at the full limits (the timing's own
@@ -402,8 +409,10 @@ class PathTimer:
         if np.abs(np.einsum("nmj,nj->nm", J_L, seg.dq)).max() > p.cable_speed_m_s:
             return False
         A, _ = self.kin.balance_system(st)
-        feasible, _, _ = self.robot.tension_solver.solve_batch(A, self.cables.rows(st, seg.dq, seg.ddq))
-        return bool(feasible.all())
+        solve = self.robot.tension_solver.solve_batch
+        exact, _, _ = solve(A, self.cables.rows(st, seg.dq, seg.ddq))
+        implied, _, _ = solve(A, self.cables.rows(st, seg.dq, implied_accelerations(seg.t_s, seg.dq)))
+        return bool(exact.all() and implied.all())
 
     def _trajectory(self, segments: Sequence[_Segment], start: np.ndarray) -> Trajectory:
         if not segments:  # start == goal: one sample at rest
@@ -426,10 +435,19 @@ class PathTimer:
         L, J_L = self.kin.cable_lengths_and_jacobian(st)
         dL = np.einsum("nmj,nj->nm", J_L, dq)
         A, _ = self.kin.balance_system(st)
-        w = self.cables.rows(st, dq, ddq)
+        # The tensions hold the dynamics at the accelerations the samples imply, so whoever
+        # differentiates the exported q̇ (a controller, the checker) finds them in equilibrium.
+        w = self.cables.rows(st, dq, implied_accelerations(t, dq))
         _, _, T = self.robot.tension_solver.solve_batch(A, w)  # the max-margin distribution
         k = self.robot.tension.stiffness_n_per_m
         return Trajectory(t, q, dq, L, dL, T, L - T / k, {})
+
+
+def implied_accelerations(t: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """q̈ at the samples as their q̇ implies it: central differences, one-sided at the ends."""
+    if len(t) < 2:
+        return np.zeros_like(dq)
+    return np.gradient(dq, t, axis=0, edge_order=1)
 
 
 def _ms(t0: float) -> float:

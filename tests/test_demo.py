@@ -33,4 +33,8 @@ def test_demo_writes_the_default_job(tmp_path, capsys) -> None:
     assert len(ring) == 8 and {v["status"] for v in ring} <= set(STATUSES)
     solved = [v for v in ring if v["status"] == "solved"]
     assert solved and all(v["position_error"] <= 1e-3 and v["sigma_min"] >= 0.07 for v in solved)
+    motion = index["scene"]["motion"]  # between the two rings: planned, timed, checked, written
+    assert motion["plan"]["status"] == "solved" and motion["timing"]["status"] == "timed"
+    assert motion["check"]["ok"] and motion["check"]["violations"] == []
+    assert (out / "motion" / "trajectory.csv").is_file() and (out / "motion" / "tensions.png").is_file()
     assert "wrote" in capsys.readouterr().out

@@ -2,8 +2,10 @@
 
 The paper arm: summary, URDF export, the model page's reference poses, the Monte Carlo workspace
 with its figures; the built-in `rect` tunnel: scene files, the collision checks at two carrier
-poses, and the IK of a ring of viewpoints around one cable from the centre-line stop. Everything
-goes into one folder, with demo.json as the index.
+poses, the IK of two rings of viewpoints around one cable from the centre-line stop, and the
+motion between a viewpoint of each: planned (OMPL), timed (TOPPRA), checked by the independent
+checker and written as cable-length profiles. Everything goes into one folder, with demo.json as
+the index.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from tendonplan.presets import Preset, load_preset
 from tendonplan.robot import PaperArmParams, Robot, export_paper_arm, paper_arm_robot
 
 DEFAULT_OUT = Path("out/demo")
-DEMO_FILES = ("demo.json", "urdf", "workspace", "scene")
+DEMO_FILES = ("demo.json", "urdf", "workspace", "scene", "motion")
 REFERENCE_POSES_DEG = {
     "rest": [0, 0, 0, 0, 0, 0, 0],
     "reference_2": [30, -20, 40, 90, -45, 10, 35],
@@ -35,7 +37,8 @@ CARRIER_CHECKS = {"centre line": (5.0, 0.0, 0.0), "against the left rack": (5.0,
 CHECK_Q = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
 # A ring of viewpoints (inspection-domain.md: 8 sectors of 45°, 3 cm standoff) around the right
 # rack's top-tier inner cable, 0.3 m behind the carrier stop on the centre line.
-RING_CABLE, RING_X_M, RING_SECTORS = "L3-C", 4.7, 8
+# A second ring 0.3 m ahead of the stop gives the motion between two viewpoints its far end.
+RING_CABLE, RING_XS_M, RING_SECTORS = "L3-C", (4.7, 5.3), 8
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -110,11 +113,57 @@ def _scene(robot: Robot, root: Path, folder: str, preset: Preset) -> dict[str, A
         print(f"rect tunnel, base at ({x}, {y}, {yaw}): {verdict}")
     world.set_base(CarrierPose(*CARRIER_CHECKS["centre line"]))
     mounted = robot.with_mount(world.base.se3())
-    return {"scene": str(path.relative_to(root)), "checks": checks,
-            "viewpoints": _viewpoint_ring(mounted, world, preset)}
+    rings = [_viewpoint_ring(mounted, world, preset, x) for x in RING_XS_M]
+    return {"scene": str(path.relative_to(root)), "checks": checks, "viewpoints": rings[0],
+            "motion": _motion(robot, mounted, world, preset, rings, root, path)}
 
 
-def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, Any]]:
+def _motion(robot: Robot, mounted: Robot, world: Any, preset: Preset,
+            rings: list[list[dict[str, Any]]], root: Path, scene_path: Path) -> dict[str, Any]:
+    """From a solved viewpoint of the first ring to one of the second: plan (OMPL), time
+    (TOPPRA), check independently, and write the trajectory and its plots into motion/."""
+    from dataclasses import asdict
+
+    from tendonplan.cli.time import trajectory_metadata
+    from tendonplan.plan.check import TrajectoryLimits, check_trajectory
+    from tendonplan.plan.motion import MotionPlanner
+    from tendonplan.plan.timing import PathTimer
+    from tendonplan.report.figures import trajectory_figures
+    from tendonplan.report.trajectory import write_trajectory
+
+    ends = [next((np.array(v["q"]) for v in ring if v["status"] == "solved"), None) for ring in rings]
+    if any(q is None for q in ends):
+        print("motion: skipped (a ring has no solved viewpoint)")
+        return {"status": "skipped", "reason": "a ring has no solved viewpoint"}
+    plan = MotionPlanner(mounted, world, preset.plan).plan(*ends)
+    out: dict[str, Any] = {"plan": plan.to_json()}
+    print(f"motion between the rings: {plan.status} in {plan.solve_ms:.0f} ms, "
+          f"{len(plan.waypoints)} waypoints")
+    if not plan.solved:
+        return out
+    timed = PathTimer(mounted, preset.timing).time(plan.waypoints)
+    out["timing"] = timed.to_json()
+    if not timed.timed:
+        return out
+    traj = timed.trajectory
+    record = {"params": None, "urdf": None, "routing": None, "tip_frame": None, "package_dir": [],
+              "lock": []}
+    traj.metadata = trajectory_metadata(
+        {"robot": record, "scene": str(scene_path.resolve()), "base": asdict(world.base)},
+        "demo", "default", preset, robot)
+    report = check_trajectory(robot, world.scene, world.base, traj,
+                              TrajectoryLimits.from_metadata(traj.metadata, "demo"), preset.clearance)
+    out["check"] = report.to_json()
+    if report.ok:
+        files = write_trajectory(traj, root / "motion" / "trajectory.csv")
+        figures = trajectory_figures(traj, traj.metadata["limits"], root / "motion")
+        out["files"] = [str(f.relative_to(root)) for f in (*files, *figures)]
+    print(f"timed: {traj.duration_s:.2f} s over {timed.segments} segment(s) in {timed.solve_ms:.0f} ms; "
+          f"independent check: {'no violation' if report.ok else report.violations[:2]}")
+    return out
+
+
+def _viewpoint_ring(robot: Robot, world: Any, preset: Preset, x_m: float) -> list[dict[str, Any]]:
     """IK (tensions, σmin, clearance, exact coal verdict) for each viewpoint of the ring, with
     `robot` mounted where `world` has its base."""
     from tendonplan.plan.ik import IKSolver
@@ -122,13 +171,13 @@ def _viewpoint_ring(robot: Robot, world: Any, preset: Preset) -> list[dict[str, 
 
     ik = IKSolver(robot, preset.ik, collision=world)
     cable = next(c for c in world.scene.cables if c.id == RING_CABLE)
-    s_m = RING_X_M - cable.xyz[0, 0]  # the cable runs straight along +x from the tunnel start
+    s_m = x_m - cable.xyz[0, 0]  # the cable runs straight along +x from the tunnel start
     out = []
     for vp in ring(cable, s_m, RING_SECTORS, preset.clearance.probe_standoff_m):
         result = ik.solve(vp.position, vp.approach)
         out.append({"sector": vp.sector, "target": vp.position, "approach": vp.approach,
                     **result.to_json()})
     counts = {status: sum(v["status"] == status for v in out) for status in {v["status"] for v in out}}
-    print(f"viewpoints around {RING_CABLE} at x = {RING_X_M} m from the stop at "
+    print(f"viewpoints around {RING_CABLE} at x = {x_m} m from the stop at "
           f"{CARRIER_CHECKS['centre line']}: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
     return out

@@ -56,7 +56,7 @@ def cmd_time(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"path": str(args.path), "preset": preset_name} | result.to_json()
     if result.timed:
         traj = result.trajectory
-        traj.metadata = _metadata(plan, args.path, preset_name, preset, robot)
+        traj.metadata = trajectory_metadata(plan, str(args.path.resolve()), preset_name, preset, robot)
         limits = TrajectoryLimits.from_metadata(traj.metadata, str(args.path))
         report = check_trajectory(robot, scene, base, traj, limits, preset.clearance)
         out["check"] = report.to_json()
@@ -132,12 +132,15 @@ def _carrier(plan: dict[str, Any], where: str):
     return scene, base
 
 
-def _metadata(plan: dict[str, Any], path: Path, preset_name: str, preset, robot) -> dict[str, Any]:
+def trajectory_metadata(plan: dict[str, Any], source: str, preset_name: str, preset, robot
+                        ) -> dict[str, Any]:
+    """What made a trajectory, for its JSON: the plan's robot record, scene and carrier pose, the
+    preset's tables and the limits the checker holds it to."""
     t = preset.timing
     tension = robot.tension
     return {
         "robot": plan["robot"], "scene": plan["scene"], "base": plan["base"],
-        "plan": str(path.resolve()), "preset": preset_name,
+        "plan": source, "preset": preset_name,
         "timing": asdict(t), "clearance": asdict(preset.clearance),
         "limits": {
             "joint_speed_rad_s": t.joint_speed_rad_s, "joint_accel_rad_s2": t.joint_accel_rad_s2,

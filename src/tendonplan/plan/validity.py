@@ -45,6 +45,15 @@ class StateBatch:
             self._placements = self.kinematics.placements(self.Q)
         return self._placements
 
+    def subset(self, rows: np.ndarray) -> StateBatch:
+        """The batch of rows `rows`, sharing the placements already computed (no new FK)."""
+        st = self._placements
+        if st is None:
+            return StateBatch(self.Q[rows], self.kinematics)
+        picked = BatchState(st.q[rows], [R[rows] for R in st.R],
+                            [p[rows] for p in st.p], [z[rows] for z in st.z])
+        return StateBatch(self.Q[rows], self.kinematics, picked)
+
 
 class StateTerm(Protocol):
     """One validity check over a batch of states."""
@@ -171,7 +180,7 @@ class ValidityChecker:
         alive = np.arange(len(Q))
         worst: tuple[int, StateTerm] | None = None
         for term in self.terms:
-            sub = batch if len(alive) == len(Q) else StateBatch(Q[alive], self.kinematics)
+            sub = batch if len(alive) == len(Q) else batch.subset(alive)
             ok = term.valid_many(sub)
             if not ok.all():
                 k = int(alive[np.argmin(ok)])
@@ -188,11 +197,12 @@ class ValidityChecker:
         the cheaper ones passed)."""
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         self.states_checked += len(Q)
+        batch = StateBatch(Q, self.kinematics)
         alive = np.arange(len(Q))
         for term in self.terms:
             if len(alive) == 0:
                 break
-            alive = alive[term.valid_many(StateBatch(Q[alive], self.kinematics))]
+            alive = alive[term.valid_many(batch if len(alive) == len(Q) else batch.subset(alive))]
         mask = np.zeros(len(Q), dtype=bool)
         mask[alive] = True
         return mask

@@ -173,3 +173,24 @@ def test_cable_grid_is_never_another_paths(paper) -> None:
         path = toppra.SplineInterpolator([0.0, 1.0], np.vstack([WAYPOINTS[0], WAYPOINTS[1] * (1 + 0.01 * k)]))
         fresh = CableModel(paper).grid(path, grid)
         np.testing.assert_array_equal(model.grid(path, grid).L_s, fresh.L_s)
+
+
+def test_the_sample_check_alone_keeps_a_limit_breaking_timing_from_being_timed(paper) -> None:
+    """With no tension margin TOPPRA rides the box at its grid points and overshoots between them.
+    The timer's own sample check (not the independent checker) must refuse that: with the check
+    switched off the same timing comes back 'timed' with infeasible samples."""
+    params = TimingParams(grid_points=6, safety=1.0, tension_margin_n=0.0, joint_speed_rad_s=10.0,
+                          joint_accel_rad_s2=50.0, cable_speed_m_s=10.0, cable_accel_m_s2=50.0)
+    W = WAYPOINTS[:2]
+    checked = PathTimer(paper, params).time(W)
+    assert not checked.timed and "break a limit between the grid points" in checked.reason
+    assert "grids up to 48 intervals" in checked.reason
+    blind = PathTimer(paper, params)
+    blind._within_limits = lambda seg: True  # the layer under test, removed
+    traj = blind.time(W).trajectory
+    kin = BatchKinematics(paper)
+    st = kin.placements(traj.q)
+    A, _ = kin.balance_system(st)
+    w = CableModel(paper).rows(st, traj.dq, implied_accelerations(traj.t_s, traj.dq))
+    feasible, margin, _ = paper.tension_solver.solve_batch(A, w)
+    assert not feasible.all() and margin.min() < -1.0

@@ -393,8 +393,9 @@ class PathTimer:
                 if self._within_limits(seg):
                     return seg
                 intervals *= 2
-        return (f"its samples break a limit between the grid points on grids up to "
-                f"{intervals // 2} intervals and limits down to {FALLBACK_SCALES[-1]:g} × the safety")
+        finest = self.params.grid_points * 2**self.params.refinements
+        return (f"its samples break a limit between the grid points on grids up to {finest} "
+                f"intervals and on limits down to {FALLBACK_SCALES[-1]:g} × the safety")
 
     def _within_limits(self, seg: _Segment) -> bool:
         """The samples' joint and cable speeds and tensions at the full limits (the timing's own

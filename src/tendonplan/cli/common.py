@@ -91,6 +91,12 @@ def robot_record(args: argparse.Namespace) -> dict[str, Any]:
             "lock": list(args.lock)}
 
 
+def paper_arm_record() -> dict[str, Any]:
+    """The record of the default robot: the paper arm with its paper parameters."""
+    return robot_record(argparse.Namespace(params=None, urdf=None, routing=None, tip_frame=None,
+                                           package_dir=[], lock=[]))
+
+
 def robot_from_record(record: dict[str, Any], where: str):
     """The Robot a `robot_record` names; `where` (a file) is named in any error."""
     if not isinstance(record, dict) or set(record) != set(ROBOT_KEYS):

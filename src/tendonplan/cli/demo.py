@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from tendonplan.cli.arm import arm_summary, fk_report
-from tendonplan.cli.common import positive_int, to_jsonable
+from tendonplan.cli.common import paper_arm_record, positive_int, to_jsonable
 from tendonplan.config import write_text_atomic
 from tendonplan.outputs import output_set
 from tendonplan.presets import Preset, load_preset
@@ -146,10 +146,8 @@ def _motion(robot: Robot, mounted: Robot, world: Any, preset: Preset,
     if not timed.timed:
         return out
     traj = timed.trajectory
-    record = {"params": None, "urdf": None, "routing": None, "tip_frame": None, "package_dir": [],
-              "lock": []}
     traj.metadata = trajectory_metadata(
-        {"robot": record, "scene": str(scene_path.resolve()), "base": asdict(world.base)},
+        {"robot": paper_arm_record(), "scene": str(scene_path.resolve()), "base": asdict(world.base)},
         "demo", "default", preset, robot)
     report = check_trajectory(robot, world.scene, world.base, traj,
                               TrajectoryLimits.from_metadata(traj.metadata, "demo"), preset.clearance)

@@ -20,6 +20,7 @@ import pinocchio as pin
 import pytest
 
 from tendonplan.cli import main
+from tendonplan.cli.common import paper_arm_record
 from tendonplan.plan.check import CheckParams, TrajectoryLimits, check_file, check_trajectory
 from tendonplan.plan.validity import CollisionTerm, LimitsTerm, SigmaTerm, TensionTerm, ValidityChecker
 from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
@@ -39,8 +40,7 @@ RATE_HZ = 100.0
 LIMITS = {"joint_speed_rad_s": 1.0, "joint_accel_rad_s2": 2.0, "cable_speed_m_s": 0.015,
           "cable_accel_m_s2": 0.5, "tension_min_n": 5.0, "tension_max_n": 600.0, "sigma_min": 0.065,
           "tension_margin_n": 0.5}
-PAPER_RECORD = {"params": None, "urdf": None, "routing": None, "tip_frame": None, "package_dir": [],
-                "lock": []}
+PAPER_RECORD = paper_arm_record()
 
 
 # --- trajectories made with the planner's functions ----------------------------------------------

@@ -91,3 +91,17 @@ def test_not_a_plan_and_bad_limits(plan_json: Path, tmp_path: Path,
     assert main(["time", str(plan_json), "--preset", str(preset), "-o", str(tmp_path / "o")]) == 2
     assert "cable_speed_m_s must be > 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_output_is_refused_before_the_timing_and_a_failure_leaves_nothing(
+        plan_json: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["time", str(plan_json), "-o", str(blocker)]) == 2
+    assert capsys.readouterr().err.strip().endswith("is a file, not a folder")
+    across = {"waypoints": [[0.3, 0.4, -0.5, 1.2, 0.2, 0.1, 0.3], [0.3, 0.4, -0.5, 1.8, 0.2, 0.1, 0.3]]}
+    out = tmp_path / "out"
+    assert main(["time", str(_plan_variant(plan_json, tmp_path, **across)), "-o", str(out),
+                 "--json"]) == 0  # through the elbow barrier: no timing exists
+    assert json.loads(capsys.readouterr().out)["status"] == "infeasible"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "variant.json"]

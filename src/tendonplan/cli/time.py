@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_time(args: argparse.Namespace) -> int:
-    from tendonplan.outputs import output_set
+    from tendonplan.outputs import OutputSet
     from tendonplan.plan.check import TrajectoryLimits, check_trajectory
     from tendonplan.plan.timing import PathTimer
     from tendonplan.presets import load_preset
@@ -52,23 +52,30 @@ def cmd_time(args: argparse.Namespace) -> int:
     scene, base = _carrier(plan, str(args.path))
     waypoints = _waypoints(plan, robot, str(args.path))
     mounted = robot if base is None else robot.with_mount(base.se3())
-    result = PathTimer(mounted, preset.timing).time(waypoints)
-    out: dict[str, Any] = {"path": str(args.path), "preset": preset_name} | result.to_json()
-    if result.timed:
-        traj = result.trajectory
-        traj.metadata = trajectory_metadata(plan, str(args.path.resolve()), preset_name, preset, robot)
-        limits = TrajectoryLimits.from_metadata(traj.metadata, str(args.path))
-        report = check_trajectory(robot, scene, base, traj, limits, preset.clearance)
-        out["check"] = report.to_json()
-        if report.ok:
-            with output_set(args.output, "trajectory", robot.name, TRAJECTORY_FILES) as staged:
+    # -o is checked (a file, a foreign folder) before the timing, not after it.
+    staged = OutputSet(args.output, "trajectory", robot.name, TRAJECTORY_FILES)
+    staged.prepare()
+    try:
+        result = PathTimer(mounted, preset.timing).time(waypoints)
+        out: dict[str, Any] = {"path": str(args.path), "preset": preset_name} | result.to_json()
+        if result.timed:
+            traj = result.trajectory
+            traj.metadata = trajectory_metadata(plan, str(args.path.resolve()), preset_name, preset,
+                                                robot)
+            limits = TrajectoryLimits.from_metadata(traj.metadata, str(args.path))
+            report = check_trajectory(robot, scene, base, traj, limits, preset.clearance)
+            out["check"] = report.to_json()
+            if report.ok:
                 write_trajectory(traj, staged.staging / "trajectory.csv")
                 trajectory_figures(traj, traj.metadata["limits"], staged.staging)
-            out["files"] = [str(f) for f in staged.files]
-        else:
-            out["status"] = "check-failed"
-            out["reason"] = "the independent checker rejects the timed trajectory: " + "; ".join(
-                f"{v.term} at t = {v.t_s:.3f} s ({v.detail})" for v in report.violations[:3])
+                out["files"] = [str(f) for f in staged.commit()]
+            else:
+                out["status"] = "check-failed"
+                out["reason"] = "the independent checker rejects the timed trajectory: " + "; ".join(
+                    f"{v.term} at t = {v.t_s:.3f} s ({v.detail})" for v in report.violations[:3])
+    finally:
+        if not staged.files:  # nothing committed: the previous set stays, no folder is left
+            staged.abort()
     if args.json:
         print_json(out)
     else:

@@ -329,6 +329,7 @@ def timing_constraints(robot: Robot, params: TimingParams, model: CableModel | N
     if model is not None:
         constraints += [CableSpeedLimit(model, scale * params.cable_speed_m_s),
                         CableAccelerationLimit(model, scale * params.cable_accel_m_s2),
+                        # tighter limits keep the tensions farther inside the box as well
                         CableTensionLimit(model, params.tension_margin_n / scale)]
     return constraints
 

@@ -264,16 +264,13 @@ def _viewpoints(scene: Scene, ik: IKSolver, base: CarrierPose) -> list[tuple[np.
     """Viewpoints near the seed library's poses (see the module docstring)."""
     from tendonplan.plan.targets import point_on, ring
 
-    lib = ik.library
     out = []
     for cable in scene.cables:
         for s_m in np.arange(0.0, cable.length_m, 0.05):
             if abs(point_on(cable, s_m)[0][0] - base.x) > 0.7:
                 continue
             for vp in ring(cable, s_m, sectors=16):
-                gap = (np.linalg.norm(lib.tips - vp.position, axis=1)
-                       + 0.3 * np.linalg.norm(lib.axes - vp.approach, axis=1))
-                if gap.min() <= 0.1:
+                if ik.seed_gap(vp.position, vp.approach) <= 0.1:
                     out.append((vp.position, vp.approach))
     return out
 

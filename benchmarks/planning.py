@@ -141,11 +141,9 @@ def viewpoints(scene: Scene, pose: CarrierPose) -> list[Any]:
 
 
 def library_gap(ik: Any, vp: Any) -> float:
-    """How far the viewpoint is from the IK's seed library: tip distance + 0.3 m per unit of axis
-    chord (the screen of benchmarks/ik.py)."""
-    lib = ik.library
-    return float((np.linalg.norm(lib.tips - vp.position, axis=1)
-                  + 0.3 * np.linalg.norm(lib.axes - vp.approach, axis=1)).min())
+    """How far the viewpoint is from the IK's seed library: tip distance + seed_direction_m
+    (0.3 m) per unit of axis chord (the screen of benchmarks/ik.py)."""
+    return ik.seed_gap(vp.position, vp.approach)
 
 
 def solve_viewpoints(stop: Stop, scene: Scene, preset: Any) -> tuple[list[dict[str, Any]], dict[str, int]]:

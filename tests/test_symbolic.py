@@ -11,7 +11,7 @@ from conftest import PANDA_URDF, SHARE
 from tendonplan.errors import RobotModelError
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.statics import balance_system
-from tendonplan.robot.symbolic import SymbolicModel, robot_expressions
+from tendonplan.robot.symbolic import SymbolicModel, base_frame_expressions, robot_expressions
 
 TOL = 1e-10
 
@@ -198,3 +198,28 @@ def test_balance_rows_equal_statics_balance_system() -> None:
                 J_L = np.array(kinematics(q)[4])
                 assert np.linalg.matrix_rank(J_L[:4, :3], tol=1e-9) == 2
                 assert np.linalg.matrix_rank(A[:4, :3], tol=1e-9) == 3
+
+
+def test_base_frame_rows_with_gravity_as_a_parameter() -> None:
+    """One set of base-frame expressions, gravity a symbol, gives `balance_system` of the robot
+    mounted anywhere: the carrier pose only turns the tip force and gravity into the base frame."""
+    base = paper_arm_robot()
+    g = ca.SX.sym("g", 3)
+    ex = base_frame_expressions(base, g)
+    F_sym = ca.SX.sym("F", 3)
+    fn = ca.Function("rows", [ex.q, g, F_sym],
+                     [ex.balance_jacobian, ex.balance_load + ca.mtimes(ex.balance_force, F_sym),
+                      ex.tip_position])
+    rng = np.random.default_rng(8)
+    for tilt in (0.0, np.pi / 4, -np.pi / 2, np.pi):
+        mount = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.7) @ pin.rpy.rpyToMatrix(tilt, 0.0, 0.0),
+                        np.array([3.0, -0.2, 0.6]))
+        robot = base.with_mount(mount)
+        for _ in range(4):
+            q = robot.random_q(1, rng)[0]
+            F = rng.normal(scale=5.0, size=3)  # world
+            A, rhs, tip = (np.array(v) for v in fn(q, robot.model.gravity.linear, mount.rotation.T @ F))
+            A_ref, rhs_ref = balance_system(robot, robot.state(q), F)
+            np.testing.assert_allclose(A, A_ref, atol=TOL)
+            np.testing.assert_allclose(rhs.ravel(), rhs_ref, atol=TOL)
+            np.testing.assert_allclose(mount.act(tip.ravel()), robot.state(q).tip_position, atol=TOL)

@@ -10,10 +10,17 @@ For a probe target (tip position p*, approach direction d, optional tip force F)
 centre, which stay full rank at θb = 0) and, with a scene, every link section above the tangent
 planes of the nearby obstacles by its clearance (plan/ik_clearance.py), maximising the tension
 margin s while staying close to a seed posture. The approach is two equalities uᵀz = wᵀz = 0
-with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike z = d. The
+with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike z = d; a sensor with
+an acceptance cone of half-angle θ has the one inequality dᵀz ≥ cos θ in their place. The
 singular-value bound is exact and smooth: a symmetric 3×3 matrix is PSD iff its trace, the sum of
 its 2×2 principal minors and its determinant are ≥ 0 (Descartes' rule on the
 characteristic polynomial). A robot without cables simply has no statics rows.
+
+The NLP is written in the arm's base frame, with gravity in that frame a parameter: the carrier
+pose only turns the target, approach, force and gravity into the base frame, so one NLP (one
+compiled library, cached on disk) serves every pose (`IKSolver.set_base`). The seeds are
+sampled once per base-frame gravity, that is per tilt (plan/ik_seeds.py); the parameters and the
+re-check are plan/ik_params.py and plan/ik_verdict.py.
 
 The NLP is built once per IKSolver; targets, approach, force and seed are parameters, and the
 diagnosis of a failure only changes constraint bounds: relax the tensions (s free), then the
@@ -26,7 +33,6 @@ before it is called solved.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import math
 import os
@@ -34,147 +40,46 @@ import shutil
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
-from scipy.spatial import cKDTree
+import pinocchio as pin
 
-from tendonplan.config import (
-    LENGTH,
-    MAX_LENGTH_M,
-    Checked,
-    Rule,
-    atomic_path,
-    checked,
-    fits_memory,
-    ge,
-    gt,
-    integer,
-    le,
-    load_dataclass,
-    number,
-    one_of,
-    options,
-    rules,
-    string,
-)
-from tendonplan.errors import UserInputError
+from tendonplan.config import atomic_path
 from tendonplan.interrupts import raise_if_interrupted
 from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
-from tendonplan.robot.batch import BatchKinematics, singular_values
+from tendonplan.plan.ik_params import IPOPT_OPTIONS, IKParams
+from tendonplan.plan.ik_seeds import SeedLibraries, SeedLibrary, _batch_verdict
+from tendonplan.plan.ik_verdict import (
+    MAX_TIP_FORCE_N,
+    STATICS_TOL_N_M,
+    STATUSES,
+    _Check,
+    _judge,
+    _measure,
+    _Target,
+    _target_of,
+    angle_limit_deg,
+    pose_verdict,
+)
+from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.model import Robot
 from tendonplan.robot.statics import balance_system
-from tendonplan.robot.symbolic import robot_expressions
+from tendonplan.robot.symbolic import base_frame_expressions
 
 if TYPE_CHECKING:
-    from tendonplan.scene.collision import CollisionWorld
+    from tendonplan.scene.collision import CarrierPose, CollisionWorld
 
-STATUSES = ("solved", "unreachable", "singular", "tension-infeasible", "collision", "solver-failure")
-# N·m (relative above 1 N·m of load): how well an answer's own tensions must balance the load.
-STATICS_TOL_N_M = 1e-6
+# Re-exported: the IK's public names live in plan/ik_*.py, split by concept.
+__all__ = [
+    "IPOPT_OPTIONS", "MAX_TIP_FORCE_N", "STATICS_TOL_N_M", "STATUSES", "IKParams", "IKResult",
+    "IKSolver", "SeedLibrary", "_batch_verdict", "angle_limit_deg", "pose_verdict",
+]
+
 _CFLAGS = "-O1 -fPIC -shared"
-
-
-IPOPT_INT_MAX = 2**31 - 1  # IPOPT's Index is a C int
-MAX_TIP_FORCE_N = 1e6  # per component: far past any sensor's push, well inside the float range
-# Peak memory of one seed-library sample (batch placements, Jacobians, statics): 3.5 KiB measured
-# for the paper arm's 7 joints.
-SEED_SAMPLE_BYTES = 4096
-
-
-@functools.cache
-def _linear_solver_loads(name: str) -> bool:
-    """Whether casadi's IPOPT can load this linear solver (the HSL ones need libhsl at run time);
-    an unavailable one would fail every solve with Invalid_Option."""
-    x = ca.SX.sym("x")
-    probe = ca.nlpsol("linear_solver_probe", "ipopt", {"x": x, "f": x**2},
-                      {"print_time": False, "error_on_fail": False,
-                       "ipopt": {"linear_solver": name, "print_level": 0, "sb": "yes"}})
-    probe(x0=1.0)
-    return probe.stats()["return_status"] != "Invalid_Option"
-
-
-def _loadable(name: str, _obj: object) -> str | None:
-    return None if _linear_solver_loads(name) else "is not available in this IPOPT build"
-
-
-# The IPOPT options an [ik.extra] table may set, with the types and ranges of IPOPT's options
-# reference; anything else is refused by name rather than left to fail inside the solver.
-IPOPT_OPTIONS: dict[str, tuple[Rule, ...]] = {
-    "tol": (number, gt(0.0)),
-    "acceptable_tol": (number, gt(0.0)),
-    "acceptable_iter": (integer, ge(0), le(IPOPT_INT_MAX)),
-    "acceptable_constr_viol_tol": (number, gt(0.0)),
-    "constr_viol_tol": (number, gt(0.0)),
-    "dual_inf_tol": (number, gt(0.0)),
-    "compl_inf_tol": (number, gt(0.0)),
-    "max_iter": (integer, ge(1), le(IPOPT_INT_MAX)),
-    "max_wall_time": (number, gt(0.0)),
-    "max_cpu_time": (number, gt(0.0)),
-    "print_level": (integer, ge(0), le(12)),
-    "mu_strategy": (string, one_of("monotone", "adaptive")),
-    "mu_init": (number, gt(0.0)),
-    "mu_min": (number, gt(0.0)),
-    "bound_push": (number, gt(0.0)),
-    "bound_frac": (number, gt(0.0), le(0.5)),
-    "linear_solver": (string, one_of("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97"),
-                      _loadable),
-    "hessian_approximation": (string, one_of("exact", "limited-memory")),
-    "limited_memory_max_history": (integer, ge(0), le(IPOPT_INT_MAX)),
-    "nlp_scaling_method": (string, one_of("none", "gradient-based", "equilibration-based")),
-    "warm_start_init_point": (string, one_of("yes", "no")),
-    "derivative_test": (string, one_of("none", "first-order", "second-order")),
-}
-
-
-def _library_memory(p: IKParams) -> tuple[float, str]:
-    return p.library_size * SEED_SAMPLE_BYTES, "the seed library's samples"
-
-
-@dataclass(frozen=True)
-class IKParams(Checked):
-    """IK tolerances, singularity and tension margins, weights and budgets (units in the names)."""
-
-    position_tol_m: float = checked(1e-3, gt(0.0), le(1.0))
-    angle_tol_deg: float = checked(2.0, gt(0.0), le(180.0))
-    sigma_threshold: float = checked(0.06, ge(0.0))  # paper: singular region σmin < 0.06
-    sigma_margin: float = checked(0.01, ge(0.0))  # preset margin added to the threshold
-    # required distance of every tension from both limits
-    tension_margin_n: float = checked(1.0, ge(0.0))
-    posture_weight: float = checked(1.0, ge(0.0))  # on Σ((q - q_seed) / range)²
-    margin_weight: float = checked(0.1, ge(0.0))  # on -s / ((T_max - T_min) / 2)
-    max_starts: int = checked(4, ge(1), le(1000))  # IPOPT starts before the failure is diagnosed
-    diagnose_starts: int = checked(2, ge(1), le(1000))  # starts per relaxation level of the diagnosis
-    max_iter: int = checked(50, ge(1), le(IPOPT_INT_MAX))
-    max_solve_s: float = checked(0.5, gt(0.0), le(3600.0))  # wall-clock budget of one IPOPT start
-    # random configurations sampled for seeds (kept if valid)
-    library_size: int = checked(20000, ge(1), fits_memory(_library_memory))
-    library_seed: int = checked(0, ge(0))  # numpy's generators refuse negative seeds
-    # how many metres of tip distance one radian of approach is worth
-    seed_direction_m: float = checked(0.3, *LENGTH)
-    ipopt_tol: float = checked(1e-6, gt(0.0))
-    compile: bool = True  # compile the NLP to C once (cached); falls back if no C compiler
-    # gap the NLP keeps beyond the collision world's margins
-    clearance_buffer_m: float = checked(2e-4, ge(0.0), le(MAX_LENGTH_M))
-    # plane sets per start: at the seed, then at a colliding answer
-    clearance_rounds: int = checked(2, ge(1), le(100))
-    # longest piece of a link that gets planes of its own
-    section_length_m: float = checked(0.2, *LENGTH)
-    # further IPOPT options, by name (IPOPT_OPTIONS)
-    extra: dict[str, int | float | str] = field(default_factory=dict,
-                                                metadata=rules(options(IPOPT_OPTIONS, "IPOPT option")))
-
-    @property
-    def sigma_required(self) -> float:
-        return self.sigma_threshold + self.sigma_margin
-
-    @classmethod
-    def load(cls, path: str | Path) -> IKParams:
-        """Read from the [ik] table of a TOML file; unknown keys are rejected."""
-        return load_dataclass(cls, path, table="ik")
 
 
 @dataclass(frozen=True)
@@ -221,194 +126,6 @@ class IKResult:
 
 
 @dataclass(frozen=True)
-class _Check:
-    """The independent re-check of one configuration against one target."""
-
-    q: np.ndarray
-    position_error: float
-    angle_error_deg: float
-    sigma_min: float
-    tensions: np.ndarray | None
-    margin_n: float
-    tension_reason: str
-    colliding: bool = False  # the exact coal check of the scene (False without a scene)
-
-
-@dataclass(frozen=True)
-class _Target:
-    position: np.ndarray
-    approach: np.ndarray
-    force: np.ndarray
-
-
-def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(d, u)
-
-
-def _target_of(target: Any, approach: Any, force: Any) -> _Target:
-    """A target from user input: 3 finite numbers each, a non-zero approach (made unit)."""
-
-    def vec(v: Any, name: str) -> np.ndarray:
-        a = np.asarray(v, dtype=float).reshape(-1)
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise UserInputError(f"{name} must be 3 finite numbers, got {v!r}")
-        return a
-
-    d = vec(approach, "approach")
-    scale = float(np.max(np.abs(d)))
-    if scale == 0.0:
-        raise UserInputError(f"approach must be a non-zero direction, got {approach!r}")
-    d = d / scale  # first to a largest component of 1: no overflow (1e300) or underflow (1e-320)
-    F = np.zeros(3) if force is None else vec(force, "force")
-    magnitude = float(np.max(np.abs(F)))
-    if magnitude > MAX_TIP_FORCE_N:
-        raise UserInputError(f"force {magnitude:g} N on the probe tip is beyond any sensor's load "
-                             f"(at most {MAX_TIP_FORCE_N:g} N per component)")
-    return _Target(vec(target, "target"), d / np.linalg.norm(d), F)
-
-
-def _measure(robot: Robot, q: np.ndarray, tgt: _Target) -> _Check:
-    """The re-check's numbers, independent of the NLP: Pinocchio FK, the SVD of J, the exact
-    statics test under the target's force (its max-margin tensions). The scene is left out."""
-    state = robot.state(q)
-    err = float(np.linalg.norm(state.tip_position - tgt.position))
-    cos = float(np.clip(state.probe_axis @ tgt.approach, -1.0, 1.0))
-    T, margin, reason = None, math.inf, ""
-    if robot.cables is not None:
-        res = robot.tension_solver.solve(*balance_system(robot, state, tgt.force))
-        T, margin, reason = res.tensions, res.margin_n, res.reason
-    return _Check(q, err, math.degrees(math.acos(cos)), state.sigma_min, T, margin, reason)
-
-
-def _judge(robot: Robot, prm: IKParams, c: _Check) -> tuple[str, str]:
-    """Reach, limits, σmin and tensions of a measured pose, the scene left out."""
-    if c.position_error > prm.position_tol_m or c.angle_error_deg > prm.angle_tol_deg:
-        return "unreachable", (
-            f"pose misses the target by {c.position_error * 1000:.3g} mm and "
-            f"{c.angle_error_deg:.3g}° (tolerances {prm.position_tol_m * 1000:g} mm, "
-            f"{prm.angle_tol_deg:g}°)"
-        )
-    violations = robot.limit_violations(c.q, tol=1e-9)
-    if violations:
-        return "unreachable", f"joint limit: {violations[0]}"
-    if c.sigma_min < prm.sigma_required - 1e-6:
-        return "singular", (
-            f"σmin = {c.sigma_min:.4g} < {prm.sigma_required:g} "
-            f"(threshold {prm.sigma_threshold:g} + margin {prm.sigma_margin:g})"
-        )
-    if c.margin_n < prm.tension_margin_n - 1e-6:
-        # Six digits: a margin just short of the requirement must not print as equal to it.
-        reason = c.tension_reason or f"tension margin {c.margin_n:.6g} N"
-        return "tension-infeasible", (f"{reason}; required margin {prm.tension_margin_n:g} N")
-    return "solved", ""
-
-
-def _judge_tensions(robot: Robot, q: np.ndarray, tensions: Any, force: np.ndarray,
-                    prm: IKParams) -> tuple[str, str]:
-    """Whether an answer's own tensions balance the load under `force` and keep the margin."""
-    m = len(robot.cables) if robot.cables is not None else 0
-    T = np.asarray(tensions, dtype=float).reshape(-1)
-    if T.shape != (m,) or not np.all(np.isfinite(T)):
-        raise UserInputError(f"tensions must be {m} finite numbers (N), got {tensions!r}")
-    if not m:
-        return "solved", ""
-    J_L, rhs = balance_system(robot, robot.state(q), force)
-    residual = float(np.abs(J_L.T @ T - rhs).max())
-    if residual > STATICS_TOL_N_M * max(1.0, float(np.abs(rhs).max())):
-        return "tension-infeasible", (
-            f"the answer's tensions do not balance the load: |J_Lᵀ T - rhs| = {residual:.3g} N·m "
-            f"(tolerance {STATICS_TOL_N_M:g} N·m)"
-        )
-    lim = robot.tension
-    margins = np.minimum(T - lim.min_n, lim.max_n - T)
-    worst = int(np.argmin(margins))
-    if margins[worst] < prm.tension_margin_n - 1e-6:
-        return "tension-infeasible", (
-            f"the answer's tensions leave cable {worst + 1} at {T[worst]:.6g} N, "
-            f"{margins[worst]:.3g} N inside [{lim.min_n:g}, {lim.max_n:g}] N; "
-            f"required margin {prm.tension_margin_n:g} N"
-        )
-    return "solved", ""
-
-
-def pose_verdict(
-    robot: Robot,
-    q: np.ndarray,
-    tensions: np.ndarray | None,
-    target: np.ndarray | list[float],
-    approach: np.ndarray | list[float],
-    force: np.ndarray | list[float] | None = None,
-    params: IKParams | None = None,
-) -> tuple[str, str]:
-    """The independent re-check that IKSolver runs on every IPOPT answer, callable on its own.
-
-    Judges a candidate answer q for a probe target (world, m), approach (world, any length) and
-    tip force (world, N) from q alone, whatever the NLP claimed: FK reach and probe axis (a
-    reversed probe misses by 180°), joint limits, σmin against threshold + margin, and the exact
-    statics test under `force` (the max-margin tensions must keep the tension margin). If the
-    answer carries tensions of its own (e.g. the NLP's), they must also balance that load to
-    STATICS_TOL_N_M and keep the margin. The scene is left out (IKSolver adds its coal check).
-    Returns (status, reason): "solved" and "", or a failure status of STATUSES and why.
-    """
-    prm = params or IKParams()
-    q = robot.check_q(q)
-    tgt = _target_of(target, approach, force)
-    status, reason = _judge(robot, prm, _measure(robot, q, tgt))
-    if status == "solved" and tensions is not None:
-        return _judge_tensions(robot, q, tensions, tgt.force, prm)
-    return status, reason
-
-
-@dataclass(frozen=True)
-class _BatchVerdict:
-    """σmin, tension margin (inf without cables, gravity only), tips and probe axes of N poses."""
-
-    sigma_min: np.ndarray
-    margin_n: np.ndarray
-    tips: np.ndarray
-    axes: np.ndarray
-
-
-def _batch_verdict(robot: Robot, batch: BatchKinematics, Q: np.ndarray) -> _BatchVerdict:
-    st = batch.placements(Q)
-    sigma = singular_values(batch.tip_jacobians(st))[:, -1]
-    margin = np.full(len(Q), math.inf)
-    if robot.cables is not None:
-        _, margin, _ = robot.tension_solver.solve_batch(*batch.balance_system(st))
-    frame = robot.model.frames[robot.tip_frame_id]
-    R_tip = st.R[frame.parentJoint] @ frame.placement.rotation
-    axes = R_tip[:, :, 2] @ robot.mount.rotation.T
-    return _BatchVerdict(sigma, margin, batch.tip_positions(st), axes)
-
-
-class SeedLibrary:
-    """Valid configurations (within limits, non-singular, tension-feasible) indexed by probe pose."""
-
-    def __init__(self, robot: Robot, batch: BatchKinematics, params: IKParams) -> None:
-        rng = np.random.default_rng(params.library_seed)
-        Q = robot.random_q(params.library_size, rng)
-        v = _batch_verdict(robot, batch, Q)
-        keep = (v.sigma_min >= params.sigma_required) & (v.margin_n >= params.tension_margin_n)
-        self.q, self.tips, self.axes = Q[keep], v.tips[keep], v.axes[keep]
-        self._scale = params.seed_direction_m
-        self._tree = cKDTree(np.hstack((self.tips, self._scale * self.axes))) if len(self.q) else None
-
-    def __len__(self) -> int:
-        return len(self.q)
-
-    def nearest(self, target: np.ndarray, approach: np.ndarray, k: int) -> np.ndarray:
-        """Indices of the k samples closest to (target, approach)."""
-        if self._tree is None:
-            return np.zeros(0, dtype=int)
-        k = min(k, len(self.q))
-        _, idx = self._tree.query(np.r_[target, self._scale * approach], k=k)
-        return np.atleast_1d(idx)
-
-
-@dataclass(frozen=True)
 class _TensionTerms:
     groups: dict[str, tuple[ca.SX, float, float]]
     variables: list[ca.SX]
@@ -416,6 +133,13 @@ class _TensionTerms:
     upper: list[float]
     margin_objective: ca.SX
     regulariser: ca.SX
+
+
+def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
 
 
 def _singular_rows(J: ca.SX, sigma: float) -> ca.SX:
@@ -435,8 +159,12 @@ class IKSolver:
         collision: CollisionWorld | None = None,
     ) -> None:
         """`collision`, a scene world for this robot at its carrier pose (the robot's mount),
-        adds clearance rows to the NLP and gives the exact verdict on every answer; it may be
-        moved with `set_base` between solves (the rows read its scene at each start).
+        adds clearance rows to the NLP and gives the exact verdict on every answer.
+
+        The NLP is written in the arm's base frame with gravity a parameter, so `set_base`
+        moves the solver (robot and world) to another carrier pose without building anything
+        again: the compiled NLP is shared by every pose (and cached on disk), the seed library
+        by every pose with the same tilt.
 
         A robot with closed-form seeds (`robot.analytic_seeds`, the paper arm's hierarchical IK)
         gets them as starts after the nearest library sample."""
@@ -446,14 +174,36 @@ class IKSolver:
         self.n = robot.nq
         self.m = len(robot.cables) if robot.cables is not None else 0
         self._batch = BatchKinematics(robot)
-        self.library = SeedLibrary(robot, self._batch, self.params)
+        self._libraries = SeedLibraries(self.params)
         self._build()
+
+    @property
+    def library(self) -> SeedLibrary:
+        """The seed library for the current carrier pose's gravity (base frame)."""
+        return self._libraries.for_robot(self.robot, self._batch)
+
+    def seed_gap(self, target: np.ndarray, approach: np.ndarray) -> float:
+        """How far a probe pose (world) is from the nearest seed-library pose: tip metres plus
+        `seed_direction_m` per unit of axis chord (a cheap screen of hopeless targets)."""
+        base = self._in_base(_target_of(target, approach, None))
+        return self.library.gap(base.position, base.approach)
+
+    def set_base(self, pose: CarrierPose) -> None:
+        """Move the solver to another carrier pose: the robot's mount, gravity and the world.
+
+        A pose outside the scene's corridor or mast range raises CarrierPoseError (the world
+        refuses it) and leaves the solver where it was."""
+        if self.collision is not None:
+            self.collision.set_base(pose)
+        self.robot = self.robot.with_mount(pose.se3())
+        self._batch = BatchKinematics(self.robot)
 
     # --- the NLP ----------------------------------------------------------------------------
 
     def _build(self) -> None:
         robot, prm, n = self.robot, self.params, self.n
-        ex = robot_expressions(robot)
+        base_g = ca.SX.sym("g", 3)  # gravity in the base frame: the carrier's tilt
+        ex = base_frame_expressions(robot, base_g)
         # Plane slots per section: the structure and the cables, once per round.
         self._clearance = (
             ClearanceRows(robot, ex.model, prm.section_length_m, OBSTACLES * prm.clearance_rounds)
@@ -463,6 +213,7 @@ class IKSolver:
         P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
         target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
         q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
+        P = ca.vertcat(P, base_g)
         # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
         # instead of constraining it, and drops the other terms.
         keep = 1.0 - reach_weight
@@ -493,12 +244,12 @@ class IKSolver:
 
     def _tension_terms(self, ex: Any, F: ca.SX) -> _TensionTerms:
         """Tensions t (scaled by T_max) and the common margin s: statics rows, bounds, objective."""
-        robot, prm, n, m = self.robot, self.params, self.n, self.m
+        robot, prm, m = self.robot, self.params, self.m
         lim = robot.tension
         scale = lim.max_n  # tensions enter scaled to O(1)
         t, s = ca.SX.sym("t", m), ca.SX.sym("s")
         # Statics rows in units of the largest gravity torque at rest, so they are O(1).
-        torque_scale = max(1.0, float(np.abs(robot.gravity(np.zeros(n))).max()))
+        torque_scale = _torque_scale(robot)
         # The rows of `balance_system` (ball joints as torques about their centres), so the
         # NLP and the exact re-check agree at θb = 0, where the coordinate rows go blind.
         statics = (
@@ -560,15 +311,18 @@ class IKSolver:
         approach: np.ndarray | list[float],
         force: np.ndarray | list[float] | None = None,
         seed: np.ndarray | None = None,
+        acceptance_deg: float = 0.0,
     ) -> IKResult:
         """IK for a probe tip `target` (world, m) pointing along `approach` (world, any length).
 
         `force` is the external force on the tip (world, N); `seed` a posture to start from and
-        stay close to (e.g. the previous viewpoint's answer). Malformed input (wrong size,
+        stay close to (e.g. the previous viewpoint's answer). `acceptance_deg` > 0 is the
+        sensor's acceptance cone: the probe axis z need only satisfy dᵀz ≥ cos θ, one inequality
+        in place of the two equalities of the exact approach. Malformed input (wrong size,
         non-finite, zero approach) raises UserInputError; every solver outcome is an IKResult.
         """
         t0 = time.perf_counter()
-        tgt = self._validated(target, approach, force)
+        tgt = self._validated(target, approach, force, acceptance_deg)
         distance = math.hypot(*(tgt.position - self.robot.mount.translation))  # no overflow at 1e300
         if not distance <= self.robot.reach_m:  # no seed, no NLP: nothing near can get there
             return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
@@ -605,23 +359,31 @@ class IKSolver:
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
 
     def check(
-        self, q: np.ndarray, target: np.ndarray, approach: np.ndarray, force: np.ndarray | None = None
+        self, q: np.ndarray, target: np.ndarray, approach: np.ndarray, force: np.ndarray | None = None,
+        acceptance_deg: float = 0.0,
     ) -> tuple[bool, str]:
         """Independent verdict on a configuration for a target: (valid, reason if not)."""
-        tgt = self._validated(target, approach, force)
+        tgt = self._validated(target, approach, force, acceptance_deg)
         c = self._check(np.asarray(q, float), tgt)
         return self._valid(c), self._verdict(c)[1]
 
     # --- internals --------------------------------------------------------------------------
 
-    def _validated(self, target: Any, approach: Any, force: Any) -> _Target:
+    def _validated(self, target: Any, approach: Any, force: Any, acceptance_deg: float = 0.0) -> _Target:
         world = self.collision
         if world is not None and not self.robot.mount.isApprox(world.base.se3(), 1e-9):
             raise ValueError(  # a programming error, not a user's: the two frames must be one
                 "the robot's mount and the collision world's carrier pose differ; build both "
                 "with CollisionWorld.on_carrier(robot, scene, pose)"
             )
-        return _target_of(target, approach, force)
+        return _target_of(target, approach, force, acceptance_deg)
+
+    def _in_base(self, tgt: _Target) -> _Target:
+        """The target, approach and force in the arm's base frame (the NLP's frame)."""
+        M = self.robot.mount
+        R = M.rotation
+        return replace(tgt, position=R.T @ (tgt.position - M.translation), approach=R.T @ tgt.approach,
+                       force=R.T @ tgt.force)
 
     def _seeds(self, tgt: _Target, seed: np.ndarray | None) -> list[np.ndarray]:
         seeds = (
@@ -631,7 +393,8 @@ class IKSolver:
         )
         k = self.params.max_starts + self.params.diagnose_starts
         # In a scene, look further and start from the collision-free samples first.
-        near = self.library.nearest(tgt.position, tgt.approach, 3 * k if self.collision else k)
+        base = self._in_base(tgt)
+        near = self.library.nearest(base.position, base.approach, 3 * k if self.collision else k)
         seeds += self._free_first([self.library.q[i] for i in near])[:k]
         if not seeds:
             seeds.append((self.robot.lower + self.robot.upper) / 2.0)
@@ -639,11 +402,11 @@ class IKSolver:
 
     def _analytic_seeds(self, tgt: _Target) -> list[np.ndarray]:
         """Closed-form candidates, the valid ones first, by tension margin then σmin."""
-        robot, M = self.robot, self.robot.mount
+        robot, base = self.robot, self._in_base(tgt)
         lower, upper = robot.lower, robot.upper
         Q = robot.analytic_seeds(
-            M.rotation.T @ (tgt.position - M.translation),
-            M.rotation.T @ tgt.approach,
+            base.position,
+            base.approach,
             lower,
             upper,
             phis=np.linspace(lower[1], upper[1], 5),
@@ -714,11 +477,17 @@ class IKSolver:
     ) -> tuple[np.ndarray | None, int]:
         """One IPOPT start; `relax` names constraint groups to drop, `planes` are the clearance
         planes (none: every clearance row holds). Returns (q or None, iterations)."""
-        u, w = _perpendicular_basis(tgt.approach)
-        p = np.r_[tgt.position, u, w, tgt.approach, tgt.force, q_seed, 1.0 if reach else 0.0]
+        base = self._in_base(tgt)
+        u, w = _perpendicular_basis(base.approach)
+        p = np.r_[base.position, u, w, base.approach, base.force, q_seed, 1.0 if reach else 0.0,
+                  self.robot.model.gravity.linear]
         if self._clearance is not None:
             p = np.r_[p, (planes if planes is not None else self._clearance.inactive()).ravel()]
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        if tgt.acceptance_deg > 0.0 and "axis" not in relax:
+            # The cone: the two axis equalities give way to dᵀz ≥ cos θ (the axis_sign row).
+            lbg[self._rows["axis"]], ubg[self._rows["axis"]] = -math.inf, math.inf
+            lbg[self._rows["axis_sign"]] = math.cos(math.radians(tgt.acceptance_deg))
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         for name in relax:
             if name == "tension":
@@ -896,3 +665,17 @@ def _compiled(nlp: ca.Function) -> Path | None:
 
 def _task_error(c: _Check) -> float:
     return c.position_error + 0.01 * c.angle_error_deg
+
+
+def _torque_scale(robot: Robot) -> float:
+    """The largest gravity torque at q = 0 over gravity along ±x, ±y, ±z of the base frame (N·m,
+    at least 1): the statics rows' unit, the same for every carrier pose, so one NLP serves all."""
+    model = robot.model.copy()
+    data = model.createData()
+    q0 = robot.E @ np.zeros(robot.nq)
+    g = np.linalg.norm(model.gravity.linear)
+    worst = 1.0
+    for axis in np.vstack((np.eye(3), -np.eye(3))):
+        model.gravity = pin.Motion(g * axis, np.zeros(3))
+        worst = max(worst, float(np.abs(robot.E.T @ pin.computeGeneralizedGravity(model, data, q0)).max()))
+    return worst

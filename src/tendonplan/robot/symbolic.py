@@ -169,14 +169,15 @@ class SymbolicModel:
             ends.append(pose.apply(f.placement.act(np.asarray(xyz, dtype=float))))
         return ca.norm_2(ends[1] - ends[0])
 
-    def potential(self) -> ca.SX:
-        """Gravity potential V(q) = -Σ m_i gᵀ c_i over the bodies (joules)."""
-        g = np.asarray(self.model.gravity.linear, dtype=float)
+    def potential(self, g: ca.SX | None = None) -> ca.SX:
+        """Gravity potential V(q) = -Σ m_i gᵀ c_i over the bodies (joules); g in the base frame,
+        the model's own gravity unless given (a symbol makes the mount a parameter)."""
+        g = ca.DM(np.asarray(self.model.gravity.linear, dtype=float)) if g is None else g
         V = ca.SX(0.0)
         for i in range(1, self.model.njoints):
             inertia = self.model.inertias[i]
             if inertia.mass != 0.0:
-                V -= inertia.mass * ca.dot(ca.DM(g), self._poses[i].apply(inertia.lever))
+                V -= inertia.mass * ca.dot(g, self._poses[i].apply(inertia.lever))
         return V
 
     def mass_moment(self, joints: Iterable[int]) -> tuple[ca.SX, float]:
@@ -189,9 +190,9 @@ class SymbolicModel:
                 M += inertia.mass
         return S, M
 
-    def gravity(self) -> ca.SX:
+    def gravity(self, g: ca.SX | None = None) -> ca.SX:
         """Generalized gravity ∇V(q) = Eᵀ g_urdf(q), the torque that holds the arm still."""
-        return ca.gradient(self.potential(), self.q)
+        return ca.gradient(self.potential(g), self.q)
 
     # ---- functions ---------------------------------------------------------------------
 
@@ -243,19 +244,29 @@ class RobotExpressions:
 
 def robot_expressions(robot: Robot) -> RobotExpressions:
     """Expressions of a Robot's tip (in the world, through its mount), cables and gravity."""
+    g = ca.DM(np.asarray(robot.model.gravity.linear, dtype=float))  # base frame (Robot sets it)
+    return _expressions(robot, robot.mount, g)
+
+
+def base_frame_expressions(robot: Robot, base_g: ca.SX) -> RobotExpressions:
+    """The same in the arm's base frame, with gravity `base_g` (base frame) a symbol: the tip,
+    its Jacobian and the tip force F are base-frame quantities, so one set of expressions serves
+    every carrier pose (the pose only rotates the target, F and g into the base frame)."""
+    return _expressions(robot, pin.SE3.Identity(), base_g)
+
+
+def _expressions(robot: Robot, world_T_base: pin.SE3, base_g: ca.SX | ca.DM) -> RobotExpressions:
     sym = SymbolicModel(robot.model, robot.E)
     R_base, p_base = sym.frame_pose(robot.tip_frame)
-    mount_R = ca.DM(robot.mount.rotation)
-    p = ca.mtimes(mount_R, p_base) + ca.DM(robot.mount.translation)
+    mount_R = ca.DM(world_T_base.rotation)
+    p = ca.mtimes(mount_R, p_base) + ca.DM(world_T_base.translation)
     anchors = robot.cables.anchors if robot.cables is not None else ()
     L = sym.cable_lengths(anchors)
     J_L = ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq)
     J = ca.jacobian(p, sym.q)
-    # the model's gravity vector is already expressed in the base frame (Robot sets it)
-    grad_V = sym.gravity()
+    grad_V = sym.gravity(base_g)
     A, load, force = ca.SX(J_L), -grad_V, ca.SX(J.T)
     if robot.cables is not None and robot.ball_joints:
-        g = ca.DM(np.asarray(robot.model.gravity.linear, dtype=float))
         x = [sym.point(frame, xyz) for cable in anchors for frame, xyz in cable]
         for ball, moved in zip(robot.ball_joints, robot.cables.moved_by(robot.ball_joints),
                                strict=True):
@@ -263,7 +274,7 @@ def robot_expressions(robot: Robot) -> RobotExpressions:
             _, centre = sym.joint_pose(ball.joints[0])
             A[:, cols] = _torque_arms(robot, x, centre, moved)
             S, M = sym.mass_moment(ball.moved)
-            load[cols] = ca.cross(S - M * centre, g)
+            load[cols] = ca.cross(S - M * centre, base_g)
             force[cols, :] = ca.mtimes(_skew_sx(p_base - centre), mount_R.T)
     return RobotExpressions(
         q=sym.q,

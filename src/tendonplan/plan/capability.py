@@ -1,0 +1,516 @@
+"""A capability map of the arm (as in Reuleaux): which probe poses valid configurations reach.
+
+One map per robot, validity settings and tilt, in the arm's base frame. A carrier pose is
+world_T_base = Trans(x, y, z) · Rz(yaw) · Rx(tilt), so gravity in the base frame is
+g_base = Rx(tilt)ᵀ (0, 0, -9.81) m/s² whatever x, y, z and yaw are: the map depends on the tilt
+only, and one map per allowed tilt serves every stop.
+
+Build: draw `samples` configurations uniformly in the coordinate box (so within limits), take
+each one's probe tip p and probe axis z (the tip frame's +Z, pointing at the jacket) in the base
+frame, and count it in the cell (voxel of p) × (direction bin of z). A sample is valid when it is
+non-singular (σmin of the tip position Jacobian ≥ sigma_required) and tension-feasible (the exact
+max-margin statics test keeps every tension ≥ tension_margin_n inside its limits) under g_base and
+the probe's contact force F_base = -contact_force_n · z (the jacket pushes back along the axis).
+Self-collision and the scene are not in the map: the stops stage confirms with the scene IK.
+
+Score of a pose (p, d) with acceptance θ: the best valid share valid/count over the cells within
+the map's resolution of it, i.e. the 3 × 3 × 3 voxels around p's voxel × every bin whose centre is
+within θ + r of d (r the bins' covering radius). Those cells hold every sample whose tip is within
+voxel_m of p on each axis and whose axis is within θ of d, so a score of 0 means that no valid
+sample lies within that resolution: the IK need not be tried.
+
+Storage is sparse: sorted flat cell indices c = voxel · D + bin with per-cell counts, valid counts
+and one witness (the index of a valid sample, regenerated on demand from the seed). Scoring uses a
+dense copy of the valid shares over the box of valid voxels, dilated by one voxel on every axis
+(a separable 3 × 3 × 3 max filter), so one query costs one voxel row and one D-vector of dots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from tendonplan.config import (
+    Checked,
+    atomic_path,
+    checked,
+    fits_memory,
+    ge,
+    gt,
+    integer,
+    le,
+    memory_complaint,
+)
+from tendonplan.errors import UserInputError
+from tendonplan.plan.capability_bins import DirectionBins, VoxelGrid
+from tendonplan.plan.ik import _batch_verdict
+from tendonplan.robot.batch import BatchKinematics
+from tendonplan.robot.joints import joint_kind
+from tendonplan.robot.model import STANDARD_GRAVITY, Robot
+
+FORMAT_VERSION = 1  # of the cache file: bump when the arrays or their meaning change
+SAMPLE_CHUNK = 8192  # configurations per block: build and witness regeneration use the same draws
+QUERY_CHUNK = 1 << 14  # poses per block of `score`: bounds its (N, D) arrays
+SHARE_SCALE = 65535  # dense scores are uint16, rounded up so that a positive share stays positive
+MAX_CONTACT_FORCE_N = 1e6  # as the IK's bound on a tip force
+# Peak bytes per sample held while building: the block's batch kinematics and statics (3.5 KiB
+# measured for 7 joints, see plan/ik.py) are per block; per sample only its cell entry stays
+# (int64 cell, two int32 counts, int64 witness), twice while blocks are merged.
+BLOCK_BYTES = SAMPLE_CHUNK * 4096
+CELL_BYTES = 2 * 24
+ProgressFn = Callable[[int, int], None]
+
+
+def _build_memory(p: CapabilityParams) -> tuple[float, str]:
+    return BLOCK_BYTES + p.samples * CELL_BYTES, "the capability map's samples"
+
+
+@dataclass(frozen=True)
+class CapabilityParams(Checked):
+    """Resolution and sampling of a capability map (a [capability] preset table later).
+
+    Defaults from benchmarks/capability.py on the paper arm: 5 cm voxels and 256 bins (covering
+    radius 8.4°) keep the map conservative against the IK while most map-positive random poses
+    are solvable; 1e6 samples build in about 10 s on 2 cores.
+    """
+
+    voxel_m: float = checked(0.05, gt(0.0), le(1.0))  # side of a voxel in the base frame
+    direction_bins: int = checked(256, integer, ge(8), le(100_000))  # bins on the sphere
+    samples: int = checked(1_000_000, integer, ge(1), le(10**9), fits_memory(_build_memory))
+    seed: int = checked(0, integer, ge(0))  # numpy's generators refuse negative seeds
+
+
+@dataclass(frozen=True)
+class ValiditySettings:
+    """What makes a sample valid, besides the coordinate limits (units in the names)."""
+
+    tilt_rad: float
+    sigma_required: float
+    tension_margin_n: float
+    contact_force_n: float
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("tilt_rad", -4 * math.pi, 4 * math.pi), ("sigma_required", 0.0, 1e3),
+                             ("tension_margin_n", 0.0, 1e9), ("contact_force_n", 0.0, MAX_CONTACT_FORCE_N)):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
+                raise UserInputError(f"capability map: {name} must be a finite number in "
+                                     f"[{lo:g}, {hi:g}], got {value!r}")
+
+
+def rx(angle_rad: float) -> np.ndarray:
+    """Rotation about the base x axis (the carrier's forward axis) by angle_rad."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+@dataclass
+class _Cells:
+    """Sorted unique flat cells with their sample counts, valid counts and first valid sample."""
+
+    cells: np.ndarray  # (C,) int64, voxel · D + bin
+    count: np.ndarray  # (C,) int32
+    valid: np.ndarray  # (C,) int32
+    witness: np.ndarray  # (C,) int64 sample index of a valid sample, -1 if none
+
+    @classmethod
+    def of_samples(cls, cells: np.ndarray, valid: np.ndarray, first_index: int) -> _Cells:
+        uniq, inverse, count = np.unique(cells, return_inverse=True, return_counts=True)
+        n_valid = np.bincount(inverse, weights=valid, minlength=len(uniq)).astype(np.int32)
+        witness = np.full(len(uniq), -1, dtype=np.int64)
+        rows = np.flatnonzero(valid)[::-1]  # reversed: the first valid sample is written last
+        witness[inverse[rows]] = first_index + rows
+        return cls(uniq, count.astype(np.int32), n_valid, witness)
+
+    @classmethod
+    def merged(cls, parts: list[_Cells]) -> _Cells:
+        if not parts:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(empty, empty.astype(np.int32), empty.astype(np.int32), empty)
+        cells = np.concatenate([p.cells for p in parts])
+        uniq, inverse = np.unique(cells, return_inverse=True)
+        count = np.bincount(inverse, np.concatenate([p.count for p in parts]), len(uniq))
+        valid = np.bincount(inverse, np.concatenate([p.valid for p in parts]), len(uniq))
+        witness = np.concatenate([p.witness for p in parts])
+        big = np.iinfo(np.int64).max
+        first = np.full(len(uniq), big, dtype=np.int64)
+        np.minimum.at(first, inverse, np.where(witness >= 0, witness, big))
+        return cls(uniq, count.astype(np.int32), valid.astype(np.int32),
+                   np.where(first == big, -1, first))
+
+
+class CapabilityMap:
+    """Sampled capability of one robot at one tilt and validity setting, in the base frame."""
+
+    def __init__(self, *, key: str, params: CapabilityParams, settings: ValiditySettings,
+                 reach_m: float, lower: np.ndarray, upper: np.ndarray, cells: _Cells,
+                 totals: dict[str, int], build_s: float) -> None:
+        self.key = key
+        self.params = params
+        self.settings = settings
+        self.reach_m = reach_m
+        self.lower, self.upper = lower, upper
+        self.grid = VoxelGrid.around(reach_m, params.voxel_m)
+        self.bins = DirectionBins(params.direction_bins)
+        self._cells = cells
+        self.totals = totals
+        self.build_s = build_s
+        self._dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._centres32 = self.bins.centres.astype(np.float32)
+
+    # --- building ---------------------------------------------------------------------------
+
+    @classmethod
+    def build(cls, robot: Robot, *, tilt_rad: float, sigma_required: float, tension_margin_n: float,
+              contact_force_n: float = 0.0, params: CapabilityParams | None = None,
+              progress: ProgressFn | None = None) -> CapabilityMap:
+        """Sample the robot's configurations and bin them (module docstring).
+
+        Args:
+            robot: any Robot; its own mount is ignored, the base is tilted by Rx(tilt_rad).
+            tilt_rad: tilt of the base about the carrier's forward axis (rad).
+            sigma_required: smallest admissible σmin of the tip position Jacobian (m/rad).
+            tension_margin_n: required distance of every tension from both limits (N); a robot
+                without cables has no tension test.
+            contact_force_n: the probe's push along its axis (N), 0 for non-contact sensing.
+            params: resolution and sampling; CapabilityParams() by default.
+            progress: called with (samples done, samples) after every block.
+        """
+        params = params or CapabilityParams()
+        settings = ValiditySettings(float(tilt_rad), float(sigma_required), float(tension_margin_n),
+                                    float(contact_force_n))
+        t0 = time.perf_counter()
+        mounted = robot.with_mount(pin.SE3(rx(settings.tilt_rad), np.zeros(3)))
+        sampler = _Sampler(mounted, settings, params)
+        cells, totals = sampler.run(progress)
+        return cls(key=cache_key(robot, settings, params), params=params, settings=settings,
+                   reach_m=float(robot.reach_m), lower=robot.lower.copy(), upper=robot.upper.copy(),
+                   cells=cells, totals=totals, build_s=time.perf_counter() - t0)
+
+    @classmethod
+    def load_or_build(cls, robot: Robot, *, tilt_rad: float, sigma_required: float,
+                      tension_margin_n: float, contact_force_n: float = 0.0,
+                      params: CapabilityParams | None = None, cache_dir: Path | None = None,
+                      progress: ProgressFn | None = None) -> CapabilityMap:
+        """The cached map for these inputs if there is one, else build it and cache it."""
+        params = params or CapabilityParams()
+        settings = ValiditySettings(float(tilt_rad), float(sigma_required), float(tension_margin_n),
+                                    float(contact_force_n))
+        path = (cache_dir or default_cache_dir()) / f"capability_{cache_key(robot, settings, params)}.npz"
+        loaded = cls.load(path)
+        if loaded is not None:
+            return loaded
+        cmap = cls.build(robot, tilt_rad=tilt_rad, sigma_required=sigma_required,
+                         tension_margin_n=tension_margin_n, contact_force_n=contact_force_n,
+                         params=params, progress=progress)
+        cmap.save(path)
+        return cmap
+
+    # --- the disk cache ---------------------------------------------------------------------
+
+    def save(self, path: Path) -> Path:
+        """Write the map as one .npz (arrays + a JSON header), atomically."""
+        meta = {"format": FORMAT_VERSION, "key": self.key, "params": dataclasses.asdict(self.params),
+                "settings": dataclasses.asdict(self.settings), "reach_m": self.reach_m,
+                "totals": self.totals, "build_s": self.build_s}
+        c = self._cells
+        with atomic_path(path) as tmp, open(tmp, "wb") as out:
+            np.savez(out, meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
+                     cells=c.cells, count=c.count, valid=c.valid, witness=c.witness)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: Path) -> CapabilityMap | None:
+        """The map in `path`, or None if there is none or it is unreadable or of another format."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                if meta.get("format") != FORMAT_VERSION:
+                    return None
+                arrays = {k: data[k] for k in ("lower", "upper", "cells", "count", "valid", "witness")}
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+            return None  # a missing, partial or foreign file: rebuild
+        cells = _Cells(arrays["cells"], arrays["count"], arrays["valid"], arrays["witness"])
+        return cls(key=meta["key"], params=CapabilityParams(**meta["params"]),
+                   settings=ValiditySettings(**meta["settings"]), reach_m=float(meta["reach_m"]),
+                   lower=arrays["lower"], upper=arrays["upper"], cells=cells,
+                   totals={k: int(v) for k, v in meta["totals"].items()}, build_s=float(meta["build_s"]))
+
+    # --- queries ----------------------------------------------------------------------------
+
+    @property
+    def cells(self) -> np.ndarray:
+        """Sorted flat cell indices (C,) = voxel · direction_bins + bin."""
+        return self._cells.cells
+
+    @property
+    def count(self) -> np.ndarray:
+        return self._cells.count
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self._cells.valid
+
+    @property
+    def witness(self) -> np.ndarray:
+        """Per cell the index of its first valid sample (-1 if none); see `configurations`."""
+        return self._cells.witness
+
+    def cell_pose(self, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel centres (N, 3) m and bin centres (N, 3) of flat cell indices, base frame."""
+        cell = np.asarray(cell, dtype=np.int64)
+        D = len(self.bins)
+        return self.grid.centres(cell // D), self.bins.centres[cell % D]
+
+    def configurations(self, sample_index: np.ndarray) -> np.ndarray:
+        """The sampled configurations (k, n) with these indices, drawn again from the seed."""
+        wanted = np.asarray(sample_index, dtype=np.int64)
+        if wanted.size and (wanted.min() < 0 or wanted.max() >= self.params.samples):
+            raise UserInputError(f"sample indices must be in [0, {self.params.samples})")
+        out = np.empty((wanted.size, len(self.lower)))
+        rng = np.random.default_rng(self.params.seed)
+        last = int(wanted.max(initial=-1))
+        for start in range(0, last + 1, SAMPLE_CHUNK):
+            Q = _draw(rng, self.lower, self.upper, min(SAMPLE_CHUNK, self.params.samples - start))
+            here = (wanted >= start) & (wanted < start + len(Q))
+            out[here] = Q[wanted[here] - start]
+        return out
+
+    def score(self, base_p_tip: np.ndarray, base_d_approach: np.ndarray,
+              acceptance_deg: float) -> np.ndarray:
+        """Best valid share (N,) in [0, 1] within the map's resolution of each pose (module
+        docstring); 0 where no valid sample is near, and beyond the robot's reach.
+
+        Args:
+            base_p_tip: probe tip positions (N, 3) or (3,), base frame, m.
+            base_d_approach: probe axes (N, 3) or (3,), pointing at the jacket (any length).
+            acceptance_deg: the sensor's acceptance cone half-angle (deg).
+        """
+        p, d = _poses(base_p_tip, base_d_approach)
+        if not (math.isfinite(acceptance_deg) and 0.0 <= acceptance_deg <= 180.0):
+            raise UserInputError(f"acceptance_deg must be in [0, 180], got {acceptance_deg!r}")
+        out = np.zeros(len(p))
+        if not self._cells.valid.any():
+            return out
+        # float32 dots: the threshold is lowered by far more than their rounding (conservative).
+        cos_cone = math.cos(min(math.pi, math.radians(acceptance_deg) + self.bins.radius_rad)) - 1e-6
+        for s in range(0, len(p), QUERY_CHUNK):
+            block = slice(s, s + QUERY_CHUNK)
+            out[block] = self._score_block(p[block], d[block], cos_cone)
+        return out
+
+    def _score_block(self, p: np.ndarray, d: np.ndarray, cos_cone: float) -> np.ndarray:
+        """Scores of a block: the dilated shares of p's voxel row, masked to the bins whose
+        centre c has cᵀd ≥ cos(θ + r), maximised over the bins."""
+        lo, shape, rows, shares = self._dense_shares()
+        ijk, inside = self.grid.indices(p)
+        local = ijk - lo
+        inside &= np.all((local >= 0) & (local < shape), axis=1)
+        inside &= np.einsum("ni,ni->n", p, p) <= self.reach_m**2
+        local = np.where(inside[:, None], local, 0)
+        row = rows[(local[:, 0] * shape[1] + local[:, 1]) * shape[2] + local[:, 2]]
+        hit = np.flatnonzero(inside & (row >= 0))
+        out = np.zeros(len(p))
+        if hit.size:
+            in_cone = d[hit].astype(np.float32) @ self._centres32.T >= cos_cone  # (H, D)
+            # uint16 × bool stays uint16 (np.where with a Python 0 would widen to int64).
+            out[hit] = (shares[row[hit]] * in_cone).max(axis=1) / SHARE_SCALE
+        return out
+
+    def _dense_shares(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(box corner (3,), box shape (3,), row per box voxel (-1: none), shares (R, D) uint16):
+        the valid shares over the box of valid voxels ± 1, max-dilated by one voxel per axis."""
+        if self._dense is None:
+            self._dense = _dilated_shares(self._cells, self.grid, len(self.bins), self.params)
+        return self._dense
+
+    # --- summary ----------------------------------------------------------------------------
+
+    def to_json(self) -> dict[str, Any]:
+        c, t = self._cells, self.totals
+        return {
+            "key": self.key,
+            "params": dataclasses.asdict(self.params),
+            "tilt_deg": math.degrees(self.settings.tilt_rad),
+            "sigma_required": self.settings.sigma_required,
+            "tension_margin_n": self.settings.tension_margin_n,
+            "contact_force_n": self.settings.contact_force_n,
+            "reach_m": self.reach_m,
+            "voxels_per_axis": self.grid.n,
+            "direction_bin_radius_deg": math.degrees(self.bins.radius_rad),
+            "cells": len(c.cells),
+            "valid_cells": int(np.count_nonzero(c.valid)),
+            "voxels": len(np.unique(c.cells // len(self.bins))),
+            **{k: int(v) for k, v in t.items()},
+            "valid_share": t["valid"] / max(1, t["samples"]),
+            "build_s": self.build_s,
+            "self_collision": "not checked (the scene IK confirms)",
+        }
+
+
+# --- sampling ----------------------------------------------------------------------------------
+
+
+def _draw(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray, k: int) -> np.ndarray:
+    """k configurations uniform in the box, as Robot.random_q draws them (same stream)."""
+    return rng.uniform(lower, upper, size=(k, len(lower)))
+
+
+class _Sampler:
+    """Draws blocks of configurations for a robot mounted at Rx(tilt) and bins them."""
+
+    def __init__(self, mounted: Robot, settings: ValiditySettings, params: CapabilityParams) -> None:
+        self.robot = mounted
+        self.settings = settings
+        self.params = params
+        self.batch = BatchKinematics(mounted)
+        self.grid = VoxelGrid.around(mounted.reach_m, params.voxel_m)
+        self.bins = DirectionBins(params.direction_bins)
+
+    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int]]:
+        rng = np.random.default_rng(self.params.seed)
+        total = self.params.samples
+        parts: list[_Cells] = []
+        pending = 0
+        totals = dict.fromkeys(("samples", "non_singular", "tension_feasible", "valid"), 0)
+        for start in range(0, total, SAMPLE_CHUNK):
+            Q = _draw(rng, self.robot.lower, self.robot.upper, min(SAMPLE_CHUNK, total - start))
+            cells, non_singular, feasible = self._classify(Q)
+            valid = non_singular & feasible
+            parts.append(_Cells.of_samples(cells, valid, start))
+            pending += len(parts[-1].cells)
+            if pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
+                parts, pending = [_Cells.merged(parts)], len(parts[0].cells)
+            for key, mask in (("non_singular", non_singular), ("tension_feasible", feasible),
+                              ("valid", valid)):
+                totals[key] += int(np.count_nonzero(mask))
+            totals["samples"] += len(Q)
+            if progress is not None:
+                progress(start + len(Q), total)
+        return _Cells.merged(parts), totals
+
+    def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Flat cells (N,), non-singular (N,) and tension-feasible (N,) of a block."""
+        v = _batch_verdict(self.robot, self.batch, Q)
+        R = self.robot.mount.rotation  # the mount has no translation: base = Rᵀ world
+        base_p, base_z = v.tips @ R, v.axes @ R
+        margin = v.margin_n
+        if self.settings.contact_force_n > 0.0 and self.robot.cables is not None:
+            margin = self._contact_margins(Q, base_z)
+        ijk, inside = self.grid.indices(base_p)
+        if not inside.all():  # reach_m bounds every point of the arm: a tip outside is a bug
+            raise AssertionError("a sampled tip lies outside the grid around reach_m")
+        cells = self.grid.flat(ijk) * len(self.bins) + self.bins.of(base_z)
+        return (cells, v.sigma_min >= self.settings.sigma_required,
+                margin >= self.settings.tension_margin_n)
+
+    def _contact_margins(self, Q: np.ndarray, base_z: np.ndarray) -> np.ndarray:
+        """Tension margins under gravity and F_base = -f z per sample.
+
+        The load is linear in F, rhs(F) = rhs(0) + Σ_k F_k (rhs(e_k) - rhs(0)), and the batch
+        statics take one force for the whole block: three unit loads give every sample its own.
+        """
+        st = self.batch.placements(Q)
+        J_L, rhs0 = self.batch.balance_system(st)
+        R = self.robot.mount.rotation
+        force_base = -self.settings.contact_force_n * base_z
+        rhs = rhs0.copy()
+        for k in range(3):
+            _, rhs_k = self.batch.balance_system(st, R[:, k])  # world force = base e_k
+            rhs += force_base[:, k : k + 1] * (rhs_k - rhs0)
+        _, margin, _ = self.robot.tension_solver.solve_batch(J_L, rhs)
+        return margin
+
+
+def _dilated_shares(cells: _Cells, grid: VoxelGrid, D: int, params: CapabilityParams
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    keep = cells.valid > 0
+    flat, share = cells.cells[keep], cells.valid[keep] / cells.count[keep]
+    ijk = grid.unflat(flat // D)
+    lo = np.maximum(ijk.min(axis=0) - 1, 0)
+    hi = np.minimum(ijk.max(axis=0) + 1, grid.n - 1)
+    shape = hi - lo + 1
+    need = 3.0 * float(np.prod(shape)) * D * 2  # the grid, one shifted copy, the compacted rows
+    complaint = memory_complaint(need, "the capability map's score grid")
+    if complaint is not None:
+        raise UserInputError(f"capability map (voxel_m = {params.voxel_m:g}, direction_bins = "
+                             f"{D}): {complaint}; use larger voxels or fewer bins")
+    dense = np.zeros((*shape, D), dtype=np.uint16)
+    local = ijk - lo
+    dense[local[:, 0], local[:, 1], local[:, 2], flat % D] = np.ceil(share * SHARE_SCALE)
+    for axis in range(3):  # the 3×3×3 max filter, one axis at a time
+        dense = _dilate(dense, axis)
+    dense = dense.reshape(-1, D)
+    occupied = dense.any(axis=1)
+    rows = np.where(occupied, np.cumsum(occupied) - 1, -1).astype(np.int64)
+    return lo, shape, rows, np.ascontiguousarray(dense[occupied])
+
+
+def _dilate(a: np.ndarray, axis: int) -> np.ndarray:
+    """out[i] = max(a[i-1], a[i], a[i+1]) along `axis` (ends take what exists)."""
+    out = a.copy()
+    head = [slice(None)] * a.ndim
+    tail = [slice(None)] * a.ndim
+    head[axis], tail[axis] = slice(1, None), slice(None, -1)
+    np.maximum(out[tuple(head)], a[tuple(tail)], out=out[tuple(head)])
+    np.maximum(out[tuple(tail)], a[tuple(head)], out=out[tuple(tail)])
+    return out
+
+
+def _poses(base_p: Any, base_d: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) positions and unit directions from user input, else UserInputError."""
+    p = np.atleast_2d(np.asarray(base_p, dtype=float))
+    d = np.atleast_2d(np.asarray(base_d, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3 or d.shape != p.shape:
+        raise UserInputError(f"positions and approaches must both be (N, 3), got {p.shape} and {d.shape}")
+    if not (np.isfinite(p).all() and np.isfinite(d).all()):
+        raise UserInputError("positions and approaches must be finite")
+    d = d / np.maximum(np.abs(d).max(axis=1, keepdims=True), 1e-300)  # no overflow in the norm
+    norm = np.linalg.norm(d, axis=1)
+    if np.any(norm == 0.0):
+        raise UserInputError(f"approach {int(np.argmin(norm))} is the zero vector")
+    return p, d / norm[:, None]
+
+
+# --- the cache key ---------------------------------------------------------------------------
+
+
+def robot_fingerprint(robot: Robot) -> dict[str, Any]:
+    """Everything of a robot a map depends on, as JSON data (its mount left out): joints, frames,
+    inertias, coordinates and limits, the routing (cables and tension limits), tip, reach."""
+    model = robot.model
+    joints = []
+    for j in range(1, model.njoints):
+        kind, axis = joint_kind(model.joints[j])
+        joints.append([model.names[j], int(model.parents[j]), kind, axis.tolist(),
+                       model.jointPlacements[j].homogeneous.tolist()])
+    frames = [[f.name, int(f.parentJoint), f.placement.homogeneous.tolist()] for f in model.frames]
+    inertias = [[float(I.mass), I.lever.tolist(), I.inertia.tolist()] for I in model.inertias]
+    routing = dataclasses.asdict(robot.routing) if robot.routing is not None else None
+    return {"joints": joints, "frames": frames, "inertias": inertias, "E": robot.E.tolist(),
+            "lower": robot.lower.tolist(), "upper": robot.upper.tolist(), "tip": robot.tip_frame,
+            "routing": routing, "reach_m": robot.reach_m, "gravity_m_s2": STANDARD_GRAVITY}
+
+
+def cache_key(robot: Robot, settings: ValiditySettings, params: CapabilityParams) -> str:
+    data = {"format": FORMAT_VERSION, "robot": robot_fingerprint(robot),
+            "settings": dataclasses.asdict(settings), "params": dataclasses.asdict(params)}
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def default_cache_dir() -> Path:
+    """(TENDONPLAN_CACHE or XDG_CACHE_HOME or ~/.cache)/tendonplan/capability, as the IK's."""
+    root = os.environ.get("TENDONPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME")
+    return (Path(root) if root else Path.home() / ".cache") / "tendonplan" / "capability"

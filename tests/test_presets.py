@@ -22,7 +22,25 @@ def test_default_file_is_the_dataclass_defaults() -> None:
 def test_contact_preset_only_adds_the_probe_force() -> None:
     contact = load_preset("contact")
     assert contact.probe.contact_force_n == 2.0
+    assert contact.probe.acceptance_deg == 3.0 and Preset().probe.acceptance_deg == 15.0
     assert contact.ik == Preset().ik and contact.clearance == Preset().clearance
+    assert contact.carrier == Preset().carrier
+
+
+def test_carrier_limits_are_checked_as_a_range(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[carrier]\nmast_min_m = 1.0\nmast_max_m = 0.5\n")
+    with pytest.raises(ConfigError, match=r"carrier: mast_max_m must be >= mast_min_m = 1.0 \(the range is inverted\), got 0.5"):
+        load_preset(bad)
+    bad.write_text("[carrier]\ntilts_deg = [0.0, 200.0]\n")
+    with pytest.raises(ConfigError, match=r"carrier: tilts_deg\[1\] must be <= 180"):
+        load_preset(bad)
+    bad.write_text("[carrier]\ntilts_deg = [180.0, -180.0]\n")
+    with pytest.raises(ConfigError, match="must not list the same tilt twice"):
+        load_preset(bad)
+    bad.write_text("[probe]\nacceptance_deg = 90\n")
+    with pytest.raises(ConfigError, match="acceptance_deg must be < 90"):
+        load_preset(bad)
 
 
 def test_bad_presets_name_the_problem(tmp_path) -> None:

@@ -1,7 +1,7 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe], [plan], [timing]); unknown tables and keys are rejected. The
+([ik], [clearance], [probe], [plan], [timing], [carrier]); unknown tables and keys are rejected. The
 dataclass defaults are the `default` preset, and a test holds `planners/default.toml` to them,
 so defaults are tuned in one place.
 """
@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tendonplan.config import Checked, checked, from_mapping, ge, le, read_toml
+from tendonplan.config import Checked, checked, from_mapping, ge, le, lt, read_toml
 from tendonplan.errors import ConfigError
+from tendonplan.plan.carrier import CarrierParams
 from tendonplan.plan.ik import IKParams
 from tendonplan.plan.motion import MotionParams
 from tendonplan.plan.timing import TimingParams
@@ -24,9 +25,12 @@ PRESET_DIR = Path(__file__).resolve().parents[2] / "planners"
 
 @dataclass(frozen=True)
 class ProbeParams(Checked):
-    """The sensor at the tip: contact force along the probe axis (N; 0 for non-contact sensing)."""
+    """The sensor at the tip: contact force along the probe axis (N; 0 for non-contact sensing),
+    and its acceptance cone: a viewpoint is reached when the probe axis lies within
+    acceptance_deg of the approach (the jacket's inward normal)."""
 
     contact_force_n: float = checked(0.0, ge(0.0), le(100.0))
+    acceptance_deg: float = checked(15.0, ge(0.0), lt(90.0))
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ class Preset:
     probe: ProbeParams = field(default_factory=ProbeParams)
     plan: MotionParams = field(default_factory=MotionParams)
     timing: TimingParams = field(default_factory=TimingParams)
+    carrier: CarrierParams = field(default_factory=CarrierParams)
 
 
 def preset_names() -> list[str]:

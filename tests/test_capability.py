@@ -30,6 +30,7 @@ from tendonplan.robot.statics import balance_system
 TILT_RAD = math.radians(45.0)
 IK = IKParams()
 SMALL = CapabilityParams(samples=100_000)  # builds in under a second
+DENSE = CapabilityParams(samples=300_000)  # denser near the edge of the valid set (2.5 s)
 
 
 def _mounted(robot: Robot, tilt_rad: float) -> Robot:
@@ -49,7 +50,7 @@ def arm() -> Robot:
 
 @pytest.fixture(scope="module")
 def cmap(arm: Robot) -> CapabilityMap:
-    return _build(arm)
+    return _build(arm, params=DENSE)
 
 
 def test_every_ik_answer_scores_above_zero(arm: Robot, cmap: CapabilityMap) -> None:

@@ -81,9 +81,10 @@ def _build_memory(p: CapabilityParams) -> tuple[float, str]:
 class CapabilityParams(Checked):
     """Resolution and sampling of a capability map (a [capability] preset table later).
 
-    Defaults from benchmarks/capability.py on the paper arm: 5 cm voxels and 256 bins (covering
-    radius 8.4°) keep the map conservative against the IK while most map-positive random poses
-    are solvable; 1e6 samples build in about 10 s on 2 cores.
+    Defaults from benchmarks/capability.py (paper arm, tilt 45°, 2° acceptance, 58 IK-solved
+    poses): 5 cm voxels and 256 bins (covering radius 9.8°); the map scores every IK answer > 0
+    from 1e6 samples (12 s to build on 2 cores, 15 MiB), but misses 1 of 58 with 1e5 or 3e5:
+    conservative only as far as the samples are dense near the edge of the valid set.
     """
 
     voxel_m: float = checked(0.05, gt(0.0), le(1.0))  # side of a voxel in the base frame

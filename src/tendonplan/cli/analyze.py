@@ -1,4 +1,5 @@
-"""`tendonplan analyze workspace|statics`: Monte Carlo workspace and statics sweeps (paper Figs 8, 11)."""
+"""`tendonplan analyze workspace|statics|field`: Monte Carlo workspace and statics sweeps (paper
+Figs 8, 11), and the insulation check (the electric field along the arm at a pose, paper section 5)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ DEFAULT_OUT = Path("out/analysis")
 CHECKPOINT = ".workspace_chunks"  # finished chunks of a run in progress, in the staging folder
 WORKSPACE_FILES = ("workspace.json", "workspace_samples.npz", "*.png")
 STATICS_FILES = ("statics.json", "fig8_cable_stretch.csv", "fig8_cable_stretch.png")
+FIELD_FILES = ("field.json", "field_profile.csv", "field_section.png", "field_profile.png")
 
 
 def _samples(text: str) -> int:
@@ -84,6 +86,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--stiffness", type=finite_float, help="cable stiffness k (N/m; default: routing)")
     _add_common(s)
     s.set_defaults(func=cmd_statics)
+    _register_field(asub)
+
+
+def _register_field(asub: argparse._SubParsersAction) -> None:
+    from tendonplan.cli.common import BASE_HELP
+
+    f = asub.add_parser(
+        "field", help="insulation check: the electric field along the arm at a pose (FEM)",
+        description=(
+            "Solve ∇·(ε∇φ) = 0 around the arm at pose Q (gmsh mesh, scikit-fem, pyamg): the arm's "
+            "bodies epoxy, the probe and the conductor it touches at --voltage-kv, the fixed "
+            "platform and the tunnel walls grounded. Without --scene the conductor is the paper's "
+            "charged cylinder at the tip in open space. Writes field.json, field_profile.csv and "
+            "two PNG figures into -o. Usage: analyze field [options] -o DIR -- Q.."),
+    )
+    add_robot_arguments(f)
+    f.add_argument("q", nargs="*", metavar="Q", help="the pose (rad; degrees with --deg)")
+    f.add_argument("--deg", action="store_true", help="Q, --base YAW and TILT in degrees")
+    f.add_argument("--voltage-kv", type=finite_float, default=220.0,
+                   help="potential of the probe and the contacted conductor (default 220 kV)")
+    f.add_argument("--scene", type=Path, help="scene.toml: the tunnel walls bound the field")
+    f.add_argument("--base", help=BASE_HELP + " (with --scene)")
+    f.add_argument("--cable", help="id of the cable the probe touches (with --scene)")
+    f.add_argument("--other-cables", choices=("ground", "phase"), default="ground",
+                   help="the other cables grounded, or at their phase voltages (default ground)")
+    f.add_argument("--epoxy-eps-r", type=finite_float, default=4.2,
+                   help="relative permittivity of the arm's bodies (default 4.2)")
+    f.add_argument("--mesh-size-m", type=finite_float, help="element size at the bodies (default 0.0035)")
+    f.add_argument("--mesh-max-m", type=finite_float, help="largest element size (default 0.3)")
+    f.add_argument("--box-margin-m", type=finite_float,
+                   help="without --scene: open box this far beyond the arm (default 2.0)")
+    f.add_argument("--solver", choices=("auto", "direct", "amg-cg"), default="auto",
+                   help="linear solver (default auto: direct when small, pyamg-CG otherwise)")
+    f.add_argument("-o", "--output", type=Path, default=Path("out/field"), metavar="DIR",
+                   help="output folder (default out/field)")
+    f.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    f.add_argument("--json", action="store_true", help="print the summary as JSON")
+    f.set_defaults(func=cmd_field)
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -232,3 +272,107 @@ def _print_statics(s: dict[str, Any]) -> None:
         print("τ = Jᵀ F (N·m): " + " ".join(f"{v:.4g}" for v in s["force_joint_torques_nm"]))
     for f in s["files"]:
         print(f"wrote {f}")
+
+
+# --- analyze field --------------------------------------------------------------------------
+
+
+def _field_params(args: argparse.Namespace):
+    """FieldParams from the options; a value outside its rule is refused naming the option."""
+    import dataclasses
+
+    from tendonplan.analysis.field import FieldParams
+    from tendonplan.analysis.field_fem import SolverParams
+    from tendonplan.analysis.field_mesh import MeshSizing
+    from tendonplan.config import ParamError
+    from tendonplan.errors import UserInputError
+
+    try:
+        mesh = MeshSizing()
+        if args.mesh_size_m is not None:
+            mesh = dataclasses.replace(mesh, size_min_m=args.mesh_size_m)
+        if args.mesh_max_m is not None:
+            mesh = dataclasses.replace(mesh, size_max_m=args.mesh_max_m)
+        extra = {} if args.box_margin_m is None else {"box_margin_m": args.box_margin_m}
+        return FieldParams(voltage_kv=args.voltage_kv, epoxy_eps_r=args.epoxy_eps_r,
+                           other_cables=args.other_cables, mesh=mesh,
+                           solver=SolverParams(solver=args.solver), **extra)
+    except ParamError as exc:
+        option = {"voltage_kv": "--voltage-kv", "epoxy_eps_r": "--epoxy-eps-r",
+                  "size_min_m": "--mesh-size-m", "size_max_m": "--mesh-max-m",
+                  "box_margin_m": "--box-margin-m"}.get(exc.key, exc.key)
+        raise UserInputError(f"{option}: {exc.text}, got {exc.value!r}") from None
+
+
+def cmd_field(args: argparse.Namespace) -> int:
+    import sys
+
+    from tendonplan.errors import UserInputError
+
+    params = _field_params(args)  # refused before any geometry or disk work
+    robot = load_robot(args)
+    q = parse_vector(args.q, robot.nq, "Q")
+    if args.deg:
+        q = np.radians(q)
+    scene = None
+    if args.scene is None:
+        for flag, value in (("--base", args.base), ("--cable", args.cable)):
+            if value is not None:
+                raise UserInputError(f"{flag} places the arm in a scene; give --scene too")
+    else:
+        from tendonplan.cli.common import robot_on_carrier
+
+        robot, world = robot_on_carrier(robot, args.scene, args.base, None, deg=args.deg)
+        scene = world.scene
+    from tendonplan.analysis.field import analyse_field
+    from tendonplan.analysis.field_plots import potential_section, profile_figure
+
+    def progress(message: str) -> None:
+        if not args.json:
+            print(f"field: {message}", file=sys.stderr, flush=True)
+
+    with output_set(args.output, "field", robot.name, FIELD_FILES) as out:
+        result = analyse_field(robot, q, params, scene, args.cable, progress)
+        summary = result.summary()
+        summary["q"] = q
+        _write_json(out.staging / "field.json", summary)
+        _write_profile_csv(out.staging / "field_profile.csv", summary["profile"])
+        if not args.no_plots:
+            potential_section(result, out.staging)
+            profile_figure(result, out.staging)
+    return _report(args, summary, out, _print_field)
+
+
+def _write_profile_csv(path: Path, profile: dict[str, Any]) -> Path:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["distance_from_probe_m", "potential_kv", "field_kv_per_m", "in_electrode"])
+        for row in zip(profile["distance_m"], profile["potential_kv"], profile["field_kv_per_m"],
+                       profile["in_electrode"], strict=True):
+            w.writerow([f"{row[0]:.6g}", f"{row[1]:.6g}", f"{row[2]:.6g}", int(row[3])])
+    return path
+
+
+def _print_field(s: dict[str, Any]) -> None:
+    m = s["margins"]
+    print(f"insulation check at {s['voltage_kv']:g} kV, contact: {s['contact']}")
+    print("plane                      s (m)   φ min..max (kV)   |E| max (kV/m)")
+    for p in s["planes"]:
+        print(f"{p['name']:<26} {p['distance_from_probe_m']:5.3f}  {p['potential_kv_min']:7.2f}.."
+              f"{p['potential_kv_max']:<7.2f}  {p['field_kv_per_m_max']:10.1f}")
+    print(f"|E| max: along the arm {s['max_field_profile_kv_per_m']:.1f} kV/m; air near the arm "
+          f"{s['max_field_air_kv_per_m']:.1f} kV/m (anywhere {s['max_field_air_anywhere_kv_per_m']:.1f}); "
+          f"epoxy {s['max_field_solid_kv_per_m']:.1f} kV/m")
+    print(f"margins: air x{_fmt_factor(m['air_factor'])} of {m['air_breakdown_kv_per_m']:g} kV/m "
+          f"({'ok' if m['air_ok'] else 'BREAKDOWN'}), epoxy x{_fmt_factor(m['epoxy_factor'])} of "
+          f"{m['epoxy_strength_kv_per_m']:g} kV/m ({'ok' if m['epoxy_ok'] else 'BREAKDOWN'})")
+    print(f"mesh {s['mesh']['tetrahedra']} tets in {s['mesh']['mesh_s']:.1f} s; "
+          f"{s['solver']['unknowns']} unknowns, {s['solver']['name']} in {s['solver']['solve_s']:.1f} s")
+    for note in s["notes"]:
+        print(f"note: {note}")
+    for f in s["files"]:
+        print(f"wrote {f}")
+
+
+def _fmt_factor(x: float | None) -> str:
+    return "inf" if x is None else f"{x:.2f}"

@@ -132,7 +132,7 @@ def test_a_degenerate_part_is_named():
 
 # --- the arm --------------------------------------------------------------------------------
 
-COARSE = MeshSizing(size_min_m=0.008, size_max_m=0.4, grow_distance_m=1.0, curvature_points=12)
+COARSE = MeshSizing(size_min_m=0.012, size_max_m=0.5, grow_distance_m=1.0, curvature_points=10)
 Q0 = np.zeros(7)
 
 
@@ -243,7 +243,7 @@ def box_scene(tmp_path_factory):
     return d / "scene.toml"
 
 
-COARSE_ARGS = ["--mesh-size-m", "0.01", "--mesh-max-m", "0.4"]
+COARSE_ARGS = ["--mesh-size-m", "0.025", "--mesh-max-m", "0.5"]
 
 
 def test_cli_writes_field_json(box_scene, tmp_path, capsys):

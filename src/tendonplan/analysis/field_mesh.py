@@ -38,6 +38,7 @@ from tendonplan.errors import UserInputError
 AIR = "air"
 MAX_THREADS = 2  # the machines this runs on have two cores; more threads only contend
 _TET, _TRIANGLE = 4, 2  # gmsh element type ids
+SAMPLING = 40  # points per surface direction of the Distance field
 
 
 class FieldMeshError(UserInputError):
@@ -282,7 +283,7 @@ def _size_field(gmsh, sizing: MeshSizing, faces: list[int]) -> None:
         return
     dist = fields.add("Distance")
     fields.setNumbers(dist, "SurfacesList", sorted(set(faces)))
-    fields.setNumber(dist, "Sampling", 40)
+    fields.setNumber(dist, "Sampling", SAMPLING)
     thr = fields.add("Threshold")
     fields.setNumber(thr, "InField", dist)
     fields.setNumber(thr, "SizeMin", sizing.size_min_m)

@@ -202,7 +202,8 @@ def _scaled_arm(k: float) -> PaperArmParams:
 
 def test_half_scale_profile_overlaps(arm_result):
     """The 1:2 arm (and its charged cylinder and box) on the same absolute mesh sizes: the
-    potential profile against the relative distance overlaps the full-size one within 3 % of V,
+    potential profile against the relative distance overlaps the full-size one within 3 % of V
+    (profile beyond the probe's end, and the five planes),
     and its field is twice as strong on the same relative positions (within 15 %)."""
     half = build_field_model(paper_arm_robot(_scaled_arm(0.5)), Q0,
                              _coarse(box_margin_m=0.75, contact_radius_m=0.03,
@@ -211,7 +212,11 @@ def test_half_scale_profile_overlaps(arm_result):
     s_rel = full_p["distance_m"] / full_p["distance_m"][-1]
     phi_half = np.interp(s_rel, half_p["distance_m"] / half_p["distance_m"][-1],
                          half_p["potential_kv"])
-    assert np.abs(phi_half - full_p["potential_kv"]).max() < 0.03 * 220.0
+    # Off the step where the probe electrode ends (φ falls ~35 kV within a few mm there, so a
+    # sample either side of it is mesh luck), and on the five planes:
+    away = s_rel > 0.07
+    assert np.abs(phi_half - full_p["potential_kv"])[away].max() < 0.03 * 220.0
+    assert np.abs(_plane_mid(half) - _plane_mid(arm_result)).max() < 0.03 * 220.0
     mid = (s_rel > 0.3) & (s_rel < 0.8)  # the upper arm, away from the electrodes
     e_half = np.interp(s_rel, half_p["distance_m"] / half_p["distance_m"][-1],
                        half_p["field_kv_per_m"])

@@ -1,0 +1,650 @@
+"""Find the cables in a tunnel scan: centre lines, radii, joint sleeves, readable ids.
+
+The stage that lets a scan alone be a scene. Cables run roughly along the tunnel, so:
+
+1. *Frame.* The tunnel's centre line from the scan (`extract_frame`): s along, l across, z up.
+2. *Detect.* Slabs across the axis every `slab_step_m`; in each, a Hough vote for circles
+   (`extract_fit.hough_circles`) finds jackets, half-seen ones included.
+3. *Link.* Circles of neighbouring slabs are joined into tracks along the tunnel through a
+   KD-tree on the predicted centres (position plus the track's slope, so drops and bends follow).
+4. *Fit.* Every `fit_step_m` along a track, the scan points near its axis are projected on the
+   plane across the cable's own tangent and fitted by a robust geometric circle (soft-L1 loss),
+   first with a free radius, then with the cable's radius held (a far better centre for a
+   jacket seen from one side), inside a joint sleeve with the sleeve's.
+5. *Judge.* A cross-section is a cable only if its inliers cover an arc, fit the circle within
+   the noise, leave the inside empty (a solid jacket hides it) and the band just outside
+   nearly so (a corner or a bracket edge fills it), and its radius is plausible. Runs of such
+   sections shorter than `min_length_m` are structure, not cables, and are dropped.
+6. *Name.* Side (L/R of the tunnel's axis, looking along +s), tier counted from the floor
+   (tiers are the rest heights of all cables, found together), position on the tier from the
+   wall (A nearest): `L2-C`, like the built-in scenes.
+
+Everything the stage is unsure of goes into `Extraction.unsure` with a place and a reason.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tendonplan.config import LENGTH, Checked, above, checked, ge, gt, le, lt
+from tendonplan.errors import UserInputError
+from tendonplan.scene.cables import Cable
+from tendonplan.scene.extract_assemble import AssembleParams, Section, assemble
+from tendonplan.scene.extract_fit import CircleVote, HoughParams, fit_circles
+from tendonplan.scene.extract_frame import TunnelFrame, estimate_frame
+from tendonplan.scene.scan import ScanError, is_mesh_file, load_mesh, read_cloud_chunks
+
+DEFAULT_VOLTAGE_KV = 220.0  # single-core XLPE in the built-in scenes; not measurable from a scan
+MAX_SLOPE = 1.5  # of a track across or up the tunnel per metre along it (a drop at 56°)
+MAX_SECTION_POINTS = 400  # per cross-section fit; a denser scan is thinned evenly
+ARC_BINS = 36  # 10° sectors counted for the arc a cross-section's inliers cover
+_FRACTION = (ge(0.0), le(1.0))
+
+
+class NoCablesFound(UserInputError):
+    """A scan in which no cable could be found: exit code 3 (the input was readable)."""
+
+    exit_code = 3
+
+
+class ScanTooSparse(ScanError):
+    """A scan whose points lie too far apart to fit circles to; the message says the spacing."""
+
+
+@dataclass(frozen=True)
+class ExtractParams(Checked):
+    """How cables are found in a scan (m, deg); the defaults suit 0.02-0.2 m jackets, 1 cm noise."""
+
+    radius_min_m: float = checked(0.03, *LENGTH)  # thinner "cables" are conduits or wiring
+    radius_max_m: float = checked(0.2, *LENGTH, above("radius_min_m"))  # joint sleeves included
+    slab_step_m: float = checked(0.1, *LENGTH)  # detection slabs along the tunnel
+    slab_thickness_m: float = checked(0.1, *LENGTH)
+    pixel_m: float = checked(0.015, *LENGTH)  # of the Hough vote: about the range noise
+    min_ring_share: float = checked(0.33, gt(0.0), le(1.0))  # of a ring's pixels seen, to be a candidate
+    link_gate_m: float = checked(0.06, *LENGTH)  # predicted centre to the next slab's circle
+    max_gap_m: float = checked(0.45, ge(0.0), le(100.0))  # unseen cable bridged (brackets, posts)
+    fit_step_m: float = checked(0.05, *LENGTH)  # cross-sections along each cable
+    fit_half_length_m: float = checked(0.05, *LENGTH)  # points within this of a cross-section join it
+    noise_scale_m: float = checked(0.01, gt(0.0), le(1.0))  # soft-L1 scale: the range noise expected
+    gather_m: float = checked(0.05, *LENGTH)  # points this far off the jacket first guessed join a fit
+    min_points: int = checked(15, ge(3))
+    min_arc_deg: float = checked(60.0, gt(0.0), le(360.0))  # a jacket seen over less is not judged
+    max_rms_m: float = checked(0.02, *LENGTH)  # inlier residual RMS of a cable's cross-section
+    max_interior: float = checked(0.15, *_FRACTION)  # points inside the jacket per inlier
+    max_shell: float = checked(0.6, ge(0.0), le(100.0))  # points just outside it per inlier
+    # mean direction of a jacket's seen points, towards the tunnel axis (cos); -1 turns it off
+    min_facing: float = checked(-0.2, ge(-1.0), le(1.0))
+    min_length_m: float = checked(0.5, *LENGTH)  # shorter runs are structure
+    sleeve_ratio: float = checked(1.4, gt(1.0), le(10.0))  # a joint sleeve is this much thicker
+    sleeve_min_length_m: float = checked(0.4, *LENGTH)
+    sleeve_max_length_m: float = checked(3.0, *LENGTH, above("sleeve_min_length_m"))
+    max_point_spacing_m: float = checked(0.03, *LENGTH)  # sparser scans cannot carry circle fits
+    mesh_spacing_m: float = checked(0.01, *LENGTH)  # surface sampling of a mesh scan
+    simplify_m: float = checked(0.002, ge(0.0), le(1.0))  # centre-line polyline tolerance
+    edge_m: float = checked(0.3, ge(0.0), lt(100.0))  # a cable ending this near the scan's end runs out
+    seed: int = checked(0, ge(0))
+
+
+@dataclass
+class Extraction:
+    """What the extraction found: cables, per cable its fit figures, and where it is unsure."""
+
+    cables: tuple[Cable, ...]
+    sections: tuple[Section, ...]
+    unsure: list[dict[str, Any]] = field(default_factory=list)
+    points_used: int = 0
+    point_spacing_m: float = 0.0
+    wall_s: float = 0.0
+    voltage_kv: float = DEFAULT_VOLTAGE_KV
+
+    def summary(self) -> dict[str, Any]:
+        """What `scene cables` prints: count, lengths, radii, residuals, joints, unsure places."""
+        rows = []
+        for c, sec in zip(self.cables, self.sections, strict=True):
+            g = sec.good
+            rows.append({
+                "id": c.id, "length_m": round(c.length_m, 4), "radius_m": c.radius_m,
+                "fit_rms_m": round(float(np.median(sec.rms_m[g])), 5),
+                "arc_deg": round(float(np.median(sec.arc_deg[g])), 1),
+                "fitted_share": round(float(g.mean()), 4),
+                "joints": [{"s_m": j.s_m, "length_m": j.length_m, "radius_m": j.radius_m}
+                           for j in c.joint],
+            })
+        return {"count": len(self.cables), "total_length_m": round(sum(c.length_m for c in self.cables), 3),
+                "voltage_kv": self.voltage_kv, "points_used": self.points_used,
+                "point_spacing_m": round(self.point_spacing_m, 4), "wall_s": round(self.wall_s, 2),
+                "cables": rows, "unsure": self.unsure}
+
+
+# --- input ------------------------------------------------------------------------------------
+
+
+def load_scan_points(path: Path, params: ExtractParams | None = None) -> tuple[np.ndarray, int]:
+    """Finite points (n, 3) float32 of a cloud file, or sampled from a mesh; and the rows read."""
+    params = params or ExtractParams()
+    if is_mesh_file(path):
+        mesh = load_mesh(path)
+        count = math.ceil(mesh.area / params.mesh_spacing_m**2)
+        if count > 60_000_000:
+            raise ScanError(f"{path}: sampling {mesh.area:.0f} m² of mesh every "
+                            f"{params.mesh_spacing_m} m needs {count} points; raise mesh_spacing_m")
+        import trimesh
+
+        pts, _ = trimesh.sample.sample_surface(mesh, count, seed=params.seed)
+        return np.asarray(pts, dtype=np.float32), count
+    parts, read = [], 0
+    for chunk in read_cloud_chunks(path):
+        read += len(chunk)
+        parts.append(chunk[np.isfinite(chunk).all(axis=1)].astype(np.float32))
+    if read == 0:
+        raise ScanError(f"{path}: empty point cloud (no points)")
+    pts = np.concatenate(parts) if parts else np.empty((0, 3), np.float32)
+    if len(pts) == 0:
+        raise ScanError(f"{path}: all {read} points are NaN or infinite")
+    return pts, read
+
+
+def point_spacing_m(points: np.ndarray, voxel_m: float = 0.05) -> float:
+    """Typical distance between neighbouring points on the scanned surfaces (m).
+
+    A surface crossing a voxel of side v shows about v² of itself there, so n points in V
+    occupied voxels lie about v·√(V/n) apart.
+    """
+    if len(points) < 2:
+        return math.inf
+    idx = np.floor(points / voxel_m).astype(np.int64)
+    idx -= idx.min(axis=0)
+    span = idx.max(axis=0) + 1
+    keys = (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
+    occupied = len(np.unique(keys))
+    return voxel_m * math.sqrt(occupied / len(points))
+
+
+def check_density(points: np.ndarray, params: ExtractParams, where: str) -> float:
+    """The scan's point spacing; a scan too sparse to carry circle fits raises ScanTooSparse."""
+    spacing = point_spacing_m(points)
+    if spacing > params.max_point_spacing_m:
+        shown = "inf" if not math.isfinite(spacing) else f"{spacing:.3g}"
+        raise ScanTooSparse(
+            f"{where}: too sparse to find cables in: {len(points)} finite point(s), about {shown} m "
+            f"apart; circle fits need a point every {params.max_point_spacing_m} m or closer on "
+            "the jackets (max_point_spacing_m)")
+    return spacing
+
+
+# --- the stage --------------------------------------------------------------------------------
+
+
+def extract_cables(points: np.ndarray, params: ExtractParams | None = None,
+                   voltage_kv: float = DEFAULT_VOLTAGE_KV, where: str = "scan") -> Extraction:
+    """Every cable run in the scan `points` (n, 3) (scene frame, m; NaN rows are dropped).
+
+    Raises ScanTooSparse for a scan too sparse to fit circles in, NoCablesFound when nothing
+    in it passes for a cable.
+    """
+    started = time.perf_counter()
+    params = params or ExtractParams()
+    pts = np.asarray(points, dtype=np.float32)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    spacing = check_density(pts, params, where)
+    rng = np.random.default_rng(params.seed)
+    frame = estimate_frame(pts, rng)
+    scan = _SortedScan.build(pts, frame)
+    tracks = _link(_detect(scan, params), params)
+    near = _assign(scan, tracks, params)
+    sections = _fit_tracks(near, tracks, frame, params)
+    pieces = _grow([p for sec in sections for p in _runs(sec, params)], scan, params)
+    if not pieces:
+        raise NoCablesFound(f"{where}: no cables found in {len(pts)} points: nothing along the "
+                            f"tunnel fits a round jacket of radius {params.radius_min_m}.."
+                            f"{params.radius_max_m} m over at least {params.min_length_m} m")
+    ap = AssembleParams(params.fit_step_m, params.sleeve_ratio, params.sleeve_min_length_m,
+                        params.sleeve_max_length_m, params.simplify_m, params.edge_m)
+    cables, sections_out, unsure = assemble(pieces, frame, (float(scan.s[0]), float(scan.s[-1])), ap,
+                                            voltage_kv)
+    return Extraction(cables, sections_out, unsure, len(pts), spacing,
+                      time.perf_counter() - started, voltage_kv)
+
+
+def extract_cables_from_file(path: Path, params: ExtractParams | None = None,
+                             voltage_kv: float = DEFAULT_VOLTAGE_KV) -> Extraction:
+    """`extract_cables` on a cloud file (PLY, PCD, XYZ/CSV, NPY) or a mesh (sampled)."""
+    params = params or ExtractParams()
+    pts, _ = load_scan_points(path, params)
+    return extract_cables(pts, params, voltage_kv, str(path))
+
+
+@dataclass(frozen=True)
+class _SortedScan:
+    """The points sorted along the tunnel, with their tunnel coordinates and the frame."""
+
+    xyz: np.ndarray  # (n, 3) float32
+    s: np.ndarray  # (n,) float64, increasing
+    l: np.ndarray  # (n,) float32
+    frame: TunnelFrame
+
+    @staticmethod
+    def build(pts: np.ndarray, frame: TunnelFrame) -> _SortedScan:
+        s = np.empty(len(pts))
+        l = np.empty(len(pts), dtype=np.float32)
+        step = 1 << 21  # chunks: the float64 temporaries stay small
+        for i in range(0, len(pts), step):
+            s[i:i + step], l[i:i + step] = frame.to_tunnel(pts[i:i + step, :2].astype(float))
+        order = np.argsort(s, kind="stable")
+        return _SortedScan(pts[order], s[order], l[order], frame)
+
+    def between(self, s0: float, s1: float) -> slice:
+        return slice(int(np.searchsorted(self.s, s0)), int(np.searchsorted(self.s, s1)))
+
+
+# --- detect and link --------------------------------------------------------------------------
+
+
+def _detect(scan: _SortedScan, p: ExtractParams) -> list[tuple[float, np.ndarray]]:
+    """(s, circles (m, 4): l, z, r, share) of every slab."""
+    hp = HoughParams(p.pixel_m, p.radius_min_m, p.radius_max_m, p.min_ring_share)
+    z = scan.xyz[:, 2]
+    vote = CircleVote(np.array([scan.l.min(), z.min()], dtype=float),
+                      np.array([scan.l.max(), z.max()], dtype=float), hp)
+    out = []
+    for s in np.arange(scan.s[0] + p.slab_step_m / 2, scan.s[-1], p.slab_step_m):
+        part = scan.between(s - p.slab_thickness_m / 2, s + p.slab_thickness_m / 2)
+        lz = np.column_stack([scan.l[part], scan.xyz[part, 2]]).astype(float)
+        out.append((float(s), vote.find(lz)))
+    return out
+
+
+@dataclass
+class _Track:
+    s: list[float]
+    lzr: list[np.ndarray]
+    slope: np.ndarray  # (dl/ds, dz/ds)
+
+    def predict(self, s: float) -> np.ndarray:
+        return self.lzr[-1][:2] + self.slope * (s - self.s[-1])
+
+
+def _link(slabs: list[tuple[float, np.ndarray]], p: ExtractParams) -> list[_Track]:
+    """Tracks of circles along the tunnel: each slab's circles matched to the open tracks' predicted
+    centres (nearest first, through a KD-tree), unmatched ones opening tracks of their own."""
+    open_: list[_Track] = []
+    done: list[_Track] = []
+    for s, circles in slabs:
+        still = []
+        for t in open_:
+            (still if s - t.s[-1] <= p.max_gap_m + 1e-9 else done).append(t)
+        open_ = still
+        taken = np.zeros(len(circles), dtype=bool)
+        if len(circles) and open_:
+            tree = cKDTree(circles[:, :2])
+            pred = np.array([t.predict(s) for t in open_])
+            gate = np.full(len(open_), p.link_gate_m)
+            dist, idx = tree.query(pred, k=min(3, len(circles)), distance_upper_bound=float(gate.max()))
+            dist, idx = np.atleast_2d(dist.T).T.reshape(len(open_), -1), idx.reshape(len(open_), -1)
+            pairs = sorted((d, ti, ci) for ti in range(len(open_)) for d, ci in zip(dist[ti], idx[ti],
+                                                                                     strict=True)
+                           if d <= gate[ti])
+            matched: set[int] = set()
+            for _, ti, ci in pairs:
+                if ti in matched or taken[ci]:
+                    continue
+                t, c = open_[ti], circles[ci]
+                slope = np.clip((c[:2] - t.lzr[-1][:2]) / (s - t.s[-1]), -MAX_SLOPE, MAX_SLOPE)
+                t.slope = 0.7 * t.slope + 0.3 * slope  # smoothed: one noisy centre does not steer it
+                t.s.append(s)
+                t.lzr.append(c[:3])
+                matched.add(ti)
+                taken[ci] = True
+        open_ += [_Track([s], [c[:3]], np.zeros(2)) for c in circles[~taken]]
+    tracks = done + open_
+    # a track seen in few slabs is clutter: fitting it would cost and find nothing
+    least = max(3, round(0.5 * p.min_length_m / p.slab_step_m))
+    return [t for t in tracks if t.s[-1] - t.s[0] >= p.min_length_m / 2 and len(t.s) >= least]
+
+
+# --- fit and judge ----------------------------------------------------------------------------
+
+
+def _plane_basis(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors e1 (across, horizontal) and e2 (up-ish) of the planes normal to tangents (k, 3)."""
+    up = np.array([0.0, 0.0, 1.0])
+    e2 = up - tangent * (tangent @ up)[:, None]
+    flat = np.linalg.norm(e2, axis=1) < 1e-6  # a vertical cable: any horizontal pair will do
+    e2[flat] = [1.0, 0.0, 0.0]
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    return np.cross(e2, tangent), e2
+
+
+@dataclass(frozen=True)
+class _Near:
+    """The scan points near one track (those its cross-sections may use), sorted along s."""
+
+    xyz: np.ndarray  # (n, 3) float64
+    s: np.ndarray
+
+
+def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_Near]:
+    """Per track, the points of each slab it spans within its circle's reach there (its centre
+    and radius interpolated over slabs where it was not seen, so occluded stretches get points)."""
+    step = p.slab_step_m
+    edges = np.arange(scan.s[0], scan.s[-1] + step, step)
+    bounds = np.searchsorted(scan.s, edges)
+    per: list[list[np.ndarray]] = [[] for _ in tracks]
+    spans = []
+    for t in tracks:
+        ts, lzr = np.asarray(t.s), np.asarray(t.lzr)
+        k = np.arange(int((ts[0] - scan.s[0]) // step), int((ts[-1] - scan.s[0]) // step) + 1)
+        mid = edges[k] + step / 2
+        circle = np.column_stack([np.interp(mid, ts, lzr[:, i]) for i in range(3)])
+        slope = np.hypot(*np.gradient(circle[:, :2], step, axis=0).T) if len(k) > 1 else np.zeros(1)
+        spans.append((k, circle, slope))
+    by_slab: dict[int, list[tuple[int, np.ndarray, float]]] = {}
+    for ti, (k, circle, slope) in enumerate(spans):
+        for kk, c, sl in zip(k, circle, slope, strict=True):
+            by_slab.setdefault(int(kk), []).append((ti, c, float(sl)))
+    for kk, items in sorted(by_slab.items()):
+        if kk + 1 >= len(bounds):
+            continue
+        part = slice(bounds[kk], bounds[kk + 1])
+        lz = np.column_stack([scan.l[part], scan.xyz[part, 2]])
+        for ti, c, sl in items:
+            reach = c[2] + 2 * p.gather_m + sl * step / 2 + p.fit_half_length_m
+            near = np.flatnonzero(((lz - c[:2].astype(np.float32)) ** 2).sum(axis=1) <= reach**2)
+            per[ti].append(near + part.start)
+    out = []
+    for idx in per:
+        i = np.concatenate(idx) if idx else np.empty(0, dtype=np.intp)
+        out.append(_Near(scan.xyz[i].astype(float), scan.s[i]))
+    return out
+
+
+def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
+            radius: np.ndarray, frame: TunnelFrame, p: ExtractParams) -> tuple[np.ndarray, np.ndarray]:
+    """Points of each cross-section, in its plane (q (n, 2) about the guessed centre), and the
+    cross-section each belongs to; out to twice `gather_m` past the guessed jacket."""
+    e1, e2 = _plane_basis(tangent)
+    # A sloping cable's cross-section spans more of the tunnel axis than a level one's.
+    axis = np.column_stack([-frame.left(s)[:, 1], frame.left(s)[:, 0], np.zeros(len(s))])
+    tilt = np.sqrt(np.clip(1 - (tangent * axis).sum(axis=1) ** 2, 0.0, 1.0))
+    reach = p.fit_half_length_m + (radius + 2 * p.gather_m) * tilt + 0.01
+    lo = np.searchsorted(near.s, s - reach)
+    hi = np.searchsorted(near.s, s + reach)
+    qs, groups = [], []
+    for k in range(len(s)):
+        d = near.xyz[lo[k]:hi[k]] - centre[k]
+        along = d @ tangent[k]
+        q = np.column_stack([d @ e1[k], d @ e2[k]])
+        keep = np.flatnonzero((np.abs(along) <= p.fit_half_length_m)
+                              & (np.hypot(*q.T) <= radius[k] + 2 * p.gather_m))
+        if len(keep) > MAX_SECTION_POINTS:  # more points fit no better, only slower: every n-th
+            keep = keep[np.linspace(0, len(keep) - 1, MAX_SECTION_POINTS).astype(int)]
+        qs.append(q[keep])
+        groups.append(np.full(len(keep), k))
+    return np.concatenate(qs), np.concatenate(groups)
+
+
+@dataclass(frozen=True)
+class _Judged:
+    centre_q: np.ndarray  # (k, 2) in each plane
+    radius: np.ndarray
+    rms: np.ndarray
+    arc_deg: np.ndarray
+    good: np.ndarray
+
+
+def _fit_and_judge(q: np.ndarray, group: np.ndarray, radius0: np.ndarray, toward: np.ndarray,
+                   p: ExtractParams, fixed: np.ndarray | None = None) -> _Judged:
+    """Robust circle fits of every cross-section, and whether each looks like a jacket.
+
+    `toward` (k, 2) points from each guessed centre to the tunnel's axis, in its plane: the
+    scanner stood in the tunnel, so a jacket shows the side that faces the axis, while a
+    corner of the lining or of a rack, which a circle can also touch, shows the side away.
+    """
+    k = len(radius0)
+    # Only points near the first guess take part in the fit; the wider band is for judging.
+    near = np.abs(np.hypot(*q.T) - radius0[group]) <= p.gather_m
+    fits = fit_circles(q[near], group[near], np.zeros((k, 2)), radius0, p.noise_scale_m, fixed)
+    res = np.hypot(*(q - fits.centre[group]).T) - fits.radius[group]
+    band = 2.5 * p.noise_scale_m
+    inlier = np.abs(res) <= band
+    n_in = np.bincount(group[inlier], minlength=k)
+    inside = np.bincount(group[res < -band - p.noise_scale_m], minlength=k)
+    shell = np.bincount(group[(res > band + p.noise_scale_m) & (res <= band + 2 * p.gather_m)], minlength=k)
+    d = q[inlier] - fits.centre[group[inlier]]
+    sector = ((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / (2 * math.pi) * ARC_BINS).astype(int) % ARC_BINS
+    seen = np.zeros((k, ARC_BINS), dtype=bool)
+    seen[group[inlier], sector] = True
+    arc = seen.sum(axis=1) * (360.0 / ARC_BINS)
+    unit = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    mean_dir = np.column_stack([np.bincount(group[inlier], unit[:, i], k) for i in range(2)])
+    mean_dir /= np.maximum(n_in, 1)[:, None]
+    to_axis = toward - fits.centre
+    facing = (mean_dir * to_axis).sum(axis=1) / np.maximum(np.linalg.norm(to_axis, axis=1), 1e-12)
+    good = ((n_in >= p.min_points) & (arc >= p.min_arc_deg) & (fits.rms_m <= p.max_rms_m)
+            & (inside <= p.max_interior * n_in) & (shell <= p.max_shell * n_in)
+            & (fits.radius >= p.radius_min_m) & (fits.radius <= p.radius_max_m)
+            & (np.hypot(*fits.centre.T) <= p.gather_m + 0.5 * radius0) & (facing >= p.min_facing))
+    return _Judged(fits.centre, fits.radius, fits.rms_m, arc, good)
+
+
+def _fit_tracks(nears: list[_Near], tracks: list[_Track], frame: TunnelFrame,
+                p: ExtractParams) -> list[Section]:
+    """Cross-sections along every track: a free-radius pass on the tracks' own lines, then a pass
+    across the fitted lines' tangents with each cable's (or a sleeve's) radius held. Each pass
+    fits the sections of all tracks at once."""
+    jobs = []
+    for near, t in zip(nears, tracks, strict=True):
+        ts, lzr = np.asarray(t.s), np.asarray(t.lzr)
+        s = np.arange(ts[0], ts[-1] + 1e-9, p.fit_step_m)
+        if len(s) >= 3 and len(near.s) >= p.min_points:
+            guess = np.column_stack([np.interp(s, ts, lzr[:, i]) for i in range(3)])
+            centre = frame.to_scene(s, guess[:, 0], guess[:, 1])
+            jobs.append((near, s, centre, guess[:, 2]))
+    first = _fit_pass(jobs, frame, p, held=False)
+    second_jobs, firsts = [], []
+    for (near, s, _, _), f in zip(jobs, first, strict=True):
+        if f.good.sum() >= 3:
+            second_jobs.append((near, s, _smooth_line(f.centre, f.good), _held_radius(f.radius, f.good, p)))
+            firsts.append(f)
+    second = _fit_pass(second_jobs, frame, p, held=True)
+    return [Section(job[1], f2.centre, job[3], f2.rms, f2.arc_deg, f2.good & f1.good)
+            for job, f1, f2 in zip(second_jobs, firsts, second, strict=True)]
+
+
+@dataclass(frozen=True)
+class _Pass:
+    centre: np.ndarray  # (k, 3) fitted, scene frame
+    radius: np.ndarray
+    rms: np.ndarray
+    arc_deg: np.ndarray
+    good: np.ndarray
+
+
+def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], frame: TunnelFrame,
+              p: ExtractParams, held: bool) -> list[_Pass]:
+    """One fit of the sections (s, guessed centres, radii) of every job, split back per job."""
+    if not jobs:
+        return []
+    qs, groups, tangents, offsets = [], [], [], [0]
+    for near, s, centre, radius in jobs:
+        tangent = _tangents(centre)
+        q, g = _gather(near, s, centre, tangent, radius, frame, p)
+        qs.append(q)
+        groups.append(g + offsets[-1])
+        tangents.append(tangent)
+        offsets.append(offsets[-1] + len(s))
+    s_all = np.concatenate([j[1] for j in jobs])
+    centre = np.concatenate([j[2] for j in jobs])
+    radius = np.concatenate([j[3] for j in jobs])
+    tangent = np.concatenate(tangents)
+    e1, e2 = _plane_basis(tangent)
+    axis = frame.to_scene(s_all, np.zeros(len(s_all)), np.full(len(s_all), frame.mid_z)) - centre
+    toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
+    judged = _fit_and_judge(np.concatenate(qs), np.concatenate(groups), radius, toward, p,
+                            radius if held else None)
+    fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
+    return [_Pass(fitted[a:b], judged.radius[a:b], judged.rms[a:b], judged.arc_deg[a:b], judged.good[a:b])
+            for a, b in itertools.pairwise(offsets)]
+
+
+def _tangents(centre: np.ndarray) -> np.ndarray:
+    """Unit tangents (k, 3) of a line of points, by central differences over two steps."""
+    k = len(centre)
+    a = centre[np.clip(np.arange(k) - 2, 0, k - 1)]
+    b = centre[np.clip(np.arange(k) + 2, 0, k - 1)]
+    t = b - a
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def _smooth_line(centre: np.ndarray, good: np.ndarray, half: int = 2) -> np.ndarray:
+    """The good centres, bridged linearly over the others and averaged over 2·half + 1 sections."""
+    idx = np.arange(len(centre))
+    filled = np.column_stack([np.interp(idx, idx[good], centre[good, i]) for i in range(3)])
+    kernel = np.ones(2 * half + 1) / (2 * half + 1)
+    padded = np.pad(filled, ((half, half), (0, 0)), mode="edge")
+    return np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(3)])
+
+
+def _held_radius(radius: np.ndarray, good: np.ndarray, p: ExtractParams) -> np.ndarray:
+    """Per section the radius to hold: the cable's median, or a sleeve's median over its run."""
+    jacket = float(np.median(radius[good]))
+    thick = good & (radius >= p.sleeve_ratio * jacket)
+    held = np.full(len(radius), jacket)
+    for a, b in _true_runs(thick, bridge=1):
+        held[a:b] = float(np.median(radius[a:b][good[a:b]]))
+    # a short lone thick stretch is noise, not a sleeve: the jacket's radius holds there too
+    for a, b in _true_runs(thick, bridge=1):
+        if (b - a) * p.fit_step_m < p.sleeve_min_length_m / 2:
+            held[a:b] = jacket
+    return held
+
+
+def _true_runs(mask: np.ndarray, bridge: int = 0) -> list[tuple[int, int]]:
+    """[a, b) index runs where mask holds, gaps of at most `bridge` false entries closed."""
+    m = mask.copy()
+    if bridge:
+        idx = np.flatnonzero(mask)
+        for i, j in itertools.pairwise(idx):
+            if 1 < j - i <= bridge + 1:
+                m[i:j] = True
+    edges = np.diff(np.concatenate([[0], m.astype(int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def _runs(sec: Section, p: ExtractParams) -> list[Section]:
+    """The stretches of a track that are cable: good sections, gaps up to max_gap_m bridged,
+    at least min_length_m long."""
+    bridge = round(p.max_gap_m / p.fit_step_m)
+    out = []
+    for a, b in _true_runs(sec.good, bridge):
+        if sec.good[a:b].sum() < 3 or sec.s_m[b - 1] - sec.s_m[a] < p.min_length_m:
+            continue
+        out.append(sec.cut(a, b))
+    return out
+
+
+# --- follow the ends --------------------------------------------------------------------------
+
+
+@dataclass
+class _End:
+    """An open end of a piece, followed step by step along its own tangent."""
+
+    piece: int
+    sign: int  # +1 grows past the last section, -1 before the first
+    centre: np.ndarray
+    tangent: np.ndarray  # unit, pointing the way it grows
+    radius: float
+    misses: int = 0
+    found: list[tuple[float, np.ndarray, float, float]] = field(default_factory=list)
+    done: bool = False
+
+
+def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Section]:
+    """Follow each piece past its ends, a cross-section at a time across its own tangent, until
+    the fits fail for `max_gap_m` or the scan ends. Slab detection loses a cable where it
+    drops steeply or bends (its cut is an ellipse, not a circle); a fit across the cable's own
+    axis does not."""
+    ends = []
+    for i, sec in enumerate(pieces):
+        jacket = float(np.median(sec.radius_m))
+        for sign in (1, -1):
+            g = np.flatnonzero(sec.good)
+            tail = g[-4:] if sign > 0 else g[:4][::-1]
+            if len(tail) < 2:
+                continue
+            direction = sec.centre_m[tail[-1]] - sec.centre_m[tail[0]]
+            if np.linalg.norm(direction) < 1e-9:
+                continue
+            ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction / np.linalg.norm(direction), jacket))
+    near = _Near(scan.xyz, scan.s)
+    max_misses = max(1, round(p.max_gap_m / p.fit_step_m))
+    lo_s, hi_s = scan.s[0], scan.s[-1]
+    for _ in range(MAX_GROW_STEPS):
+        live = [e for e in ends if not e.done]
+        if not live:
+            break
+        centre = np.array([e.centre + e.tangent * p.fit_step_m for e in live])
+        tangent = np.array([e.tangent for e in live])
+        radius = np.array([e.radius for e in live])
+        s, _ = scan.frame.to_tunnel(centre[:, :2])
+        q, group = _gather(near, s, centre, tangent, radius, scan.frame, p)
+        e1, e2 = _plane_basis(tangent)
+        axis = scan.frame.to_scene(s, np.zeros(len(s)), np.full(len(s), scan.frame.mid_z)) - centre
+        toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
+        judged = _fit_and_judge(q, group, radius, toward, p, radius)
+        fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
+        for k, e in enumerate(live):
+            if judged.good[k]:
+                step = fitted[k] - e.centre
+                if np.linalg.norm(step) > 1e-9:
+                    e.tangent = _unit(0.6 * e.tangent + 0.4 * step / np.linalg.norm(step))
+                e.centre, e.misses = fitted[k], 0
+                e.found.append((float(s[k]), fitted[k], float(judged.rms[k]), float(judged.arc_deg[k])))
+            else:
+                e.centre, e.misses = centre[k], e.misses + 1  # coast across an occlusion
+            if e.misses > max_misses or not lo_s + p.fit_step_m < s[k] < hi_s - p.fit_step_m:
+                e.done = True
+    return [_extended(sec, [e for e in ends if e.piece == i]) for i, sec in enumerate(pieces)]
+
+
+MAX_GROW_STEPS = 200  # 10 m at the default step: drops and bends are far shorter
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _extended(sec: Section, ends: list[_End]) -> Section:
+    """The piece with the sections its ends found (in order along s), duplicates of its own s dropped."""
+    parts = [sec]
+    for e in ends:
+        if not e.found:
+            continue
+        s = np.array([f[0] for f in e.found])
+        keep = (s > sec.s_m[-1] + 1e-6) if e.sign > 0 else (s < sec.s_m[0] - 1e-6)
+        if not keep.any():
+            continue
+        rows = [f for f, k in zip(e.found, keep, strict=True) if k]
+        add = Section(np.array([f[0] for f in rows]), np.array([f[1] for f in rows]),
+                      np.full(len(rows), float(np.median(sec.radius_m))),
+                      np.array([f[2] for f in rows]), np.array([f[3] for f in rows]),
+                      np.ones(len(rows), dtype=bool))
+        parts.append(add)
+    out = _concat_sections(parts)
+    order = np.argsort(out.s_m, kind="stable")
+    return out.cut(0, len(out)) if (order == np.arange(len(out))).all() else Section(
+        *(getattr(out, f)[order] for f in ("s_m", "centre_m", "radius_m", "rms_m", "arc_deg", "good")))
+
+
+def _concat_sections(parts: list[Section]) -> Section:
+    return Section(*(np.concatenate([getattr(q, f) for q in parts])
+                     for f in ("s_m", "centre_m", "radius_m", "rms_m", "arc_deg", "good")))

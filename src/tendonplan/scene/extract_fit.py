@@ -1,0 +1,204 @@
+"""Circle finding and fitting in cross-sections of a cable scan: the geometry under `extract.py`.
+
+Three tools, each for one job:
+
+- `hough_circles`: where the circles are in one slab of the tunnel (2-D points across it). Each
+  occupied pixel votes for the centres of every ring of radius r through it; a jacket gives a
+  peak even when only half of it is seen (the vote is the share of the ring's pixels occupied),
+  and walls, racks and floors, being straight, spread their votes thin.
+- `kasa_fit`: the algebraic circle fit (a linear least-squares problem), a start for the next.
+- `fit_circles`: many geometric circle fits at once, min Σ ρ((|q - c| - R) / f) with the soft-L1
+  loss ρ(z²) = 2(√(1 + z²) - 1), by iteratively reweighted Gauss-Newton (the weight of a residual
+  e is ρ'(e²/f²) = 1/√(1 + e²/f²)). Its fixed point is the minimum scipy.optimize.least_squares
+  finds with loss="soft_l1", f_scale=f (the tests hold them equal); batched in numpy because a
+  scan has tens of thousands of cross-sections and one least_squares call each costs a
+  millisecond of overhead. A fixed radius turns it into a centre-only fit, which a half-seen
+  jacket determines far better than centre and radius together.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+
+@dataclass(frozen=True)
+class CircleFits:
+    """Per group: centre (K, 2), radius (K,), robust-fit RMS of the inlier residuals (K,) (m)."""
+
+    centre: np.ndarray
+    radius: np.ndarray
+    rms_m: np.ndarray
+    converged: np.ndarray
+
+
+def kasa_fit(q: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kåsa) circle through 2-D points q (n, 2): x² + y² + D x + E y + F = 0."""
+    a = np.column_stack([q, np.ones(len(q))])
+    b = -(q * q).sum(axis=1)
+    (d, e, f), *_ = np.linalg.lstsq(a, b, rcond=None)
+    centre = np.array([-d / 2, -e / 2])
+    return centre, float(math.sqrt(max(centre @ centre - f, 0.0)))
+
+
+def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: np.ndarray,
+                loss_scale_m: float, fixed_radius: np.ndarray | None = None,
+                iterations: int = 20) -> CircleFits:
+    """Robust geometric circle fits of K groups at once.
+
+    Args:
+        q: (n, 2) points (m), each in the plane of its group.
+        group: (n,) group index 0..K-1 of each point.
+        centre0, radius0: (K, 2), (K,) starting circles.
+        loss_scale_m: soft-L1 scale f: residuals well under it count as squares, above it as
+            absolute values, so stray points from brackets and posts pull little.
+        fixed_radius: (K,) radii to hold, or None to fit them.
+    """
+    k = len(centre0)
+    centre = np.array(centre0, dtype=float)
+    radius = np.array(radius0 if fixed_radius is None else fixed_radius, dtype=float)
+    n_par = 2 if fixed_radius is not None else 3
+    lam = np.full(k, 1e-3)
+    converged = np.zeros(k, dtype=bool)
+    cost = _cost(q, group, centre, radius, loss_scale_m, k)
+    for _ in range(iterations):
+        step = _gauss_newton_step(q, group, centre, radius, loss_scale_m, k, n_par, lam)
+        trial_c = centre + step[:, :2]
+        trial_r = radius + step[:, 2] if n_par == 3 else radius
+        trial = _cost(q, group, trial_c, trial_r, loss_scale_m, k)
+        better = trial <= cost
+        # Levenberg-Marquardt damping per group: a step that raises the cost is refused
+        centre[better], radius[better] = trial_c[better], trial_r[better]
+        small = np.abs(step).max(axis=1) < 1e-6
+        converged |= better & small
+        cost = np.where(better, trial, cost)
+        lam = np.where(better, np.maximum(lam / 3, 1e-9), lam * 4)
+        if converged.all():
+            break
+    res = np.linalg.norm(q - centre[group], axis=1) - radius[group]
+    inlier = np.abs(res) <= 3 * loss_scale_m
+    count = np.bincount(group[inlier], minlength=k)
+    rms = np.sqrt(np.bincount(group[inlier], res[inlier] ** 2, k) / np.maximum(count, 1))
+    return CircleFits(centre, np.abs(radius), rms, converged)
+
+
+def _cost(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray, f: float,
+          k: int) -> np.ndarray:
+    res = np.linalg.norm(q - centre[group], axis=1) - radius[group]
+    return np.bincount(group, 2 * (np.sqrt(1 + (res / f) ** 2) - 1), k)
+
+
+def _gauss_newton_step(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray,
+                       f: float, k: int, n_par: int, lam: np.ndarray) -> np.ndarray:
+    """One damped reweighted Gauss-Newton step (K, 3) for every group (zeros for fixed radii)."""
+    d = q - centre[group]
+    rho = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+    res = rho - radius[group]
+    w = 1.0 / np.sqrt(1 + (res / f) ** 2)
+    jac = np.column_stack([-d[:, 0] / rho, -d[:, 1] / rho, -np.ones_like(rho)])[:, :n_par]
+    jtj = np.empty((k, n_par, n_par))
+    jtr = np.empty((k, n_par))
+    for i in range(n_par):
+        jtr[:, i] = np.bincount(group, w * jac[:, i] * res, k)
+        for j in range(i, n_par):
+            jtj[:, i, j] = jtj[:, j, i] = np.bincount(group, w * jac[:, i] * jac[:, j], k)
+    diag = np.einsum("kii->ki", jtj)
+    # groups with too few points for a circle (or none) must still solve: a floor on the diagonal
+    jtj[:, range(n_par), range(n_par)] += lam[:, None] * diag + 1e-9
+    step = np.zeros((k, 3))
+    step[:, :n_par] = -np.linalg.solve(jtj, jtr[..., None])[..., 0]
+    return step
+
+
+# --- the Hough vote ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HoughParams:
+    """The circle vote in one slab (m): pixel size, the radii tried, the least score kept."""
+
+    pixel_m: float
+    radius_min_m: float
+    radius_max_m: float
+    min_ring_share: float
+
+
+class CircleVote:
+    """The Hough vote on a fixed (l, z) pixel grid covering the whole scan.
+
+    Each occupied pixel votes along its normal (the structure tensor's, sign unknown, so both
+    ways) for the centre of a circle of each radius tried. A jacket's outline sends its votes
+    to one pixel, its centre; a wall, floor or bracket face sends them along a line, thinly.
+    The score is the share of a ring's pixels that voted for its centre, less the share of its
+    inside that is occupied (a solid jacket hides its inside; structure through the circle
+    fills it).
+    """
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, p: HoughParams) -> None:
+        self.p = p
+        margin = p.radius_max_m + 2 * p.pixel_m
+        self.lo = lo - margin
+        self.shape = tuple(int(v) for v in np.ceil((hi - self.lo + margin) / p.pixel_m))
+        self.radii = np.arange(p.radius_min_m, p.radius_max_m + 1e-9, p.pixel_m / 2)
+        self.ring_px = 2 * math.pi * self.radii / p.pixel_m  # a full outline's votes per radius
+
+    def _normals(self, image: np.ndarray) -> np.ndarray:
+        """Unit normal (H, W, 2) of the occupied outline at each pixel (structure tensor)."""
+        smooth = ndimage.gaussian_filter(image, 1.0)
+        gi, gj = ndimage.sobel(smooth, 0), ndimage.sobel(smooth, 1)
+        jii, jij, jjj = (ndimage.gaussian_filter(v, 1.5) for v in (gi * gi, gi * gj, gj * gj))
+        theta = 0.5 * np.arctan2(2 * jij, jii - jjj)  # the dominant gradient direction
+        return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+    def find(self, lz: np.ndarray) -> np.ndarray:
+        """Circles (m, 4): l, z, radius, score, strongest first; a circle centred inside a
+        stronger one's jacket is dropped (its inner echo)."""
+        p = self.p
+        if len(lz) < 8:
+            return np.empty((0, 4))
+        pix = np.floor((lz - self.lo) / p.pixel_m).astype(np.int64)
+        ok = (pix >= 0).all(axis=1) & (pix[:, 0] < self.shape[0]) & (pix[:, 1] < self.shape[1])
+        image = np.zeros(self.shape)
+        image[pix[ok, 0], pix[ok, 1]] = 1.0
+        oi, oj = np.nonzero(image)
+        normal = self._normals(image)[oi, oj]
+        n_r, (h, w) = len(self.radii), self.shape
+        votes = np.zeros((n_r, h * w))
+        for k, r in enumerate(self.radii / p.pixel_m):
+            for sign in (1.0, -1.0):
+                ci = np.rint(oi + sign * r * normal[:, 0]).astype(np.int64)
+                cj = np.rint(oj + sign * r * normal[:, 1]).astype(np.int64)
+                inside = (ci >= 0) & (ci < h) & (cj >= 0) & (cj < w)
+                votes[k] += np.bincount(ci[inside] * w + cj[inside], minlength=h * w)
+        score = ndimage.gaussian_filter(votes.reshape(n_r, h, w), (0.7, 0.8, 0.8)) * (2 * math.pi * 0.8**2)
+        score /= self.ring_px[:, None, None]
+        peak = (score == ndimage.maximum_filter(score, size=(3, 5, 5))) & (score >= p.min_ring_share)
+        n, i, j = np.nonzero(peak)
+        found = np.column_stack([self.lo[0] + (i + 0.5) * p.pixel_m, self.lo[1] + (j + 0.5) * p.pixel_m,
+                                 self.radii[n], score[n, i, j] - self._inside_share(image, i, j, n)])
+        found = found[found[:, 3] >= p.min_ring_share]
+        found = found[np.argsort(-found[:, 3])]
+        keep: list[int] = []
+        for a in range(len(found)):
+            d = np.hypot(*(found[keep, :2] - found[a, :2]).T) if keep else np.empty(0)
+            if not (d < 0.7 * np.maximum(found[keep, 2], found[a, 2])).any():
+                keep.append(a)
+        return found[keep]
+
+    def _inside_share(self, image: np.ndarray, i: np.ndarray, j: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Occupied share of the disc inside each candidate's ring, 1.75 px in from it."""
+        out = np.zeros(len(i))
+        for k in np.unique(n):
+            r_in = max(self.radii[k] / self.p.pixel_m - 1.75, 0.75)
+            g = np.arange(-math.floor(r_in), math.floor(r_in) + 1)
+            di, dj = (v.ravel() for v in np.meshgrid(g, g, indexing="ij"))
+            disc = np.hypot(di, dj) <= r_in
+            di, dj = di[disc], dj[disc]
+            sel = np.flatnonzero(n == k)
+            ii = np.clip(i[sel, None] + di, 0, image.shape[0] - 1)
+            jj = np.clip(j[sel, None] + dj, 0, image.shape[1] - 1)
+            out[sel] = image[ii, jj].mean(axis=1)
+        return out

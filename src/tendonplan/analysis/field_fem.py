@@ -231,7 +231,7 @@ def tet_gradient(mesh: FieldMesh, phi: np.ndarray) -> np.ndarray:
 
 class TetLocator:
     """Which tet holds each point, and its barycentric coordinates (candidates: the k tets
-    with the nearest centroids, widened until every point inside the mesh is found)."""
+    with the nearest centroids, widened, then every tet whose bounding box holds the point)."""
 
     def __init__(self, mesh: FieldMesh) -> None:
         self.mesh = mesh
@@ -262,4 +262,18 @@ class TetLocator:
             tet[rows] = cand[hit, first[hit]]
             lam[rows] = l_all[hit, first[hit]]
             todo = todo[~hit]
+        for i in todo:  # a point in a big tet beside many small ones: every tet whose box holds it
+            tet[i], lam[i] = self._scan(points[i], tol)
         return tet, lam
+
+    def _scan(self, point: np.ndarray, tol: float) -> tuple[int, np.ndarray]:
+        if not hasattr(self, "lo"):
+            p = self.mesh.points_m[self.mesh.tets]
+            self.lo, self.hi = p.min(axis=1), p.max(axis=1)
+        cand = np.flatnonzero(((self.lo - tol) <= point).all(axis=1) & (point <= self.hi + tol).all(axis=1))
+        if not cand.size:
+            return -1, np.zeros(4)
+        l123 = np.einsum("kij,kj->ki", self.inverse[cand], point - self.origin[cand])
+        l_all = np.column_stack([1.0 - l123.sum(axis=1), l123])
+        inside = np.flatnonzero((l_all >= -tol).all(axis=1))
+        return (int(cand[inside[0]]), l_all[inside[0]]) if inside.size else (-1, np.zeros(4))

@@ -1,4 +1,4 @@
-"""`tendonplan scene build|scan|show|check`: tunnel scenes and collision checks against them."""
+"""`tendonplan scene build|scan|cables|show|check`: tunnel scenes, the cables in a scan, collision checks."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # the scene modules load trimesh and coal: imported in the co
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scene", help="tunnel scenes: build, scan, show, collision check",
+    p = sub.add_parser("scene", help="tunnel scenes: build, scan, find cables, show, collision check",
                        description="Scene frame: x along the tunnel from its start, y across "
                                    "(left +, 0 on the centre line), z up from the floor; metres.")
     ssub = p.add_subparsers(dest="scene_command", metavar="SUBCOMMAND", required=True)
@@ -54,7 +54,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.set_defaults(func=cmd_scan)
 
-    sh = ssub.add_parser("show", help="bounds, triangles or points, cables, corridor of a scene")
+    cb = ssub.add_parser(
+        "cables", help="find the cables in a scan and write them as a cables file",
+        description="Find every cable run in a tunnel scan (a point cloud: PLY, PCD, XYZ/CSV, NPY; or "
+                    "a mesh, whose surface is sampled): its centre line, jacket radius and joint "
+                    "sleeves, with ids by side (L/R of the tunnel's +x direction), tier counted from "
+                    "the floor and position on the tier from the wall (A nearest), e.g. L2-C. Writes "
+                    "CABLES.toml in the format `scene show --cables` reads and prints the count, "
+                    "lengths, radii, fit residuals and the places it is unsure of. Exit code 3 when "
+                    "the scan holds no cable.")
+    cb.add_argument("scan", type=Path, metavar="SCAN", help="point cloud or mesh file, or a scene.toml")
+    cb.add_argument("-o", "--output", type=Path, required=True, metavar="CABLES.toml",
+                    help="the cables file to write (atomically; an existing one is replaced)")
+    cb.add_argument("--voltage-kv", type=finite_float, metavar="KV",
+                    help="voltage written for every cable (default 220 kV, stated in the file: "
+                         "a scan cannot tell it)")
+    cb.add_argument("--params", type=Path, metavar="FILE",
+                    help="extraction parameters TOML (ExtractParams fields: radius_min_m, "
+                         "radius_max_m, noise_scale_m, min_length_m, ...)")
+    cb.add_argument("--json", action="store_true", help="machine-readable output")
+    cb.set_defaults(func=cmd_cables)
+
+    sh = ssub.add_parser("show", help="bounds, triangles or points, cables, corridor of a scene",
+                         description="A bare scan with no cables file beside it has its cables found "
+                                     "first (as `scene cables` does), said on stderr.")
     _scene_arguments(sh)
     sh.add_argument("--json", action="store_true", help="machine-readable output")
     sh.set_defaults(func=cmd_show)
@@ -83,7 +106,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _scene_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", type=Path, metavar="SCENE",
-                   help="scene.toml, or a mesh/point-cloud file with cables.toml beside it")
+                   help="scene.toml, or a mesh/point-cloud file (with cables.toml beside it, or its "
+                        "cables are found in it)")
     p.add_argument("--cables", type=Path, help="cables file for a bare scan")
 
 
@@ -130,6 +154,62 @@ def cmd_scan(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_VOLTAGE_KV = 1200.0  # the highest in service is 1100 kV
+
+
+def cmd_cables(args: argparse.Namespace) -> int:
+    from tendonplan.config import load_dataclass, write_text_atomic
+    from tendonplan.scene.extract import (
+        DEFAULT_VOLTAGE_KV,
+        ExtractParams,
+        extract_cables_from_file,
+    )
+    from tendonplan.scene.scene import cables_toml
+
+    voltage = DEFAULT_VOLTAGE_KV if args.voltage_kv is None else args.voltage_kv
+    if not 0.0 < voltage <= MAX_VOLTAGE_KV:
+        raise UserInputError(f"--voltage-kv must be > 0 and <= {MAX_VOLTAGE_KV:g}, got {voltage:g}")
+    if args.output.is_dir():
+        raise UserInputError(f"-o {args.output}: is a folder; give the cables file to write")
+    if args.output.suffix.lower() != ".toml":
+        raise UserInputError(f"-o {args.output}: the cables file is TOML; name it *.toml")
+    params = load_dataclass(ExtractParams, args.params) if args.params else ExtractParams()
+    found = extract_cables_from_file(_scan_file(args.scan), params, voltage)
+    stated = ("the default (--voltage-kv), not measured" if args.voltage_kv is None
+              else "given with --voltage-kv")
+    header = (f"# cables found in {args.scan} by `tendonplan scene cables`\n"
+              f"# voltage_kv = {voltage:g} is {stated}: a scan cannot tell it\n")
+    write_text_atomic(args.output, header + cables_toml(found.cables))
+    summary = found.summary() | {"cables_file": str(args.output), "scan": str(args.scan)}
+    if args.json:
+        print_json(summary)
+        return 0
+    print(f"found {summary['count']} cable(s) in {args.scan} ({summary['points_used']} points about "
+          f"{summary['point_spacing_m']} m apart) in {summary['wall_s']} s, "
+          f"{summary['total_length_m']} m in all")
+    for c in summary["cables"]:
+        joints = "".join(f", joint sleeve r {j['radius_m']} m over {j['length_m']} m at s {j['s_m']} m"
+                         for j in c["joints"])
+        print(f"  {c['id']}: {c['length_m']:.3f} m, r {c['radius_m']} m, fit rms {c['fit_rms_m']} m, "
+              f"seen over {c['arc_deg']:.0f} deg, {100 * c['fitted_share']:.0f} % fitted{joints}")
+    print(f"unsure: {len(summary['unsure'])} place(s)")
+    for u in summary["unsure"]:
+        print(f"  {u['cable']} at ({', '.join(f'{v:.3f}' for v in u['xyz_m'])}): {u['reason']}")
+    print(f"wrote {args.output} ({voltage:g} kV, {stated})")
+    return 0
+
+
+def _scan_file(path: Path) -> Path:
+    """The geometry file of a scene.toml, or the scan itself."""
+    if path.suffix.lower() != ".toml":
+        return path
+    from tendonplan.config import from_mapping, read_toml
+    from tendonplan.scene.scene import SceneSpec
+
+    spec = from_mapping(SceneSpec, read_toml(path), str(path))
+    return path.parent / (spec.geometry.cloud or spec.geometry.mesh or "")
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     summary = _load(args).summary()
     if args.json:
@@ -145,7 +225,7 @@ def cmd_show(args: argparse.Namespace) -> int:
         print(f"points: {pts['read']} read, {pts['non_finite_dropped']} non-finite dropped, "
               f"{pts['voxels']} voxels of {pts['voxel_m']} m")
     print(f"removed as cable: {summary['removed_as_cable']}")
-    print(f"cables: {len(summary['cables'])}")
+    print(f"cables: {len(summary['cables'])} ({summary['cables_source']})")
     for c in summary["cables"]:
         joints = f", {c['joints']} joint(s)" if c["joints"] else ""
         print(f"  {c['id']}: {c['length_m']:.3f} m, r {c['radius_m']} m, {c['voltage_kv']} kV{joints}")

@@ -44,7 +44,7 @@ from tendonplan.scene.scan import ScanError, is_mesh_file, load_mesh, read_cloud
 
 DEFAULT_VOLTAGE_KV = 220.0  # single-core XLPE in the built-in scenes; not measurable from a scan
 MAX_SLOPE = 1.5  # of a track across or up the tunnel per metre along it (a drop at 56°)
-MAX_SECTION_POINTS = 400  # per cross-section fit; a denser scan is thinned evenly
+MAX_SECTION_POINTS = 250  # per cross-section fit; a denser scan is thinned evenly
 ARC_BINS = 36  # 10° sectors counted for the arc a cross-section's inliers cover
 _FRACTION = (ge(0.0), le(1.0))
 
@@ -327,8 +327,9 @@ def _plane_basis(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Near:
     """The scan points near one track (those its cross-sections may use), sorted along s."""
 
-    xyz: np.ndarray  # (n, 3) float64
+    xyz: np.ndarray  # (n, 3)
     s: np.ndarray
+    l: np.ndarray  # across the tunnel: a cheap first cut around a cross-section
 
 
 def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_Near]:
@@ -362,7 +363,7 @@ def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_
     out = []
     for idx in per:
         i = np.concatenate(idx) if idx else np.empty(0, dtype=np.intp)
-        out.append(_Near(scan.xyz[i].astype(float), scan.s[i]))
+        out.append(_Near(scan.xyz[i].astype(float), scan.s[i], scan.l[i]))
     return out
 
 
@@ -377,9 +378,14 @@ def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
     reach = p.fit_half_length_m + (radius + 2 * p.gather_m) * tilt + 0.01
     lo = np.searchsorted(near.s, s - reach)
     hi = np.searchsorted(near.s, s + reach)
+    _, l_c = frame.to_tunnel(centre[:, :2])
+    box = radius + 2 * p.gather_m + p.fit_half_length_m
     qs, groups = [], []
     for k in range(len(s)):
-        d = near.xyz[lo[k]:hi[k]] - centre[k]
+        part = slice(lo[k], hi[k])
+        z = near.xyz[part, 2]
+        cut = np.flatnonzero((np.abs(near.l[part] - l_c[k]) <= box[k]) & (np.abs(z - centre[k, 2]) <= box[k]))
+        d = near.xyz[part][cut].astype(float) - centre[k]
         along = d @ tangent[k]
         q = np.column_stack([d @ e1[k], d @ e2[k]])
         keep = np.flatnonzero((np.abs(along) <= p.fit_half_length_m)
@@ -424,7 +430,7 @@ def _fit_and_judge(q: np.ndarray, group: np.ndarray, radius0: np.ndarray, toward
     seen[group[inlier], sector] = True
     arc = seen.sum(axis=1) * (360.0 / ARC_BINS)
     unit = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    mean_dir = np.column_stack([np.bincount(group[inlier], unit[:, i], k) for i in range(2)])
+    mean_dir = np.column_stack([np.bincount(group[inlier], unit[:, i], k) for i in range(2)]).astype(float)
     mean_dir /= np.maximum(n_in, 1)[:, None]
     to_axis = toward - fits.centre
     facing = (mean_dir * to_axis).sum(axis=1) / np.maximum(np.linalg.norm(to_axis, axis=1), 1e-12)
@@ -585,7 +591,7 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
             if np.linalg.norm(direction) < 1e-9:
                 continue
             ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction / np.linalg.norm(direction), jacket))
-    near = _Near(scan.xyz, scan.s)
+    near = _Near(scan.xyz, scan.s, scan.l)
     max_misses = max(1, round(p.max_gap_m / p.fit_step_m))
     lo_s, hi_s = scan.s[0], scan.s[-1]
     for _ in range(MAX_GROW_STEPS):
@@ -611,12 +617,24 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
                 e.found.append((float(s[k]), fitted[k], float(judged.rms[k]), float(judged.arc_deg[k])))
             else:
                 e.centre, e.misses = centre[k], e.misses + 1  # coast across an occlusion
-            if e.misses > max_misses or not lo_s + p.fit_step_m < s[k] < hi_s - p.fit_step_m:
+            if (e.misses > max_misses or not lo_s + p.fit_step_m < s[k] < hi_s - p.fit_step_m
+                    or _on_other(pieces, e.piece, float(s[k]), e.centre)):
                 e.done = True
     return [_extended(sec, [e for e in ends if e.piece == i]) for i, sec in enumerate(pieces)]
 
 
 MAX_GROW_STEPS = 200  # 10 m at the default step: drops and bends are far shorter
+
+
+def _on_other(pieces: list[Section], own: int, s: float, centre: np.ndarray) -> bool:
+    """Whether a growing end has reached another piece (they are one cable: merged later)."""
+    for i, q in enumerate(pieces):
+        if i == own or not q.s_m[0] <= s <= q.s_m[-1]:
+            continue
+        c = np.array([np.interp(s, q.s_m, q.centre_m[:, k]) for k in range(3)])
+        if np.linalg.norm(c - centre) < np.median(q.radius_m):
+            return True
+    return False
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

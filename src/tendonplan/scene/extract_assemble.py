@@ -23,6 +23,7 @@ TIER_SHARE = 0.05  # of the fullest bin, for a bin to belong to a tier (a drop p
 JOIN_GAP_M = 1.5
 JOIN_OVERLAP_M = 0.5  # pieces of one cable this far apart along it, end to start, are joined
 SMOOTH_SECTIONS = 7  # Savitzky-Golay window (quadratic: follows bends without cutting them)
+UNSURE_GAP_M = 0.2  # a bridged stretch this long is reported (a bracket hides about 0.1 m)
 
 
 @dataclass(frozen=True)
@@ -88,14 +89,15 @@ def _jacket(sec: Section, p: AssembleParams) -> float:
 
 
 def _overlap(a: Section, b: Section) -> float:
-    """Share of b's sections that lie on a (same s, centres within half a jacket)."""
+    """Share of b's sections that lie on a (at the same s, the jackets overlap)."""
     lo, hi = max(a.s_m[0], b.s_m[0]), min(a.s_m[-1], b.s_m[-1])
     inside = (b.s_m >= lo) & (b.s_m <= hi)
     if not inside.any():
         return 0.0
     ca = np.column_stack([np.interp(b.s_m[inside], a.s_m, a.centre_m[:, i]) for i in range(3)])
-    close = np.linalg.norm(ca - b.centre_m[inside], axis=1) <= 0.5 * np.minimum(
-        np.interp(b.s_m[inside], a.s_m, a.radius_m), b.radius_m[inside])
+    # two jackets cannot overlap: centres closer than 0.9 of their radii's sum are one cable
+    close = np.linalg.norm(ca - b.centre_m[inside], axis=1) <= 0.9 * (
+        np.interp(b.s_m[inside], a.s_m, a.radius_m) + b.radius_m[inside])
     return float(close.sum() / len(b))
 
 
@@ -263,7 +265,7 @@ def _unsure(name: str, sec: Section, line: np.ndarray, scan_s: tuple[float, floa
     bad = ~sec.good
     edges = np.diff(np.concatenate([[0], bad.astype(int), [0]]))
     for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
-        if (b - a) * p.fit_step_m >= 0.15:
+        if (b - a) * p.fit_step_m >= UNSURE_GAP_M:
             mid = line[(a + b - 1) // 2]
             out.append(_place(name, mid, f"no reliable circle fit over {(b - a) * p.fit_step_m:.2f} m "
                                          "(hidden or cluttered); the centre line is bridged there"))

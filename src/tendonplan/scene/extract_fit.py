@@ -46,7 +46,7 @@ def kasa_fit(q: np.ndarray) -> tuple[np.ndarray, float]:
 
 def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: np.ndarray,
                 loss_scale_m: float, fixed_radius: np.ndarray | None = None,
-                iterations: int = 20) -> CircleFits:
+                iterations: int = 15) -> CircleFits:
     """Robust geometric circle fits of K groups at once.
 
     Args:
@@ -142,7 +142,7 @@ class CircleVote:
         margin = p.radius_max_m + 2 * p.pixel_m
         self.lo = lo - margin
         self.shape = tuple(int(v) for v in np.ceil((hi - self.lo + margin) / p.pixel_m))
-        self.radii = np.arange(p.radius_min_m, p.radius_max_m + 1e-9, p.pixel_m / 2)
+        self.radii = np.arange(p.radius_min_m, p.radius_max_m + 1e-9, p.pixel_m)
         self.ring_px = 2 * math.pi * self.radii / p.pixel_m  # a full outline's votes per radius
 
     def _normals(self, image: np.ndarray) -> np.ndarray:
@@ -173,12 +173,16 @@ class CircleVote:
                 cj = np.rint(oj + sign * r * normal[:, 1]).astype(np.int64)
                 inside = (ci >= 0) & (ci < h) & (cj >= 0) & (cj < w)
                 votes[k] += np.bincount(ci[inside] * w + cj[inside], minlength=h * w)
-        score = ndimage.gaussian_filter(votes.reshape(n_r, h, w), (0.7, 0.8, 0.8)) * (2 * math.pi * 0.8**2)
+        score = ndimage.gaussian_filter(votes.reshape(n_r, h, w), (0.0, 0.8, 0.8)) * (2 * math.pi * 0.8**2)
         score /= self.ring_px[:, None, None]
-        peak = (score == ndimage.maximum_filter(score, size=(3, 5, 5))) & (score >= p.min_ring_share)
-        n, i, j = np.nonzero(peak)
+        # a centre's best radius; peaks in the plane only (the fit settles the radius)
+        best = score.argmax(axis=0)
+        top = np.take_along_axis(score, best[None], axis=0)[0]
+        peak = (top == ndimage.maximum_filter(top, size=5)) & (top >= p.min_ring_share)
+        i, j = np.nonzero(peak)
+        n = best[i, j]
         found = np.column_stack([self.lo[0] + (i + 0.5) * p.pixel_m, self.lo[1] + (j + 0.5) * p.pixel_m,
-                                 self.radii[n], score[n, i, j] - self._inside_share(image, i, j, n)])
+                                 self.radii[n], top[i, j] - self._inside_share(image, i, j, n)])
         found = found[found[:, 3] >= p.min_ring_share]
         found = found[np.argsort(-found[:, 3])]
         keep: list[int] = []

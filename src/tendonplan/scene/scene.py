@@ -17,12 +17,15 @@ line), z up from the floor; metres.
 
 A bare scan (mesh or cloud file) is a scene too: its cables come from `cables.toml` or
 `cables.json` beside it (or a named file), its corridor runs along x through the middle of it.
+With no cables file beside it, the cables are found in the scan itself (`scene.extract`), and
+load_scene says so on stderr: every command that takes a scene then works from a scan alone.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -168,6 +171,7 @@ class Scene:
     cloud_stats: CloudStats | None = None
     removed_as_cable: int = 0
     warnings: list[str] = field(default_factory=list)
+    cables_source: str = ""  # the cables file, or "found in the scan"
 
     @property
     def bounds(self) -> np.ndarray:
@@ -194,6 +198,7 @@ class Scene:
                              "non_finite_dropped": self.cloud_stats.non_finite_dropped,
                              "voxels": self.cloud_stats.voxels, "voxel_m": self.voxel_m}
         out["removed_as_cable"] = self.removed_as_cable
+        out["cables_source"] = self.cables_source
         out["cables"] = [{"id": c.id, "length_m": round(c.length_m, 4), "radius_m": c.radius_m,
                           "voltage_kv": c.voltage_kv, "joints": len(c.joint)} for c in self.cables]
         out["corridor"] = asdict(self.corridor)
@@ -205,7 +210,11 @@ class Scene:
 
 
 def load_scene(path: str | Path, cables: str | Path | None = None) -> Scene:
-    """A scene from scene.toml, or from a bare mesh/cloud file with a cables file beside it."""
+    """A scene from scene.toml, or from a bare mesh/cloud file with a cables file beside it.
+
+    A bare scan with no cables file beside it (and no `cables` given) has its cables found in
+    it by `extract.extract_cables`, with a line on stderr before and after saying so.
+    """
     path = Path(path)
     if path.suffix.lower() == ".toml":
         if cables is not None:
@@ -213,7 +222,7 @@ def load_scene(path: str | Path, cables: str | Path | None = None) -> Scene:
         spec = from_mapping(SceneSpec, read_toml(path), str(path))
         base = path.parent
         geometry = spec.geometry
-        cables_path = base / spec.cables
+        cables_path: Path | None = base / spec.cables
         name, corridor = spec.name, spec.corridor
     else:
         if not path.is_file():
@@ -222,22 +231,69 @@ def load_scene(path: str | Path, cables: str | Path | None = None) -> Scene:
         geometry = GeometrySpec(**{kind: path.name})
         base, name, corridor = path.parent, path.stem, None
         cables_path = Path(cables) if cables else _cables_beside(path)
-    cable_list = load_cables(cables_path)
+    if cables_path is None:
+        cable_list, source = found_cables(path), "found in the scan"
+    else:
+        cable_list, source = load_cables(cables_path), str(cables_path)
     if geometry.mesh is not None:
         scene = _mesh_scene(name, base / geometry.mesh, cable_list, geometry, corridor)
     else:
         assert geometry.cloud is not None
         scene = _cloud_scene(name, base / geometry.cloud, cable_list, geometry, corridor)
+    scene.cables_source = source
     scene.warnings += _outside_warnings(scene)
     return scene
 
 
-def _cables_beside(scan: Path) -> Path:
+def _cables_beside(scan: Path) -> Path | None:
     for name in CABLE_FILE_NAMES:
         if (scan.parent / name).is_file():
             return scan.parent / name
-    raise SceneError(f"{scan}: a scan alone has no cables to inspect; put {' or '.join(CABLE_FILE_NAMES)} "
-                     f"beside it or pass --cables FILE: {CABLES_FORMAT}")
+    return None
+
+
+NO_CABLES_HINT = (f"put {' or '.join(CABLE_FILE_NAMES)} beside it or pass --cables FILE: "
+                  f"{CABLES_FORMAT}")
+# Cables found in a bare scan, by (path, size, mtime): commands that load one scene twice in a
+# process (show, then check) extract once.
+_FOUND: dict[tuple[str, int, int], tuple[Cable, ...]] = {}
+
+
+def found_cables(scan: Path) -> tuple[Cable, ...]:
+    """The cables `extract` finds in a bare scan (default parameters and voltage), announced on
+    stderr; a scan too sparse or with no cables in it is refused with what to do instead."""
+    from tendonplan.scene.extract import (
+        ExtractParams,
+        NoCablesFound,
+        ScanTooSparse,
+        check_density,
+        extract_cables,
+        load_scan_points,
+    )
+
+    stat = scan.stat()
+    key = (str(scan.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key in _FOUND:
+        return _FOUND[key]
+    params = ExtractParams()
+    points, _ = load_scan_points(scan, params)
+    try:
+        check_density(points, params, str(scan))
+    except ScanTooSparse as exc:
+        raise SceneError(f"{scan}: a scan alone has no cables to inspect, and finding them failed: "
+                         f"{str(exc).removeprefix(f'{scan}: ')}; {NO_CABLES_HINT}") from None
+    print(f"tendonplan: {scan}: no cables file beside it; finding the cables in the scan "
+          f"(`tendonplan scene cables {scan.name} -o cables.toml` keeps them, and is faster next time)",
+          file=sys.stderr)
+    try:
+        found = extract_cables(points, params, where=str(scan))
+    except NoCablesFound as exc:
+        raise NoCablesFound(f"{exc}; a scan alone has no cables to inspect: {NO_CABLES_HINT}") from None
+    print(f"tendonplan: {scan}: found {len(found.cables)} cable(s) ({', '.join(c.id for c in found.cables)}) "
+          f"in {found.wall_s:.1f} s, {len(found.unsure)} place(s) unsure; voltage {found.voltage_kv:g} kV "
+          "assumed", file=sys.stderr)
+    _FOUND[key] = found.cables
+    return found.cables
 
 
 def _mesh_scene(name: str, path: Path, cables: tuple[Cable, ...], geometry: GeometrySpec,

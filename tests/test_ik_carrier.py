@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tendonplan.plan.ik import IKParams, IKSolver, pose_verdict
+from tendonplan.plan.targets import ring
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.model import STANDARD_GRAVITY
 from tendonplan.scene import CarrierPose, CarrierPoseError, CollisionWorld, build_scene, load_scene
@@ -36,7 +37,8 @@ def test_a_moved_solver_answers_as_one_built_there(scene_toml: Path) -> None:
     and, to 1e-5 rad, the same answers (the NLP sees the same base-frame parameters and seeds;
     the world cropped at A first gives clearance planes equal to rounding)."""
     scene = load_scene(scene_toml)
-    arm_a, world_a = CollisionWorld.on_carrier(paper_arm_robot(), scene, CarrierPose(3.0, 0.1, 0.5))
+    # A mirrored across the corridor: a tip placed with A's mount lands by the other rack.
+    arm_a, world_a = CollisionWorld.on_carrier(paper_arm_robot(), scene, CarrierPose(5.0, 0.2, math.pi, 0.7))
     moved = IKSolver(arm_a, PARAMS, collision=world_a)
     moved.set_base(TILTED)
     arm_b, world_b = CollisionWorld.on_carrier(paper_arm_robot(), scene, TILTED)
@@ -50,6 +52,19 @@ def test_a_moved_solver_answers_as_one_built_there(scene_toml: Path) -> None:
         if a.q is not None:
             np.testing.assert_allclose(a.q, b.q, atol=1e-5)
     assert "solved" in statuses  # the comparison covered answers, not only verdicts
+    # The tip's clearance planes are taken with the tip at the target (world): the moved
+    # solver places that target in its new base frame (it once used the old mount).
+    q = moved.library.q[0]
+    target, approach = arm_b.state(q).tip_position, arm_b.state(q).probe_axis
+    assert moved._clearance is not None and built._clearance is not None
+    np.testing.assert_allclose(moved._clearance.tip_joint_at(target, approach, q).homogeneous,
+                               built._clearance.tip_joint_at(target, approach, q).homogeneous, atol=1e-12)
+    cable = next(c for c in scene.cables if c.id == "L3-C")
+    near = [(a, b) for a, b in ((moved.solve(vp.position, vp.approach, acceptance_deg=15.0),
+                                 built.solve(vp.position, vp.approach, acceptance_deg=15.0))
+                                for vp in ring(cable, TILTED.x - cable.xyz[0, 0], sectors=8))]
+    assert [a.status for a, _ in near] == [b.status for _, b in near]
+    assert any(a.solved for a, _ in near)
 
 
 def test_gravity_follows_the_tilt_into_the_nlp() -> None:

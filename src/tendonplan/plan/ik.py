@@ -80,6 +80,7 @@ __all__ = [
 ]
 
 _CFLAGS = "-O1 -fPIC -shared"
+UNDIAGNOSED = "not diagnosed"  # how a failure's reason starts when solve(diagnose=False)
 
 
 @dataclass(frozen=True)
@@ -197,6 +198,8 @@ class IKSolver:
             self.collision.set_base(pose)
         self.robot = self.robot.with_mount(pose.se3())
         self._batch = BatchKinematics(self.robot)
+        if self._clearance is not None:
+            self._clearance.robot = self.robot  # it places the tip's sections at the target (world)
 
     # --- the NLP ----------------------------------------------------------------------------
 
@@ -312,14 +315,18 @@ class IKSolver:
         force: np.ndarray | list[float] | None = None,
         seed: np.ndarray | None = None,
         acceptance_deg: float = 0.0,
+        diagnose: bool = True,
     ) -> IKResult:
         """IK for a probe tip `target` (world, m) pointing along `approach` (world, any length).
 
         `force` is the external force on the tip (world, N); `seed` a posture to start from and
         stay close to (e.g. the previous viewpoint's answer). `acceptance_deg` > 0 is the
         sensor's acceptance cone: the probe axis z need only satisfy dᵀz ≥ cos θ, one inequality
-        in place of the two equalities of the exact approach. Malformed input (wrong size,
-        non-finite, zero approach) raises UserInputError; every solver outcome is an IKResult.
+        in place of the two equalities of the exact approach. `diagnose=False` skips the
+        diagnosis of a failure (the relaxed solves, most of a failure's cost): the status is then
+        the verdict on the best pose the starts found, for callers that only need to know
+        whether it is reachable. Malformed input (wrong size, non-finite, zero approach) raises
+        UserInputError; every solver outcome is an IKResult.
         """
         t0 = time.perf_counter()
         tgt = self._validated(target, approach, force, acceptance_deg)
@@ -355,6 +362,14 @@ class IKSolver:
             status, reason = self._verdict(colliding, "the target leaves the probe's end too close "
                                            "to the scene; a valid pose there collides")
             return self._result(status, reason, colliding, t0, starts, iterations)
+        if not diagnose:
+            found = colliding or best
+            if found is None:
+                return self._result("solver-failure", f"{UNDIAGNOSED}: IPOPT returned no usable point",
+                                    None, t0, starts, iterations)
+            status, reason = self._verdict(found)
+            return self._result(status, f"{UNDIAGNOSED}: at the best pose found: {reason}", found, t0,
+                                starts, iterations)
         status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best, colliding)
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
 

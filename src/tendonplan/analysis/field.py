@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -396,10 +395,3 @@ def paper_consistency() -> dict[str, Any]:
             "text": (f"planes 1-2 drop {drop_kv:.1f} kV over 0.15 m, a mean of {mean:.0f} kV/m, "
                      f"{mean / PAPER_MAX_FIELD_KV_PER_M:.1f}x the reported maximum of "
                      f"{PAPER_MAX_FIELD_KV_PER_M} kV/m along the arm")}
-
-
-def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    """(fn(), seconds) — for the benchmark."""
-    t = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t

@@ -24,7 +24,6 @@ terminal output off and the threads bounded.
 
 from __future__ import annotations
 
-import math
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -370,13 +369,3 @@ def box_face_classifier(lo_m: np.ndarray, hi_m: np.ndarray, labels: dict[str, st
         return labels.get("other", "outer")
 
     return classify
-
-
-def cylinder_of(p0: np.ndarray, p1: np.ndarray, radius_m: float) -> Cylinder:
-    """A Cylinder from numpy end points."""
-    return Cylinder(tuple(map(float, p0)), tuple(map(float, p1)), float(radius_m))  # type: ignore[arg-type]
-
-
-def facet_points_per_circle(radius_m: float, size_m: float) -> int:
-    """How many mesh edges a circle of `radius_m` gets at element size `size_m` (for notes)."""
-    return max(3, math.ceil(2 * math.pi * radius_m / size_m))

@@ -1,9 +1,9 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe], [plan], [timing], [carrier]); unknown tables and keys are rejected. The
-dataclass defaults are the `default` preset, and a test holds `planners/default.toml` to them,
-so defaults are tuned in one place.
+([ik], [clearance], [probe], [plan], [timing], [carrier], [capability], [stops]); unknown tables
+and keys are rejected. The dataclass defaults are the `default` preset, and a test holds
+`planners/default.toml` to them, so defaults are tuned in one place.
 """
 
 from __future__ import annotations
@@ -13,9 +13,11 @@ from pathlib import Path
 
 from tendonplan.config import Checked, checked, from_mapping, ge, le, lt, read_toml
 from tendonplan.errors import ConfigError
+from tendonplan.plan.capability import CapabilityParams
 from tendonplan.plan.carrier import CarrierParams
 from tendonplan.plan.ik import IKParams
 from tendonplan.plan.motion import MotionParams
+from tendonplan.plan.stops import StopsParams
 from tendonplan.plan.timing import TimingParams
 from tendonplan.scene.collision import ClearanceParams
 
@@ -43,6 +45,8 @@ class Preset:
     plan: MotionParams = field(default_factory=MotionParams)
     timing: TimingParams = field(default_factory=TimingParams)
     carrier: CarrierParams = field(default_factory=CarrierParams)
+    capability: CapabilityParams = field(default_factory=CapabilityParams)
+    stops: StopsParams = field(default_factory=StopsParams)
 
 
 def preset_names() -> list[str]:

@@ -170,6 +170,7 @@ class CapabilityMap:
         self.build_s = build_s
         self._dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._centres32 = self.bins.centres.astype(np.float32)
+        self._witness_q: np.ndarray | None = None  # (C, n) the witnesses' q, drawn on first use
 
     # --- building ---------------------------------------------------------------------------
 
@@ -288,6 +289,44 @@ class CapabilityMap:
             here = (wanted >= start) & (wanted < start + len(Q))
             out[here] = Q[wanted[here] - start]
         return out
+
+    def witness_seeds(self, base_p_tip: np.ndarray, base_d_approach: np.ndarray, acceptance_deg: float,
+                      k: int = 3, direction_m: float = 0.3) -> np.ndarray:
+        """Up to k valid sampled configurations (k, n) near one probe pose: the witnesses of the
+        cells in the 3×3×3 voxels about it whose bin is within the cone (+ the bin radius),
+        nearest first by voxel-centre distance + direction_m per unit of bin-centre chord. They
+        are starts for the IK that the map has seen valid within its resolution of the pose."""
+        p, d = _poses(base_p_tip, base_d_approach)
+        p, d = p[0], d[0]
+        D = len(self.bins)
+        ijk, inside = self.grid.indices(p[None])
+        if not inside[0]:
+            return np.zeros((0, len(self.lower)))
+        offsets = np.array(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij")).reshape(3, -1).T
+        near = ijk[0] + offsets
+        near = near[np.all((near >= 0) & (near < self.grid.n), axis=1)]
+        voxels = self.grid.flat(near)
+        lo = np.searchsorted(self._cells.cells, voxels * D)
+        hi = np.searchsorted(self._cells.cells, (voxels + 1) * D)
+        rows = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi, strict=True)]) if len(lo) else []
+        rows = np.asarray(rows, dtype=np.int64)
+        rows = rows[self._cells.witness[rows] >= 0]
+        centre_p, centre_d = self.cell_pose(self._cells.cells[rows])
+        cos_cone = math.cos(min(math.pi, math.radians(acceptance_deg) + self.bins.radius_rad))
+        ok = centre_d @ d >= cos_cone - 1e-9
+        rows, centre_p, centre_d = rows[ok], centre_p[ok], centre_d[ok]
+        cost = np.linalg.norm(centre_p - p, axis=1) + direction_m * np.linalg.norm(centre_d - d, axis=1)
+        best = rows[np.argsort(cost, kind="stable")[:k]]
+        return self._witness_configurations()[best]
+
+    def _witness_configurations(self) -> np.ndarray:
+        """Every cell's witness q (C, n), NaN where a cell has none: one redraw of the samples."""
+        if self._witness_q is None:
+            has = self._cells.witness >= 0
+            out = np.full((len(self._cells.cells), len(self.lower)), np.nan)
+            out[has] = self.configurations(self._cells.witness[has])
+            self._witness_q = out
+        return self._witness_q
 
     def score(self, base_p_tip: np.ndarray, base_d_approach: np.ndarray,
               acceptance_deg: float) -> np.ndarray:

@@ -1,0 +1,174 @@
+"""`tendonplan stops`: where the carrier stops, which viewpoints each stop serves, coverage with reasons."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from tendonplan.cli.common import (
+    add_robot_arguments,
+    load_robot,
+    positive_int,
+    print_json,
+    robot_record,
+    seed_int,
+    to_jsonable,
+)
+from tendonplan.errors import UserInputError
+
+STOPS_FILES = ("stops.json", "coverage.png", "scene/*")
+NOTHING_REACHED_EXIT = 3
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "stops", help="carrier stops and mounts that cover the cable jackets, with reasons for the rest",
+        description=(
+            "Sample viewpoints around every cable to inspect (the inspection domain's defaults), rank "
+            "candidate carrier stops (corridor × mast × yaw × the preset's allowed tilts) with the "
+            "arm's capability maps (built once per robot, preset and tilt, cached on disk), confirm "
+            "the likely pairs with the scene-aware IK (clearance rows, the [probe] acceptance cone), "
+            "and pick a small set of stops that covers the most jacket area. Writes DIR/stops.json "
+            "(stops with pose [x, y, yaw, z, tilt]; every viewpoint with its stop, status, reason "
+            "and q; coverage per cable and in total; timings) and DIR/coverage.png (each jacket "
+            "unrolled, coloured by covered or by why not). Without SCENE the built-in 10 m `rect` "
+            "is planned (its files go to DIR/scene/). Exit 0 when something is reached, 3 when no "
+            "stop reaches anything, 2 for bad input."
+        ),
+    )
+    p.add_argument("scene", nargs="?", metavar="SCENE.toml", help="scene file (default: the built-in rect)")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
+    add_robot_arguments(p)
+    p.add_argument("--preset", default="default", metavar="NAME|FILE",
+                   help="planner preset: [ik], [clearance], [probe] (force, acceptance cone) and "
+                        "[carrier] (mast, tilts, yaw step, stop spacing) apply")
+    p.add_argument("--cables", metavar="ID,...", help="the cables to inspect (default: all)")
+    p.add_argument("--seed", type=seed_int,
+                   help="seed of the capability maps' and the IK seed library's sampling (default: the "
+                        "preset's [capability] seed); the same seed gives the same plan")
+    p.add_argument("--max-ik-calls", type=positive_int, metavar="N",
+                   help="the selection's IK budget (default: the preset's [stops] max_ik_calls)")
+    p.add_argument("--json", action="store_true", help="print the summary (the top of stops.json)")
+    p.set_defaults(func=cmd_stops)
+
+
+def cmd_stops(args: argparse.Namespace) -> int:
+    from tendonplan.config import write_text_atomic
+    from tendonplan.outputs import OutputSet
+    from tendonplan.plan.stop_plan import plan_stops
+    from tendonplan.plan.stops import StopsStatus
+    from tendonplan.presets import load_preset
+    from tendonplan.report.coverage_figure import coverage_figure
+    from tendonplan.scene.scene import load_scene
+
+    preset = load_preset(args.preset)
+    seed = preset.capability.seed if args.seed is None else args.seed
+    params = (preset.stops if args.max_ik_calls is None
+              else replace(preset.stops, max_ik_calls=args.max_ik_calls))
+    preset = replace(preset, ik=replace(preset.ik, library_seed=seed),
+                     capability=replace(preset.capability, seed=seed))
+    robot = load_robot(args)
+    staged = OutputSet(args.output, "stops", robot.name, STOPS_FILES)
+    staged.prepare()
+    try:
+        scene_path = Path(args.scene) if args.scene else _builtin_scene(staged.staging / "scene")
+        scene = load_scene(scene_path)
+        cables = _cables(scene, args.cables)
+        reporter = _Progress(enabled=not args.json)
+        plan = plan_stops(robot, scene, preset, cables=cables, params=params,
+                          capability=preset.capability, progress=reporter)
+        reporter.done()
+        out: dict[str, Any] = {
+            "scene": str(scene_path.resolve()) if args.scene else "built-in rect (scene/scene.toml)",
+            "preset": args.preset, "seed": seed, "robot": robot_record(args),
+            "carrier": asdict(preset.carrier), "probe": asdict(preset.probe),
+        } | plan.to_json()
+        write_text_atomic(staged.staging / "stops.json", _json_text(out))
+        coverage_figure(plan.coverage, staged.staging / "coverage.png",
+                        title=f"{scene.name}: jacket coverage from {len(plan.stops)} stop(s)")
+        files = staged.commit()
+    finally:
+        if not staged.files:
+            staged.abort()
+    summary = {k: out[k] for k in ("scene", "preset", "seed")} | plan.summary() | {
+        "files": [str(f) for f in files if f.name in ("stops.json", "coverage.png")]}
+    if args.json:
+        print_json(summary)
+    else:
+        _print(summary, plan)
+    return 0 if plan.status is StopsStatus.PLANNED else NOTHING_REACHED_EXIT
+
+
+def _builtin_scene(directory: Path) -> Path:
+    from tendonplan.scene.tunnel import build_scene
+
+    return build_scene("rect").write(directory)
+
+
+def _cables(scene: Any, text: str | None) -> list[Any] | None:
+    if text is None:
+        return None
+    wanted = [t.strip() for t in text.split(",") if t.strip()]
+    known = {c.id: c for c in scene.cables}
+    unknown = [w for w in wanted if w not in known]
+    if unknown or not wanted:
+        raise UserInputError(f"--cables: no cable {unknown[0] if unknown else text!r} in scene "
+                             f"{scene.name!r}; its cables are {', '.join(known)}")
+    return [known[w] for w in wanted]
+
+
+def _json_text(obj: Any) -> str:
+    import json
+
+    return json.dumps(to_jsonable(obj), indent=1) + "\n"
+
+
+def _print(summary: dict[str, Any], plan: Any) -> None:
+    cov = summary["coverage"]
+    print(f"status: {summary['status']}" + (f" ({summary['reason']})" if summary["reason"] else ""))
+    print(f"{summary['stop_count']} stop(s); {summary['viewpoint_count']} viewpoints: "
+          + ", ".join(f"{n} {s}" for s, n in summary["viewpoints_by_status"].items()))
+    for stop in plan.stops:
+        p = stop.pose
+        print(f"  {stop.id}: x {p.x:.3f} y {p.y:.3f} yaw {p.yaw:.3f} mast {p.z:.2f} tilt {p.tilt:.3f} "
+              f"({len(stop.viewpoints)} viewpoints, {stop.gain_m2:.4f} m²)")
+    print(f"coverage: {100 * cov['total']:.1f}% of the jacket area")
+    for cid, f in cov["per_cable"].items():
+        print(f"  {cid}: {100 * f:.1f}%")
+    print("jacket area by reason (m²): "
+          + ", ".join(f"{k} {v:.4f}" for k, v in cov["area_by_reason_m2"].items()))
+    print(f"counts: {summary['counts']}")
+    for f in summary["files"]:
+        print(f"wrote {f}")
+
+
+class _Progress:
+    """Progress on stderr: one line redrawn at most once a second on a terminal, else a line
+    every 10 s (a log stays short); each with the stage, how far, and the time spent."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.last = -1e9
+        self.stage = ""
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.perf_counter()
+        gap = 1.0 if self.tty else 10.0
+        if not self.enabled or (now - self.last < gap and stage == self.stage):
+            return
+        self.last, self.stage = now, stage
+        text = f"[{now - self.t0:6.1f} s] {stage}: {done}" + (f"/{total}" if total else "")
+        if self.tty:
+            print("\r" + text.ljust(78), end="", file=sys.stderr, flush=True)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self.enabled and self.tty and self.stage:
+            print(file=sys.stderr)

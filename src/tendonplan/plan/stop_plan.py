@@ -1,0 +1,226 @@
+"""The stops stage end to end: viewpoints, capability maps, selection, assignment, reasons, coverage.
+
+`plan_stops(robot, scene, preset)` answers, for a tunnel scene and the cables to inspect, which
+carrier stops and mounts to use, which viewpoints each serves (with the configuration that reaches
+each), what fraction of every jacket is covered, and why every patch that is not is not
+(plan/stops.py for the selection, plan/stops_reasons.py for the reasons).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tendonplan.errors import UserInputError
+from tendonplan.plan.capability import CapabilityMap, CapabilityParams
+from tendonplan.plan.carrier import candidate_stops
+from tendonplan.plan.coverage import Coverage, GridParams, coverage
+from tendonplan.plan.ik import IKSolver
+from tendonplan.plan.stops import (
+    CoverGrid,
+    Progress,
+    Stop,
+    StopSelector,
+    StopsParams,
+    StopsStatus,
+    ViewpointOutcome,
+    ViewpointStatus,
+    order_along,
+    prune_stops,
+    score_pairs,
+)
+from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, diagnose
+from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
+from tendonplan.presets import Preset
+from tendonplan.robot.model import Robot
+from tendonplan.scene.cables import Cable
+from tendonplan.scene.collision import CollisionWorld
+from tendonplan.scene.scene import Scene
+
+OUTSIDE_TOL_M = 1e-6
+
+
+@dataclass
+class StopPlan:
+    """What the stops stage found: the stops, every viewpoint's outcome, the coverage."""
+
+    status: StopsStatus
+    reason: str
+    stops: list[Stop]
+    outcomes: list[ViewpointOutcome]
+    coverage: Coverage
+    timings_s: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """The top of stops.json: status, counts, coverage and timings."""
+        by_status: dict[str, int] = {}
+        for o in self.outcomes:
+            by_status[str(o.status)] = by_status.get(str(o.status), 0) + 1
+        return {
+            "status": str(self.status),
+            "reason": self.reason,
+            "stop_count": len(self.stops),
+            "viewpoint_count": len(self.outcomes),
+            "viewpoints_by_status": dict(sorted(by_status.items())),
+            "coverage": self.coverage_json(),
+            "timings": {k: round(v, 3) for k, v in self.timings_s.items()},
+            "counts": self.counts,
+        }
+
+    def coverage_json(self) -> dict[str, Any]:
+        return {"total": self.coverage.total, "per_cable": self.coverage.per_cable,
+                "area_by_reason_m2": self.coverage.area_by_label()}
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.summary(), "stops": [s.to_json() for s in self.stops],
+                "viewpoints": [o.to_json() for o in self.outcomes]}
+
+
+def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[Cable] | None = None,
+               viewpoint_params: ViewpointParams | None = None, grid: GridParams | None = None,
+               params: StopsParams | None = None, capability: CapabilityParams | None = None,
+               cache_dir: Path | None = None, progress: Progress | None = None) -> StopPlan:
+    """Stops, assignments, reasons and coverage for the cables to inspect (module docstring).
+
+    Args:
+        robot: the arm (its own mount is ignored: every candidate stop places it).
+        scene: the tunnel; its corridor bounds the stops.
+        preset: IK, clearance, probe (force, acceptance cone) and carrier parameters.
+        cables: the cables to inspect (default: every cable of the scene).
+        viewpoint_params, grid: viewpoint sampling and the coverage report's grid.
+        params: the selection's thresholds and budgets.
+        capability, cache_dir: the capability maps' resolution and their disk cache.
+        progress: called with (stage, done, total) on long steps.
+    """
+    params = params or StopsParams()
+    cables = list(scene.cables if cables is None else cables)
+    if not cables:
+        raise UserInputError(f"scene {scene.name!r} has no cables to inspect")
+    _refuse_cables_outside(scene, cables)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = now - clock
+        clock = now
+
+    viewpoints = scene_viewpoints(cables, viewpoint_params)
+    candidates = candidate_stops(scene, preset.carrier)
+    lap("viewpoints_and_candidates")
+    maps = {tilt: CapabilityMap.load_or_build(
+        robot, tilt_rad=tilt, sigma_required=preset.ik.sigma_required,
+        tension_margin_n=preset.ik.tension_margin_n, contact_force_n=preset.probe.contact_force_n,
+        params=capability, cache_dir=cache_dir,
+        progress=None if progress is None else lambda d, n: progress("capability map", d, n))
+        for tilt in preset.carrier.tilts_rad}
+    lap("capability_maps")
+    pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
+                        params.min_score, progress)
+    lap("map_scores")
+    cover = CoverGrid(cables, viewpoints, GridParams(params.selection_axial_m, params.selection_angle_deg))
+    arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance)
+    ik = IKSolver(arm, preset.ik, collision=world)
+    lap("ik_build")
+    selector = StopSelector(viewpoints, candidates, pairs, cover, ik,
+                            acceptance_deg=preset.probe.acceptance_deg,
+                            contact_force_n=preset.probe.contact_force_n, params=params, progress=progress)
+    chosen = selector.run()
+    greedy_calls = selector.ik_calls
+    kept = prune_stops(chosen, selector, params.ilp_max_stops) if chosen else []
+    lap("selection")
+    stops, assigned = _assign(kept, selector, scene)
+    outcomes = _outcomes(viewpoints, stops, assigned, selector)
+    diagnose(outcomes, selector, params, progress)
+    lap("reasons")
+    cov = _coverage(cables, viewpoints, outcomes, grid)
+    lap("coverage")
+    reached = sum(o.status is ViewpointStatus.REACHED for o in outcomes)
+    status = StopsStatus.PLANNED if reached else StopsStatus.NOTHING_REACHED
+    reason = "" if reached else (f"no candidate stop of the {len(candidates)} reaches any of the "
+                                 f"{len(viewpoints)} viewpoints; see each viewpoint's reason")
+    counts = {"candidate_stops": len(candidates), "pairs_scored": pairs.scored,
+              "pairs_likely": int(sum(len(v) for v in pairs.vps)), "ik_calls": selector.ik_calls,
+              "ik_calls_selection": greedy_calls, "greedy_stops": len(chosen), "stops": len(stops)}
+    timings["ik_solving"] = selector.ik_s
+    return StopPlan(status, reason, stops, outcomes, cov, timings, counts)
+
+
+def _refuse_cables_outside(scene: Scene, cables: Sequence[Cable]) -> None:
+    """A cable whose centre line leaves the scene's bounds is in another frame or another tunnel:
+    its stops would be planned against obstacles that are not there."""
+    lo, hi = scene.bounds
+    for c in cables:
+        out = (c.xyz < lo - OUTSIDE_TOL_M) | (c.xyz > hi + OUTSIDE_TOL_M)
+        if out.any():
+            k = int(np.flatnonzero(out.any(axis=1))[0])
+            raise UserInputError(
+                f"scene {scene.name!r}: cable {c.id!r} leaves the scanned volume at point {k} "
+                f"{np.round(c.xyz[k], 3).tolist()} (bounds {np.round(lo, 3).tolist()} .. "
+                f"{np.round(hi, 3).tolist()}); check that the cables file is in the scan's frame")
+
+
+def _assign(kept: list[int], sel: StopSelector,
+            scene: Scene) -> tuple[list[Stop], dict[int, tuple[int, int]]]:
+    """Stops in corridor order; each reached viewpoint to the first stop whose answer adds
+    jacket area (viewpoint -> (stop index, candidate))."""
+    order = order_along([sel.candidates[c] for c in kept], scene)
+    covered = np.zeros_like(sel.covered)
+    stops: list[Stop] = []
+    assigned: dict[int, tuple[int, int]] = {}
+    for rank, i in enumerate(order):
+        c = kept[i]
+        stop = Stop(f"stop{rank + 1:03d}", sel.candidates[c])
+        solved = [v for v, r in sel.confirmed[c].results.items() if r.solved and v not in assigned]
+        for v in sorted(solved, key=lambda v: sel.vps[v].id):
+            cells = sel._actual_cells(c, v)
+            new = ~covered[cells]
+            if new.any():
+                covered[cells] = True
+                assigned[v] = (len(stops), c)
+                stop.viewpoints.append(sel.vps[v].id)
+                stop.gain_m2 += float(sel.cover.area[cells[new]].sum())
+        stops.append(stop)
+    stops = [s for s in stops if s.viewpoints]
+    for rank, stop in enumerate(stops):  # numbered along the corridor, without gaps
+        stop.id = f"stop{rank + 1:03d}"
+    return stops, assigned
+
+
+def _outcomes(viewpoints: Sequence[Viewpoint], stops: list[Stop], assigned: dict[int, tuple[int, int]],
+              sel: StopSelector) -> list[ViewpointOutcome]:
+    ids = {s.id: s for s in stops}
+    stop_of = {vid: s.id for s in stops for vid in s.viewpoints}
+    covered = np.zeros_like(sel.covered)
+    for v, (_, c) in assigned.items():
+        covered[sel._actual_cells(c, v)] = True
+    out = []
+    for v, vp in enumerate(viewpoints):
+        if v in assigned and vp.id in stop_of:
+            _, c = assigned[v]
+            res = sel.confirmed[c].results[v]
+            out.append(ViewpointOutcome(vp, ViewpointStatus.REACHED, "", ids[stop_of[vp.id]].id, res.q,
+                                        sel.axes[c, v]))
+        elif covered[sel.cover.nominal[v]].all():
+            out.append(ViewpointOutcome(vp, ViewpointStatus.REDUNDANT,
+                                        "not needed: the reached viewpoints' footprints cover its own",
+                                        category=REDUNDANT_LABEL))
+        else:
+            out.append(ViewpointOutcome(vp, ViewpointStatus.NOT_TRIED, ""))
+    return out
+
+
+def _coverage(cables: Sequence[Cable], viewpoints: Sequence[Viewpoint], outcomes: Sequence[ViewpointOutcome],
+              grid: GridParams | None) -> Coverage:
+    reached = {o.viewpoint.id for o in outcomes if o.status is ViewpointStatus.REACHED}
+    axes = {o.viewpoint.id: o.probe_axis for o in outcomes
+            if o.status is ViewpointStatus.REACHED and o.probe_axis is not None}
+    reasons = {o.viewpoint.id: o.category for o in outcomes if o.status is not ViewpointStatus.REACHED}
+    return coverage(cables, viewpoints, reached, probe_axes=axes, reasons=reasons, grid=grid)

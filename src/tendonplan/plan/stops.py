@@ -1,0 +1,454 @@
+"""Where the carrier stops: candidate stops ranked by capability maps, confirmed by the IK.
+
+For every candidate stop (plan/carrier.py) and every viewpoint within the arm's reach of it, the
+capability map of the stop's tilt (plan/capability.py) scores the viewpoint's probe pose in the
+base frame without any IK.
+Those the map calls likely (score ≥ min_score) are the stop's candidates. Selection is a greedy
+cover of jacket area (on a selection grid of each unrolled jacket, plan/coverage.py), one stop
+per round:
+
+* w_v is the area of viewpoint v's nominal footprint shared out among the footprints that overlap
+  it (Σ w_v is the jacket area the viewpoints cover);
+* a candidate's expected gain is Σ w_v p(v, c) over its likely viewpoints still needed, with
+  p = 1 or 0 for pairs the IK has answered, else the map score times a calibration κ (the IK's
+  successes over the summed scores of the pairs it tried), so a map that is optimistic near the
+  racks learns to expect less;
+* the best candidate is confirmed: the scene-aware IK (clearance rows, the acceptance cone) runs
+  at that stop for its likely viewpoints, best score first, skipping those whose footprint its
+  answers already cover; it is taken when the jacket area its answers add (their actual
+  footprints) reaches min_gain_m2, and never looked at again otherwise.
+
+The IK budget (max_ik_calls) bounds the run: the map only says where to look, the IK decides.
+Then stops whose covered area the others cover too are dropped, by an exact cover ILP (HiGHS via
+scipy.optimize.milp) over the chosen stops when there are few enough, else one by one; the stops
+are ordered along the corridor and every reached viewpoint is assigned to one stop.
+
+Each viewpoint ends "reached" (a stop and q), "redundant" (not needed: the reached ones cover its
+footprint), or with the reason it is not: from the map when no candidate stop's map holds a valid
+configuration near it, otherwise from the IK's verdicts at the `diagnose_stops` best-scoring
+candidate stops (plan/stops_reasons.py).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tendonplan.config import Checked, checked, ge, gt, integer, le
+from tendonplan.plan.carrier import CarrierParams, candidate_stops
+from tendonplan.plan.coverage import GridParams, JacketGrid, footprint_cells, footprint_centre, jacket_grid
+from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
+from tendonplan.plan.targets import Viewpoint
+from tendonplan.scene.cables import Cable
+from tendonplan.scene.collision import CarrierPose
+from tendonplan.scene.scene import Scene
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+class ViewpointStatus(StrEnum):
+    REACHED = "reached"
+    REDUNDANT = "redundant"  # not visited: reached viewpoints cover its footprint
+    OUT_OF_REACH = "out-of-reach"
+    COLLISION = "collision"
+    SINGULAR = "singular"
+    TENSION_INFEASIBLE = "tension-infeasible"
+    NOT_TRIED = "not-tried"  # beyond the diagnosis budget; see the reason
+
+
+class StopsStatus(StrEnum):
+    PLANNED = "planned"
+    NOTHING_REACHED = "nothing-reached"
+
+
+@dataclass(frozen=True)
+class StopsParams(Checked):
+    """Stop selection: the map's likelihood threshold, the IK budget, the cover's resolution."""
+
+    min_score: float = checked(0.02, ge(0.0), le(1.0))  # map share of valid configurations to try the IK
+    max_stops: int = checked(200, integer, ge(1), le(100000))
+    min_gain_m2: float = checked(0.0025, ge(0.0))  # a stop must add (and promise) this much jacket area
+    diagnose_stops: int = checked(2, integer, ge(0), le(100))  # IK verdicts per unreached viewpoint
+    max_diagnoses: int = checked(400, integer, ge(0), le(10**7))  # viewpoints diagnosed by IK in all
+    ilp_max_stops: int = checked(60, integer, ge(0), le(1000))  # exact cover ILP up to this many
+    max_ik_calls: int = checked(20000, integer, ge(0), le(10**8))  # the selection's IK budget
+    selection_axial_m: float = checked(0.01, gt(0.0), le(1.0))  # the cover's grid (coarser than the report's)
+    selection_angle_deg: float = checked(5.0, gt(0.0), le(90.0))
+
+
+@dataclass
+class Stop:
+    id: str
+    pose: CarrierPose
+    viewpoints: list[str] = field(default_factory=list)
+    gain_m2: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        p = self.pose
+        return {"id": self.id, "pose": [p.x, p.y, p.yaw, p.z, p.tilt], "viewpoints": self.viewpoints,
+                "gain_m2": self.gain_m2}
+
+
+@dataclass
+class ViewpointOutcome:
+    viewpoint: Viewpoint
+    status: ViewpointStatus
+    reason: str = ""
+    stop: str | None = None
+    q: np.ndarray | None = None
+    probe_axis: np.ndarray | None = None  # actual axis (world) of a reached viewpoint
+    category: str = ""  # the coverage label of its patch when it is not reached
+
+    def to_json(self) -> dict[str, Any]:
+        vp = self.viewpoint
+        return {"id": vp.id, "cable": vp.cable, "position": vp.position.tolist(),
+                "approach": vp.approach.tolist(), "stop": self.stop, "status": str(self.status),
+                "reason": self.reason, "q": None if self.q is None else self.q.tolist(),
+                "probe_axis": None if self.probe_axis is None else self.probe_axis.tolist()}
+
+
+@dataclass
+class _Pairs:
+    """The likely (stop, viewpoint) pairs: per candidate stop, viewpoint indices and scores."""
+
+    vps: list[np.ndarray]
+    scores: list[np.ndarray]
+    within_reach: np.ndarray  # (V,) candidate stops within geometric reach of each viewpoint
+    best_score: np.ndarray  # (V,) the best map score over all candidate stops
+    scored: int  # pairs scored
+
+
+class CoverGrid:
+    """Every jacket's selection grid as one array of cells: areas, and each viewpoint's cells."""
+
+    def __init__(self, cables: Sequence[Cable], viewpoints: Sequence[Viewpoint], grid: GridParams) -> None:
+        self.grids: dict[str, JacketGrid] = {c.id: jacket_grid(c, grid) for c in cables}
+        self.offset: dict[str, int] = {}
+        total = 0
+        for cid, g in self.grids.items():
+            self.offset[cid] = total
+            total += g.s.size * g.phi.size
+        self.area = np.concatenate([g.area.ravel() for g in self.grids.values()])
+        self.nominal = self._nominal_cells(viewpoints)
+        hits = np.bincount(np.concatenate(self.nominal), minlength=total) if self.nominal else np.zeros(0)
+        share = np.divide(self.area, hits, out=np.zeros_like(self.area), where=hits > 0)
+        self.weight = np.array([share[c].sum() for c in self.nominal])
+
+    def _nominal_cells(self, viewpoints: Sequence[Viewpoint]) -> list[np.ndarray]:
+        """Each viewpoint's nominal footprint cells, one batched query per cable."""
+        out: list[np.ndarray] = [np.zeros(0, dtype=int)] * len(viewpoints)
+        by_cable: dict[str, list[int]] = {}
+        for i, vp in enumerate(viewpoints):
+            by_cable.setdefault(vp.cable, []).append(i)
+        for cid, idx in by_cable.items():
+            feet = [self.vps_foot(viewpoints[i]) for i in idx]
+            s, phi, r = (np.array([f[j] for f in feet]) for j in range(3))
+            flat, _, k = footprint_cells(self.grids[cid], s, phi, r)
+            order = np.argsort(k, kind="stable")
+            bounds = np.searchsorted(k[order], np.arange(1, len(idx)))
+            parts = np.split(flat[order] + self.offset[cid], bounds)
+            for i, cells in zip(idx, parts, strict=True):
+                out[i] = cells
+        return out
+
+    @staticmethod
+    def vps_foot(vp: Viewpoint) -> tuple[float, float, float]:
+        assert vp.footprint is not None
+        return vp.footprint.s_m, vp.footprint.phi_rad, vp.footprint.radius_m
+
+    def cells(self, vp: Viewpoint, probe_axis: np.ndarray | None) -> np.ndarray:
+        """Global indices of the cells inside the footprint (following the probe axis if given)."""
+        g = self.grids[vp.cable]
+        s, phi = footprint_centre(vp, probe_axis)
+        assert vp.footprint is not None
+        flat, _, _ = footprint_cells(g, np.array([s]), np.array([phi]), np.array([vp.footprint.radius_m]))
+        return flat + self.offset[vp.cable]
+
+
+def _rotation(pose: CarrierPose) -> np.ndarray:
+    return pose.se3().rotation
+
+
+def score_pairs(viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], maps: Mapping[float, Any],
+                reach_m: float, acceptance_deg: float, min_score: float,
+                progress: Progress | None = None) -> _Pairs:
+    """The capability maps' scores of every viewpoint within reach of every candidate stop."""
+    P = np.array([vp.position for vp in viewpoints]).reshape(-1, 3)
+    D = np.array([vp.approach for vp in viewpoints]).reshape(-1, 3)
+    tree = cKDTree(P) if len(P) else None
+    within = np.zeros(len(P), dtype=int)
+    best = np.zeros(len(P))
+    out_v: list[np.ndarray] = []
+    out_s: list[np.ndarray] = []
+    scored = 0
+    near_cache: dict[tuple[float, float, float], np.ndarray] = {}
+    for k, pose in enumerate(candidates):
+        key = (pose.x, pose.y, pose.z)
+        if key not in near_cache:
+            near_cache.clear()  # candidates come grouped by position
+            near = np.array(tree.query_ball_point(key, reach_m), dtype=int) if tree is not None else []
+            near_cache[key] = np.sort(near)
+            within[near_cache[key]] += 1
+        near = near_cache[key]
+        R = _rotation(pose)
+        base_p = (P[near] - np.array(key)) @ R  # rows: Rᵀ (p - t)
+        base_d = D[near] @ R
+        s = maps[pose.tilt].score(base_p, base_d, acceptance_deg) if len(near) else np.zeros(0)
+        scored += len(near)
+        np.maximum.at(best, near, s)
+        keep = s >= max(min_score, 1e-12)
+        order = np.argsort(-s[keep], kind="stable")
+        out_v.append(near[keep][order])
+        out_s.append(s[keep][order])
+        if progress is not None and (k % 200 == 0 or k + 1 == len(candidates)):
+            progress("scoring candidate stops", k + 1, len(candidates))
+    # `within` counted each position once; every yaw and tilt there is a candidate too.
+    per_position = len(candidates) / max(1, _positions(candidates))
+    return _Pairs(out_v, out_s, (within * per_position).astype(int), best, scored)
+
+
+def _positions(candidates: Sequence[CarrierPose]) -> int:
+    return len({(p.x, p.y, p.z) for p in candidates})
+
+
+@dataclass
+class _Confirmed:
+    """The IK's answers at one candidate stop (viewpoint index -> result)."""
+
+    results: dict[int, IKResult] = field(default_factory=dict)
+
+
+class StopSelector:
+    """The lazy greedy cover of jacket area by stops, with the IK confirming each stop."""
+
+    def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: _Pairs,
+                 cover: CoverGrid, ik: IKSolver, *, acceptance_deg: float, contact_force_n: float,
+                 params: StopsParams, progress: Progress | None = None) -> None:
+        self.vps, self.candidates, self.pairs, self.cover, self.ik = viewpoints, candidates, pairs, cover, ik
+        self.acceptance_deg, self.force_n, self.params, self.progress = (
+            acceptance_deg, contact_force_n, params, progress)
+        self.covered = np.zeros(cover.area.size, dtype=bool)
+        self.reached: dict[int, int] = {}  # viewpoint -> chosen candidate that reached it first
+        self.confirmed: dict[int, _Confirmed] = {}
+        self.axes: dict[tuple[int, int], np.ndarray] = {}  # (stop, viewpoint) -> probe axis (world)
+        self._cells: dict[tuple[int, int], np.ndarray] = {}
+        self.ik_calls = 0
+        self.ik_s = 0.0
+        self.tries = self.successes = 0  # the selection's IK calls and how many reached
+        self.tried_score = 0.0  # Σ map score of the pairs tried
+        self.budget_spent = False
+
+    # --- the IK at one stop -------------------------------------------------------------------
+
+    def solve(self, c: int, v: int, seed: np.ndarray | None = None, diagnose: bool = False) -> IKResult:
+        """The scene-aware IK for viewpoint v from candidate stop c (cached per pair). The
+        selection only needs to know whether it is reached; `diagnose` asks the IK why not."""
+        done = self.confirmed.setdefault(c, _Confirmed())
+        cached = done.results.get(v)
+        if cached is not None and not (diagnose and cached.reason.startswith(UNDIAGNOSED)):
+            return cached
+        pose = self.candidates[c]
+        if self.ik.collision is None or self.ik.collision.base != pose:
+            self.ik.set_base(pose)
+        vp = self.vps[v]
+        t0 = time.perf_counter()
+        res = self.ik.solve(vp.position, vp.approach, -self.force_n * vp.approach, seed=seed,
+                            acceptance_deg=self.acceptance_deg, diagnose=diagnose)
+        self.ik_s += time.perf_counter() - t0
+        self.ik_calls += 1
+        done.results[v] = res
+        if res.solved:
+            assert res.q is not None
+            self.axes[c, v] = self.ik.robot.state(res.q).probe_axis  # the solver is at stop c
+        return res
+
+    def _remaining(self, c: int) -> list[int]:
+        """c's likely viewpoints, best score first, not tried at c, not reached, whose nominal
+        footprint is not yet covered."""
+        tried = self.confirmed[c].results if c in self.confirmed else {}
+        return [int(v) for v in self.pairs.vps[c]
+                if int(v) not in tried and int(v) not in self.reached
+                and not self.covered[self.cover.nominal[int(v)]].all()]
+
+    def _confirm(self, c: int) -> None:
+        """The IK at c for all its remaining viewpoints, each seeded from the last answer at c;
+        a viewpoint whose footprint this stop's answers already cover is skipped."""
+        done = self.confirmed.setdefault(c, _Confirmed())
+        solved = [r for r in done.results.values() if r.solved]
+        seed = solved[-1].q if solved else None
+        covered = self.covered.copy()
+        for v in self._remaining(c):
+            if self.ik_calls >= self.params.max_ik_calls:
+                break
+            if covered[self.cover.nominal[v]].all():
+                continue
+            res = self.solve(c, v, seed)
+            self.tries += 1
+            self.successes += res.solved
+            self.tried_score += float(self._score(c, v))
+            if self.progress is not None and self.ik_calls % 25 == 0:
+                self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
+            if res.solved:
+                seed = res.q
+                covered[self._actual_cells(c, v)] = True
+
+    def _score(self, c: int, v: int) -> float:
+        k = np.searchsorted(self._sorted_vps[c], v)
+        return float(self._sorted_scores[c][k])
+
+    def _expected_gains(self) -> np.ndarray:
+        """Per candidate, the jacket area its confirmation is expected to add: Σ w_v p(v, c) over
+        its likely viewpoints still needed, p = 1 (answered), 0 (failed) or the map score times
+        the calibration κ = IK successes / Σ score of the pairs tried."""
+        kappa = (self.successes + 1.0) / (self.tried_score + 2.0)
+        need = np.array([v not in self.reached and not self.covered[cells].all()
+                         for v, cells in enumerate(self.cover.nominal)], dtype=float)
+        p = np.minimum(1.0, kappa * self._flat_s)
+        for (c, v), ok in self._tried_pairs().items():
+            p[self._pair_index[c, v]] = 1.0 if ok else 0.0
+        return np.bincount(self._flat_c, self.cover.weight[self._flat_v] * need[self._flat_v] * p,
+                           minlength=len(self.candidates))
+
+    def _tried_pairs(self) -> dict[tuple[int, int], bool]:
+        return {(c, v): r.solved for c, done in self.confirmed.items() for v, r in done.results.items()
+                if (c, v) in self._pair_index}
+
+    def _index_pairs(self) -> None:
+        sizes = [len(v) for v in self.pairs.vps]
+        self._flat_c = np.repeat(np.arange(len(sizes)), sizes)
+        self._flat_v = np.concatenate(self.pairs.vps).astype(int) if sizes else np.zeros(0, dtype=int)
+        self._flat_s = np.concatenate(self.pairs.scores) if sizes else np.zeros(0)
+        self._pair_index = {(int(c), int(v)): k for k, (c, v) in enumerate(zip(self._flat_c, self._flat_v,
+                                                                                 strict=True))}
+        order = [np.argsort(v) for v in self.pairs.vps]
+        self._sorted_vps = [v[o] for v, o in zip(self.pairs.vps, order, strict=True)]
+        self._sorted_scores = [s[o] for s, o in zip(self.pairs.scores, order, strict=True)]
+
+    def _actual_cells(self, c: int, v: int) -> np.ndarray:
+        """The cells of v's footprint where the probe axis of its answer from c meets the jacket."""
+        cells = self._cells.get((c, v))
+        if cells is None:
+            cells = self._cells[c, v] = self.cover.cells(self.vps[v], self.axes[c, v])
+        return cells
+
+    def _true_gain(self, c: int) -> tuple[float, list[int]]:
+        """Jacket area c's reached viewpoints add to the cover now, and those viewpoints."""
+        add = np.zeros_like(self.covered)
+        used = []
+        for v, res in self.confirmed.get(c, _Confirmed()).results.items():
+            if not res.solved or v in self.reached:
+                continue
+            cells = self._actual_cells(c, v)
+            new = cells[~(self.covered[cells] | add[cells])]
+            if new.size:
+                add[new] = True
+                used.append(v)
+        return float(self.cover.area[add].sum()), used
+
+    # --- the greedy cover ---------------------------------------------------------------------
+
+    def run(self) -> list[tuple[int, float, list[int]]]:
+        """Chosen candidates in the order taken, each with its gain (m²) and new viewpoints.
+
+        Each round confirms the candidate with the largest expected gain (`_expected_gains`) and
+        takes it if its true gain reaches min_gain_m2; it ends when no candidate is expected to
+        add that much, at max_stops, or when the IK budget is spent."""
+        self._index_pairs()
+        chosen: list[tuple[int, float, list[int]]] = []
+        total_area = float(self.cover.area.sum())
+        looked: set[int] = set()
+        while len(chosen) < self.params.max_stops and self.ik_calls < self.params.max_ik_calls:
+            expected = self._expected_gains()
+            expected[list(looked)] = 0.0  # a stop confirmed and left out stays out
+            c = int(np.argmax(expected)) if expected.size else 0
+            if not expected.size or expected[c] < self.params.min_gain_m2:
+                break
+            looked.add(c)
+            self._confirm(c)
+            gain, used = self._true_gain(c)
+            if gain < self.params.min_gain_m2:
+                continue
+            for v in used:
+                self.reached[v] = c
+                self.covered[self._actual_cells(c, v)] = True
+            chosen.append((c, gain, used))
+            if self.progress is not None:
+                self.progress(f"stops chosen {len(chosen)}, jacket covered "
+                              f"{100 * self.cover.area[self.covered].sum() / total_area:.1f}%",
+                              self.ik_calls, self.params.max_ik_calls)
+        self.budget_spent = self.ik_calls >= self.params.max_ik_calls
+        return chosen
+
+
+def prune_stops(chosen: list[tuple[int, float, list[int]]], sel: StopSelector,
+                ilp_max_stops: int) -> list[int]:
+    """The chosen stops that an exact cover still needs: a stop whose covered cells the others
+    cover is dropped (an ILP when few enough, else greedily from the smallest gain)."""
+    stops = [c for c, _, _ in chosen]
+    cover_sets = {c: np.unique(np.concatenate([sel._actual_cells(c, v) for v in
+                                               (v for v, r in sel.confirmed[c].results.items() if r.solved)]))
+                  for c in stops}
+    need = np.flatnonzero(sel.covered)
+    if len(stops) <= ilp_max_stops and len(stops) > 1:
+        keep = _exact_cover(stops, cover_sets, need, sel.covered.size)
+        if keep is not None:
+            return keep
+    kept = list(stops)
+    for c, _, _ in sorted(chosen, key=lambda t: t[1]):
+        others = [cover_sets[o] for o in kept if o != c]
+        if not others:
+            break
+        have = np.zeros(sel.covered.size, dtype=bool)
+        have[np.concatenate(others)] = True
+        if have[need].all():
+            kept.remove(c)
+    return kept
+
+
+def _exact_cover(stops: list[int], cover_sets: Mapping[int, np.ndarray], need: np.ndarray,
+                 n_cells: int) -> list[int] | None:
+    """Fewest stops covering every needed cell: min Σx s.t. A x ≥ 1, x binary (HiGHS)."""
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    member = np.zeros((n_cells, len(stops)), dtype=bool)[need] if n_cells * len(stops) < 5e8 else None
+    if member is None:
+        return None
+    index = {cell: i for i, cell in enumerate(need)}
+    for j, c in enumerate(stops):
+        rows = [index[x] for x in cover_sets[c] if x in index]
+        member[rows, j] = True
+    rows = np.unique(member, axis=0)  # cells with the same covering stops are one row
+    res = milp(np.ones(len(stops)), constraints=LinearConstraint(rows.astype(float), lb=1.0),
+               integrality=np.ones(len(stops)), bounds=Bounds(0, 1))
+    if res.status != 0 or res.x is None:
+        return None
+    return [c for c, x in zip(stops, res.x, strict=True) if x > 0.5]
+
+
+def order_along(poses: Sequence[CarrierPose], scene: Scene) -> list[int]:
+    """Indices of the poses by arc length along the corridor's centre line (then y, z, yaw, tilt)."""
+    xy = np.asarray(scene.corridor.centerline, dtype=float)
+    seg = np.diff(xy, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+
+    def arc(p: CarrierPose) -> float:
+        q = np.array([p.x, p.y])
+        t = np.clip(((q - xy[:-1]) * seg).sum(axis=1) / np.maximum((seg * seg).sum(axis=1), 1e-300), 0, 1)
+        d = np.linalg.norm(xy[:-1] + t[:, None] * seg - q, axis=1)
+        k = int(np.argmin(d))
+        return float(cum[k] + t[k] * math.sqrt((seg[k] ** 2).sum()))
+
+    return sorted(range(len(poses)), key=lambda i: (round(arc(poses[i]), 9), poses[i].y, poses[i].z,
+                                                   poses[i].yaw, poses[i].tilt))
+
+
+__all__ = ["CarrierParams", "CoverGrid", "Stop", "StopSelector", "StopsParams", "StopsStatus",
+           "ViewpointOutcome", "ViewpointStatus", "candidate_stops", "order_along", "prune_stops",
+           "score_pairs"]

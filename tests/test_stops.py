@@ -1,0 +1,235 @@
+"""The stops stage: candidate stops, the cover's weights, a small plan re-checked independently,
+the selection's pruning, the CLI and its bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tendonplan.cli import main
+from tendonplan.config import ParamError
+from tendonplan.errors import UserInputError
+from tendonplan.plan.carrier import CarrierParams, candidate_stops, check_tilt, mast_heights
+from tendonplan.plan.coverage import GridParams, coverage
+from tendonplan.plan.ik import pose_verdict
+from tendonplan.plan.stop_plan import plan_stops
+from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus
+from tendonplan.plan.targets import scene_viewpoints
+from tendonplan.presets import load_preset
+from tendonplan.robot import paper_arm_robot
+from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
+
+CABLE = "L3-C"  # the right rack's top-tier inner cable: the demo's, reachable from upright stops
+# A small, fast search: 2 m of corridor at 1 m steps, two mast heights, two tilts, 2 yaws; small
+# maps (3e5 samples: see benchmarks/capability.py for what that costs in recall).
+SMALL_PRESET = """
+[carrier]
+mast_min_m = 0.7
+mast_max_m = 1.0
+mast_steps = 2
+tilts_deg = [0.0, 90.0]
+yaw_step_deg = 180.0
+stop_step_m = 1.0
+lateral_steps = 1
+
+[capability]
+samples = 300000
+
+[stops]
+max_ik_calls = 80
+max_diagnoses = 6
+diagnose_stops = 1
+"""
+
+
+@pytest.fixture(scope="module")
+def scene_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_scene("rect", length_m=4.0).write(tmp_path_factory.mktemp("rect4"))
+
+
+@pytest.fixture(scope="module")
+def small_preset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("preset") / "small.toml"
+    path.write_text(SMALL_PRESET)
+    return path
+
+
+def test_candidates_sample_the_corridor_the_mast_yaws_and_tilts(scene_toml: Path) -> None:
+    scene = load_scene(scene_toml)
+    params = CarrierParams(mast_steps=3, yaw_step_deg=90.0, stop_step_m=0.5, lateral_steps=3)
+    poses = candidate_stops(scene, params)
+    stations = math.ceil(scene.corridor.length_m / 0.5) + 1
+    assert len(poses) == stations * 3 * 3 * 4 * len(params.tilts_deg)
+    for p in poses:
+        assert scene.corridor.pose_violation(p.x, p.y, p.z) is None
+    assert {round(p.z, 9) for p in poses} == {0.4, 0.7, 1.0}
+    assert {round(math.degrees(p.tilt)) for p in poses} == {0, 45, -45, 90, -90, 180}
+    assert {round(math.degrees(p.yaw)) % 360 for p in poses} == {0, 90, 180, 270}
+    ys = sorted({round(p.y, 9) for p in poses})
+    assert ys[0] == pytest.approx(-scene.corridor.half_width_m) and ys[-1] == pytest.approx(
+        scene.corridor.half_width_m)
+
+
+def test_a_carrier_that_does_not_fit_is_refused(scene_toml: Path) -> None:
+    scene = load_scene(scene_toml)
+    with pytest.raises(UserInputError, match=r"the carrier does not fit: its mast range 1\.5\.\.2 m"):
+        mast_heights(scene, CarrierParams(mast_min_m=1.5, mast_max_m=2.0))
+    with pytest.raises(UserInputError, match=r"corridor half width 0\.25 m is less than the margin 0\.3 m"):
+        candidate_stops(scene, CarrierParams(corridor_margin_m=0.3))
+
+
+def test_a_tilt_outside_the_allowed_set_is_refused() -> None:
+    params = CarrierParams()
+    check_tilt(CarrierPose(0, 0, 0, 0.5, math.radians(-45.0)), params)
+    check_tilt(CarrierPose(0, 0, 0, 0.5, math.radians(-180.0)), params)  # the same as 180°
+    allowed = r"allows \(0, 45, -45, 90, -90, 180\)"
+    with pytest.raises(ParamError, match=r"--base tilt 30° is not one .* " + allowed):
+        check_tilt(CarrierPose(0, 0, 0, 0.5, math.radians(30.0)), params)
+
+
+def test_the_weights_share_out_the_area_the_footprints_cover(scene_toml: Path) -> None:
+    """Σ w_v is the area of the union of the nominal footprints, cell for cell (each covered
+    cell's area divided among the footprints holding it)."""
+    scene = load_scene(scene_toml)
+    cables = [c for c in scene.cables if c.id == CABLE]
+    vps = scene_viewpoints(cables)
+    cover = CoverGrid(cables, vps, GridParams(0.01, 5.0))
+    union = np.zeros(cover.area.size, dtype=bool)
+    for cells in cover.nominal:
+        union[cells] = True
+    assert cover.weight.sum() == pytest.approx(cover.area[union].sum(), rel=1e-12)
+    # and the footprints cover what the coverage module says all of them cover
+    full = coverage(cables, vps, {vp.id for vp in vps}, grid=GridParams(0.01, 5.0))
+    offset = cover.offset[CABLE]
+    grid = cover.grids[CABLE]
+    assert np.array_equal(union[offset: offset + grid.s.size * grid.phi.size].reshape(grid.shape),
+                          full.cables[CABLE].covered)
+
+
+@pytest.fixture(scope="module")
+def small_plan(scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.TempPathFactory):
+    scene = load_scene(scene_toml)
+    cables = [c for c in scene.cables if c.id == CABLE]
+    preset = load_preset(small_preset)
+    return scene, preset, plan_stops(paper_arm_robot(), scene, preset, cables=cables,
+                                     params=preset.stops, capability=preset.capability,
+                                     cache_dir=tmp_path_factory.mktemp("maps"))
+
+
+def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) -> None:
+    """Each reached viewpoint's q, at its stop's pose: the IK's re-check (FK, σ, statics with the
+    probe force, the acceptance cone) and a collision world built afresh at that pose agree."""
+    scene, preset, plan = small_plan
+    poses = {s.id: s.pose for s in plan.stops}
+    reached = [o for o in plan.outcomes if o.status is ViewpointStatus.REACHED]
+    assert reached and plan.coverage.total > 0.0
+    base = paper_arm_robot()
+    for o in reached:
+        pose = poses[o.stop]
+        arm, world = CollisionWorld.on_carrier(base, scene, pose, params=preset.clearance)
+        vp = o.viewpoint
+        force = -preset.probe.contact_force_n * vp.approach
+        assert pose_verdict(arm, o.q, None, vp.position, vp.approach, force, preset.ik,
+                            acceptance_deg=preset.probe.acceptance_deg) == ("solved", "")
+        assert not world.collides(o.q)
+        np.testing.assert_allclose(arm.state(o.q).probe_axis, o.probe_axis, atol=1e-12)
+
+
+def test_every_viewpoint_has_one_outcome_and_every_unreached_one_a_reason(small_plan) -> None:
+    scene, _, plan = small_plan
+    ids = [o.viewpoint.id for o in plan.outcomes]
+    assert len(ids) == len(set(ids))
+    assigned = [vid for s in plan.stops for vid in s.viewpoints]
+    assert len(assigned) == len(set(assigned))  # each viewpoint to one stop
+    assert set(assigned) == {o.viewpoint.id for o in plan.outcomes if o.status is ViewpointStatus.REACHED}
+    for o in plan.outcomes:
+        if o.status is not ViewpointStatus.REACHED:
+            assert o.reason and o.category and o.q is None and o.stop is None
+    # the coverage is the coverage module's verdict on the reached viewpoints and their axes
+    reached = {o.viewpoint.id: o.probe_axis for o in plan.outcomes if o.status is ViewpointStatus.REACHED}
+    cables = [c for c in scene.cables if c.id in plan.coverage.cables]
+    again = coverage(cables, [o.viewpoint for o in plan.outcomes], set(reached), probe_axes=reached)
+    assert again.total == pytest.approx(plan.coverage.total, abs=1e-12)
+
+
+def test_stops_are_ordered_along_the_corridor_and_the_json_has_the_keys(small_plan) -> None:
+    _, _, plan = small_plan
+    xs = [s.pose.x for s in plan.stops]
+    assert xs == sorted(xs)
+    data = plan.to_json()
+    assert {"stops", "viewpoints", "coverage", "timings"} <= data.keys()
+    assert {"total", "per_cable"} <= data["coverage"].keys()
+    vp = data["viewpoints"][0]
+    assert {"id", "cable", "position", "approach", "stop", "status", "reason", "q"} <= vp.keys()
+    assert all(len(s["pose"]) == 5 for s in data["stops"])
+
+
+def test_nothing_reached_is_exit_3_with_the_reason(scene_toml: Path, tmp_path: Path, capsys) -> None:
+    """An arm hung upside down at the lowest mast cannot reach the top tier: a report, exit 3."""
+    preset = tmp_path / "hanging.toml"
+    preset.write_text(SMALL_PRESET.replace("tilts_deg = [0.0, 90.0]", "tilts_deg = [180.0]")
+                      .replace("mast_min_m = 0.7", "mast_min_m = 0.4").replace("mast_max_m = 1.0",
+                                                                               "mast_max_m = 0.4")
+                      .replace("mast_steps = 2", "mast_steps = 1"))
+    code = main(["stops", str(scene_toml), "-o", str(tmp_path / "out"), "--preset", str(preset),
+                 "--cables", CABLE, "--json"])
+    assert code == 3
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["status"] == "nothing-reached" and summary["coverage"]["total"] == 0.0
+    data = json.loads((tmp_path / "out" / "stops.json").read_text())
+    assert {v["status"] for v in data["viewpoints"]} == {"out-of-reach"}
+    assert (tmp_path / "out" / "coverage.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--cables", "X-9"], "--cables: no cable 'X-9'"),
+    (["--preset", "nosuch"], "unknown preset 'nosuch'"),
+    (["--seed", "-1"], "seed"),
+    (["--max-ik-calls", "0"], "max-ik-calls"),
+])
+def test_bad_input_is_one_line_and_exit_2(scene_toml: Path, tmp_path: Path, capsys, args, message) -> None:
+    assert _exit_code(["stops", str(scene_toml), "-o", str(tmp_path / "out"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_scene_without_cables_and_an_inverted_carrier_are_refused(scene_toml: Path, tmp_path: Path,
+                                                                      capsys) -> None:
+    empty = tmp_path / "scene"
+    build_scene("rect", length_m=4.0).write(empty)
+    (empty / "cables.toml").write_text("")
+    assert main(["stops", str(empty / "scene.toml"), "-o", str(tmp_path / "a")]) == 2
+    assert "cable" in capsys.readouterr().err
+    bad = tmp_path / "inverted.toml"
+    bad.write_text("[carrier]\nmast_min_m = 1.0\nmast_max_m = 0.5\n")
+    assert main(["stops", str(scene_toml), "-o", str(tmp_path / "b"), "--preset", str(bad)]) == 2
+    assert "mast_max_m must be >= mast_min_m" in capsys.readouterr().err
+
+
+def test_cables_outside_the_scan_are_refused(scene_toml: Path, tmp_path: Path, capsys) -> None:
+    moved = tmp_path / "scene"
+    build_scene("rect", length_m=4.0).write(moved)
+    text = (moved / "cables.toml").read_text()
+    assert "points = [\n" in text
+    (moved / "cables.toml").write_text(text.replace("points = [\n", "points = [\n[-3.0, 0.0, 1.0],\n", 1))
+    assert main(["stops", str(moved / "scene.toml"), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "leaves the scanned volume at point 0 [-3.0, 0.0, 1.0]" in err and len(err.strip().splitlines()) == 1
+
+
+def _exit_code(argv: list[str]) -> int:
+    """main's exit code, argparse's own errors (SystemExit) included."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
+def test_small_stops_params_validate() -> None:
+    with pytest.raises(ParamError, match="min_score must be <= 1"):
+        StopsParams(min_score=2.0)

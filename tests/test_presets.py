@@ -30,7 +30,8 @@ def test_contact_preset_only_adds_the_probe_force() -> None:
 def test_carrier_limits_are_checked_as_a_range(tmp_path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[carrier]\nmast_min_m = 1.0\nmast_max_m = 0.5\n")
-    with pytest.raises(ConfigError, match=r"carrier: mast_max_m must be >= mast_min_m = 1.0 \(the range is inverted\), got 0.5"):
+    inverted = r"carrier: mast_max_m must be >= mast_min_m = 1.0 \(the range is inverted\), got 0.5"
+    with pytest.raises(ConfigError, match=inverted):
         load_preset(bad)
     bad.write_text("[carrier]\ntilts_deg = [0.0, 200.0]\n")
     with pytest.raises(ConfigError, match=r"carrier: tilts_deg\[1\] must be <= 180"):

@@ -219,7 +219,8 @@ def test_cables_outside_the_scan_are_refused(scene_toml: Path, tmp_path: Path, c
     (moved / "cables.toml").write_text(text.replace("points = [\n", "points = [\n[-3.0, 0.0, 1.0],\n", 1))
     assert main(["stops", str(moved / "scene.toml"), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert "leaves the scanned volume at point 0 [-3.0, 0.0, 1.0]" in err and len(err.strip().splitlines()) == 1
+    assert "leaves the scanned volume at point 0 [-3.0, 0.0, 1.0]" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def _exit_code(argv: list[str]) -> int:

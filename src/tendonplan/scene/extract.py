@@ -8,7 +8,7 @@ The stage that lets a scan alone be a scene. Cables run roughly along the tunnel
 3. *Link.* Circles of neighbouring slabs are joined into tracks along the tunnel through a
    KD-tree on the predicted centres (position plus the track's slope, so drops and bends follow).
 4. *Fit.* Every `fit_step_m` along a track, the scan points near its axis are projected on the
-   plane across the cable's own tangent and fitted by a robust geometric circle (soft-L1 loss),
+   plane across the cable's own tangent and fitted by a robust geometric circle (Cauchy loss),
    first with a free radius, then with the cable's radius held (a far better centre for a
    jacket seen from one side), inside a joint sleeve with the sleeve's.
 5. *Judge.* A cross-section is a cable only if its inliers cover an arc, fit the circle within
@@ -73,7 +73,7 @@ class ExtractParams(Checked):
     max_gap_m: float = checked(0.45, ge(0.0), le(100.0))  # unseen cable bridged (brackets, posts)
     fit_step_m: float = checked(0.05, *LENGTH)  # cross-sections along each cable
     fit_half_length_m: float = checked(0.05, *LENGTH)  # points within this of a cross-section join it
-    noise_scale_m: float = checked(0.01, gt(0.0), le(1.0))  # soft-L1 scale: the range noise expected
+    noise_scale_m: float = checked(0.01, gt(0.0), le(1.0))  # robust-loss scale: the range noise expected
     gather_m: float = checked(0.05, *LENGTH)  # points this far off the jacket first guessed join a fit
     min_points: int = checked(15, ge(3))
     min_arc_deg: float = checked(60.0, gt(0.0), le(360.0))  # a jacket seen over less is not judged
@@ -130,6 +130,8 @@ class Extraction:
 def load_scan_points(path: Path, params: ExtractParams | None = None) -> tuple[np.ndarray, int]:
     """Finite points (n, 3) float32 of a cloud file, or sampled from a mesh; and the rows read."""
     params = params or ExtractParams()
+    if not path.is_file():
+        raise ScanError(f"{path}: file not found")
     if is_mesh_file(path):
         mesh = load_mesh(path)
         count = math.ceil(mesh.area / params.mesh_spacing_m**2)

@@ -7,10 +7,12 @@ Three tools, each for one job:
   peak even when only half of it is seen (the vote is the share of the ring's pixels occupied),
   and walls, racks and floors, being straight, spread their votes thin.
 - `kasa_fit`: the algebraic circle fit (a linear least-squares problem), a start for the next.
-- `fit_circles`: many geometric circle fits at once, min Σ ρ((|q - c| - R) / f) with the soft-L1
-  loss ρ(z²) = 2(√(1 + z²) - 1), by iteratively reweighted Gauss-Newton (the weight of a residual
-  e is ρ'(e²/f²) = 1/√(1 + e²/f²)). Its fixed point is the minimum scipy.optimize.least_squares
-  finds with loss="soft_l1", f_scale=f (the tests hold them equal); batched in numpy because a
+- `fit_circles`: many geometric circle fits at once, min Σ ρ((|q - c| - R)² / f²) with the Cauchy
+  loss ρ(z) = ln(1 + z), by iteratively reweighted Gauss-Newton (the weight of a residual e is
+  ρ'(e²/f²) = 1/(1 + e²/f²)). The loss descends again for large residuals, so a post or a bracket
+  a few centimetres off the jacket stops pulling (soft-L1 still pulls it 7 mm wide). Its fixed
+  point is the minimum scipy.optimize.least_squares finds with loss="cauchy", f_scale=f (the
+  tests hold them equal); batched in numpy because a
   scan has tens of thousands of cross-sections and one least_squares call each costs a
   millisecond of overhead. A fixed radius turns it into a centre-only fit, which a half-seen
   jacket determines far better than centre and radius together.
@@ -53,8 +55,8 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
         q: (n, 2) points (m), each in the plane of its group.
         group: (n,) group index 0..K-1 of each point.
         centre0, radius0: (K, 2), (K,) starting circles.
-        loss_scale_m: soft-L1 scale f: residuals well under it count as squares, above it as
-            absolute values, so stray points from brackets and posts pull little.
+        loss_scale_m: Cauchy scale f: residuals well under it count as squares, far above it
+            hardly at all, so stray points from brackets and posts pull little.
         fixed_radius: (K,) radii to hold, or None to fit them.
     """
     k = len(centre0)
@@ -88,7 +90,7 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
 def _cost(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray, f: float,
           k: int) -> np.ndarray:
     res = np.linalg.norm(q - centre[group], axis=1) - radius[group]
-    return np.bincount(group, 2 * (np.sqrt(1 + (res / f) ** 2) - 1), k)
+    return np.bincount(group, np.log1p((res / f) ** 2), k)
 
 
 def _gauss_newton_step(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray,
@@ -97,7 +99,7 @@ def _gauss_newton_step(q: np.ndarray, group: np.ndarray, centre: np.ndarray, rad
     d = q - centre[group]
     rho = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
     res = rho - radius[group]
-    w = 1.0 / np.sqrt(1 + (res / f) ** 2)
+    w = 1.0 / (1 + (res / f) ** 2)
     jac = np.column_stack([-d[:, 0] / rho, -d[:, 1] / rho, -np.ones_like(rho)])[:, :n_par]
     jtj = np.empty((k, n_par, n_par))
     jtr = np.empty((k, n_par))

@@ -15,6 +15,7 @@ from scipy import ndimage
 
 BIN_M = 0.5  # centre-line vertex spacing: the walls' mid-line, bin by bin along the tunnel
 SAMPLE_POINTS = 300_000  # enough to place the walls of each bin
+ELONGATED = 1.5  # variance ratio of a scan clearly longer than it is wide
 
 
 @dataclass(frozen=True)
@@ -58,12 +59,17 @@ class TunnelFrame:
 
 
 def estimate_frame(points: np.ndarray, rng: np.random.Generator) -> TunnelFrame:
-    """The frame of a scan (n, 3): its main plan direction (x-ward), the walls' mid-line per bin."""
+    """The frame of a scan (n, 3) in the scene frame (x along the tunnel): the walls' mid-line per bin."""
     sub = points[rng.choice(len(points), min(len(points), SAMPLE_POINTS), replace=False), :2]
     sub = sub.astype(float)
     centre = sub.mean(axis=0)
-    _, vecs = np.linalg.eigh(np.cov((sub - centre).T))
+    # The main plan direction of the points follows a bent tunnel best; but a crop shorter than
+    # the tunnel is wide has it across (its brackets would then pass for cables in slabs cut
+    # along it): then the scene frame's x, which runs along the tunnel (scene.py), is used.
+    vals, vecs = np.linalg.eigh(np.cov((sub - centre).T))
     axis = vecs[:, -1]
+    if vals[-1] < ELONGATED * max(vals[0], 1e-12) or abs(axis[0]) < math.cos(math.radians(45.0)):
+        axis = np.array([1.0, 0.0])
     if axis[0] < 0 or (abs(axis[0]) < 1e-9 and axis[1] < 0):  # s grows with x, as the scene frame
         axis = -axis
     left = np.array([-axis[1], axis[0]])
@@ -90,3 +96,4 @@ def estimate_frame(points: np.ndarray, rng: np.random.Generator) -> TunnelFrame:
     xy = centre + along[:, None] * axis + lat[:, None] * left
     z = points[:, 2]
     return TunnelFrame(xy, axis, float((np.quantile(z, 0.01) + np.quantile(z, 0.99)) / 2))
+

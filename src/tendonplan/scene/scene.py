@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -407,20 +407,37 @@ def scan_scene_name(scene: Scene) -> str:
     return f"{scene.name}-scan"
 
 
-def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
-    """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
-    DIR/scene.toml, DIR/cloud.ply and the same cables."""
+def corridor_stations(corridor: Corridor, spacing_m: float, height_m: float) -> np.ndarray:
+    """Scan stations (n, 3) along the corridor's centre line, every spacing_m from half a spacing in."""
+    xy = np.asarray(corridor.centerline, dtype=float)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    at = np.arange(spacing_m / 2, s[-1], spacing_m)
+    return np.column_stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1]),
+                            np.full(len(at), height_m)])
+
+
+def simulate_scene_scan(scene: Scene, params: LidarParams | None = None,
+                        heights_m: tuple[float, ...] | None = None) -> np.ndarray:
+    """The points (n, 3) of a simulated LiDAR scan of a mesh scene, from stations along its corridor
+    at params.height_m, or at each of `heights_m` in turn (a mast moved up between passes: one
+    height level with a tier sees only the outer cable of it)."""
     params = params or LidarParams()
     if scene.kind != "mesh":
         raise SceneError(f"{scene.source}: a simulated scan needs a mesh scene, this one is a cloud")
-    xy = np.asarray(scene.corridor.centerline, dtype=float)
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    at = np.arange(params.station_spacing_m / 2, s[-1], params.station_spacing_m)
-    stations = np.column_stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1]),
-                                np.full(len(at), params.height_m)])
     # The scanner sees the tunnel as built, cables included: scan the file, not the cut scene.
-    points = simulate_lidar(load_mesh(scene.source), stations, params)
+    mesh = load_mesh(scene.source)
+    parts = []
+    for k, h in enumerate(heights_m or (params.height_m,)):
+        stations = corridor_stations(scene.corridor, params.station_spacing_m, h)
+        parts.append(simulate_lidar(mesh, stations, replace(params, height_m=h, seed=params.seed + k)))
+    return np.vstack(parts)
+
+
+def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
+    """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
+    DIR/scene.toml, DIR/cloud.ply and the same cables."""
+    points = simulate_scene_scan(scene, params)
     with atomic_path(directory / "cloud.ply") as tmp:
         save_cloud_ply(points, tmp)
     spec = SceneSpec(scan_scene_name(scene), GeometrySpec(cloud="cloud.ply"), "cables.toml",

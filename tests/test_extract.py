@@ -1,0 +1,248 @@
+"""Finding the cables in a scan: simulated scans of both built-in scenes against their true cables.
+
+The scans are heavier than `scene scan`'s defaults (1 cm range noise, 20 % dropout as NaN rows)
+and short (5 m) to keep the suite fast; the benchmark runs the long and the 20 M-point ones.
+They are taken from two mast heights, 0.65 m and 1.15 m: from one height level with a tier (the
+default 0.9 m sits at the middle tier's height) the outer phase hides the two behind it entirely.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from tendonplan.cli import main
+from tendonplan.errors import ConfigError
+from tendonplan.scene.cables import Cable, segment_distance
+from tendonplan.scene.extract import (
+    ExtractParams,
+    NoCablesFound,
+    ScanTooSparse,
+    extract_cables,
+)
+from tendonplan.scene.extract_fit import fit_circles, kasa_fit
+from tendonplan.scene.scan import LidarParams, save_cloud_ply
+from tendonplan.scene.scene import Scene, load_cables, load_scene, simulate_scene_scan
+from tendonplan.scene.tunnel import build_scene
+
+HEAVY = LidarParams(azimuth_step_deg=0.5, elevation_step_deg=0.5, range_noise_m=0.01, dropout=0.2,
+                    seed=7)
+HEIGHTS_M = (0.65, 1.15)
+MATCH_M = 0.03  # a found centre line within this of a true one is on it
+
+
+def _scan(kind: str, folder: Path, structure_only: bool = False) -> tuple[np.ndarray, tuple[Cable, ...]]:
+    built = build_scene(kind, length_m=5.0)
+    if structure_only:  # the racks, posts and brackets without a cable on them
+        built.structure.export(folder / "tunnel.ply")
+        scene = Scene("bare", folder / "tunnel.ply", "mesh", (), built.corridor, mesh=built.structure)
+    else:
+        scene = load_scene(built.write(folder))
+    return simulate_scene_scan(scene, HEAVY, HEIGHTS_M), built.cables
+
+
+@pytest.fixture(scope="module")
+def rect(tmp_path_factory: pytest.TempPathFactory):
+    folder = tmp_path_factory.mktemp("rect")
+    points, truth = _scan("rect", folder)
+    save_cloud_ply(points, folder / "cloud.ply")
+    return points, truth, extract_cables(points), folder
+
+
+@pytest.fixture(scope="module")
+def shield(tmp_path_factory: pytest.TempPathFactory):
+    points, truth = _scan("shield", tmp_path_factory.mktemp("shield"))
+    return points, truth, extract_cables(points)
+
+
+def _dense(xyz: np.ndarray, step_m: float = 0.01) -> np.ndarray:
+    parts = [a + np.linspace(0, 1, max(1, math.ceil(np.linalg.norm(b - a) / step_m)), endpoint=False)[:, None]
+             * (b - a) for a, b in itertools.pairwise(xyz)]
+    return np.vstack([*parts, xyz[-1:]])
+
+
+def _distance(points: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    return np.min([segment_distance(points, a, b) for a, b in itertools.pairwise(xyz)], axis=0)
+
+
+def compare(found: tuple[Cable, ...], truth: tuple[Cable, ...]) -> dict[str, float]:
+    """The test figures: share of true length found, share of found length on no cable, centre-line
+    RMS error and largest radius error of each found cable against the true cable it lies on."""
+    true_pts = [_dense(c.xyz) for c in truth]
+    hit = sum(int((np.min([_distance(t, f.xyz) for f in found], axis=0) <= MATCH_M).sum()) for t in true_pts)
+    errors, radius_err, off, total, same_id = [], [], 0, 0, 0
+    for f in found:
+        pts = _dense(f.xyz)
+        d = np.array([_distance(pts, t.xyz) for t in truth])
+        k = int(np.argmin(np.median(d, axis=1)))
+        off += int((d.min(axis=0) > MATCH_M).sum())
+        total += len(pts)
+        errors.append(d[k][d[k] <= MATCH_M])
+        radius_err.append(abs(f.radius_m - truth[k].radius_m))
+        same_id += f.id == truth[k].id
+    e = np.concatenate(errors)
+    return {"found_share": hit / sum(len(t) for t in true_pts), "false_share": off / total,
+            "centre_rms_m": float(np.sqrt(np.mean(e**2))), "radius_err_max_m": max(radius_err),
+            "ids_right": same_id / len(found)}
+
+
+def test_rect_scan_gives_its_cables(rect) -> None:
+    _, truth, found, _ = rect
+    figures = compare(found.cables, truth)
+    assert [c.id for c in found.cables] == sorted(c.id for c in truth)  # L1-A .. R3-C, R2 spare
+    assert figures["found_share"] >= 0.98
+    assert figures["false_share"] <= 0.01
+    assert figures["centre_rms_m"] <= 0.01
+    assert figures["radius_err_max_m"] <= 0.006
+    drop = next(c for c in found.cables if c.id == "R3-A").xyz
+    assert drop[0, 2] == pytest.approx(1.31, abs=0.02) and drop[-1, 2] == pytest.approx(0.91, abs=0.02)
+
+
+def test_the_joint_sleeve_is_found_where_it_is(rect) -> None:
+    _, truth, found, _ = rect
+    (true_joint,) = next(c for c in truth if c.id == "L2-C").joint
+    jointed = [c for c in found.cables if c.joint]
+    assert [c.id for c in jointed] == ["L2-C"]
+    (joint,) = jointed[0].joint
+    assert joint.s_m == pytest.approx(true_joint.s_m, abs=0.1)
+    assert joint.length_m == pytest.approx(true_joint.length_m, abs=0.15)
+    assert joint.radius_m == pytest.approx(true_joint.radius_m, abs=0.01)
+
+
+def test_shield_scan_follows_the_bend(shield) -> None:
+    _, truth, found = shield
+    figures = compare(found.cables, truth)
+    assert [c.id for c in found.cables] == sorted(c.id for c in truth)
+    assert figures["found_share"] >= 0.98 and figures["false_share"] <= 0.01
+    assert figures["centre_rms_m"] <= 0.01 and figures["radius_err_max_m"] <= 0.008
+    assert not any(c.joint for c in found.cables)
+
+
+def test_structure_alone_gives_no_cable(tmp_path: Path) -> None:
+    points, _ = _scan("rect", tmp_path, structure_only=True)
+    with pytest.raises(NoCablesFound, match="no cables found") as err:
+        extract_cables(points)
+    assert err.value.exit_code == 3
+
+
+def test_a_cable_that_leaves_the_scan_ends_there(rect) -> None:
+    points, truth, _, _ = rect
+    # the left wall's upper tiers end at x = 3.6, as if they turned into a shaft out of the scan
+    # (past the joint bay: behind the sleeve L2-B is hidden from both mast heights)
+    gone = (points[:, 0] > 3.6) & (points[:, 1] > 0.3) & (points[:, 2] > 0.7)
+    found = extract_cables(points[~gone])
+    upper = [c for c in found.cables if c.id[:2] in ("L2", "L3")]
+    assert len(upper) == 6
+    for c in upper:
+        assert c.xyz[:, 0].max() == pytest.approx(3.6, abs=0.1), c.id  # not drawn on past the scan
+    assert sum("inside the scan" in u["reason"] for u in found.unsure) >= 6
+    assert len([c for c in found.cables if c.id[:2] not in ("L2", "L3")]) == len(truth) - 6
+
+
+def test_robust_circle_fit_is_the_least_squares_minimum() -> None:
+    """The batched IRLS fit stops where scipy's least_squares with the same Cauchy loss does."""
+    rng = np.random.default_rng(3)
+    phi = rng.uniform(-0.2, math.pi + 0.2, 300)  # a half-seen jacket
+    q = np.column_stack([0.3 + 0.06 * np.cos(phi), -0.1 + 0.06 * np.sin(phi)])
+    q += rng.normal(0, 0.004, q.shape)
+    clean_centre, clean_r = kasa_fit(q[40:])
+    assert clean_centre == pytest.approx([0.3, -0.1], abs=0.003) and clean_r == pytest.approx(0.06, abs=0.003)
+    q[:40] = np.column_stack([rng.normal(0.4, 0.004, 40), rng.uniform(-0.2, 0.0, 40)])  # a post beside it
+    centre0, r0 = np.array([0.31, -0.09]), 0.05  # where the slab vote would start it
+    ours = fit_circles(q, np.zeros(len(q), dtype=int), centre0[None], np.array([r0]), 0.01, iterations=60)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        return np.hypot(*(q - x[:2]).T) - x[2]
+
+    ref = least_squares(residual, [*centre0, r0], loss="cauchy", f_scale=0.01, xtol=1e-12, ftol=1e-12)
+    assert ours.centre[0] == pytest.approx(ref.x[:2], abs=1e-4)  # a tenth of a millimetre
+    assert ours.radius[0] == pytest.approx(ref.x[2], abs=1e-4)
+    assert ours.radius[0] == pytest.approx(0.06, abs=0.003)
+
+
+def test_sparse_and_bad_scans_are_refused(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    with pytest.raises(ScanTooSparse, match=r"a point every 0\.03 m"):
+        extract_cables(rng.uniform(0, 10, (500, 3)))
+    with pytest.raises(ConfigError, match="radius_max_m"):
+        ExtractParams(radius_min_m=0.1, radius_max_m=0.05)
+
+
+# --- the command line ---------------------------------------------------------------------------
+
+
+def test_cli_scene_cables_writes_a_cables_file(rect, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    points, truth, _, _ = rect
+    scan = tmp_path / "scan.ply"
+    save_cloud_ply(points[points[:, 0] < 2.0], scan)  # every cable runs through the first 2 m
+    out = tmp_path / "found.toml"
+    assert main(["scene", "cables", str(scan), "-o", str(out), "--voltage-kv", "110", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert {"count", "total_length_m", "voltage_kv", "points_used", "point_spacing_m", "wall_s",
+            "cables", "unsure", "cables_file"} <= set(summary)
+    assert summary["count"] == len(truth)
+    row = summary["cables"][0]
+    assert {"id", "length_m", "radius_m", "fit_rms_m", "arc_deg", "fitted_share", "joints"} <= set(row)
+    assert all(0 < c["fit_rms_m"] < 0.01 for c in summary["cables"])
+    assert all({"cable", "xyz_m", "reason"} <= set(u) for u in summary["unsure"])
+    text = out.read_text()
+    assert "voltage_kv = 110 is given with --voltage-kv" in text
+    cables = load_cables(out)
+    assert len(cables) == len(truth) and {c.voltage_kv for c in cables} == {110.0}
+    # the written file is a cables file like any other: the scan with it is a scene
+    scene = load_scene(scan, out)
+    assert scene.cables_source == str(out) and len(scene.cables) == len(truth)
+
+
+def test_a_bare_scan_finds_its_cables_and_says_so(rect, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    points, truth, _, _ = rect
+    bare = tmp_path / "scan.npy"
+    np.save(bare, points[points[:, 0] < 2.0].astype(np.float32))  # no cables file beside it
+    assert main(["scene", "show", str(bare), "--json"]) == 0
+    captured = capsys.readouterr()
+    shown = json.loads(captured.out)
+    assert "finding the cables in the scan" in captured.err and "found " in captured.err
+    assert shown["cables_source"] == "found in the scan"
+    assert len(shown["cables"]) == len(truth)  # all of them start before x = 2 m
+    assert not (tmp_path / "cables.toml").exists()  # nothing written beside the user's scan
+
+
+@pytest.mark.parametrize(("content", "args", "message", "code"), [
+    (None, [], "file not found", 2),
+    (b"0 0 0\n1 1 zero\n", [], "bad row", 2),
+    (b"0 0 0\n1 1 1\n", [], "a point every 0.03 m", 2),
+    (b"0 0 0\n1 1 1\n", ["--voltage-kv", "-5"], "--voltage-kv", 2),
+    (b"0 0 0\n1 1 1\n", ["--voltage-kv", "nan"], "not finite", 2),
+])
+def test_cli_scene_cables_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                    content: bytes | None, args: list[str], message: str, code: int) -> None:
+    scan = tmp_path / "scan.xyz"
+    if content is not None:
+        scan.write_bytes(content)
+    try:
+        got = main(["scene", "cables", str(scan), "-o", str(tmp_path / "c.toml"), *args])
+    except SystemExit as exc:  # argparse refuses its own arguments this way
+        got = int(exc.code or 0)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert got == code and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "c.toml").exists()
+
+
+def test_cli_scene_cables_structure_only_exits_3(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    points, _ = _scan("rect", tmp_path, structure_only=True)
+    np.save(tmp_path / "bare.npy", points[points[:, 0] < 2.0])
+    assert main(["scene", "cables", str(tmp_path / "bare.npy"), "-o", str(tmp_path / "c.toml")]) == 3
+    assert "no cables found" in capsys.readouterr().err
+    assert not (tmp_path / "c.toml").exists()
+    (tmp_path / "p.toml").write_text("radius_min = 0.02\n")
+    assert main(["scene", "cables", str(tmp_path / "bare.npy"), "-o", str(tmp_path / "c.toml"),
+                 "--params", str(tmp_path / "p.toml")]) == 2
+    assert "unknown key(s) 'radius_min'" in capsys.readouterr().err

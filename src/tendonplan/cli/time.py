@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -141,23 +140,7 @@ def _carrier(plan: dict[str, Any], where: str):
 
 def trajectory_metadata(plan: dict[str, Any], source: str, preset_name: str, preset, robot
                         ) -> dict[str, Any]:
-    """What made a trajectory, for its JSON: the plan's robot record, scene and carrier pose, the
-    preset's tables and the limits the checker holds it to."""
-    t = preset.timing
-    tension = robot.tension
-    return {
-        "robot": plan["robot"], "scene": plan["scene"], "base": plan["base"],
-        "plan": source, "preset": preset_name,
-        "timing": asdict(t), "clearance": asdict(preset.clearance),
-        "limits": {
-            "joint_speed_rad_s": t.joint_speed_rad_s, "joint_accel_rad_s2": t.joint_accel_rad_s2,
-            "cable_speed_m_s": t.cable_speed_m_s, "cable_accel_m_s2": t.cable_accel_m_s2,
-            "tension_min_n": tension.min_n if tension else None,
-            "tension_max_n": tension.max_n if tension else None,
-            "sigma_min": preset.plan.sigma_required, "tension_margin_n": t.tension_margin_n,
-        },
-        "tip_force_n": None,  # in transit the probe touches nothing
-        "cable_stiffness_n_per_m": tension.stiffness_n_per_m if tension else None,
-        "coordinate_names": robot.coordinate_names,
-        "cable_names": robot.cables.names if robot.cables else [],
-    }
+    """What made a trajectory (plan/route.py's trajectory_metadata) from a `plan --json` record."""
+    from tendonplan.plan.route import trajectory_metadata as metadata
+
+    return metadata(plan["robot"], plan["scene"], plan["base"], source, preset_name, preset, robot)

@@ -110,7 +110,8 @@ class ViewpointOutcome:
         vp = self.viewpoint
         return {"id": vp.id, "cable": vp.cable, "position": vp.position.tolist(),
                 "approach": vp.approach.tolist(), "stop": self.stop, "status": str(self.status),
-                "reason": self.reason, "q": None if self.q is None else self.q.tolist(),
+                "reason": self.reason, "category": self.category,
+                "q": None if self.q is None else self.q.tolist(),
                 "probe_axis": None if self.probe_axis is None else self.probe_axis.tolist()}
 
 

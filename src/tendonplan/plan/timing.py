@@ -66,6 +66,7 @@ class TimingParams(Checked):
     grid_points: int = checked(100, ge(2), le(100_000))  # per segment
     safety: float = checked(0.98, gt(0.0), le(1.0))  # TOPPRA runs on the limits times this
     refinements: int = checked(3, ge(0), le(10))  # grid doublings when a sample breaks a limit
+    dwell_s: float = checked(0.5, ge(0.0), le(3600.0))  # the arm holds still at each viewpoint
 
 
 class TimingStatus(StrEnum):
@@ -357,19 +358,23 @@ class PathTimer:
                                 for scale in (self.params.safety * f for f in FALLBACK_SCALES)]
         self.kin = BatchKinematics(self.robot)
 
-    def time(self, waypoints: np.ndarray) -> TimingResult:
-        """Time the path through `waypoints` (K ≥ 2, robot coordinates), stopping at each corner."""
+    def time(self, waypoints: np.ndarray, holds: Sequence[int] = ()) -> TimingResult:
+        """Time the path through `waypoints` (K ≥ 2, robot coordinates), stopping at each corner;
+        at the waypoints whose indices are in `holds` the arm rests for the preset's dwell_s
+        (a viewpoint: the sensor reads), sampled at the control rate."""
         t0 = time.perf_counter()
         W = np.asarray(waypoints, dtype=float)
-        segments: list[_Segment] = []
+        hold_at = set(holds)
+        segments: list[_Segment] = [self._hold(W[0])] if 0 in hold_at else []
         for k, (a, b) in enumerate(itertools.pairwise(W)):
-            if np.array_equal(a, b):
-                continue
-            seg = self._segment(a, b)
-            if isinstance(seg, str):
-                return TimingResult(TimingStatus.INFEASIBLE, f"segment {k}: {seg}", None, _ms(t0),
-                                    len(W) - 1)
-            segments.append(seg)
+            if not np.array_equal(a, b):
+                seg = self._segment(a, b)
+                if isinstance(seg, str):
+                    return TimingResult(TimingStatus.INFEASIBLE, f"segment {k}: {seg}", None, _ms(t0),
+                                        len(W) - 1)
+                segments.append(seg)
+            if k + 1 in hold_at:
+                segments.append(self._hold(b))
         traj = self._trajectory(segments, W[0])
         return TimingResult(TimingStatus.TIMED, "", traj, _ms(t0), len(W) - 1)
 
@@ -397,6 +402,13 @@ class PathTimer:
         finest = self.params.grid_points * 2**self.params.refinements
         return (f"its samples break a limit between the grid points on grids up to {finest} "
                 f"intervals and on limits down to {FALLBACK_SCALES[-1]:g} × the safety")
+
+    def _hold(self, q: np.ndarray) -> _Segment:
+        """dwell_s at rest at q, at the control rate (its first sample is the arrival's)."""
+        n = max(1, math.ceil(self.params.dwell_s * self.params.control_rate_hz - 1e-9))
+        t = np.linspace(0.0, self.params.dwell_s, n + 1)
+        zeros = np.zeros((n + 1, len(q)))
+        return _Segment(t, np.repeat(q[None], n + 1, axis=0), zeros, zeros.copy())
 
     def _within_limits(self, seg: _Segment) -> bool:
         """The samples' joint and cable speeds and tensions at the full limits (the timing's own

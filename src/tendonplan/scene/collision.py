@@ -31,7 +31,7 @@ from trimesh.remesh import subdivide_to_size
 from tendonplan.errors import UserInputError
 from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule
 from tendonplan.robot.shapes import reach_bound
-from tendonplan.scene.cables import TUBE_SIDES, Cable, cables_mesh, segment_distance
+from tendonplan.scene.cables import Cable, cables_mesh, segment_distance
 from tendonplan.scene.scene import Scene
 
 if TYPE_CHECKING:
@@ -51,7 +51,10 @@ class ClearanceParams:
 
     clearance_m: float = 0.05
     probe_standoff_m: float = 0.03
-    probe_tolerance_m: float = 0.001  # the probe may sit this far inside its standoff (IK tolerance)
+    # how far inside its standoff any point of the probe may come: the IK's position tolerance
+    # (1 mm), the rim of a probe tilted in its acceptance cone (radius × sin θ: 8 mm × sin 15° =
+    # 2.1 mm) and the facet of the collision world's 16-sided tubes (2.5 mm on a 0.12 m sleeve)
+    probe_tolerance_m: float = 0.006
     self_clearance_m: float = 0.0
 
     def __post_init__(self) -> None:
@@ -236,12 +239,11 @@ class CollisionWorld:
 
     def _add_scene_pairs(self) -> None:
         p = self.params
-        # A polygonal tube lies outside the round jacket by at most this much; the probe's
-        # margin gives it back, so a probe at the standoff (within its tolerance) counts as free
-        # on every cable, the thickest (a joint sleeve) included.
-        facet = max(max(r for _, r in c.tubes()) for c in self.scene.cables) * (
-            1 / math.cos(math.pi / TUBE_SIDES) - 1)
-        probe_margin = max(p.probe_standoff_m - p.probe_tolerance_m - facet, 0.0)
+        # A polygonal tube holds the round jacket (it lies outside by at most the facet), so a
+        # gap to the tube is a gap to the jacket at least as wide: the same margins as the
+        # independent checker's round capsules, never less. probe_tolerance_m covers the facet
+        # (ClearanceParams), so a probe at the standoff still counts as free.
+        probe_margin = max(p.probe_standoff_m - p.probe_tolerance_m, 0.0)
         for i, link in enumerate(self.link_of):
             self._pair(i, self.structure_id, p.clearance_m)
             self._pair(i, self.cables_id, probe_margin if link == self.probe_link else p.clearance_m)

@@ -1,0 +1,203 @@
+"""The inspection job end to end: stops, then one checked trajectory per stop, then the report.
+
+`run_inspection(job, staging, client, progress)` runs the stops stage (plan/stop_plan.py), then
+each stop's route (plan/route.py: order, transitions, TOPPRA with dwells, the independent check)
+as one Dask task per stop when a client is given, in this process otherwise; the results are the
+same either way (every stage is deterministic for a seed). Finished work is kept in a checkpoint
+folder (`CHECKPOINT`, in the output's staging folder) keyed by the job: the stops stage's result
+and every finished stop's route, so an interrupted run started again with the same job resumes and
+skips what is done.
+
+Dask: specs in, plain data out. A task gets the job (paths, names, the robot record) and one
+stop as JSON; the worker builds the robot, scene and preset once per process (`_context`), never
+shares them across threads, and returns the route's JSON and its trajectory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tendonplan.config import write_text_atomic
+from tendonplan.plan.coverage import Coverage, coverage
+from tendonplan.plan.route import RouteStatus, plan_route, trajectory_metadata
+from tendonplan.plan.stops import ViewpointStatus
+from tendonplan.plan.targets import scene_viewpoints
+from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
+from tendonplan.scene.collision import CarrierPose
+
+CHECKPOINT = ".inspect_checkpoint"
+ROUTE_DROPPED = "dropped from its stop's route"
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """What an inspection run is: everything a worker needs to rebuild it, as plain data."""
+
+    robot: dict[str, Any]  # cli.common.robot_record
+    scene: str  # absolute path of scene.toml
+    preset: str  # name or path
+    seed: int
+    cables: tuple[str, ...] | None = None
+    max_ik_calls: int | None = None
+    scene_record: str = ""  # where the outputs say the scene is (the built-in's final place)
+
+    def key(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:20]
+
+
+_CONTEXTS: dict[str, tuple[Any, Any, Any]] = {}
+
+
+def _context(job: JobSpec) -> tuple[Any, Any, Any]:
+    """(robot, scene, preset) for a job, built once per process (keyed by the job's hash)."""
+    key = job.key()
+    if key not in _CONTEXTS:
+        _CONTEXTS.clear()  # one job at a time per process
+        _CONTEXTS[key] = _build_context(job)
+    return _CONTEXTS[key]
+
+
+def _build_context(job: JobSpec) -> tuple[Any, Any, Any]:
+    from dataclasses import replace
+
+    from tendonplan.cli.common import robot_from_record
+    from tendonplan.presets import load_preset
+    from tendonplan.scene.scene import load_scene
+
+    preset = load_preset(job.preset)
+    seed = job.seed
+    preset = replace(preset, ik=replace(preset.ik, library_seed=seed),
+                     capability=replace(preset.capability, seed=seed),
+                     plan=replace(preset.plan, seed=max(1, seed)))
+    if job.max_ik_calls is not None:
+        preset = replace(preset, stops=replace(preset.stops, max_ik_calls=job.max_ik_calls))
+    return robot_from_record(job.robot, "the job"), load_scene(job.scene), preset
+
+
+def solve_stop(job: JobSpec, stop: dict[str, Any], targets: list[tuple[str, list[float]]]
+               ) -> tuple[dict[str, Any], Trajectory | None]:
+    """One stop's route as data: (route JSON, its trajectory or None). A Dask task."""
+    robot, scene, preset = _context(job)
+    pose = CarrierPose(*stop["pose"])
+    meta = trajectory_metadata(job.robot, job.scene_record or job.scene, None, f"inspect {stop['id']}",
+                               job.preset, preset, robot)
+    route = plan_route(robot, scene, pose, preset, [(vid, np.array(q)) for vid, q in targets], meta,
+                       seed=max(1, job.seed))
+    traj = route.trajectory if route.status is RouteStatus.DONE else None
+    return route.to_json(), traj
+
+
+class Checkpoint:
+    """Finished work of a job in progress: the stops stage's JSON and each stop's route."""
+
+    def __init__(self, folder: Path, job: JobSpec) -> None:
+        self.folder = folder
+        key_file = folder / "job.key"
+        if folder.is_dir() and (not key_file.is_file() or key_file.read_text() != job.key()):
+            shutil.rmtree(folder)  # another job's work: start afresh
+        folder.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(key_file, job.key())
+
+    def stops(self) -> dict[str, Any] | None:
+        path = self.folder / "stops.json"
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    def save_stops(self, data: dict[str, Any]) -> None:
+        write_text_atomic(self.folder / "stops.json", json.dumps(data))
+
+    def route(self, stop_id: str) -> tuple[dict[str, Any], Trajectory | None] | None:
+        path = self.folder / stop_id / "route.json"
+        if not path.is_file():
+            return None
+        data = json.loads(path.read_text())
+        csv = self.folder / stop_id / "trajectory.csv"
+        return data, read_trajectory(csv) if csv.is_file() else None
+
+    def save_route(self, stop_id: str, data: dict[str, Any], traj: Trajectory | None) -> None:
+        folder = self.folder / stop_id
+        folder.mkdir(exist_ok=True)
+        if traj is not None:
+            write_trajectory(traj, folder / "trajectory.csv")
+        write_text_atomic(folder / "route.json", json.dumps(data))  # last: the stop is done
+
+
+def run_stops_stage(job: JobSpec, progress: Progress | None) -> dict[str, Any]:
+    from tendonplan.plan.stop_plan import plan_stops
+
+    robot, scene, preset = _context(job)
+    cables = None if job.cables is None else [c for c in scene.cables if c.id in job.cables]
+    plan = plan_stops(robot, scene, preset, cables=cables, params=preset.stops,
+                      capability=preset.capability, progress=progress)
+    return plan.to_json()
+
+
+def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, client: Any,
+               progress: Progress | None) -> dict[str, tuple[dict[str, Any], Trajectory | None]]:
+    """Every stop's route, from the checkpoint where done, else computed (Dask if `client`)."""
+    by_stop: dict[str, list[tuple[str, list[float]]]] = {}
+    for vp in stops["viewpoints"]:
+        if vp["status"] == str(ViewpointStatus.REACHED):
+            by_stop.setdefault(vp["stop"], []).append((vp["id"], vp["q"]))
+    done: dict[str, tuple[dict[str, Any], Trajectory | None]] = {}
+    todo = []
+    for stop in stops["stops"]:
+        found = checkpoint.route(stop["id"])
+        if found is not None:
+            done[stop["id"]] = found
+        else:
+            todo.append(stop)
+    total, t0 = len(stops["stops"]), time.perf_counter()
+
+    def finished(stop_id: str, result: tuple[dict[str, Any], Trajectory | None]) -> None:
+        checkpoint.save_route(stop_id, *result)
+        done[stop_id] = result
+        if progress is not None:
+            left = len(todo) - (len(done) - (total - len(todo)))
+            per = (time.perf_counter() - t0) / max(1, len(todo) - left)
+            progress(f"stops routed (about {per * left:.0f} s left)", len(done), total)
+
+    if client is None:
+        for stop in todo:
+            finished(stop["id"], solve_stop(job, stop, by_stop.get(stop["id"], [])))
+        return done
+    from distributed import as_completed
+
+    futures = {client.submit(solve_stop, job, stop, by_stop.get(stop["id"], []), pure=False): stop["id"]
+               for stop in todo}
+    for future in as_completed(futures):
+        finished(futures[future], future.result())
+    return done
+
+
+Routes = dict[str, tuple[dict[str, Any], "Trajectory | None"]]
+
+
+def final_coverage(job: JobSpec, stops: dict[str, Any], routes: Routes) -> tuple[Coverage, dict[str, Any]]:
+    """Coverage of the viewpoints that ended on an exported trajectory; the viewpoints' records
+    with those dropped by a route (or whose stop's trajectory failed) marked with the reason."""
+    _, scene, _ = _context(job)
+    cables = [c for c in scene.cables if job.cables is None or c.id in job.cables]
+    vps = scene_viewpoints(cables)
+    records = {v["id"]: dict(v) for v in stops["viewpoints"]}
+    for stop_id, (route, _) in routes.items():
+        for vid, why in route["dropped"].items():
+            records[vid] |= {"status": "route-dropped", "reason": why, "category": ROUTE_DROPPED,
+                             "stop": None}
+        if route["status"] != str(RouteStatus.DONE):
+            for vid in route["visited"]:
+                records[vid] |= {"status": "route-failed", "category": ROUTE_DROPPED, "stop": None,
+                                 "reason": f"{stop_id}'s trajectory: {route['status']}: {route['reason']}"}
+    reached = {vid for vid, r in records.items() if r["status"] == str(ViewpointStatus.REACHED)}
+    axes = {vid: np.array(records[vid]["probe_axis"]) for vid in reached}
+    reasons = {vid: r["category"] or r["status"] for vid, r in records.items() if vid not in reached}
+    return coverage(cables, vps, reached, probe_axes=axes, reasons=reasons), records

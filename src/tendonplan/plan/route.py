@@ -1,0 +1,236 @@
+"""One carrier stop's route: the visiting order, the transitions, the timing and the check.
+
+Given the configurations that reach a stop's viewpoints (from the stops stage), the route
+
+1. orders them in the joint-space metric |Δq| (an open path): nearest neighbour from up to
+   MAX_STARTS starts, each improved by 2-opt (segment reversals while one shortens the path), the shortest
+   kept; ties go to the lower index, so the order is deterministic;
+2. joins consecutive viewpoints by the straight segment in q when the motion validator accepts it
+   (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), by an OMPL plan
+   otherwise; a viewpoint that cannot be joined to the route so far is dropped with the reason;
+3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
+   dwell_s at each viewpoint;
+4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
+   checker rejects is not exported.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from itertools import pairwise
+from typing import Any
+
+import numpy as np
+
+from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
+from tendonplan.plan.motion import MotionPlanner
+from tendonplan.plan.timing import PathTimer
+from tendonplan.presets import Preset
+from tendonplan.report.trajectory import Trajectory
+from tendonplan.robot.model import Robot
+from tendonplan.scene.collision import CarrierPose, CollisionWorld
+from tendonplan.scene.scene import Scene
+
+
+class RouteStatus(StrEnum):
+    DONE = "done"
+    EMPTY = "empty"  # no viewpoint left to visit
+    UNTIMEABLE = "untimeable"
+    CHECK_FAILED = "check-failed"
+
+
+MAX_STARTS = 8  # nearest-neighbour starts, spread over the viewpoints
+CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
+
+
+def path_length(Q: np.ndarray, order: list[int]) -> float:
+    return float(sum(np.linalg.norm(Q[b] - Q[a]) for a, b in pairwise(order)))
+
+
+def two_opt(Q: np.ndarray, order: list[int]) -> list[int]:
+    """Reverse order[i..j] while that shortens the open path (first improvement, to a local optimum)."""
+    order = list(order)
+    n = len(order)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, n - 1):
+            for j in range(i + 1, n):
+                a, b = Q[order[i - 1]], Q[order[i]]
+                before = np.linalg.norm(b - a)
+                after = np.linalg.norm(Q[order[j]] - a)
+                if j + 1 < n:
+                    c, d = Q[order[j]], Q[order[j + 1]]
+                    before += np.linalg.norm(d - c)
+                    after += np.linalg.norm(d - b)
+                if after < before - 1e-12:
+                    order[i: j + 1] = order[i: j + 1][::-1]
+                    improved = True
+    return order
+
+
+def nearest_neighbour(Q: np.ndarray, start: int) -> list[int]:
+    left = set(range(len(Q))) - {start}
+    order = [start]
+    while left:
+        here = Q[order[-1]]
+        nxt = min(left, key=lambda k: (float(np.linalg.norm(Q[k] - here)), k))
+        order.append(nxt)
+        left.remove(nxt)
+    return order
+
+
+def visiting_order(Q: np.ndarray) -> list[int]:
+    """The shortest open path found over nearest-neighbour starts, each improved by 2-opt."""
+    if len(Q) <= 2:
+        return list(range(len(Q)))
+    best: list[int] | None = None
+    starts = np.unique(np.linspace(0, len(Q) - 1, min(len(Q), MAX_STARTS)).round().astype(int))
+    for start in starts.tolist():
+        order = two_opt(Q, nearest_neighbour(Q, start))
+        if best is None or path_length(Q, order) < path_length(Q, best) - 1e-12:
+            best = order
+    assert best is not None
+    return best
+
+
+@dataclass
+class RouteResult:
+    """A stop's route: the viewpoints in visiting order, those dropped and why, the trajectory."""
+
+    status: RouteStatus
+    reason: str
+    visited: list[str] = field(default_factory=list)
+    dropped: dict[str, str] = field(default_factory=dict)
+    waypoints: np.ndarray | None = None
+    trajectory: Trajectory | None = None
+    check: CheckReport | None = None
+    transitions: dict[str, int] = field(default_factory=dict)  # direct / planned
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"status": str(self.status), "reason": self.reason, "visited": self.visited,
+                "dropped": self.dropped, "transitions": self.transitions,
+                "duration_s": None if self.trajectory is None else self.trajectory.duration_s,
+                "waypoints": None if self.waypoints is None else len(self.waypoints),
+                "check": None if self.check is None else self.check.to_json(),
+                "timings": {k: round(v, 3) for k, v in self.timings_s.items()}}
+
+
+def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
+          seed: int) -> tuple[np.ndarray | None, str, str]:
+    """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not."""
+    if planner.check_path(np.vstack([a, b])).valid:
+        return b[None], "direct", ""
+    result = planner.plan(a, b, seed=seed)
+    if not result.solved:
+        return None, "", (f"no valid transition from the previous viewpoint: "
+                          f"{result.status}: {result.reason}")
+    return result.waypoints[1:], "planned", ""
+
+
+Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, int]]
+
+
+def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int) -> Chain:
+    """Visit the targets in `visiting_order`, each joined to the last one visited; a target that
+    cannot be joined is dropped with the reason. (waypoints, hold indices, visited, dropped, counts)"""
+    Q = np.array([q for _, q in targets])
+    order = visiting_order(Q)
+    points, holds, visited = [Q[order[0]]], [0], [targets[order[0]][0]]
+    dropped: dict[str, str] = {}
+    counts = {"direct": 0, "planned": 0}
+    for k in order[1:]:
+        path, how, why = _join(planner, points[-1], Q[k], seed)
+        if path is None:
+            dropped[targets[k][0]] = why
+            continue
+        counts[how] += 1
+        points.extend(path)
+        holds.append(len(points) - 1)
+        visited.append(targets[k][0])
+    return points, holds, visited, dropped, counts
+
+
+def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int) -> Chain:
+    """The chain that visits the most targets: when a chain drops more than it visits (the
+    targets lie in parts of the space no valid motion joins, e.g. across an elbow barrier), the
+    dropped ones are chained on their own, up to CHAIN_TRIES times."""
+    best = _chain(planner, targets, seed)
+    rest = [t for t in targets if t[0] in best[3]]
+    for _ in range(CHAIN_TRIES - 1):
+        if len(rest) <= len(best[2]):
+            break
+        other = _chain(planner, rest, seed)
+        if len(other[2]) > len(best[2]):
+            why = "in another part of the configuration space than the route's viewpoints"
+            best = (*other[:3], {**{vid: why for vid in best[2]}, **other[3]}, other[4])
+        rest = [t for t in rest if t[0] in other[3]]
+    return best
+
+
+def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
+               targets: list[tuple[str, np.ndarray]], metadata: dict[str, Any],
+               seed: int = 1) -> RouteResult:
+    """The route through `targets` (viewpoint id, q) at one stop (module docstring).
+
+    Args:
+        robot: the arm, unmounted (the stop's pose places it).
+        scene, pose: the tunnel and the carrier pose of the stop.
+        preset: [plan] (transitions), [timing] (limits, dwell), [clearance].
+        targets: each viewpoint's id and the configuration that reaches it from this stop.
+        metadata: what made the trajectory (robot record, scene, preset), for its JSON.
+        seed: OMPL's seed for the planned transitions (the same seed, the same route).
+    """
+    clock = time.perf_counter()
+    timings: dict[str, float] = {}
+    if not targets:
+        return RouteResult(RouteStatus.EMPTY, "no viewpoint assigned to this stop")
+    arm, world = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
+    planner = MotionPlanner(arm, world, preset.plan)
+    points, holds, visited, dropped, counts = _best_chain(planner, targets, seed)
+    timings["transitions"] = time.perf_counter() - clock
+    W = np.array(points)
+    timed = PathTimer(arm, preset.timing).time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)
+    timings["timing"] = time.perf_counter() - clock - sum(timings.values())
+    route = RouteResult(RouteStatus.DONE, "", visited, dropped, W, None, None, counts, timings)
+    if not timed.timed or timed.trajectory is None:
+        route.status, route.reason = RouteStatus.UNTIMEABLE, timed.reason
+        return route
+    traj = timed.trajectory
+    traj.metadata = metadata | {"base": asdict(pose), "viewpoints": visited}
+    limits = TrajectoryLimits.from_metadata(traj.metadata, "route")
+    report = check_trajectory(robot, scene, pose, traj, limits, preset.clearance)
+    timings["check"] = time.perf_counter() - clock - sum(timings.values())
+    route.trajectory, route.check = traj, report
+    if not report.ok:
+        route.status = RouteStatus.CHECK_FAILED
+        route.reason = "the independent checker rejects the trajectory: " + "; ".join(
+            f"{v.term} at t = {v.t_s:.3f} s ({v.detail})" for v in report.violations[:3])
+    return route
+
+
+def trajectory_metadata(robot_record: dict[str, Any], scene: str | None, base: dict[str, Any] | None,
+                        source: str, preset_name: str, preset: Preset, robot: Robot) -> dict[str, Any]:
+    """What made a trajectory, for its JSON: the robot record, scene and carrier pose, the preset's
+    tables and the limits the checker holds it to."""
+    t = preset.timing
+    tension = robot.tension
+    return {
+        "robot": robot_record, "scene": scene, "base": base,
+        "plan": source, "preset": preset_name,
+        "timing": asdict(t), "clearance": asdict(preset.clearance),
+        "limits": {
+            "joint_speed_rad_s": t.joint_speed_rad_s, "joint_accel_rad_s2": t.joint_accel_rad_s2,
+            "cable_speed_m_s": t.cable_speed_m_s, "cable_accel_m_s2": t.cable_accel_m_s2,
+            "tension_min_n": tension.min_n if tension else None,
+            "tension_max_n": tension.max_n if tension else None,
+            "sigma_min": preset.plan.sigma_required, "tension_margin_n": t.tension_margin_n,
+        },
+        "tip_force_n": None,  # in transit the probe touches nothing
+        "cable_stiffness_n_per_m": tension.stiffness_n_per_m if tension else None,
+        "coordinate_names": robot.coordinate_names,
+        "cable_names": robot.cables.names if robot.cables else [],
+    }

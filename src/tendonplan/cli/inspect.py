@@ -24,7 +24,7 @@ from tendonplan.errors import UserInputError
 
 DEFAULT_OUT = Path("out/inspect")
 INSPECT_FILES = ("plan.json", "scene_view.json", "coverage.png", "report.html", "scene", "stop*")
-MAX_VIEW_FACES = 20000  # the report's tunnel: a subset of the triangles is enough to see it
+MAX_VIEW_FACES = 4000  # the report redraws every triangle on a drag: a few thousand show the tunnel
 PATH_STRIDE = 10  # every 10th sample of a trajectory draws the probe path
 
 
@@ -225,7 +225,7 @@ def _scene_view(scene: Any, plan: dict[str, Any], cov: Any, paths: list[dict[str
     return {
         "structure": structure,
         "cables": [{"id": c.id, "points": np.asarray(c.xyz).tolist(), "radius_m": c.radius_m,
-                    "coverage": per_cable.get(c.id)} for c in scene.cables if c.id in per_cable],
+                    "coverage": per_cable.get(c.id)} for c in scene.cables],  # None: not inspected
         "stops": [{"id": s["id"], "pose": s["pose"]} for s in plan["stops"]],
         "probe_paths": paths,
     }

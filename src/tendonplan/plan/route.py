@@ -157,18 +157,21 @@ def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: 
 def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int) -> Chain:
     """The chain that visits the most targets: when a chain drops more than it visits (the
     targets lie in parts of the space no valid motion joins, e.g. across an elbow barrier), the
-    dropped ones are chained on their own, up to CHAIN_TRIES times."""
-    best = _chain(planner, targets, seed)
-    rest = [t for t in targets if t[0] in best[3]]
-    for _ in range(CHAIN_TRIES - 1):
-        if len(rest) <= len(best[2]):
-            break
-        other = _chain(planner, rest, seed)
-        if len(other[2]) > len(best[2]):
-            why = "in another part of the configuration space than the route's viewpoints"
-            best = (*other[:3], {**{vid: why for vid in best[2]}, **other[3]}, other[4])
-        rest = [t for t in rest if t[0] in other[3]]
-    return best
+    dropped ones are chained on their own, up to CHAIN_TRIES times. A target the best chain
+    leaves out is dropped as lying elsewhere if another chain visited it, else with the reason
+    its first chain gave."""
+    chains = [_chain(planner, targets, seed)]
+    rest = [t for t in targets if t[0] in chains[0][3]]
+    while len(chains) < CHAIN_TRIES and len(rest) > max(len(c[2]) for c in chains):
+        chains.append(_chain(planner, rest, seed))
+        rest = [t for t in rest if t[0] in chains[-1][3]]
+    best = max(chains, key=lambda c: len(c[2]))  # the first of the longest
+    elsewhere = {vid for c in chains if c is not best for vid in c[2]}
+    why_not = chains[0][3]
+    dropped = {vid: ("in another part of the configuration space than the route's viewpoints"
+                     if vid in elsewhere else why_not[vid])
+               for vid, _ in targets if vid not in best[2]}
+    return (*best[:3], dropped, best[4])
 
 
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,

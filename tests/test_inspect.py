@@ -1,0 +1,168 @@
+"""The main job: visiting order, dwells, one checked trajectory per stop, resume, Dask, the CLI."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_stops import CABLE, SMALL_PRESET
+
+from tendonplan.cli import main
+from tendonplan.pipeline import JobSpec, run_routes, solve_stop
+from tendonplan.plan.route import nearest_neighbour, path_length, two_opt, visiting_order
+from tendonplan.plan.timing import PathTimer, TimingParams
+from tendonplan.report.trajectory import read_trajectory
+from tendonplan.robot import paper_arm_robot
+from tendonplan.scene import build_scene
+
+
+def test_two_opt_finds_the_shortest_open_path_on_small_sets() -> None:
+    """Against brute force over every permutation: 2-opt from every nearest-neighbour start is
+    never longer than nearest neighbour alone, and on these sets it is the optimum."""
+    rng = np.random.default_rng(4)
+    for _ in range(12):
+        Q = rng.uniform(-1.0, 1.0, size=(6, 7))
+        best = min(path_length(Q, list(p)) for p in itertools.permutations(range(6)))
+        order = visiting_order(Q)
+        assert sorted(order) == list(range(6))
+        assert path_length(Q, order) <= min(path_length(Q, nearest_neighbour(Q, s)) for s in range(6)) + 1e-12
+        assert path_length(Q, order) == pytest.approx(best, rel=0.05)
+    line = np.linspace(0.0, 1.0, 5)[:, None] * np.ones(7)
+    assert two_opt(line, [0, 3, 1, 2, 4]) in ([0, 1, 2, 3, 4], [4, 3, 2, 1, 0])
+
+
+def test_the_arm_dwells_at_rest_at_each_held_waypoint() -> None:
+    robot = paper_arm_robot()
+    a, b = np.zeros(7), np.array([0.2, -0.1, 0.1, 0.6, 0.1, 0.0, 0.1])
+    params = TimingParams(dwell_s=0.5)
+    moving = PathTimer(robot, params).time(np.vstack([a, b])).trajectory
+    held = PathTimer(robot, params).time(np.vstack([a, b]), holds=[0, 1]).trajectory
+    assert held.duration_s == pytest.approx(moving.duration_s + 1.0, abs=1e-9)
+    at_rest = held.t_s <= 0.5 + 1e-12
+    assert np.all(held.q[at_rest] == a) and np.all(held.dq[at_rest] == 0.0)
+    assert np.all(held.q[held.t_s >= held.duration_s - 0.5 - 1e-12] == b)
+    assert np.allclose(np.diff(held.t_s[at_rest]), 1.0 / params.control_rate_hz)
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    root = tmp_path_factory.mktemp("inspect")
+    scene = build_scene("rect", length_m=4.0).write(root / "scene")
+    preset = root / "small.toml"
+    preset.write_text(SMALL_PRESET)
+    return root, scene, preset
+
+
+def _inspect(job: tuple[Path, Path, Path], out: Path, *extra: str) -> int:
+    _, scene, preset = job
+    return main(["inspect", str(scene), "-o", str(out), "--preset", str(preset), "--cables", CABLE,
+                 "--max-ik-calls", "60", "--json", *extra])
+
+
+@pytest.fixture(scope="module")
+def first_run(job, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "out"
+    assert _inspect(job, out) == 0
+    return out
+
+
+def test_each_done_stop_exports_a_trajectory_the_checker_accepts(first_run: Path, capsys) -> None:
+    plan = json.loads((first_run / "plan.json").read_text())
+    done = [s for s in plan["stops"] if s["status"] == "done"]
+    assert done and plan["coverage"]["total"] > 0.0
+    for stop in done:
+        csv = first_run / stop["trajectory"]
+        traj = read_trajectory(csv)
+        assert traj.duration_s == pytest.approx(stop["duration_s"])
+        assert traj.metadata["viewpoints"] == stop["viewpoints"]
+        # the exported file, re-read and re-checked from scratch by `tendonplan check`
+        capsys.readouterr()
+        assert main(["check", str(csv), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["ok"] is True
+    reached = {v["id"] for v in plan["viewpoints"] if v["status"] == "reached"}
+    assert reached == {vid for s in done for vid in s["viewpoints"]}
+    for v in plan["viewpoints"]:
+        assert v["status"] == "reached" or v["reason"]
+
+
+def _without_timings(plan: dict) -> dict:
+    """The plan less what the clock decides: wall times, and how long a planner ran out of time."""
+    keep = {k: plan[k] for k in ("stops", "viewpoints", "coverage", "status")}
+    keep["stops"] = [{k: v for k, v in s.items() if k != "timing"} for s in keep["stops"]]
+    for stop in keep["stops"]:
+        stop["dropped"] = {vid: _clockless(why) for vid, why in stop["dropped"].items()}
+    keep["viewpoints"] = [v | {"reason": _clockless(v["reason"])} for v in keep["viewpoints"]]
+    return keep
+
+
+def _clockless(reason: str) -> str:
+    return re.sub(r"timeout: .*", "timeout", reason)
+
+
+def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path, tmp_path: Path,
+                                                             capsys) -> None:
+    """The staging folder of a run stopped after its stops stage and its first stop: the next
+    run with the same arguments reuses both (it says it resumed) and gives the same plan as an
+    uninterrupted run, and a finished run leaves no checkpoint behind."""
+    from tendonplan.cli.common import paper_arm_record
+    from tendonplan.pipeline import CHECKPOINT, Checkpoint, run_stops_stage
+
+    _, scene, preset = job
+    out = tmp_path / "out"
+    where = str(scene.resolve())
+    spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where)
+    staging = out.parent / f".{out.name}.partial"
+    checkpoint = Checkpoint(staging / CHECKPOINT, spec)
+    stops = run_stops_stage(spec, None)
+    checkpoint.save_stops(stops)
+    first = stops["stops"][0]
+    targets = [(v["id"], v["q"]) for v in stops["viewpoints"] if v["stop"] == first["id"]]
+    checkpoint.save_route(first["id"], *solve_stop(spec, first, targets))
+    capsys.readouterr()
+    assert _inspect(job, out) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["resumed"] is True
+    assert not staging.exists()
+    assert _without_timings(json.loads((out / "plan.json").read_text())) == _without_timings(
+        json.loads((first_run / "plan.json").read_text()))  # the same seed, the same plan
+
+
+def test_dask_workers_route_the_stops_as_this_process_does(job) -> None:
+    """Every stop routed by a 2-process LocalCluster equals the route computed in this process."""
+    from distributed import Client, LocalCluster
+
+    from tendonplan.cli.common import paper_arm_record
+    from tendonplan.pipeline import Checkpoint
+
+    root, scene, preset = job
+    from tendonplan.pipeline import run_stops_stage
+
+    spec = JobSpec(paper_arm_record(), str(scene), str(preset), 1, (CABLE,), 60)
+    stops = run_stops_stage(spec, None)
+    stops["stops"] = stops["stops"][:2]
+    local = run_routes(spec, stops, Checkpoint(root / "ck_local", spec), None, None)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        remote = run_routes(spec, stops, Checkpoint(root / "ck_dask", spec), client, None)
+    assert local.keys() == remote.keys()
+    for sid in local:
+        a, b = local[sid][0], remote[sid][0]
+        for route in (a, b):
+            route.pop("timings")
+            route["dropped"] = {vid: _clockless(why) for vid, why in route["dropped"].items()}
+        assert a == b
+        if local[sid][1] is not None:
+            np.testing.assert_array_equal(local[sid][1].q, remote[sid][1].q)
+
+
+def test_bad_input_is_exit_2(job, tmp_path: Path, capsys) -> None:
+    _, scene, _ = job
+    assert main(["inspect", str(scene), "-o", str(tmp_path / "o"), "--workers", "2",
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert main(["inspect", str(scene), "-o", str(tmp_path / "o"), "--cables", "NOPE"]) == 2
+    assert "--cables: no cable 'NOPE'" in capsys.readouterr().err

@@ -20,8 +20,11 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 install: $(VENV)/.installed
 
+# The IK → plan → time → check walk-through, then the main job on the built-in 10 m rect
+# (two cables, the demo preset's coarse carrier grid; the full default takes far longer).
 demo: $(VENV)/.installed
 	$(BIN)/tendonplan demo -o out/demo
+	$(BIN)/tendonplan inspect --preset demo --cables L3-C,L2-B -o out/inspect
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -52,5 +52,6 @@ def coverage_figure(cov: Coverage, path: Path, title: str = "jacket coverage") -
                for name, col in zip(cov.labels, _colours(cov.labels), strict=True) if area.get(name)]
     fig.legend(handles=handles, loc="outside upper center", ncol=min(3, max(1, len(handles))),
                fontsize="small", frameon=False)
-    fig.suptitle(f"{title}: {100 * cov.total:.1f}% of {total:.3g} m²", fontsize="medium")
+    # Above the first strip, below the legend: a figure title would sit on the outside legend.
+    axes[0].set_title(f"{title}: {100 * cov.total:.1f}% of {total:.3g} m²", fontsize="medium")
     return save_figure(fig, path)

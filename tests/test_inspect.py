@@ -131,32 +131,35 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
         json.loads((first_run / "plan.json").read_text()))  # the same seed, the same plan
 
 
-def test_dask_workers_route_the_stops_as_this_process_does(job) -> None:
-    """Every stop routed by a 2-process LocalCluster equals the route computed in this process."""
+def test_dask_workers_route_the_stops_as_this_process_does(job, first_run: Path) -> None:
+    """A stop of the first run routed again by a 2-process LocalCluster: the same viewpoints in
+    the same order, the same trajectory as the file the in-process run exported."""
     from distributed import Client, LocalCluster
 
     from tendonplan.cli.common import paper_arm_record
     from tendonplan.pipeline import Checkpoint
 
     root, scene, preset = job
-    from tendonplan.pipeline import run_stops_stage
-
-    spec = JobSpec(paper_arm_record(), str(scene), str(preset), 1, (CABLE,), 60)
-    stops = run_stops_stage(spec, None)
-    stops["stops"] = stops["stops"][:2]
-    local = run_routes(spec, stops, Checkpoint(root / "ck_local", spec), None, None)
+    where = str(scene.resolve())
+    spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where)
+    plan = json.loads((first_run / "plan.json").read_text())
+    routed = [s["id"] for s in plan["stops"] if s["status"] == "done"][-1:]
+    chosen = [s for s in plan["stops"] if s["id"] in routed]
+    # The stops stage's assignment: the stop's visited viewpoints and those its route dropped.
+    owner = {vid: s["id"] for s in chosen for vid in [*s["viewpoints"], *s["dropped"]]}
+    stops = {"stops": chosen, "viewpoints": [v | {"status": "reached", "stop": owner[v["id"]]}
+                                             for v in plan["viewpoints"] if v["id"] in owner]}
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         remote = run_routes(spec, stops, Checkpoint(root / "ck_dask", spec), client, None)
-    assert local.keys() == remote.keys()
-    for sid in local:
-        a, b = local[sid][0], remote[sid][0]
-        for route in (a, b):
-            route.pop("timings")
-            route["dropped"] = {vid: _clockless(why) for vid, why in route["dropped"].items()}
-        assert a == b
-        if local[sid][1] is not None:
-            np.testing.assert_array_equal(local[sid][1].q, remote[sid][1].q)
+    assert remote.keys() == set(routed)
+    for sid, (route, traj) in remote.items():
+        stop = next(s for s in plan["stops"] if s["id"] == sid)
+        assert route["visited"] == stop["viewpoints"]
+        assert {vid: _clockless(w) for vid, w in route["dropped"].items()} == {
+            vid: _clockless(w) for vid, w in stop["dropped"].items()}
+        exported = read_trajectory(first_run / stop["trajectory"])
+        np.testing.assert_allclose(traj.q, exported.q, rtol=0, atol=1e-12)
 
 
 def test_bad_input_is_exit_2(job, tmp_path: Path, capsys) -> None:

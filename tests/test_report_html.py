@@ -28,32 +28,18 @@ from typing import Any, NoReturn
 
 import numpy as np
 import pytest
+from test_stops import CABLE
+from test_stops import SMALL_PRESET as STOPS_PRESET
 
 from tendonplan.cli import main
 from tendonplan.errors import UserInputError
 from tendonplan.report.html import render_report
 from tendonplan.report.report_assets import PATH_RGB, coverage_rgb
 
-CABLE = "L3-C"
-# tests/test_stops.py's SMALL_PRESET without the diagnoses (4 s of the stage's 8 s here).
-SMALL_PRESET = """
-[carrier]
-mast_min_m = 0.7
-mast_max_m = 1.0
-mast_steps = 2
-tilts_deg = [0.0, 90.0]
-yaw_step_deg = 180.0
-stop_step_m = 1.0
-lateral_steps = 1
-
-[capability]
-samples = 300000
-
-[stops]
-max_ik_calls = 40
-max_diagnoses = 0
-diagnose_stops = 0
-"""
+# tests/test_stops.py's small preset without the diagnoses (4 s of the stage's 8 s here).
+SMALL_PRESET = (STOPS_PRESET.replace("max_ik_calls = 80", "max_ik_calls = 40")
+                .replace("max_diagnoses = 6", "max_diagnoses = 0")
+                .replace("diagnose_stops = 1", "diagnose_stops = 0"))
 START = ["11.5", "17.2", "17.2", "-34.4", "0", "0", "0"]
 GOAL = ["11.5", "17.2", "17.2", "34.4", "0", "0", "0"]
 EVIL = "</script><b>bold</b><img src=http://example.com/x.png>"

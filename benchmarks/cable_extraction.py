@@ -16,7 +16,6 @@ and prints one table with the issue's goals beside the figures. --quick skips th
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import resource
@@ -28,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tendonplan.scene.cables import Cable, segment_distance
+from tendonplan.scene.cables import Cable
 from tendonplan.scene.extract import extract_cables_from_file
 from tendonplan.scene.extract_ransac import ransac_cylinder
+from tendonplan.scene.extract_score import MATCH_M, compare_cables, polyline_distance
 from tendonplan.scene.scan import LidarParams, read_cloud_chunks, save_cloud_ply
 from tendonplan.scene.scene import cables_toml, load_cables, load_scene, simulate_scene_scan
 from tendonplan.scene.tunnel import build_scene
@@ -39,7 +39,6 @@ NOISES_M = (0.0025, 0.005, 0.01)
 HEIGHTS_M = (0.65, 1.15)
 DROPOUT = 0.2
 BIG_POINTS = 20_000_000
-MATCH_M = 0.03
 GOALS = {"found_share": 0.98, "false_share": 0.01, "centre_rms_m": 0.01, "radius_err_max_m": 0.005,
          "big_wall_s": 60.0, "big_peak_gib": 4.0}
 
@@ -47,37 +46,12 @@ GOALS = {"found_share": 0.98, "false_share": 0.01, "centre_rms_m": 0.01, "radius
 # --- figures -------------------------------------------------------------------------------------
 
 
-def _dense(xyz: np.ndarray, step_m: float = 0.01) -> np.ndarray:
-    parts = [a + np.linspace(0, 1, max(1, math.ceil(np.linalg.norm(b - a) / step_m)), endpoint=False)[:, None]
-             * (b - a) for a, b in itertools.pairwise(xyz)]
-    return np.vstack([*parts, xyz[-1:]])
-
-
-def _distance(points: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    return np.min([segment_distance(points, a, b) for a, b in itertools.pairwise(xyz)], axis=0)
-
-
-def compare(found: tuple[Cable, ...], truth: tuple[Cable, ...]) -> dict[str, float]:
-    """The test figures (tests/test_extract.py computes the same)."""
-    true_pts = [_dense(c.xyz) for c in truth]
-    hit = sum(int((np.min([_distance(t, f.xyz) for f in found], axis=0) <= MATCH_M).sum()) for t in true_pts)
-    errors, radius_err, off, total, same_id = [], [], 0, 0, 0
-    for f in found:
-        pts = _dense(f.xyz)
-        d = np.array([_distance(pts, t.xyz) for t in truth])
-        k = int(np.argmin(np.median(d, axis=1)))
-        off += int((d.min(axis=0) > MATCH_M).sum())
-        total += len(pts)
-        errors.append(d[k][d[k] <= MATCH_M])
-        radius_err.append(abs(f.radius_m - truth[k].radius_m))
-        same_id += f.id == truth[k].id
-    e = np.concatenate(errors)
-    joint = [j for c in found for j in c.joint]
-    true_joint = [j for c in truth for j in c.joint]
-    return {"found_share": hit / sum(len(t) for t in true_pts), "false_share": off / max(total, 1),
-            "centre_rms_m": float(np.sqrt(np.mean(e**2))), "radius_err_max_m": max(radius_err),
-            "ids_right": f"{same_id}/{len(truth)}", "cables": f"{len(found)}/{len(truth)}",
-            "joints": f"{len(joint)}/{len(true_joint)}"}
+def compare(found: tuple[Cable, ...], truth: tuple[Cable, ...]) -> dict[str, object]:
+    """The test figures (scene/extract_score.py), the counts as n/m."""
+    f = compare_cables(found, truth, MATCH_M)
+    return {k: f[k] for k in ("found_share", "false_share", "centre_rms_m", "radius_err_max_m")} | {
+        "ids_right": f"{f['same_id']}/{f['true']}", "cables": f"{f['found']}/{f['true']}",
+        "joints": f"{f['joints_found']}/{f['joints_true']}"}
 
 
 # --- one run, in its own process -----------------------------------------------------------------
@@ -143,7 +117,7 @@ def ransac_rows(cloud: Path, truth_path: Path, found_path: Path) -> list[dict[st
         cyl = ransac_cylinder(window, 0.03, 0.2, 0.01, iterations=3000)
         ransac_s = time.perf_counter() - started
         mine = found.get(cid)
-        mine_err = float(_distance(c_true[None], mine.xyz)[0]) if mine else math.nan
+        mine_err = float(polyline_distance(c_true[None], mine.xyz)[0]) if mine else math.nan
         rows.append({
             "case": case, "cable": cid, "window_points": len(window),
             "ransac_centre_err_m": float(cyl.axis_distance(c_true)[0]) if cyl else math.nan,

@@ -8,7 +8,6 @@ default 0.9 m sits at the middle tier's height) the outer phase hides the two be
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from pathlib import Path
@@ -19,7 +18,7 @@ from scipy.optimize import least_squares
 
 from tendonplan.cli import main
 from tendonplan.errors import ConfigError
-from tendonplan.scene.cables import Cable, segment_distance
+from tendonplan.scene.cables import Cable
 from tendonplan.scene.extract import (
     ExtractParams,
     NoCablesFound,
@@ -27,6 +26,7 @@ from tendonplan.scene.extract import (
     extract_cables,
 )
 from tendonplan.scene.extract_fit import fit_circles, kasa_fit
+from tendonplan.scene.extract_score import MATCH_M, compare_cables
 from tendonplan.scene.scan import LidarParams, save_cloud_ply
 from tendonplan.scene.scene import Scene, load_cables, load_scene, simulate_scene_scan
 from tendonplan.scene.tunnel import build_scene
@@ -34,7 +34,6 @@ from tendonplan.scene.tunnel import build_scene
 HEAVY = LidarParams(azimuth_step_deg=0.5, elevation_step_deg=0.5, range_noise_m=0.01, dropout=0.2,
                     seed=7)
 HEIGHTS_M = (0.65, 1.15)
-MATCH_M = 0.03  # a found centre line within this of a true one is on it
 
 
 def _scan(kind: str, folder: Path, structure_only: bool = False) -> tuple[np.ndarray, tuple[Cable, ...]]:
@@ -61,35 +60,10 @@ def shield(tmp_path_factory: pytest.TempPathFactory):
     return points, truth, extract_cables(points)
 
 
-def _dense(xyz: np.ndarray, step_m: float = 0.01) -> np.ndarray:
-    parts = [a + np.linspace(0, 1, max(1, math.ceil(np.linalg.norm(b - a) / step_m)), endpoint=False)[:, None]
-             * (b - a) for a, b in itertools.pairwise(xyz)]
-    return np.vstack([*parts, xyz[-1:]])
-
-
-def _distance(points: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    return np.min([segment_distance(points, a, b) for a, b in itertools.pairwise(xyz)], axis=0)
-
-
 def compare(found: tuple[Cable, ...], truth: tuple[Cable, ...]) -> dict[str, float]:
-    """The test figures: share of true length found, share of found length on no cable, centre-line
-    RMS error and largest radius error of each found cable against the true cable it lies on."""
-    true_pts = [_dense(c.xyz) for c in truth]
-    hit = sum(int((np.min([_distance(t, f.xyz) for f in found], axis=0) <= MATCH_M).sum()) for t in true_pts)
-    errors, radius_err, off, total, same_id = [], [], 0, 0, 0
-    for f in found:
-        pts = _dense(f.xyz)
-        d = np.array([_distance(pts, t.xyz) for t in truth])
-        k = int(np.argmin(np.median(d, axis=1)))
-        off += int((d.min(axis=0) > MATCH_M).sum())
-        total += len(pts)
-        errors.append(d[k][d[k] <= MATCH_M])
-        radius_err.append(abs(f.radius_m - truth[k].radius_m))
-        same_id += f.id == truth[k].id
-    e = np.concatenate(errors)
-    return {"found_share": hit / sum(len(t) for t in true_pts), "false_share": off / total,
-            "centre_rms_m": float(np.sqrt(np.mean(e**2))), "radius_err_max_m": max(radius_err),
-            "ids_right": same_id / len(found)}
+    """The test figures (scene/extract_score.py), with the share of found cables named right."""
+    figures = compare_cables(found, truth, MATCH_M)
+    return figures | {"ids_right": figures["same_id"] / len(found)}
 
 
 def test_rect_scan_gives_its_cables(rect) -> None:

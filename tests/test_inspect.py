@@ -169,3 +169,26 @@ def test_bad_input_is_exit_2(job, tmp_path: Path, capsys) -> None:
     assert "give one" in capsys.readouterr().err
     assert main(["inspect", str(scene), "-o", str(tmp_path / "o"), "--cables", "NOPE"]) == 2
     assert "--cables: no cable 'NOPE'" in capsys.readouterr().err
+
+
+def test_the_stops_stage_diagnoses_on_dask_as_in_this_process(job) -> None:
+    """The stops stage with its diagnoses as Dask tasks (2 worker processes) gives the stops,
+    the viewpoints' statuses and reasons, and the coverage of the in-process stage."""
+    from distributed import Client, LocalCluster
+
+    from tendonplan.cli.common import paper_arm_record
+    from tendonplan.pipeline import run_stops_stage
+
+    _, scene, preset = job
+    where = str(scene.resolve())
+    spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 30, where)
+    here = run_stops_stage(spec, None)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        there = run_stops_stage(spec, None, client)
+    assert here["stops"] == there["stops"] and here["coverage"] == there["coverage"]
+    assert [(v["id"], v["status"], v["category"]) for v in here["viewpoints"]] == [
+        (v["id"], v["status"], v["category"]) for v in there["viewpoints"]]
+    diagnosed = [v for v in here["viewpoints"] if v["reason"].startswith("from the ")]
+    assert diagnosed  # the comparison covered the IK's diagnoses
+    assert [v["reason"] for v in here["viewpoints"]] == [v["reason"] for v in there["viewpoints"]]

@@ -8,19 +8,22 @@ folder (`CHECKPOINT`, in the output's staging folder) keyed by the job: the stop
 and every finished stop's route, so an interrupted run started again with the same job resumes and
 skips what is done.
 
-Dask: specs in, plain data out. A task gets the job (paths, names, the robot record) and one
-stop as JSON; the worker builds the robot, scene and preset once per process (`_context`), never
-shares them across threads, and returns the route's JSON and its trajectory.
+Dask: specs in, plain data out. The stops stage's diagnoses (the IK's verdicts for the unreached
+viewpoints, most of its time) run one task per candidate stop; the routes one task per stop. A
+task gets the job (paths, names, the robot record) and its stop; the worker builds the robot,
+scene and preset once per process (`_context`), never shares them across threads, and returns
+plain results (IK results; the route's JSON and its trajectory).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, astuple, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -131,14 +134,51 @@ class Checkpoint:
         write_text_atomic(folder / "route.json", json.dumps(data))  # last: the stop is done
 
 
-def run_stops_stage(job: JobSpec, progress: Progress | None) -> dict[str, Any]:
+def run_stops_stage(job: JobSpec, progress: Progress | None, client: Any = None) -> dict[str, Any]:
+    """The stops stage; with a Dask client its per-viewpoint diagnoses run as tasks, one per
+    candidate stop."""
     from tendonplan.plan.stop_plan import plan_stops
 
     robot, scene, preset = _context(job)
     cables = None if job.cables is None else [c for c in scene.cables if c.id in job.cables]
+    solve_many = None if client is None else functools.partial(_solve_on_cluster, client, job)
     plan = plan_stops(robot, scene, preset, cables=cables, params=preset.stops,
-                      capability=preset.capability, progress=progress)
+                      capability=preset.capability, progress=progress, solve_many=solve_many)
     return plan.to_json()
+
+
+def _solve_on_cluster(client: Any, job: JobSpec, sel: Any, pairs: list[tuple[int, int]]) -> list[Any]:
+    """The diagnosed IK verdicts of (candidate, viewpoint) pairs, one Dask task per candidate."""
+    by_stop: dict[int, list[int]] = {}
+    for c, v in pairs:
+        by_stop.setdefault(c, []).append(v)
+    futures = [client.submit(diagnose_at_stop, job, astuple(sel.candidates[c]), [sel.vps[v] for v in vs],
+                             pure=False) for c, vs in by_stop.items()]
+    answers = {(c, v): res for (c, vs), results in zip(by_stop.items(), client.gather(futures), strict=True)
+               for v, res in zip(vs, results, strict=True)}
+    return [answers[p] for p in pairs]
+
+
+_WORKER_IK: dict[str, Any] = {}
+
+
+def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any]) -> list[Any]:
+    """The stops stage's diagnosed IK for viewpoints from one carrier pose. A Dask task: the
+    worker keeps one scene IKSolver per job and moves it (`set_base`) from pose to pose."""
+    from tendonplan.plan.ik import IKSolver
+    from tendonplan.plan.stops import solve_viewpoint
+    from tendonplan.scene.collision import CollisionWorld
+
+    robot, scene, preset = _context(job)
+    at = CarrierPose(*pose)
+    ik = _WORKER_IK.get(job.key())
+    if ik is None:
+        _WORKER_IK.clear()
+        arm, world = CollisionWorld.on_carrier(robot, scene, at, params=preset.clearance)
+        ik = _WORKER_IK[job.key()] = IKSolver(arm, preset.ik, collision=world)
+    ik.set_base(at)
+    return [solve_viewpoint(ik, vp, preset.probe.contact_force_n, preset.probe.acceptance_deg, None, True)
+            for vp in viewpoints]
 
 
 def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, client: Any,

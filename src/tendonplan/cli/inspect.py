@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from tendonplan.analysis.field_check import mesh_size_arg
 from tendonplan.cli.common import (
     add_robot_arguments,
     load_robot,
@@ -57,9 +58,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-ik-calls", type=positive_int, metavar="N",
                    help="the stops stage's IK budget (default: the preset's)")
     p.add_argument("--workers", type=positive_int, default=1, metavar="N",
-                   help="route the stops in N local Dask worker processes (default 1: no cluster)")
+                   help="run the stops stage's diagnoses and the routes in N local Dask worker "
+                        "processes (default 1: no cluster)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster (tcp://host:port)")
     p.add_argument("--json", action="store_true", help="print the summary (the top of plan.json)")
+    p.add_argument("--field-check", action="store_true",
+                   help="after the routes, the insulation check (`analyze field`) at each done stop's "
+                        "closest approach of the probe to a cable, into plan.json's field_check and "
+                        "the report; about 40 s per stop at the default mesh for the arm alone, and "
+                        "each cable near the arm adds solids to mesh (the built-in rect: ~3 min per "
+                        "stop at --field-mesh-m 0.02, far more at the default)")
+    p.add_argument("--field-mesh-m", type=mesh_size_arg, metavar="M",
+                   help="with --field-check: element size at the arm's bodies (default 0.0035; "
+                        "0.01-0.02 is several times faster and coarser at the edges)")
     p.set_defaults(func=cmd_inspect)
 
 
@@ -104,17 +115,22 @@ def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace) -> 
     progress = _Progress(enabled=not args.json)
     stops = checkpoint.stops()
     resumed = stops is not None
-    if stops is None:
-        stops = run_stops_stage(job, progress)
-        checkpoint.save_stops(stops)
-    t_stops = time.perf_counter() - t0
     with _client(args) as client:
+        if stops is None:
+            stops = run_stops_stage(job, progress, client)
+            checkpoint.save_stops(stops)
+        t_stops = time.perf_counter() - t0
         routes = run_routes(job, stops, checkpoint, client, progress)
     progress.done()
     cov, records = final_coverage(job, stops, routes)
     timings = {"stops_s": t_stops, "routes_s": time.perf_counter() - t0 - t_stops}
     timings |= {f"stops.{name}": float(v) for name, v in stops["timings"].items()}
     plan = _plan_json(job, stops, routes, cov, records, timings, resumed)
+    if args.field_check:
+        from tendonplan.analysis.field_check import check_stops
+
+        plan["field_check"] = check_stops(job, plan["stops"], routes, args.field_mesh_m, progress)
+        progress.done()
     _write_outputs(job, plan, routes, cov, staging)
     summary = {k: v for k, v in plan.items() if k not in ("stops", "viewpoints")}
     return summary, plan["status"]

@@ -34,7 +34,7 @@ from tendonplan.plan.stops import (
     prune_stops,
     score_pairs,
 )
-from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, diagnose
+from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, SolveMany, diagnose
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
@@ -85,7 +85,8 @@ class StopPlan:
 def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[Cable] | None = None,
                viewpoint_params: ViewpointParams | None = None, grid: GridParams | None = None,
                params: StopsParams | None = None, capability: CapabilityParams | None = None,
-               cache_dir: Path | None = None, progress: Progress | None = None) -> StopPlan:
+               cache_dir: Path | None = None, progress: Progress | None = None,
+               solve_many: SolveMany | None = None) -> StopPlan:
     """Stops, assignments, reasons and coverage for the cables to inspect (module docstring).
 
     Args:
@@ -97,6 +98,8 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
         params: the selection's thresholds and budgets.
         capability, cache_dir: the capability maps' resolution and their disk cache.
         progress: called with (stage, done, total) on long steps.
+        solve_many: computes the reasons' IK verdicts together, e.g. as Dask tasks
+            (pipeline.py); the answers are the same as in this process.
     """
     params = params or StopsParams()
     cables = list(scene.cables if cables is None else cables)
@@ -138,7 +141,7 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     lap("selection")
     stops, assigned = _assign(kept, selector, scene)
     outcomes = _outcomes(viewpoints, stops, assigned, selector)
-    diagnose(outcomes, selector, params, progress)
+    diagnose(outcomes, selector, params, progress, solve_many)
     lap("reasons")
     cov = _coverage(cables, viewpoints, outcomes, grid)
     lap("coverage")

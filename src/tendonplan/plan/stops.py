@@ -173,6 +173,14 @@ class CoverGrid:
         return flat + self.offset[vp.cable]
 
 
+def solve_viewpoint(ik: IKSolver, vp: Viewpoint, force_n: float, acceptance_deg: float,
+                    seed: np.ndarray | None = None, diagnose: bool = False) -> IKResult:
+    """The stops stage's IK call for one viewpoint from the solver's current carrier pose: the
+    probe pushes with force_n along the approach, within the acceptance cone."""
+    return ik.solve(vp.position, vp.approach, -force_n * vp.approach, seed=seed,
+                    acceptance_deg=acceptance_deg, diagnose=diagnose)
+
+
 def _rotation(pose: CarrierPose) -> np.ndarray:
     return pose.se3().rotation
 
@@ -258,17 +266,21 @@ class StopSelector:
         pose = self.candidates[c]
         if self.ik.collision is None or self.ik.collision.base != pose:
             self.ik.set_base(pose)
-        vp = self.vps[v]
         t0 = time.perf_counter()
-        res = self.ik.solve(vp.position, vp.approach, -self.force_n * vp.approach, seed=seed,
-                            acceptance_deg=self.acceptance_deg, diagnose=diagnose)
+        res = solve_viewpoint(self.ik, self.vps[v], self.force_n, self.acceptance_deg, seed, diagnose)
         self.ik_s += time.perf_counter() - t0
+        self.store(c, v, res)
+        return res
+
+    def store(self, c: int, v: int, res: IKResult) -> None:
+        """Keep the IK's answer for (c, v), wherever it was computed."""
         self.ik_calls += 1
-        done.results[v] = res
+        self.confirmed.setdefault(c, _Confirmed()).results[v] = res
         if res.solved:
             assert res.q is not None
-            self.axes[c, v] = self.ik.robot.state(res.q).probe_axis  # the solver is at stop c
-        return res
+            here = self.ik.collision is not None and self.ik.collision.base == self.candidates[c]
+            arm = self.ik.robot if here else self.ik.robot.with_mount(self.candidates[c].se3())
+            self.axes[c, v] = arm.state(res.q).probe_axis
 
     def _remaining(self, c: int) -> list[int]:
         """c's likely viewpoints, best score first, not tried at c, not reached, whose nominal

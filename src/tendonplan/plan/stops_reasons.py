@@ -14,12 +14,12 @@ The category is the coverage label of the viewpoint's patch; the reason is the d
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tendonplan.plan.ik import IKResult
+from tendonplan.plan.ik import UNDIAGNOSED, IKResult
 from tendonplan.plan.stops import Progress, StopsParams, ViewpointOutcome, ViewpointStatus
 from tendonplan.scene.collision import STRUCTURE
 
@@ -111,13 +111,23 @@ def _pose_text(sel: StopSelector, c: int) -> str:
             f"tilt {np.degrees(p.tilt):.0f}°)")
 
 
+# Solves (candidate, viewpoint) pairs with the IK's diagnosis, anywhere (a Dask cluster): the
+# answers must be the ones `StopSelector.solve(c, v, diagnose=True)` gives in this process.
+SolveMany = Callable[["StopSelector", list[tuple[int, int]]], list[IKResult]]
+
+
 def diagnose(outcomes: Sequence[ViewpointOutcome], sel: StopSelector, params: StopsParams,
-             progress: Progress | None = None) -> None:
-    """Give every unreached, needed viewpoint (status NOT_TRIED on entry) its status and reason."""
+             progress: Progress | None = None, solve_many: SolveMany | None = None) -> None:
+    """Give every unreached, needed viewpoint (status NOT_TRIED on entry) its status and reason.
+
+    The IK's verdicts are independent per pair: with `solve_many` they are computed together
+    (elsewhere) first, then read here as the in-process solves would have given them."""
     todo = [v for v, o in enumerate(outcomes) if o.status is ViewpointStatus.NOT_TRIED]
     likely = _likely_by_viewpoint(sel)
     # The largest patches first, so a budget spends itself where the area is.
     todo.sort(key=lambda v: -sel.cover.weight[v])
+    if solve_many is not None:
+        _solve_ahead(sel, todo, likely, params, solve_many)
     done: list[int] = []
     for k, v in enumerate(todo):
         o = outcomes[v]
@@ -129,6 +139,21 @@ def diagnose(outcomes: Sequence[ViewpointOutcome], sel: StopSelector, params: St
         if progress is not None and (k % 20 == 0 or k + 1 == len(todo)):
             progress("reasons for unreached viewpoints", k + 1, len(todo))
     _inherit([outcomes[v] for v in todo if not outcomes[v].category], [outcomes[v] for v in done])
+
+
+def _solve_ahead(sel: StopSelector, todo: list[int], likely: dict[int, list[tuple[float, int]]],
+                 params: StopsParams, solve_many: SolveMany) -> None:
+    """The diagnosed verdicts `_from_ik` will ask for, computed at once and cached in `sel`."""
+    budgeted = [v for v in todo if v in likely][: params.max_diagnoses]
+    pairs = [(c, v) for v in budgeted for _, c in likely[v][: max(1, params.diagnose_stops)]]
+    pairs = [(c, v) for c, v in pairs if not _diagnosed(sel, c, v)]
+    for (c, v), res in zip(pairs, solve_many(sel, pairs), strict=True):
+        sel.store(c, v, res)
+
+
+def _diagnosed(sel: StopSelector, c: int, v: int) -> bool:
+    res = sel.confirmed[c].results.get(v) if c in sel.confirmed else None
+    return res is not None and not res.reason.startswith(UNDIAGNOSED)
 
 
 def _inherit(rest: Sequence[ViewpointOutcome], diagnosed: Sequence[ViewpointOutcome]) -> None:

@@ -137,7 +137,38 @@ def _check_plan(plan: Any, path: Path) -> dict:
     _get(coverage, "per_cable", path, "coverage", "nums")
     _get(coverage, "area_by_reason_m2", path, "coverage", "nums", optional=True)
     _get(plan, "timings", path, "", "nums", optional=True)
+    if "field_check" in plan:  # optional: `inspect --field-check`
+        _check_field(plan, path)
     return plan
+
+
+FIELD_MAXIMA = ("max_field_air_kv_per_m", "max_field_solid_kv_per_m")
+FIELD_MARGINS = ("air_breakdown_kv_per_m", "epoxy_strength_kv_per_m")
+
+
+def _check_field(plan: dict, path: Path) -> None:
+    """plan.json's field_check: one record per stop; a checked one carries maxima and margins."""
+    for where, rec in _items(plan, "field_check", path):
+        for key in ("stop", "status", "reason", "cable"):
+            _get(rec, key, path, where, "str")
+        for key in ("distance_m", "t_s"):
+            _get(rec, key, path, where, "num")
+        if rec["status"] != "checked":
+            continue
+        for key in FIELD_MAXIMA:
+            _get(rec, key, path, where, "num")
+        margins = _get(rec, "margins", path, where, "dict")
+        for key in FIELD_MARGINS:
+            _get(margins, key, path, f"{where}.margins", "num")
+        for key in ("air_factor", "epoxy_factor"):  # null: no field at all, nothing to break
+            _get(margins, key, path, f"{where}.margins", "num?")
+        for k, plane in enumerate(_get(rec, "planes", path, where, "list")):
+            at = f"{where}.planes[{k}]"
+            if not isinstance(plane, dict):
+                _fail(path, at, "must be an object")
+            _get(plane, "name", path, at, "str")
+            for key in ("potential_kv_min", "potential_kv_max"):
+                _get(plane, key, path, at, "num")
 
 
 def _check_view(view: Any, path: Path) -> dict:
@@ -309,6 +340,44 @@ def _stops_section(run_dir: Path, plan: dict) -> str:
     return out
 
 
+def _margin_cell(factor: float | None) -> str:
+    """limit / field as a factor, a badge: ≥ 1 holds."""
+    if factor is None:
+        return _e("–")
+    return _badge(f"{factor:.2f}×", {f"{factor:.2f}×"} if factor >= 1.0 else set())
+
+
+def _field_section(plan: dict) -> str:
+    """The insulation check at each stop's closest approach to a cable (`inspect --field-check`)."""
+    records = plan["field_check"]
+    if not records:
+        return '<p class="note">No stop was done, so none was checked.</p>'
+    rows = []
+    for r in records:
+        common = [_e(r["stop"]), _e(_num(r["t_s"], 2, " s")), _e(r["cable"]),
+                  _e(_num(1000 * r["distance_m"], 1, " mm")), _badge(r["status"], {"checked"})]
+        if r["status"] != "checked":
+            rows.append([*common, "", "", "", "", _e(r["reason"])])
+            continue
+        m = r["margins"]
+        planes = ", ".join(f"{p['name']} {p['potential_kv_min']:.1f}–{p['potential_kv_max']:.1f}"
+                           for p in r["planes"])
+        rows.append([*common, _e(_num(r["max_field_air_kv_per_m"], 0)), _margin_cell(m["air_factor"]),
+                     _e(_num(r["max_field_solid_kv_per_m"], 0)), _margin_cell(m["epoxy_factor"]),
+                     _e(planes)])
+    limits = next((r["margins"] for r in records if r["status"] == "checked"), None)
+    air, epoxy = (None, None) if limits is None else (
+        _e(_num(limits["air_breakdown_kv_per_m"], 0)), _e(_num(limits["epoxy_strength_kv_per_m"], 0)))
+    note = ("" if limits is None else
+            f'<p class="note">Margin = limit / largest |E|; 1× or more holds. Air: the largest |E| '
+            f"in the air near the arm's bodies against breakdown at {air} kV/m; epoxy: inside the "
+            f"arm's bodies against {epoxy} kV/m. P1 elements: the maxima at sharp edges grow with "
+            "mesh refinement.</p>")
+    head = ["stop", "at", "cable", "probe to jacket", "status", "|E| air, kV/m", "air margin",
+            "|E| epoxy, kV/m", "epoxy margin", "planes (kV) / reason"]
+    return _table(head, rows, (1, 3, 5, 7)) + note
+
+
 def _page(run_dir: Path, plan: dict, view: dict | None) -> str:
     title = f"tendonplan inspection: {plan.get('scene', run_dir.name)}"
     data = {"plan": plan, "scene_view": view}
@@ -322,5 +391,7 @@ def _page(run_dir: Path, plan: dict, view: dict | None) -> str:
         f'<section id="scene"><h2>Scene</h2>{_scene_section(view)}</section>',
         f'<section id="coverage"><h2>Coverage</h2>{_coverage_section(run_dir, plan, view)}</section>',
         f'<section id="stops"><h2>Stops</h2>{_stops_section(run_dir, plan)}</section>',
+        (f'<section id="field"><h2>Insulation check</h2>{_field_section(plan)}</section>'
+         if "field_check" in plan else ""),
         f'<script type="application/json" id="tp-data">{_embedded_json(data)}</script>',
         f"<script>{report_assets.script()}</script>", "</body></html>", ""])

@@ -234,3 +234,19 @@ def _exit_code(argv: list[str]) -> int:
 def test_small_stops_params_validate() -> None:
     with pytest.raises(ParamError, match="min_score must be <= 1"):
         StopsParams(min_score=2.0)
+
+
+def test_a_base_at_a_tilt_the_carrier_does_not_lock_at_is_refused(scene_toml: Path, capsys) -> None:
+    """`--base X,Y,YAW,Z,TILT` in the commands that take one: a tilt outside the preset's
+    [carrier] tilts_deg is exit 2 naming it; an allowed one passes that check."""
+    args = ["ik", "--json", "--target", "1.8", "0.4", "1.0", "--approach", "0", "1", "0",
+            "--scene", str(scene_toml)]
+    assert _exit_code([*args, "--base", f"2,0,0,0.7,{math.radians(30)}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--base tilt 30° is not one the carrier's [carrier] tilts_deg allows" in err
+    assert len(err.splitlines()) == 1
+    assert _exit_code([*args, "--base", f"2,0,0,0.7,{-math.pi / 2}"]) == 0
+    capsys.readouterr()
+    assert _exit_code(["plan", "--json", "--deg", "--scene", str(scene_toml), "--base", "2,0,0,0.7,10",
+                       "--start", *["0"] * 7, "--goal", *["5"] * 7]) == 2
+    assert "tilt 10° is not one" in capsys.readouterr().err

@@ -176,9 +176,10 @@ def print_json(obj: Any) -> None:
 
 
 def robot_on_carrier(robot: Robot, scene_path: str | Path, base: str | None, clearance: Any,
-                     deg: bool = False) -> tuple[Robot, CollisionWorld]:
+                     deg: bool = False, carrier: Any = None) -> tuple[Robot, CollisionWorld]:
     """The robot mounted at the carrier pose `base` (default: the corridor's start, lowest mast)
-    and its collision world there; a pose outside the corridor is refused before any world is built."""
+    and its collision world there; a pose outside the corridor, or (given the preset's
+    `carrier` table) at a tilt the mast head does not lock at, is refused before any world is built."""
     from tendonplan.scene.collision import CarrierPose, CollisionWorld, check_carrier_pose
     from tendonplan.scene.scene import load_scene
 
@@ -187,4 +188,8 @@ def robot_on_carrier(robot: Robot, scene_path: str | Path, base: str | None, cle
     pose = (CarrierPose.parse(base, deg, default_z=scene.corridor.mast_min_m) if base
             else CarrierPose(start[0], start[1], 0.0, scene.corridor.mast_min_m))
     check_carrier_pose(scene, pose)
+    if carrier is not None:
+        from tendonplan.plan.carrier import check_tilt
+
+        check_tilt(pose, carrier)
     return CollisionWorld.on_carrier(robot, scene, pose, params=clearance)

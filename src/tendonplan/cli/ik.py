@@ -65,7 +65,8 @@ def cmd_ik(args: argparse.Namespace) -> int:
     robot = load_robot(args)
     collision = None
     if args.scene:
-        robot, collision = robot_on_carrier(robot, args.scene, args.base, preset.clearance)
+        robot, collision = robot_on_carrier(robot, args.scene, args.base, preset.clearance,
+                                             carrier=preset.carrier)
     result = IKSolver(robot, preset.ik, collision=collision).solve(target, approach, force)
     out = result.to_json()
     if args.json:

@@ -80,7 +80,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.base and not args.scene:
         raise UserInputError("--base places the carrier in a scene; give --scene too")
     if args.scene:
-        robot, world = robot_on_carrier(robot, args.scene, args.base, preset.clearance, args.deg)
+        robot, world = robot_on_carrier(robot, args.scene, args.base, preset.clearance, args.deg,
+                                        preset.carrier)
     planner = MotionPlanner(robot, world, params)
     result = planner.plan(start, goal, seed=args.seed)
     out = result.to_json() | {

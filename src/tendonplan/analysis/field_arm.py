@@ -48,6 +48,7 @@ PAPER_PLANES = (("wrist_moving_platform", "wrist_moving"), ("wrist_fixed_platfor
                 ("elbow", "elbow"), ("shoulder_moving_platform", "shoulder_moving"),
                 ("shoulder_fixed_platform", "shoulder_fixed"))
 PHASE_DEG = {"A": 0.0, "B": -120.0, "C": 120.0}
+SIMPLIFY_M = 0.005  # how far a simplified cable axis may stray from the cables file (m)
 
 
 class FieldPoseError(UserInputError):
@@ -336,16 +337,22 @@ def cable_solids(cable: Cable, name: str, box_lo: np.ndarray, box_hi: np.ndarray
     return out
 
 
-def _simplify(xyz: np.ndarray, angle_deg: float = 1.0) -> np.ndarray:
-    """Drop interior points where the line turns by less than `angle_deg` (fewer OCC solids)."""
-    keep = [0]
-    for i in range(1, len(xyz) - 1):
-        u, v = xyz[i] - xyz[keep[-1]], xyz[i + 1] - xyz[i]
-        cos = u @ v / (np.linalg.norm(u) * np.linalg.norm(v))
-        if cos < math.cos(math.radians(angle_deg)):
-            keep.append(i)
-    keep.append(len(xyz) - 1)
-    return xyz[keep]
+def _simplify(xyz: np.ndarray, tolerance_m: float = SIMPLIFY_M) -> np.ndarray:
+    """The polyline with as few vertices as keep it within tolerance_m of the original
+    (Ramer–Douglas–Peucker): a drop's finely sampled arc becomes a few cylinders, so gmsh
+    fragments tens of solids, not hundreds, while no jacket moves by more than a few mm."""
+    if len(xyz) <= 2:
+        return xyz
+    a, b = xyz[0], xyz[-1]
+    d = b - a
+    length = float(np.linalg.norm(d))
+    rel = xyz[1:-1] - a
+    # distance to the chord a-b (to a itself for a closed loop)
+    dist = np.linalg.norm(np.cross(rel, d / length) if length else rel, axis=1)
+    k = int(np.argmax(dist)) + 1
+    if dist[k - 1] <= tolerance_m:
+        return np.vstack([a, b])
+    return np.vstack([_simplify(xyz[: k + 1], tolerance_m)[:-1], _simplify(xyz[k:], tolerance_m)])
 
 
 def _segment_in_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:

@@ -16,7 +16,6 @@ equations are lost (arm-model.md): the differences are findings, not numbers to 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
@@ -58,12 +57,8 @@ def _pct(x: float) -> str:
 
 
 def _scaled_arm(k: float) -> PaperArmParams:
-    """The paper arm with every length (and collision size) times k (tests/test_field.py)."""
-    p = PaperArmParams()
-    lengths = {f.name: getattr(p, f.name) * k for f in dataclasses.fields(p) if f.name.endswith("_m")}
-    geometry = dataclasses.replace(p.geometry, **{f.name: getattr(p.geometry, f.name) * k
-                                                  for f in dataclasses.fields(p.geometry)})
-    return dataclasses.replace(p, geometry=geometry, **lengths)
+    """The paper arm with every length and collision size times k."""
+    return PaperArmParams().scaled(k)
 
 
 def _mid(planes: list[dict]) -> np.ndarray:

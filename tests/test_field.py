@@ -3,7 +3,6 @@ pose, and `tendonplan analyze field` (exit codes, JSON keys, bad input)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 
@@ -194,11 +193,8 @@ def test_far_boundary_distance(arm_result):
 
 
 def _scaled_arm(k: float) -> PaperArmParams:
-    p = PaperArmParams()
-    lengths = {f.name: getattr(p, f.name) * k for f in dataclasses.fields(p) if f.name.endswith("_m")}
-    geometry = dataclasses.replace(p.geometry, **{f.name: getattr(p.geometry, f.name) * k
-                                                  for f in dataclasses.fields(p.geometry)})
-    return dataclasses.replace(p, geometry=geometry, **lengths)
+    """The paper arm with every length and collision size times k."""
+    return PaperArmParams().scaled(k)
 
 
 def test_half_scale_profile_overlaps(arm_result):

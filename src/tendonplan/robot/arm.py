@@ -11,6 +11,7 @@ Chain (arm-model.md, "Transforms"):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,6 +101,15 @@ class PaperArmParams(Checked):
 
     def save(self, path: str | Path) -> Path:
         return write_text_atomic(path, to_toml(self, table="paper_arm"))
+
+    def scaled(self, k: float) -> PaperArmParams:
+        """The same arm with every length (the `_m` fields) and every collision size times k;
+        masses, angles and tension limits unchanged (the paper's 1:2 arm is scaled(0.5))."""
+        lengths = {f.name: getattr(self, f.name) * k for f in dataclasses.fields(self)
+                   if f.name.endswith("_m")}
+        geometry = dataclasses.replace(self.geometry, **{f.name: getattr(self.geometry, f.name) * k
+                                                         for f in dataclasses.fields(self.geometry)})
+        return dataclasses.replace(self, geometry=geometry, **lengths)
 
     def limits_rad(self) -> tuple[np.ndarray, np.ndarray]:
         """Box limits on q = [θm1, θr1, θb1, α, θm2, θr2, θb2] in rad."""

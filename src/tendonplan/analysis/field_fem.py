@@ -107,6 +107,7 @@ def solve_potential(mesh: FieldMesh, eps_r: Mapping[str, float], dirichlet: Mapp
     if unknown:
         raise ValueError(f"no boundary faces labelled {', '.join(unknown)}; the mesh has "
                          f"{', '.join(sorted(mesh.boundary))}")
+    _check_memory(len(mesh.tets))
     t0 = time.perf_counter()
     skmesh = MeshTet(np.ascontiguousarray(mesh.points_m.T), np.ascontiguousarray(mesh.tets.T),
                      validate=False)
@@ -131,6 +132,23 @@ def solve_potential(mesh: FieldMesh, eps_r: Mapping[str, float], dirichlet: Mapp
     x[free] = x_f
     return Potential(mesh, x, tet_gradient(mesh, x) * -1.0, len(free), solver, iterations,
                      residual, assemble_s, solve_s)
+
+
+# Peak memory of the assembly and solve per tetrahedron: 2.27 GiB for the 1.10 M tets of the
+# paper arm's default mesh (benchmarks/field.py, /usr/bin/time -v), rounded up.
+BYTES_PER_TET = 2400
+
+
+def _check_memory(tets: int) -> None:
+    """Refuse, before assembling, a mesh whose solve would not fit in the available memory (a
+    scene's default mesh was killed by the OOM killer at 24 GiB): the user coarsens it instead."""
+    from tendonplan.config import memory_complaint
+    from tendonplan.errors import UserInputError
+
+    complaint = memory_complaint(tets * BYTES_PER_TET, f"the field's assembly over {tets:,} tetrahedra")
+    if complaint is not None:
+        raise UserInputError(f"field: {complaint}; coarsen the mesh (--mesh-size-m, --mesh-max-m) or "
+                             "narrow the scene window")
 
 
 def _stiffness(basis, basis0, eps_tet: np.ndarray) -> sp.spmatrix:

@@ -109,12 +109,15 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
     run with the same arguments reuses both (it says it resumed) and gives the same plan as an
     uninterrupted run, and a finished run leaves no checkpoint behind."""
     from tendonplan.cli.common import paper_arm_record
-    from tendonplan.pipeline import CHECKPOINT, Checkpoint, run_stops_stage
+    from tendonplan.pipeline import CHECKPOINT, Checkpoint, inputs_digest, run_stops_stage
+    from tendonplan.presets import load_preset
+    from tendonplan.scene import load_scene
 
     _, scene, preset = job
     out = tmp_path / "out"
     where = str(scene.resolve())
-    spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where)
+    digest = inputs_digest(load_scene(scene), load_preset(preset))
+    spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where, digest)
     staging = out.parent / f".{out.name}.partial"
     checkpoint = Checkpoint(staging / CHECKPOINT, spec)
     stops = run_stops_stage(spec, None)
@@ -129,6 +132,37 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
     assert not staging.exists()
     assert _without_timings(json.loads((out / "plan.json").read_text())) == _without_timings(
         json.loads((first_run / "plan.json").read_text()))  # the same seed, the same plan
+
+
+def test_a_checkpoint_of_other_inputs_is_not_resumed(job, tmp_path: Path, capsys) -> None:
+    """The same arguments after the preset file changed: the checkpoint is another job's."""
+    from tendonplan.cli.common import paper_arm_record
+    from tendonplan.pipeline import CHECKPOINT, Checkpoint, inputs_digest
+    from tendonplan.presets import load_preset
+    from tendonplan.scene import load_scene
+
+    _, scene, preset = job
+    where = str(scene.resolve())
+    old = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where,
+                  inputs_digest(load_scene(scene), load_preset(preset)))
+    edited = tmp_path / "small.toml"
+    edited.write_text(preset.read_text().replace("max_diagnoses = 6", "max_diagnoses = 5"))
+    new = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where,
+                  inputs_digest(load_scene(scene), load_preset(edited)))
+    assert old.key() != new.key()
+    folder = tmp_path / CHECKPOINT
+    Checkpoint(folder, old).save_stops({"stops": []})
+    assert Checkpoint(folder, old).stops() == {"stops": []}
+    assert Checkpoint(folder, new).stops() is None  # discarded, not resumed
+
+
+def test_a_run_refused_before_any_work_leaves_no_folder(job, tmp_path: Path, capsys) -> None:
+    _, scene, _ = job
+    out = tmp_path / "out"
+    assert main(["inspect", str(scene), "-o", str(out), "--preset", "nosuch"]) == 2
+    assert main(["inspect", str(scene), "-o", str(out), "--cables", "NOPE"]) == 2
+    assert "unknown preset 'nosuch'" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / ".out.partial").exists()
 
 
 def test_dask_workers_route_the_stops_as_this_process_does(job, first_run: Path) -> None:

@@ -53,9 +53,24 @@ class JobSpec:
     cables: tuple[str, ...] | None = None
     max_ik_calls: int | None = None
     scene_record: str = ""  # where the outputs say the scene is (the built-in's final place)
+    inputs: str = ""  # inputs_digest: a checkpoint of edited files is not resumed
+
 
     def key(self) -> str:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:20]
+
+
+def inputs_digest(scene: Any, preset: Any) -> str:
+    """What the files behind a job hold, not only their names: the preset's values, the cables and
+    the scene's geometry file's bytes (a built-in scene is written again by each run, the same)."""
+    from tendonplan.scene.scene import cables_toml
+
+    digest = hashlib.sha256(json.dumps([asdict(preset), cables_toml(scene.cables)], sort_keys=True,
+                                       default=str).encode())
+    with Path(scene.source).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:20]
 
 
 _CONTEXTS: dict[str, tuple[Any, Any, Any]] = {}
@@ -105,17 +120,22 @@ class Checkpoint:
 
     def __init__(self, folder: Path, job: JobSpec) -> None:
         self.folder = folder
-        key_file = folder / "job.key"
-        if folder.is_dir() and (not key_file.is_file() or key_file.read_text() != job.key()):
-            shutil.rmtree(folder)  # another job's work: start afresh
-        folder.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(key_file, job.key())
+        self.key_file, self.key = folder / "job.key", job.key()
+        if folder.is_dir() and (not self.key_file.is_file() or self.key_file.read_text() != self.key):
+            shutil.rmtree(folder)  # another job's work, or edited inputs: start afresh
+
+    def _open(self) -> None:
+        """The folder and its key, on the first thing saved (a run that fails before leaves none)."""
+        if not self.key_file.is_file():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(self.key_file, self.key)
 
     def stops(self) -> dict[str, Any] | None:
         path = self.folder / "stops.json"
         return json.loads(path.read_text()) if path.is_file() else None
 
     def save_stops(self, data: dict[str, Any]) -> None:
+        self._open()
         write_text_atomic(self.folder / "stops.json", json.dumps(data))
 
     def route(self, stop_id: str) -> tuple[dict[str, Any], Trajectory | None] | None:
@@ -127,6 +147,7 @@ class Checkpoint:
         return data, read_trajectory(csv) if csv.is_file() else None
 
     def save_route(self, stop_id: str, data: dict[str, Any], traj: Trajectory | None) -> None:
+        self._open()
         folder = self.folder / stop_id
         folder.mkdir(exist_ok=True)
         if traj is not None:

@@ -76,28 +76,33 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from tendonplan.outputs import OutputSet
-    from tendonplan.pipeline import CHECKPOINT, Checkpoint, JobSpec
+    from tendonplan.pipeline import CHECKPOINT, Checkpoint, JobSpec, inputs_digest
+    from tendonplan.presets import load_preset
     from tendonplan.scene.scene import load_scene
 
     if args.scheduler and args.workers != 1:
         raise UserInputError("--workers starts a local cluster; --scheduler uses an existing one: give one")
     robot = load_robot(args)
+    preset = load_preset(args.preset)  # refused here, before any folder or cluster exists
     staged = OutputSet(args.output, "inspection", robot.name, INSPECT_FILES, keep_on_failure=(CHECKPOINT,))
-    staged.prepare()
-    try:
-        scene_path = Path(args.scene).resolve() if args.scene else _builtin_scene(staged.staging / "scene")
-        scene = load_scene(scene_path)
-        cables = _cables(scene, args.cables)
-        record = scene_path if args.scene else staged.path / "scene" / "scene.toml"
-        job = JobSpec(robot_record(args), str(scene_path), args.preset, args.seed,
-                      None if cables is None else tuple(c.id for c in cables), args.max_ik_calls,
-                      str(record))
-        checkpoint = Checkpoint(staged.staging / CHECKPOINT, job)
-        summary, status = _run(job, checkpoint, staged.staging, args)
-        files = staged.commit()
-    finally:
-        if not staged.files:
-            staged.abort()
+    # The cluster first: an unreachable scheduler is refused before the output folder is touched.
+    with _client(args) as client:
+        staged.prepare()
+        try:
+            scene_path = (Path(args.scene).resolve() if args.scene
+                          else _builtin_scene(staged.staging / "scene"))
+            scene = load_scene(scene_path)
+            cables = _cables(scene, args.cables)
+            record = scene_path if args.scene else staged.path / "scene" / "scene.toml"
+            job = JobSpec(robot_record(args), str(scene_path), args.preset, args.seed,
+                          None if cables is None else tuple(c.id for c in cables), args.max_ik_calls,
+                          str(record), inputs_digest(scene, preset))
+            checkpoint = Checkpoint(staged.staging / CHECKPOINT, job)
+            summary, status = _run(job, checkpoint, staged.staging, args, client)
+            files = staged.commit()
+        finally:
+            if not staged.files:
+                staged.abort()
     summary["files"] = [str(f) for f in files if f.name in ("plan.json", "report.html")]
     if args.json:
         print_json(summary)
@@ -106,7 +111,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0 if status == "planned" else NOTHING_REACHED_EXIT
 
 
-def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace,
+         client: Any) -> tuple[dict[str, Any], str]:
     import time
 
     from tendonplan.pipeline import final_coverage, run_routes, run_stops_stage
@@ -115,12 +121,11 @@ def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace) -> 
     progress = _Progress(enabled=not args.json)
     stops = checkpoint.stops()
     resumed = stops is not None
-    with _client(args) as client:
-        if stops is None:
-            stops = run_stops_stage(job, progress, client)
-            checkpoint.save_stops(stops)
-        t_stops = time.perf_counter() - t0
-        routes = run_routes(job, stops, checkpoint, client, progress)
+    if stops is None:
+        stops = run_stops_stage(job, progress, client)
+        checkpoint.save_stops(stops)
+    t_stops = time.perf_counter() - t0
+    routes = run_routes(job, stops, checkpoint, client, progress)
     progress.done()
     cov, records = final_coverage(job, stops, routes)
     timings = {"stops_s": t_stops, "routes_s": time.perf_counter() - t0 - t_stops}

@@ -97,6 +97,10 @@ def test_distances_match_hand_computed_values() -> None:
 @pytest.mark.parametrize(("gap", "probe_hits", "body_hits"), [
     (0.035, False, True),   # probe beyond the 0.03 standoff; a body link there breaks 0.05
     (0.025, True, True),    # inside the standoff
+    # 0.5 mm inside the checker's 0.024 (standoff less the 6 mm tolerance): the world keeps that
+    # margin against its 16-sided tubes, which hold the round jacket; it used to give the facet
+    # (1.2 mm here) back and call this free, where the independent checker says collision
+    (0.0235, True, True),
     (0.06, False, False),   # beyond the clearance: both free
 ])
 def test_probe_may_come_to_the_standoff_other_links_keep_the_clearance(

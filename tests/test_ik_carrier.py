@@ -57,8 +57,9 @@ def test_a_moved_solver_answers_as_one_built_there(scene_toml: Path) -> None:
     q = moved.library.q[0]
     target, approach = arm_b.state(q).tip_position, arm_b.state(q).probe_axis
     assert moved._clearance is not None and built._clearance is not None
-    np.testing.assert_allclose(moved._clearance.tip_joint_at(target, approach, q).homogeneous,
-                               built._clearance.tip_joint_at(target, approach, q).homogeneous, atol=1e-12)
+    np.testing.assert_allclose(moved._clearance.tip_joint_at(moved.robot, target, approach, q).homogeneous,
+                               built._clearance.tip_joint_at(built.robot, target, approach, q).homogeneous,
+                               atol=1e-12)
     cable = next(c for c in scene.cables if c.id == "L3-C")
     near = [(a, b) for a, b in ((moved.solve(vp.position, vp.approach, acceptance_deg=15.0),
                                  built.solve(vp.position, vp.approach, acceptance_deg=15.0))

@@ -198,8 +198,6 @@ class IKSolver:
             self.collision.set_base(pose)
         self.robot = self.robot.with_mount(pose.se3())
         self._batch = BatchKinematics(self.robot)
-        if self._clearance is not None:
-            self._clearance.robot = self.robot  # it places the tip's sections at the target (world)
 
     # --- the NLP ----------------------------------------------------------------------------
 
@@ -448,7 +446,7 @@ class IKSolver:
         if rows is None or self.collision is None:
             return None, False
         planes = rows.inactive()
-        tip = rows.tip_joint_at(tgt.position, tgt.approach, q0)
+        tip = rows.tip_joint_at(self.robot, tgt.position, tgt.approach, q0)
         first, blocked = rows.planes(self.collision, q0, self.params.clearance_buffer_m, tip)
         planes[:, :OBSTACLES] = first
         return planes, blocked < 0.0

@@ -139,13 +139,16 @@ class ClearanceRows:
         pin.forwardKinematics(self.robot.model, self._data, self.robot.E @ q)
         return [self._data.oMi[sec.joint] for sec in self.sections]
 
-    def tip_joint_at(self, target: np.ndarray, approach: np.ndarray, q_roll: np.ndarray) -> pin.SE3:
-        """Base-frame pose of the tip's joint with the tip on the target, the roll of `q_roll`."""
-        R_seed = self.robot.tip_pose(q_roll).rotation  # world
+    def tip_joint_at(self, mounted: Robot, target: np.ndarray, approach: np.ndarray,
+                     q_roll: np.ndarray) -> pin.SE3:
+        """Base-frame pose of the tip's joint with the tip on the target (world), the roll of
+        `q_roll`; `mounted` is the robot at the carrier pose the target is seen from (the rows
+        themselves are in the base frame and know no mount)."""
+        R_seed = mounted.tip_pose(q_roll).rotation  # world
         # The smallest rotation taking the seed's probe axis onto the approach keeps its roll.
         turn = pin.Quaternion.FromTwoVectors(R_seed[:, 2], np.asarray(approach, float)).matrix()
         world_T_tip = pin.SE3(turn @ R_seed, np.asarray(target, float))
-        return self.robot.mount.actInv(world_T_tip) * self._tip_in_joint.inverse()
+        return mounted.mount.actInv(world_T_tip) * self._tip_in_joint.inverse()
 
     def planes(self, world: CollisionWorld, q: np.ndarray, buffer_m: float,
                tip_joint: pin.SE3 | None = None) -> tuple[np.ndarray, float]:

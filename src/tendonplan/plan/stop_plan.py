@@ -40,9 +40,7 @@ from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.collision import CollisionWorld
-from tendonplan.scene.scene import Scene
-
-OUTSIDE_TOL_M = 1e-6
+from tendonplan.scene.scene import Scene, first_point_outside
 
 
 @dataclass
@@ -157,13 +155,12 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
 
 
 def _refuse_cables_outside(scene: Scene, cables: Sequence[Cable]) -> None:
-    """A cable whose centre line leaves the scene's bounds is in another frame or another tunnel:
-    its stops would be planned against obstacles that are not there."""
+    """A cable whose centre line leaves the scene's bounds is in another frame or another tunnel
+    (`load_scene` only warns): its stops would be planned against obstacles that are not there."""
     lo, hi = scene.bounds
     for c in cables:
-        out = (c.xyz < lo - OUTSIDE_TOL_M) | (c.xyz > hi + OUTSIDE_TOL_M)
-        if out.any():
-            k = int(np.flatnonzero(out.any(axis=1))[0])
+        k = first_point_outside(scene, c)
+        if k is not None:
             raise UserInputError(
                 f"scene {scene.name!r}: cable {c.id!r} leaves the scanned volume at point {k} "
                 f"{np.round(c.xyz[k], 3).tolist()} (bounds {np.round(lo, 3).tolist()} .. "

@@ -331,11 +331,16 @@ def _default_corridor(bounds: np.ndarray) -> Corridor:
     return Corridor(((float(bounds[0, 0]), y), (float(bounds[1, 0]), y)))
 
 
+def first_point_outside(scene: Scene, cable: Cable, tol_m: float = 1e-6) -> int | None:
+    """The index of the first centre-line point of `cable` outside the scene's bounds, or None."""
+    lo, hi = scene.bounds
+    out = ((cable.xyz < lo - tol_m) | (cable.xyz > hi + tol_m)).any(axis=1)
+    return int(np.flatnonzero(out)[0]) if out.any() else None
+
+
 def _outside_warnings(scene: Scene) -> list[str]:
     lo, hi = scene.bounds
-    tol = 1e-6
-    outside = [c.id for c in scene.cables
-               if ((c.xyz < lo - tol) | (c.xyz > hi + tol)).any()]
+    outside = [c.id for c in scene.cables if first_point_outside(scene, c) is not None]
     if not outside:
         return []
     return [f"{scene.source}: centre lines of cable(s) {', '.join(outside)} leave the scan bounds "

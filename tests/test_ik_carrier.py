@@ -117,7 +117,7 @@ def test_the_cone_is_one_inequality_and_the_answer_stays_inside_it() -> None:
     the IK's own 2° tolerance, so the same answer is refused there."""
     robot = paper_arm_robot()
     ik = IKSolver(robot, PARAMS)
-    inside = 0
+    inside = tilted = 0
     for target, axis in _targets(robot, 8, seed=11):
         approach = _turned(axis, 12.0)
         res = ik.solve(target, approach, acceptance_deg=15.0)
@@ -128,14 +128,17 @@ def test_the_cone_is_one_inequality_and_the_answer_stays_inside_it() -> None:
         assert pose_verdict(robot, res.q, None, target, approach, params=PARAMS,
                             acceptance_deg=15.0) == ("solved", "")
         if res.angle_error_deg > PARAMS.angle_tol_deg:
+            tilted += 1
             status, reason = pose_verdict(robot, res.q, None, target, approach, params=PARAMS)
             assert status == "unreachable" and "2°" in reason
     assert inside >= 6  # a valid pose lies inside every one of these cones
+    assert tilted >= 6  # and the answers use it: the exact approach's equalities would hold z to 2°
 
 
 def test_the_cone_opens_what_the_exact_approach_cannot_reach() -> None:
-    """An approach tilted 12° from a pose at the edge of the workspace: within the cone some
-    answer exists (the sampled pose itself); the exact approach may not. Counted, not assumed."""
+    """An approach tilted 12° from a sampled valid pose: within the cone an answer exists (the
+    sampled pose itself), and the cone reaches targets the exact approach does not (measured:
+    10 of 10 against 4 of 10)."""
     robot = paper_arm_robot()
     ik = IKSolver(robot, PARAMS)
     exact = cone = 0
@@ -143,7 +146,7 @@ def test_the_cone_opens_what_the_exact_approach_cannot_reach() -> None:
         approach = _turned(axis, 12.0)
         exact += ik.solve(target, approach).solved
         cone += ik.solve(target, approach, acceptance_deg=15.0).solved
-    assert cone >= exact
+    assert cone >= 8 and cone > exact
 
 
 @pytest.mark.parametrize("bad", [-1.0, 90.0, math.nan])

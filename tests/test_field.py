@@ -305,3 +305,14 @@ def test_cli_bad_input_with_scene(box_scene, args, message, tmp_path, capsys):
 def test_cli_wrong_pose_size(tmp_path, capsys):
     assert main(["analyze", "field", "-o", str(tmp_path / "f"), "--", "0", "0"]) == 2
     assert "expected 7 values" in capsys.readouterr().err
+
+
+def test_a_mesh_that_would_not_fit_in_memory_is_refused_before_assembling() -> None:
+    """The memory guard on its own: a mesh of 1e10 tetrahedra (tens of TB) is refused with the
+    options to coarsen, a small one passes (a rect scene pose at the default mesh was OOM-killed)."""
+    from tendonplan.analysis.field_fem import _check_memory
+    from tendonplan.errors import UserInputError
+
+    with pytest.raises(UserInputError, match=r"10,000,000,000 tetrahedra.*coarsen the mesh \(--mesh-size-m"):
+        _check_memory(10**10)
+    _check_memory(1000)

@@ -178,7 +178,7 @@ def _assign(kept: list[int], sel: StopSelector,
     for rank, i in enumerate(order):
         c = kept[i]
         stop = Stop(f"stop{rank + 1:03d}", sel.candidates[c])
-        solved = [v for v, r in sel.confirmed[c].results.items() if r.solved and v not in assigned]
+        solved = [v for v, r in sel.confirmed[c].items() if r.solved and v not in assigned]
         for v in sorted(solved, key=lambda v: sel.vps[v].id):
             cells = sel._actual_cells(c, v)
             new = ~covered[cells]
@@ -205,7 +205,7 @@ def _outcomes(viewpoints: Sequence[Viewpoint], stops: list[Stop], assigned: dict
     for v, vp in enumerate(viewpoints):
         if v in assigned and vp.id in stop_of:
             _, c = assigned[v]
-            res = sel.confirmed[c].results[v]
+            res = sel.confirmed[c][v]
             out.append(ViewpointOutcome(vp, ViewpointStatus.REACHED, "", ids[stop_of[vp.id]].id, res.q,
                                         sel.axes[c, v]))
         elif covered[sel.cover.nominal[v]].all():

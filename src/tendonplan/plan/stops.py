@@ -227,13 +227,6 @@ def _positions(candidates: Sequence[CarrierPose]) -> int:
     return len({(p.x, p.y, p.z) for p in candidates})
 
 
-@dataclass
-class _Confirmed:
-    """The IK's answers at one candidate stop (viewpoint index -> result)."""
-
-    results: dict[int, IKResult] = field(default_factory=dict)
-
-
 class StopSelector:
     """The lazy greedy cover of jacket area by stops, with the IK confirming each stop."""
 
@@ -245,7 +238,7 @@ class StopSelector:
             acceptance_deg, contact_force_n, params, progress)
         self.covered = np.zeros(cover.area.size, dtype=bool)
         self.reached: dict[int, int] = {}  # viewpoint -> chosen candidate that reached it first
-        self.confirmed: dict[int, _Confirmed] = {}
+        self.confirmed: dict[int, dict[int, IKResult]] = {}  # stop -> viewpoint -> the IK's answer
         self.axes: dict[tuple[int, int], np.ndarray] = {}  # (stop, viewpoint) -> probe axis (world)
         self._cells: dict[tuple[int, int], np.ndarray] = {}
         self.ik_calls = 0
@@ -259,8 +252,7 @@ class StopSelector:
     def solve(self, c: int, v: int, seed: np.ndarray | None = None, diagnose: bool = False) -> IKResult:
         """The scene-aware IK for viewpoint v from candidate stop c (cached per pair). The
         selection only needs to know whether it is reached; `diagnose` asks the IK why not."""
-        done = self.confirmed.setdefault(c, _Confirmed())
-        cached = done.results.get(v)
+        cached = self.confirmed.get(c, {}).get(v)
         if cached is not None and not (diagnose and cached.reason.startswith(UNDIAGNOSED)):
             return cached
         pose = self.candidates[c]
@@ -275,7 +267,7 @@ class StopSelector:
     def store(self, c: int, v: int, res: IKResult) -> None:
         """Keep the IK's answer for (c, v), wherever it was computed."""
         self.ik_calls += 1
-        self.confirmed.setdefault(c, _Confirmed()).results[v] = res
+        self.confirmed.setdefault(c, {})[v] = res
         if res.solved:
             assert res.q is not None
             here = self.ik.collision is not None and self.ik.collision.base == self.candidates[c]
@@ -285,7 +277,7 @@ class StopSelector:
     def _remaining(self, c: int) -> list[int]:
         """c's likely viewpoints, best score first, not tried at c, not reached, whose nominal
         footprint is not yet covered."""
-        tried = self.confirmed[c].results if c in self.confirmed else {}
+        tried = self.confirmed.get(c, {})
         return [int(v) for v in self.pairs.vps[c]
                 if int(v) not in tried and int(v) not in self.reached
                 and not self.covered[self.cover.nominal[int(v)]].all()]
@@ -293,8 +285,7 @@ class StopSelector:
     def _confirm(self, c: int) -> None:
         """The IK at c for all its remaining viewpoints, each seeded from the last answer at c;
         a viewpoint whose footprint this stop's answers already cover is skipped."""
-        done = self.confirmed.setdefault(c, _Confirmed())
-        solved = [r for r in done.results.values() if r.solved]
+        solved = [r for r in self.confirmed.get(c, {}).values() if r.solved]
         seed = solved[-1].q if solved else None
         covered = self.covered.copy()
         for v in self._remaining(c):
@@ -330,7 +321,7 @@ class StopSelector:
                            minlength=len(self.candidates))
 
     def _tried_pairs(self) -> dict[tuple[int, int], bool]:
-        return {(c, v): r.solved for c, done in self.confirmed.items() for v, r in done.results.items()
+        return {(c, v): r.solved for c, done in self.confirmed.items() for v, r in done.items()
                 if (c, v) in self._pair_index}
 
     def _index_pairs(self) -> None:
@@ -355,7 +346,7 @@ class StopSelector:
         """Jacket area c's reached viewpoints add to the cover now, and those viewpoints."""
         add = np.zeros_like(self.covered)
         used = []
-        for v, res in self.confirmed.get(c, _Confirmed()).results.items():
+        for v, res in self.confirmed.get(c, {}).items():
             if not res.solved or v in self.reached:
                 continue
             cells = self._actual_cells(c, v)
@@ -406,7 +397,7 @@ def prune_stops(chosen: list[tuple[int, float, list[int]]], sel: StopSelector,
     cover is dropped (an ILP when few enough, else greedily from the smallest gain)."""
     stops = [c for c, _, _ in chosen]
     cover_sets = {c: np.unique(np.concatenate([sel._actual_cells(c, v) for v in
-                                               (v for v, r in sel.confirmed[c].results.items() if r.solved)]))
+                                               (v for v, r in sel.confirmed[c].items() if r.solved)]))
                   for c in stops}
     need = np.flatnonzero(sel.covered)
     if len(stops) <= ilp_max_stops and len(stops) > 1:

@@ -152,7 +152,7 @@ def _solve_ahead(sel: StopSelector, todo: list[int], likely: dict[int, list[tupl
 
 
 def _diagnosed(sel: StopSelector, c: int, v: int) -> bool:
-    res = sel.confirmed[c].results.get(v) if c in sel.confirmed else None
+    res = sel.confirmed.get(c, {}).get(v)
     return res is not None and not res.reason.startswith(UNDIAGNOSED)
 
 

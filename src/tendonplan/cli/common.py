@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -193,3 +194,51 @@ def robot_on_carrier(robot: Robot, scene_path: str | Path, base: str | None, cle
 
         check_tilt(pose, carrier)
     return CollisionWorld.on_carrier(robot, scene, pose, params=clearance)
+
+
+def builtin_scene(directory: Path) -> Path:
+    """The built-in 10 m rect, written into `directory` (the default scene of stops and inspect)."""
+    from tendonplan.scene.tunnel import build_scene
+
+    return build_scene("rect").write(directory)
+
+
+def scene_cables(scene: Any, text: str | None) -> list[Any] | None:
+    """The cables a --cables ID,... names (None: all), refused by name when unknown."""
+    if text is None:
+        return None
+    wanted = [t.strip() for t in text.split(",") if t.strip()]
+    known = {c.id: c for c in scene.cables}
+    unknown = [w for w in wanted if w not in known]
+    if unknown or not wanted:
+        raise UserInputError(f"--cables: no cable {unknown[0] if unknown else text!r} in scene "
+                             f"{scene.name!r}; its cables are {', '.join(known)}")
+    return [known[w] for w in wanted]
+
+
+class Progress:
+    """Progress on stderr: one line redrawn at most once a second on a terminal, else a line
+    every 10 s (a log stays short); each with the stage, how far, and the time spent."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.last = -1e9
+        self.stage = ""
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.perf_counter()
+        gap = 1.0 if self.tty else 10.0
+        if not self.enabled or (now - self.last < gap and stage == self.stage):
+            return
+        self.last, self.stage = now, stage
+        text = f"[{now - self.t0:6.1f} s] {stage}: {done}" + (f"/{total}" if total else "")
+        if self.tty:
+            print("\r" + text.ljust(78), end="", file=sys.stderr, flush=True)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self.enabled and self.tty and self.stage:
+            print(file=sys.stderr)

@@ -13,14 +13,17 @@ import numpy as np
 
 from tendonplan.analysis.field_check import mesh_size_arg
 from tendonplan.cli.common import (
+    Progress,
     add_robot_arguments,
+    builtin_scene,
     load_robot,
     positive_int,
     print_json,
     robot_record,
+    scene_cables,
     seed_int,
 )
-from tendonplan.cli.stops import NOTHING_REACHED_EXIT, _builtin_scene, _cables, _Progress
+from tendonplan.cli.stops import NOTHING_REACHED_EXIT
 from tendonplan.errors import UserInputError
 
 DEFAULT_OUT = Path("out/inspect")
@@ -90,9 +93,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         staged.prepare()
         try:
             scene_path = (Path(args.scene).resolve() if args.scene
-                          else _builtin_scene(staged.staging / "scene"))
+                          else builtin_scene(staged.staging / "scene"))
             scene = load_scene(scene_path)
-            cables = _cables(scene, args.cables)
+            cables = scene_cables(scene, args.cables)
             record = scene_path if args.scene else staged.path / "scene" / "scene.toml"
             job = JobSpec(robot_record(args), str(scene_path), args.preset, args.seed,
                           None if cables is None else tuple(c.id for c in cables), args.max_ik_calls,
@@ -118,7 +121,7 @@ def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace,
     from tendonplan.pipeline import final_coverage, run_routes, run_stops_stage
 
     t0 = time.perf_counter()
-    progress = _Progress(enabled=not args.json)
+    progress = Progress(enabled=not args.json)
     stops = checkpoint.stops()
     resumed = stops is not None
     if stops is None:

@@ -3,22 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 from tendonplan.cli.common import (
+    Progress,
     add_robot_arguments,
+    builtin_scene,
     load_robot,
     positive_int,
     print_json,
     robot_record,
+    scene_cables,
     seed_int,
     to_jsonable,
 )
-from tendonplan.errors import UserInputError
 
 STOPS_FILES = ("stops.json", "coverage.png", "scene/*")
 NOTHING_REACHED_EXIT = 3
@@ -75,10 +75,10 @@ def cmd_stops(args: argparse.Namespace) -> int:
     staged = OutputSet(args.output, "stops", robot.name, STOPS_FILES)
     staged.prepare()
     try:
-        scene_path = Path(args.scene) if args.scene else _builtin_scene(staged.staging / "scene")
+        scene_path = Path(args.scene) if args.scene else builtin_scene(staged.staging / "scene")
         scene = load_scene(scene_path)
-        cables = _cables(scene, args.cables)
-        reporter = _Progress(enabled=not args.json)
+        cables = scene_cables(scene, args.cables)
+        reporter = Progress(enabled=not args.json)
         plan = plan_stops(robot, scene, preset, cables=cables, params=params,
                           capability=preset.capability, progress=reporter)
         reporter.done()
@@ -101,24 +101,6 @@ def cmd_stops(args: argparse.Namespace) -> int:
     else:
         _print(summary, plan)
     return 0 if plan.status is StopsStatus.PLANNED else NOTHING_REACHED_EXIT
-
-
-def _builtin_scene(directory: Path) -> Path:
-    from tendonplan.scene.tunnel import build_scene
-
-    return build_scene("rect").write(directory)
-
-
-def _cables(scene: Any, text: str | None) -> list[Any] | None:
-    if text is None:
-        return None
-    wanted = [t.strip() for t in text.split(",") if t.strip()]
-    known = {c.id: c for c in scene.cables}
-    unknown = [w for w in wanted if w not in known]
-    if unknown or not wanted:
-        raise UserInputError(f"--cables: no cable {unknown[0] if unknown else text!r} in scene "
-                             f"{scene.name!r}; its cables are {', '.join(known)}")
-    return [known[w] for w in wanted]
 
 
 def _json_text(obj: Any) -> str:
@@ -144,31 +126,3 @@ def _print(summary: dict[str, Any], plan: Any) -> None:
     print(f"counts: {summary['counts']}")
     for f in summary["files"]:
         print(f"wrote {f}")
-
-
-class _Progress:
-    """Progress on stderr: one line redrawn at most once a second on a terminal, else a line
-    every 10 s (a log stays short); each with the stage, how far, and the time spent."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled
-        self.tty = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self.last = -1e9
-        self.stage = ""
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        now = time.perf_counter()
-        gap = 1.0 if self.tty else 10.0
-        if not self.enabled or (now - self.last < gap and stage == self.stage):
-            return
-        self.last, self.stage = now, stage
-        text = f"[{now - self.t0:6.1f} s] {stage}: {done}" + (f"/{total}" if total else "")
-        if self.tty:
-            print("\r" + text.ljust(78), end="", file=sys.stderr, flush=True)
-        else:
-            print(text, file=sys.stderr, flush=True)
-
-    def done(self) -> None:
-        if self.enabled and self.tty and self.stage:
-            print(file=sys.stderr)

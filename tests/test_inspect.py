@@ -134,6 +134,36 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
         json.loads((first_run / "plan.json").read_text()))  # the same seed, the same plan
 
 
+def test_a_trajectory_the_checker_rejects_is_not_exported(job, first_run: Path) -> None:
+    """The export gate on its own: a done stop of the first run routed again against limits its
+    trajectory breaks (a tension floor above what holds the arm) is check-failed, has no
+    trajectory to export, and its viewpoints leave the coverage with the checker's reason."""
+    from tendonplan.cli.common import paper_arm_record
+    from tendonplan.pipeline import final_coverage
+    from tendonplan.plan.route import RouteStatus, plan_route, trajectory_metadata
+    from tendonplan.presets import load_preset
+    from tendonplan.scene import CarrierPose, load_scene
+
+    _, scene_path, preset_path = job
+    plan = json.loads((first_run / "plan.json").read_text())
+    stop = next(s for s in plan["stops"] if s["status"] == "done")
+    q = {v["id"]: v["q"] for v in plan["viewpoints"]}
+    robot, scene, preset = paper_arm_robot(), load_scene(scene_path), load_preset(preset_path)
+    meta = trajectory_metadata(paper_arm_record(), str(scene_path), None, "test", "small", preset, robot)
+    meta["limits"]["tension_min_n"] = 590.0  # below the 600 N ceiling, above any holding tension
+    route = plan_route(robot, scene, CarrierPose(*stop["pose"]), preset,
+                       [(vid, np.array(q[vid])) for vid in stop["viewpoints"]], meta)
+    assert route.status is RouteStatus.CHECK_FAILED and "tension" in route.reason
+    assert route.check is not None and not route.check.ok
+    where = str(scene_path.resolve())
+    spec = JobSpec(paper_arm_record(), where, str(preset_path), 1, (CABLE,), 60, where)
+    stops = {"viewpoints": plan["viewpoints"]}
+    cov, records = final_coverage(spec, stops, {stop["id"]: (route.to_json(), None)})
+    for vid in stop["viewpoints"]:
+        assert records[vid]["status"] == "route-failed" and "check-failed" in records[vid]["reason"]
+    assert cov.total < plan["coverage"]["total"]
+
+
 def test_a_checkpoint_of_other_inputs_is_not_resumed(job, tmp_path: Path, capsys) -> None:
     """The same arguments after the preset file changed: the checkpoint is another job's."""
     from tendonplan.cli.common import paper_arm_record

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_bad_input import _run
 
 from tendonplan.cli import main
 from tendonplan.config import ParamError
@@ -192,7 +193,7 @@ def test_nothing_reached_is_exit_3_with_the_reason(scene_toml: Path, tmp_path: P
     (["--max-ik-calls", "0"], "max-ik-calls"),
 ])
 def test_bad_input_is_one_line_and_exit_2(scene_toml: Path, tmp_path: Path, capsys, args, message) -> None:
-    assert _exit_code(["stops", str(scene_toml), "-o", str(tmp_path / "out"), *args]) == 2
+    assert _run(["stops", str(scene_toml), "-o", str(tmp_path / "out"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
@@ -223,14 +224,6 @@ def test_cables_outside_the_scan_are_refused(scene_toml: Path, tmp_path: Path, c
     assert len(err.strip().splitlines()) == 1
 
 
-def _exit_code(argv: list[str]) -> int:
-    """main's exit code, argparse's own errors (SystemExit) included."""
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-
-
 def test_small_stops_params_validate() -> None:
     with pytest.raises(ParamError, match="min_score must be <= 1"):
         StopsParams(min_score=2.0)
@@ -241,12 +234,12 @@ def test_a_base_at_a_tilt_the_carrier_does_not_lock_at_is_refused(scene_toml: Pa
     [carrier] tilts_deg is exit 2 naming it; an allowed one passes that check."""
     args = ["ik", "--json", "--target", "1.8", "0.4", "1.0", "--approach", "0", "1", "0",
             "--scene", str(scene_toml)]
-    assert _exit_code([*args, "--base", f"2,0,0,0.7,{math.radians(30)}"]) == 2
+    assert _run([*args, "--base", f"2,0,0,0.7,{math.radians(30)}"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--base tilt 30° is not one the carrier's [carrier] tilts_deg allows" in err
     assert len(err.splitlines()) == 1
-    assert _exit_code([*args, "--base", f"2,0,0,0.7,{-math.pi / 2}"]) == 0
+    assert _run([*args, "--base", f"2,0,0,0.7,{-math.pi / 2}"]) == 0
     capsys.readouterr()
-    assert _exit_code(["plan", "--json", "--deg", "--scene", str(scene_toml), "--base", "2,0,0,0.7,10",
+    assert _run(["plan", "--json", "--deg", "--scene", str(scene_toml), "--base", "2,0,0,0.7,10",
                        "--start", *["0"] * 7, "--goal", *["5"] * 7]) == 2
     assert "tilt 10° is not one" in capsys.readouterr().err

@@ -217,15 +217,16 @@ def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, clie
             done[stop["id"]] = found
         else:
             todo.append(stop)
-    total, t0 = len(stops["stops"]), time.perf_counter()
+    total, t0, resumed = len(stops["stops"]), time.perf_counter(), len(done)
 
     def finished(stop_id: str, result: tuple[dict[str, Any], Trajectory | None]) -> None:
         checkpoint.save_route(stop_id, *result)
         done[stop_id] = result
         if progress is not None:
-            left = len(todo) - (len(done) - (total - len(todo)))
-            per = (time.perf_counter() - t0) / max(1, len(todo) - left)
-            progress(f"stops routed (about {per * left:.0f} s left)", len(done), total)
+            routed_now = len(done) - resumed  # this run's, for the time per stop
+            left = total - len(done)
+            per_s = (time.perf_counter() - t0) / routed_now
+            progress(f"stops routed (about {per_s * left:.0f} s left)", len(done), total)
 
     if client is None:
         for stop in todo:

@@ -168,13 +168,13 @@ def _refuse_cables_outside(scene: Scene, cables: Sequence[Cable]) -> None:
 
 
 def _assign(kept: list[int], sel: StopSelector,
-            scene: Scene) -> tuple[list[Stop], dict[int, tuple[int, int]]]:
+            scene: Scene) -> tuple[list[Stop], dict[int, int]]:
     """Stops in corridor order; each reached viewpoint to the first stop whose answer adds
-    jacket area (viewpoint -> (stop index, candidate))."""
+    jacket area (viewpoint -> the candidate it is reached from)."""
     order = order_along([sel.candidates[c] for c in kept], scene)
     covered = np.zeros_like(sel.covered)
     stops: list[Stop] = []
-    assigned: dict[int, tuple[int, int]] = {}
+    assigned: dict[int, int] = {}
     for rank, i in enumerate(order):
         c = kept[i]
         stop = Stop(f"stop{rank + 1:03d}", sel.candidates[c])
@@ -184,7 +184,7 @@ def _assign(kept: list[int], sel: StopSelector,
             new = ~covered[cells]
             if new.any():
                 covered[cells] = True
-                assigned[v] = (len(stops), c)
+                assigned[v] = c
                 stop.viewpoints.append(sel.vps[v].id)
                 stop.gain_m2 += float(sel.cover.area[cells[new]].sum())
         stops.append(stop)
@@ -194,20 +194,18 @@ def _assign(kept: list[int], sel: StopSelector,
     return stops, assigned
 
 
-def _outcomes(viewpoints: Sequence[Viewpoint], stops: list[Stop], assigned: dict[int, tuple[int, int]],
+def _outcomes(viewpoints: Sequence[Viewpoint], stops: list[Stop], assigned: dict[int, int],
               sel: StopSelector) -> list[ViewpointOutcome]:
-    ids = {s.id: s for s in stops}
     stop_of = {vid: s.id for s in stops for vid in s.viewpoints}
     covered = np.zeros_like(sel.covered)
-    for v, (_, c) in assigned.items():
+    for v, c in assigned.items():
         covered[sel._actual_cells(c, v)] = True
     out = []
     for v, vp in enumerate(viewpoints):
-        if v in assigned and vp.id in stop_of:
-            _, c = assigned[v]
-            res = sel.confirmed[c][v]
-            out.append(ViewpointOutcome(vp, ViewpointStatus.REACHED, "", ids[stop_of[vp.id]].id, res.q,
-                                        sel.axes[c, v]))
+        if v in assigned:
+            c = assigned[v]
+            out.append(ViewpointOutcome(vp, ViewpointStatus.REACHED, "", stop_of[vp.id],
+                                        sel.confirmed[c][v].q, sel.axes[c, v]))
         elif covered[sel.cover.nominal[v]].all():
             out.append(ViewpointOutcome(vp, ViewpointStatus.REDUNDANT,
                                         "not needed: the reached viewpoints' footprints cover its own",

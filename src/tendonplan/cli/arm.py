@@ -91,6 +91,7 @@ def cmd_arm(args: argparse.Namespace) -> int:
         p = summary["paper_arm"]
         print("dimensions (m): " + ", ".join(f"{k[:-2]}={v:g}" for k, v in p.items()
                                              if k.endswith("_m") and not k.endswith("_per_m")))
+        print(f"probe bend (deg): {p['probe_bend_deg']:g}")
     print("coordinates and limits (deg):")
     for name, lo, hi in zip(robot.coordinate_names, robot.lower, robot.upper, strict=True):
         print(f"  {name:<10} [{math.degrees(lo):8.2f}, {math.degrees(hi):8.2f}]")
@@ -107,6 +108,8 @@ def cmd_arm(args: argparse.Namespace) -> int:
 
 
 def _params_dict(p: PaperArmParams) -> dict[str, float]:
+    """Every number of the arm's own table (dimensions, the probe bend, the elbow offset, limits);
+    masses and collision sizes are tables of their own."""
     return {k: v for k, v in vars(p).items() if isinstance(v, float)}
 
 

@@ -21,6 +21,7 @@ def paper_arm_robot(params: PaperArmParams | None = None) -> Robot:
 def _paper_arm(params: PaperArmParams) -> Robot:
     routing = from_mapping(Routing, paper_arm_routing(params), "paper arm routing")
     robot = Robot.from_urdf_string(paper_arm_urdf(params), routing)
+    # The closed form covers the probe bend and the elbow offset exactly (paper_ik's docstring).
     robot.analytic_seeds = PaperSeeds(params)
     return robot
 

@@ -3,10 +3,15 @@
 This is the only module that knows the paper arm's dimensions (arm-model.md). Everything else
 reads the URDF and the routing file it writes.
 
-Chain (arm-model.md, "Transforms"):
+Chain (arm-model.md, "Transforms", with two design parameters beyond the paper, both 0 there):
 
-    O1 --Rz(θm1) Ry(θb1) Rz(θr1-θm1)--> . --Tz(h)--> o1 --Tz(l)--> C --Rx(α)--> . --Tz(k2)--> O2
-    O2 --Rz(θm2) Ry(θb2) Rz(θr2-θm2)--> . --Tz(h)--> o2 --Tz(l_probe)--> tip
+    O1 --Rz(θm1) Ry(θb1) Rz(θr1-θm1)--> . --Tz(h)--> o1 --Tz(l)--> C --Ty(e) Rx(α)--> . --Tz(k2)--> O2
+    O2 --Rz(θm2) Ry(θb2) Rz(θr2-θm2)--> . --Tz(h)--> o2 --Rx(β) Tz(l_probe)--> tip
+
+e = `elbow_offset_m`: the elbow axis sits off the upper arm's axis, at (0, e, 0) in C, on a bracket
+that also carries the elbow cables' anchors A± = (0, e ± k1, 0). β = `probe_bend_deg`: the probe
+is a straight rod leaving o2 along o2's +Z turned by β about o2's X; the tip frame's +Z is the
+rod (the sensor axis). Both at 0 give the paper's arm, and the export byte for byte as before.
 """
 
 from __future__ import annotations
@@ -83,6 +88,10 @@ class PaperArmParams(Checked):
     intermediate_link_m: float = checked(0.10, *LENGTH)  # k2
     upper_arm_m: float = checked(0.65, *LENGTH)  # l
     probe_length_m: float = checked(0.05, *LENGTH)  # l_probe (assumption)
+    # β: the sensor axis turned from the wrist axis about o2's X. The design range stops at
+    # ±120°: further and the sensor looks back along the arm it is mounted on.
+    probe_bend_deg: float = checked(0.0, ge(-120.0), le(120.0))
+    elbow_offset_m: float = checked(0.0, ge(-0.3), le(0.3))  # e: elbow axis off the arm axis, +Y of C
     bend_direction_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θm|
     roll_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θr|
     bend_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θb|
@@ -124,8 +133,8 @@ class PaperArmParams(Checked):
 
 def _fmt(x: float) -> str:
     """Shortest round-tripping number text: exact, and stable so exports compare byte for byte."""
-    text = repr(float(x))
-    return "0" if text == "-0" else text
+    # + 0.0 turns -0.0 into 0.0 (repr gives "-0.0", never "-0"): a zero is written one way.
+    return repr(float(x) + 0.0)
 
 
 def _vec(v: tuple[float, ...] | np.ndarray) -> str:
@@ -150,12 +159,15 @@ def _rod_inertial(mass: float, length: float, radius: float, z: float) -> str:
     return _inertial(mass, z, mass * (3 * radius**2 + length**2) / 12.0, 0.5 * mass * radius**2)
 
 
-def _cylinder(name: str, radius: float, length: float, z: float) -> str:
+def _cylinder(name: str, radius: float, length: float, z: float = 0.0,
+              origin: str | None = None) -> str:
+    """Collision and visual cylinder along the link's z at height z, or at any `origin`."""
+    where = origin or _origin((0.0, 0.0, z))
     return (
-        f'    <collision name="{name}">\n      {_origin((0.0, 0.0, z))}\n'
+        f'    <collision name="{name}">\n      {where}\n'
         f'      <geometry><cylinder radius="{_fmt(radius)}" length="{_fmt(length)}"/></geometry>\n'
         f"    </collision>\n"
-        f'    <visual name="{name}">\n      {_origin((0.0, 0.0, z))}\n'
+        f'    <visual name="{name}">\n      {where}\n'
         f'      <geometry><cylinder radius="{_fmt(radius)}" length="{_fmt(length)}"/></geometry>\n'
         f"    </visual>\n"
     )
@@ -166,8 +178,10 @@ def _link(name: str, body: str = "") -> str:
 
 
 def _joint(name: str, kind: str, parent: str, child: str, z: float = 0.0,
-           axis: str | None = None, limit: tuple[float, float, float] | None = None) -> str:
-    lines = [f'  <joint name="{name}" type="{kind}">', f"    {_origin((0.0, 0.0, z))}",
+           axis: str | None = None, limit: tuple[float, float, float] | None = None,
+           origin: str | None = None) -> str:
+    """A joint at height z on the parent's z axis, or at any `origin`."""
+    lines = [f'  <joint name="{name}" type="{kind}">', f"    {origin or _origin((0.0, 0.0, z))}",
              f'    <parent link="{parent}"/>', f'    <child link="{child}"/>']
     if axis is not None:
         lines.append(f'    <axis xyz="{axis}"/>')
@@ -208,6 +222,26 @@ def _cable_joint(p: PaperArmParams, side: str, fixed_link: str, mass: float) -> 
     )
 
 
+def _elbow_bracket(p: PaperArmParams) -> str:
+    """The bracket from the upper arm's axis to an offset elbow axis: a cylinder along C's Y of the
+    upper arm's radius, so the offset leaves no gap in the collision body (none without offset)."""
+    e = p.elbow_offset_m
+    if e == 0.0:
+        return ""
+    # Rx(-π/2) turns the cylinder's z onto +Y; the middle of the bracket is at e/2.
+    where = _origin((0.0, 0.5 * e, 0.0), (-0.5 * math.pi, 0.0, 0.0))
+    return _cylinder("elbow_bracket", p.geometry.upper_arm_radius_m, abs(e), origin=where)
+
+
+def _probe_origin(p: PaperArmParams) -> str:
+    """o2 to tip: Rx(β) Tz(l_probe), one fixed joint at Rx(β)(0, 0, l_probe) turned by Rx(β).
+
+    One joint (not a bent frame plus a straight one) keeps the link list of every design the same
+    and the bend-0 export byte for byte the paper's; sin 0 = 0 and cos 0 = 1 exactly."""
+    lp, beta = p.probe_length_m, math.radians(p.probe_bend_deg)
+    return _origin((0.0, -lp * math.sin(beta), lp * math.cos(beta)), (beta, 0.0, 0.0))
+
+
 def paper_arm_urdf(p: PaperArmParams) -> str:
     """URDF text of the paper arm with equivalent joints (arm-model.md, "URDF with equivalent joints")."""
     g, ms = p.geometry, p.masses
@@ -224,16 +258,17 @@ def paper_arm_urdf(p: PaperArmParams) -> str:
         + _cable_joint(p, "shoulder", "shoulder_fixed", ms.shoulder_moving_kg)
         + _joint("upper_arm_mount", "fixed", "shoulder_moving", "upper_arm", z=l)
         + _link("upper_arm", _rod_inertial(ms.upper_arm_kg, l, g.upper_arm_radius_m, -0.5 * l)
-                + _cylinder("upper_arm", g.upper_arm_radius_m, l, -0.5 * l))
+                + _cylinder("upper_arm", g.upper_arm_radius_m, l, -0.5 * l) + _elbow_bracket(p))
         + _joint("elbow", "revolute", "upper_arm", "intermediate", axis="1 0 0",
-                 limit=(-alpha, alpha, p.joint_speed_rad_s))
+                 limit=(-alpha, alpha, p.joint_speed_rad_s),
+                 origin=_origin((0.0, p.elbow_offset_m, 0.0)))
         + _link("intermediate",
                 _rod_inertial(ms.intermediate_kg, k2, g.intermediate_radius_m, 0.5 * k2)
                 + _cylinder("intermediate", g.intermediate_radius_m, k2, 0.5 * k2))
         + _joint("wrist_mount", "fixed", "intermediate", "wrist_fixed", z=k2)
         + platform("wrist_fixed", ms.wrist_fixed_kg)
         + _cable_joint(p, "wrist", "wrist_fixed", ms.wrist_moving_kg)
-        + _joint("probe_mount", "fixed", "wrist_moving", TIP_FRAME, z=lp)
+        + _joint("probe_mount", "fixed", "wrist_moving", TIP_FRAME, origin=_probe_origin(p))
         + _link(TIP_FRAME, _inertial(ms.probe_kg, 0.0, 0.4 * ms.probe_kg * g.probe_radius_m**2,
                                       0.4 * ms.probe_kg * g.probe_radius_m**2)
                 + _cylinder("probe", g.probe_radius_m, lp, -0.5 * lp))
@@ -272,9 +307,11 @@ def paper_arm_routing(p: PaperArmParams) -> dict:
     lower, upper = p.limits_rad()
     shoulder = _joint_cable_anchors(p, "shoulder_fixed", "shoulder_moving")
     k1 = p.elbow_bracket_m
-    # A± = (0, ±k1, 0) in the frame at C; both cables end at O2.
+    # A± = (0, e ± k1, 0) in the frame at C: on the elbow joint's bracket, so they move with an
+    # offset axis; both cables end at O2.
+    e = p.elbow_offset_m
     elbow = [
-        [{"frame": "upper_arm", "xyz": [0.0, sign * k1, 0.0]},
+        [{"frame": "upper_arm", "xyz": [0.0, e + sign * k1, 0.0]},
          {"frame": "wrist_fixed", "xyz": [0.0, 0.0, 0.0]}]
         for sign in (1.0, -1.0)
     ]

@@ -236,11 +236,15 @@ class BatchKinematics:
                 row = (triple(st.z[j], x[anchor] - st.p[j], u) if self.revolute[j]
                        else np.einsum("ni,ni->n", st.z[j], u))
                 J_u[:, c, self.idx_q[j]] += sign * row
-        return L, J_u @ self.E
+        # Arcs on sheaves: r (θ0 + sign q_k), a constant sign · r in column k (cables.py).
+        cables = self.robot.cables
+        return L + cables.wrap_lengths(st.q), J_u @ self.E + cables.wrap_jacobian
 
     def balance_system(self, st: BatchState, force_world: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row."""
+        """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row.
+
+        Wraps keep their constant columns: they are never on a ball's coordinates (cables.py)."""
         x, lengths, units = self._segment_geometry(st)
         _, J_L = self._cable_system(st, x, lengths, units)
         rhs = -self.gravity_gradient(st)

@@ -173,6 +173,9 @@ class Robot:
         from tendonplan.robot.cables import CableSet
 
         self.cables = CableSet.from_routing(self, routing) if routing and routing.cables else None
+        if self.cables is not None and self.cables.wrap_cable.size:
+            # The statics write a ball joint's rows as torques, where a wrap has no fixed arm.
+            self.cables.refuse_ball_wraps(self.ball_joints, self.coordinate_names)
         self.tension = routing.tension if routing and routing.cables else None
 
     # --- construction ----------------------------------------------------------------------

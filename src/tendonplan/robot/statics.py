@@ -11,6 +11,12 @@ ball's centre c along the base axes: cable rows r × u, gravity M (c_com - c) ×
 Wherever the coordinates are regular both forms have the same solutions T; at θb = 0 only this one
 asks the cables for every torque they must hold.
 
+A cable that wraps a sheave (routing.py, `wraps`) has the constant entry sign · r in its coordinate's
+column of J_L, and that column is a virtual-work row of (1): r (T_a - T_b) for a pair wound in
+opposite senses, whatever the pose. Such a coordinate is never one of a ball's (refused at load), so
+the torque rows about a ball's centre, where a rigid turn of the subtree leaves the arc unchanged,
+rightly carry nothing of it; the routing's structure puts the cable in that coordinate's block.
+
 The cables split into blocks that share no coordinate (from the routing's structure). A block whose
 equations leave a one-dimensional null space, T = T_p + λ n, is solved exactly. For a full-rank
 k×(k+1) block the null vector is the generalized cross product n_i = (-1)^i det(A without column i)
@@ -425,7 +431,7 @@ def balance_system(robot: Robot, state: KinematicState, force_world: np.ndarray 
 
     J_L is (m, n) and rhs (n,) = -∇V + Jᵀ F, with F the external force on the tip (world, N).
     """
-    J_L = robot.cables.jacobian(state)
+    J_L = robot.cables.jacobian(state)  # wraps' constant columns included; no ball overwrites them
     rhs = -robot.gravity(state.q)
     force_base, e = None, 0
     if force_world is not None:

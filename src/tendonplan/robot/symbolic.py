@@ -262,6 +262,8 @@ def _expressions(robot: Robot, world_T_base: pin.SE3, base_g: ca.SX | ca.DM) -> 
     p = ca.mtimes(mount_R, p_base) + ca.DM(world_T_base.translation)
     anchors = robot.cables.anchors if robot.cables is not None else ()
     L = sym.cable_lengths(anchors)
+    if robot.cables is not None and robot.cables.wrap_cable.size:
+        L = L + _wrap_lengths(robot, sym.q)
     J_L = ca.jacobian(L, sym.q) if L.numel() else ca.SX(0, sym.nq)
     J = ca.jacobian(p, sym.q)
     grad_V = sym.gravity(base_g)
@@ -289,6 +291,18 @@ def _expressions(robot: Robot, world_T_base: pin.SE3, base_g: ca.SX | ca.DM) -> 
         balance_force=force,
         model=sym,
     )
+
+
+def _wrap_lengths(robot: Robot, q: ca.SX) -> ca.SX:
+    """The arcs on sheaves per cable, r (θ0 + sign q_k) summed (routing.py): J_L gets sign · r
+    from ca.jacobian, and the balance rows keep it (wraps are never on a ball's coordinates)."""
+    cables = robot.cables
+    assert cables is not None
+    arcs = [ca.SX(0.0) for _ in range(len(cables))]
+    for c, k, slope, offset in zip(cables.wrap_cable, cables.wrap_coordinate, cables.wrap_slope_m,
+                                   cables.wrap_offset_m, strict=True):
+        arcs[c] += float(offset) + float(slope) * q[int(k)]
+    return ca.vertcat(*arcs)
 
 
 def _skew_sx(a: ca.SX) -> ca.SX:

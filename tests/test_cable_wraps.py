@@ -6,7 +6,8 @@ body: a constant 0.65 m) to the tangent point (0, ±r, 0) at C, then round the s
 angle is θ0 ± α with θ0 the elbow limit, so it stays >= 0 over the limits. A cable at +y that
 winds over the top of the sheave lengthens as α grows (Rx(α) carries the forearm towards -y), as
 the straight L5 does, so L5 takes sign +1 and L6 sign -1. Oracles: central differences of the
-lengths, the closed forms of both elbows' moment arms, the statics' exact path against its LP.
+lengths, the closed forms of both elbows' moment arms, the statics' exact path against its LP,
+and the independent checker's own lengths, couples and HiGHS LP.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ import tomli_w
 from tendonplan.cli import main
 from tendonplan.config import from_mapping
 from tendonplan.errors import RobotModelError
+from tendonplan.plan.check import TrajectoryLimits, _Arm, _lp_margin, check_trajectory
 from tendonplan.plan.ik import IKParams, IKSolver
+from tendonplan.report.trajectory import Trajectory
 from tendonplan.robot import Robot
 from tendonplan.robot.arm import PaperArmParams, paper_arm_routing, paper_arm_urdf
 from tendonplan.robot.batch import BatchKinematics
@@ -38,6 +41,9 @@ L5, L6, ALPHA = 4, 5, 3  # indices of the elbow cables and of α
 STEP = 1e-6  # central differences: truncation ~1e-12, rounding ~1e-10 on lengths below 1 m
 # Poses whose shoulder and wrist blocks hold; α is set to ±90° in them (degrees).
 POSES_DEG = [[-50, 55, -25, 0, 20, -35, 50], [30, -20, 40, 0, -45, 10, 35], [0, 0, 20, 0, 0, 0, 20]]
+LIMITS = {"joint_speed_rad_s": 1.0, "joint_accel_rad_s2": 2.0, "cable_speed_m_s": 0.1,
+          "cable_accel_m_s2": 0.5, "tension_min_n": 5.0, "tension_max_n": 600.0, "sigma_min": 0.0,
+          "tension_margin_n": 0.0}
 
 
 def sheave_routing() -> dict[str, Any]:
@@ -123,6 +129,13 @@ def test_jacobian_matches_finite_differences_on_every_back_end(sheave, rng) -> N
         for Jx in (J, Jb, J_s):
             off = np.delete(Jx[[L5, L6]], ALPHA, axis=1)
             assert not off.any()  # the run along the upper arm moves with nothing
+
+
+def test_the_checker_measures_the_same_lengths(sheave, rng) -> None:
+    arm = _Arm(sheave, sheave.mount, None)
+    for q in sheave.random_q(20, rng):
+        np.testing.assert_allclose(arm.lengths(q), sheave.cables.lengths(sheave.state(q)),
+                                   atol=1e-14)
 
 
 def test_the_sheave_arm_is_r_at_every_elbow_angle(sheave, straight) -> None:
@@ -214,6 +227,40 @@ def test_the_ik_holds_the_elbow_at_ninety_degrees_only_with_the_sheave() -> None
     assert held.feasible and held.margin_n >= params.tension_margin_n - 1e-6
     res = IKSolver(straight_arm, params).solve(state.tip_position, state.probe_axis)
     assert res.status == "tension-infeasible", res.reason
+
+
+# --- the independent checker --------------------------------------------------------------------
+
+
+def _at_rest(robot: Robot, q: np.ndarray, T: np.ndarray) -> Trajectory:
+    """Three samples standing at q with tensions T (lengths from the planner's CableSet)."""
+    L = robot.cables.lengths(robot.state(q))
+    zero = np.zeros(robot.nq)
+    rows = (np.tile(v, (3, 1)) for v in (q, zero, L, np.zeros(10), T, L - T / 1000.0))
+    meta = {"limits": LIMITS, "tip_force_n": None, "cable_stiffness_n_per_m": 1000.0}
+    return Trajectory(np.arange(3) / 100.0, *rows, metadata=meta)
+
+
+def _check(robot: Robot, traj: Trajectory):
+    return check_trajectory(robot, None, None, traj, TrajectoryLimits.from_metadata(traj.metadata, "t"))
+
+
+@pytest.mark.parametrize("alpha_deg", [90.0, -90.0])
+def test_the_checker_gives_the_planners_verdict(sheave, straight, alpha_deg: float) -> None:
+    """With its own arc and couples the checker accepts the planner's tensions on the sheave arm,
+    finds the same best margin with HiGHS, and finds no tensions for the straight arm."""
+    arm = _Arm(sheave, sheave.mount, None)
+    mid = np.full(10, (LIMITS["tension_min_n"] + LIMITS["tension_max_n"]) / 2)
+    for q in _at_ninety(alpha_deg):
+        planner = solve_tensions(sheave, q)
+        assert _check(sheave, _at_rest(sheave, q, planner.tensions)).ok
+        A, tip, (required,) = arm.balance.at(q, np.zeros(7), [np.zeros(7)])
+        margin, _ = _lp_margin(A, required - tip, np.zeros(len(required)), 5.0, 600.0)
+        assert margin == pytest.approx(planner.margin_n, abs=1e-6)
+        # mid-range tensions do not balance, but some tensions do: equilibrium only
+        assert _check(sheave, _at_rest(sheave, q, mid)).terms() == {"equilibrium"}
+        assert _check(straight, _at_rest(straight, q, mid)).terms() == {"equilibrium",
+                                                                        "tension_infeasible"}
 
 
 # --- routing files ------------------------------------------------------------------------------

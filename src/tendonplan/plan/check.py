@@ -40,6 +40,10 @@ force's moment equal the moment the joint must transmit, the angular part of RNE
 f[j₁] (Pinocchio at E q, E q̇, E q̈ under the mount's gravity). Every other coordinate balances its
 generalized force, Eᵀ of the URDF joints' powers of the cable and tip forces, against Eᵀ τ_RNEA.
 A cable pulls each of its anchors towards its neighbours along the cable: T (u_next − u_prev).
+A cable that wraps a sheave (the routing's `wraps`) is longer by the arc r (θ0 + s q), taken here
+from the URDF joint the sheave turns with (q = e q_urdf, e = ±1); its tension is a couple between
+that joint's parent and child bodies, −s e r T about the joint's axis: it drives that joint alone,
+and a ball's moved subtree feels it only if the subtree holds one of the two bodies but not both.
 
 Violations are merged per run: consecutive states that fail one term on one subject (a
 coordinate, a cable, a pair of bodies) are one violation, reported at its worst state with the run
@@ -304,6 +308,8 @@ class _Arm:
         self._has_next = np.append(self.anchor_cable[1:] == self.anchor_cable[:-1], False)
         self._has_prev = np.insert(self.anchor_cable[1:] == self.anchor_cable[:-1], 0, False)
         self.one_hot = np.eye(max(self.m, 1))[self.anchor_cable][:, : self.m]  # (A, m)
+        self.sheaves = [_sheave(self.model, self.E, self.names, c, w)
+                        for c, cable in enumerate(cables) for w in cable.wraps]
         self.balance = _Balance(self, robot) if self.m else None
 
     def qu(self, q: np.ndarray) -> np.ndarray:
@@ -332,8 +338,12 @@ class _Arm:
         return np.bincount(self.anchor_cable[:-1][self._has_next[:-1]], seg, minlength=self.m)
 
     def lengths(self, q: np.ndarray) -> np.ndarray:
-        pin.framesForwardKinematics(self.model, self.data, self.qu(q))
-        return self.lengths_from(self.anchors())
+        qu = self.qu(q)
+        pin.framesForwardKinematics(self.model, self.data, qu)
+        L = self.lengths_from(self.anchors())
+        for sh in self.sheaves:
+            L[sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[sh.idx_q])
+        return L
 
     def pulls(self, x: np.ndarray) -> np.ndarray:
         """(A, 3): the force on each anchor per newton of its cable's tension, u_next − u_prev."""
@@ -343,6 +353,33 @@ class _Arm:
         f[self._has_next] += u[self._has_next[:-1]]
         f[self._has_prev] -= u[self._has_prev[1:]]
         return f
+
+
+@dataclass(frozen=True)
+class _Sheave:
+    """A cable's arc on a sheave that turns with one URDF joint (its value is `factor`·q_k)."""
+
+    cable: int
+    joint: int
+    idx_q: int
+    idx_v: int
+    factor: float  # ±1: q_k = factor · q_urdf[idx_q]
+    sign: float
+    radius_m: float
+    angle_at_zero_rad: float
+
+    def torque_per_n(self) -> float:
+        """N·m per newton on the joint's child (the parent gets the opposite): −∂arc/∂q_urdf."""
+        return -self.sign * self.factor * self.radius_m
+
+
+def _sheave(model: pin.Model, E: np.ndarray, names: list[str], cable: int, wrap: Any) -> _Sheave:
+    """The sheave of one routing wrap: the URDF joint that coordinate alone drives."""
+    k = names.index(wrap.coordinate)
+    [row] = np.flatnonzero(E[:, k])  # the Robot refused a coordinate driving more than one joint
+    joint = next(j for j in range(1, model.njoints) if model.joints[j].idx_q == row)
+    return _Sheave(cable, joint, int(row), int(model.joints[joint].idx_v), float(E[row, k]),
+                   float(wrap.sign), float(wrap.radius_m), float(wrap.angle_at_zero_rad))
 
 
 class _Balance:
@@ -355,6 +392,7 @@ class _Balance:
         for ball in robot.ball_joints:
             moved = np.isin(arm.anchor_joint, list(ball.moved))
             self.balls.append((ball.joints[0], list(ball.coords), moved, arm.tip_joint in ball.moved))
+        self.ball_joints = [ball.moved for ball in robot.ball_joints]
         in_ball = {c for _, coords, _, _ in self.balls for c in coords}
         self.free = [i for i in range(len(arm.names)) if i not in in_ball]
         # Which anchors (and the tip) each URDF joint moves: its subtree.
@@ -392,21 +430,38 @@ class _Balance:
         f = arm.pulls(x)
         tip_x = data.oMf[arm.tip].translation
         force = arm.force if arm.force is not None else np.zeros(3)
+        couples = self._sheave_couples()  # per sheave, world torque (3,) on its joint's child
         blocks, tips = [], []
-        for j1, _, moved, tip_moved in self.balls:
+        for (j1, _, moved, tip_moved), joints in zip(self.balls, self.ball_joints, strict=True):
             c = data.oMi[j1].translation
             arms = np.cross(x - c, f) * moved[:, None]
-            blocks.append(arms.T @ arm.one_hot)
+            block = arms.T @ arm.one_hot
+            for sh, couple in zip(arm.sheaves, couples, strict=True):
+                # the child's torque counts if the subtree holds the child, the parent's if the parent
+                held = (sh.joint in joints) - (int(arm.model.parents[sh.joint]) in joints)
+                block[:, sh.cable] += held * couple
+            blocks.append(block)
             tips.append(np.cross(tip_x - c, force) if tip_moved else np.zeros(3))
         # A joint's power under a force F at x: v₀·F + ω·(x × F), (v₀; ω) its world Jacobian column.
         S = data.J  # (6, nv)
         wrench = np.hstack([f, np.cross(x, f)])  # (A, 6)
-        per_joint = (S.T @ wrench.T) * self.moves  # (nv, A)
+        per_joint = (S.T @ wrench.T) * self.moves @ arm.one_hot  # (nv, m)
+        for sh in arm.sheaves:  # a couple between parent and child powers its own joint only
+            per_joint[sh.idx_v, sh.cable] += sh.torque_per_n()
         tip_power = (S.T @ np.concatenate([force, np.cross(tip_x, force)])) * self.moves_tip
         E_free = arm.E[:, self.free]
-        A = np.vstack([*blocks, E_free.T @ per_joint @ arm.one_hot])
+        A = np.vstack([*blocks, E_free.T @ per_joint])
         tip = np.concatenate([*tips, E_free.T @ tip_power])
         return A, tip
+
+
+    def _sheave_couples(self) -> list[np.ndarray]:
+        """Per sheave, the world torque (3,) per newton on its joint's child, about its axis."""
+        arm, out = self.arm, []
+        for sh in arm.sheaves:
+            axis = arm.data.oMi[sh.joint].rotation @ joint_kind(arm.model.joints[sh.joint])[1]
+            out.append(sh.torque_per_n() * axis)
+        return out
 
 
 def _min_residual(e: np.ndarray, d: np.ndarray) -> tuple[float, float]:

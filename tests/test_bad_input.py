@@ -321,7 +321,9 @@ def test_fuzzed_arm_parameters(key: str, value: object, tmp_path_factory: pytest
     assert "Traceback" not in captured.err
     if code == 0:
         summary = json.loads(captured.out)
-        assert all(v > 0 for k, v in summary["paper_arm"].items() if k.endswith("_m"))
+        arm = summary["paper_arm"]
+        assert all(v > 0 for k, v in arm.items() if k.endswith("_m") and k != "elbow_offset_m")
+        assert -0.3 <= arm["elbow_offset_m"] <= 0.3 and -120 <= arm["probe_bend_deg"] <= 120
         lo, hi = summary["tension_n"]
         assert 0 <= lo < hi
     else:

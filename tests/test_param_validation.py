@@ -301,9 +301,12 @@ def _preset_physics(p: Preset) -> None:
 
 
 def _arm_physics(p: PaperArmParams) -> None:
-    lengths = [v for k, v in vars(p).items() if k.endswith("_m") and not k.endswith("_per_m")]
+    # The elbow offset is a signed distance (either side of the arm's axis), not a length.
+    lengths = [v for k, v in vars(p).items()
+               if k.endswith("_m") and not k.endswith("_per_m") and k != "elbow_offset_m"]
     lengths += vars(p.geometry).values()
     assert all(0 < v <= 100 for v in lengths)
+    assert -0.3 <= p.elbow_offset_m <= 0.3 and -120 <= p.probe_bend_deg <= 120
     assert all(0 <= m <= 1000 for m in vars(p.masses).values())
     assert 0 <= p.tension_min_n < p.tension_max_n and p.cable_stiffness_n_per_m > 0
     assert p.joint_speed_rad_s > 0 and 0 < p.elbow_limit_deg <= 180

@@ -305,6 +305,10 @@ def test_fuzzed_fk_coordinates(q: list[object], capsys: pytest.CaptureFixture[st
         assert code == 2 and len(captured.err.strip().splitlines()) == 1 and captured.out == ""
 
 
+# Arm parameters ending in _m that are not positive lengths: the elbow offset is signed (either
+# side of the arm axis), the sheave radius 0 means straight elbow cables.
+SIGNED_OR_ZERO = {"elbow_offset_m", "elbow_sheave_radius_m"}
+
 @FUZZ
 @given(key=st.sampled_from(["upper_arm_m", "forearm_m", "tension_min_n", "tension_max_n",
                             "cable_stiffness_n_per_m"]),
@@ -322,8 +326,9 @@ def test_fuzzed_arm_parameters(key: str, value: object, tmp_path_factory: pytest
     if code == 0:
         summary = json.loads(captured.out)
         arm = summary["paper_arm"]
-        assert all(v > 0 for k, v in arm.items() if k.endswith("_m") and k != "elbow_offset_m")
+        assert all(v > 0 for k, v in arm.items() if k.endswith("_m") and k not in SIGNED_OR_ZERO)
         assert -0.3 <= arm["elbow_offset_m"] <= 0.3 and -120 <= arm["probe_bend_deg"] <= 120
+        assert 0 <= arm["elbow_sheave_radius_m"] <= 0.3
         lo, hi = summary["tension_n"]
         assert 0 <= lo < hi
     else:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +29,8 @@ from tendonplan.errors import RobotModelError
 from tendonplan.plan.check import TrajectoryLimits, _Arm, _lp_margin, check_trajectory
 from tendonplan.plan.ik import IKParams, IKSolver
 from tendonplan.report.trajectory import Trajectory
-from tendonplan.robot import Robot
-from tendonplan.robot.arm import PaperArmParams, paper_arm_routing, paper_arm_urdf
+from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.robot.arm import PaperArmParams, export_paper_arm, paper_arm_routing, paper_arm_urdf
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.routing import Routing, load_routing
 from tendonplan.robot.statics import balance_system, solve_tensions
@@ -349,3 +350,21 @@ def test_round_trip_through_toml(sheave, tmp_path: Path, rng) -> None:
     for q in sheave.random_q(10, rng):
         np.testing.assert_array_equal(back.cables.lengths(back.state(q)),
                                       sheave.cables.lengths(sheave.state(q)))
+
+
+# --- the paper arm's own sheave option ----------------------------------------------------------
+
+
+def test_the_paper_arm_exports_the_sheave_as_built_here(tmp_path: Path) -> None:
+    """`elbow_sheave_radius_m = r` in the arm's parameters writes exactly the routing built by hand
+    above (through the exported file too), and 0 keeps the paper's straight cables."""
+    params = replace(PARAMS, elbow_sheave_radius_m=R_M)
+    assert paper_arm_routing(params) == sheave_routing()
+    assert paper_arm_routing(replace(PARAMS, elbow_sheave_radius_m=0.0)) == paper_arm_routing(PARAMS)
+    _, routing_file = export_paper_arm(params, tmp_path)
+    exported = load_routing(routing_file)
+    assert exported == from_mapping(Routing, sheave_routing(), "test")
+    robot = paper_arm_robot(params)
+    q = _at_ninety(90.0)[0]
+    assert robot.cables.jacobian(robot.state(q))[[L5, L6], ALPHA] == pytest.approx([R_M, -R_M], abs=1e-15)
+    assert solve_tensions(robot, q).feasible

@@ -259,6 +259,9 @@ def test_shipped_robots_load(urdf: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 # Numbers a careless file holds: anything a float can be, integers far past any range, and the
 # edges (zero, the smallest subnormal, the largest float).
+# Arm parameters ending in _m that are not positive lengths: the elbow offset is signed (either
+# side of the arm axis), the sheave radius 0 means straight elbow cables.
+SIGNED_OR_ZERO = {"elbow_offset_m", "elbow_sheave_radius_m"}
 NUMBERS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(min_value=-1e3, max_value=1e3),
@@ -301,12 +304,12 @@ def _preset_physics(p: Preset) -> None:
 
 
 def _arm_physics(p: PaperArmParams) -> None:
-    # The elbow offset is a signed distance (either side of the arm's axis), not a length.
     lengths = [v for k, v in vars(p).items()
-               if k.endswith("_m") and not k.endswith("_per_m") and k != "elbow_offset_m"]
+               if k.endswith("_m") and not k.endswith("_per_m") and k not in SIGNED_OR_ZERO]
     lengths += vars(p.geometry).values()
     assert all(0 < v <= 100 for v in lengths)
     assert -0.3 <= p.elbow_offset_m <= 0.3 and -120 <= p.probe_bend_deg <= 120
+    assert 0 <= p.elbow_sheave_radius_m <= 0.3
     assert all(0 <= m <= 1000 for m in vars(p.masses).values())
     assert 0 <= p.tension_min_n < p.tension_max_n and p.cable_stiffness_n_per_m > 0
     assert p.joint_speed_rad_s > 0 and 0 < p.elbow_limit_deg <= 180

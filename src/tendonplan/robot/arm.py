@@ -92,6 +92,10 @@ class PaperArmParams(Checked):
     # ±120°: further and the sensor looks back along the arm it is mounted on.
     probe_bend_deg: float = checked(0.0, ge(-120.0), le(120.0))
     elbow_offset_m: float = checked(0.0, ge(-0.3), le(0.3))  # e: elbow axis off the arm axis, +Y of C
+    # r: the elbow cables' guide. 0 is the paper's straight cables from the bracket tips (moment
+    # arm ∝ cos α, none at ±90°); r > 0 lays them on a sheave concentric with the elbow axis,
+    # L5,6 = L0 ± r α, a constant moment arm r.
+    elbow_sheave_radius_m: float = checked(0.0, ge(0.0), le(0.3))
     bend_direction_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θm|
     roll_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θr|
     bend_limit_deg: float = checked(60.0, *_CABLE_JOINT_ANGLE)  # |θb|
@@ -310,11 +314,9 @@ def paper_arm_routing(p: PaperArmParams) -> dict:
     # A± = (0, e ± k1, 0) in the frame at C: on the elbow joint's bracket, so they move with an
     # offset axis; both cables end at O2.
     e = p.elbow_offset_m
-    elbow = [
-        [{"frame": "upper_arm", "xyz": [0.0, e + sign * k1, 0.0]},
-         {"frame": "wrist_fixed", "xyz": [0.0, 0.0, 0.0]}]
-        for sign in (1.0, -1.0)
-    ]
+    elbow = ([[{"frame": "upper_arm", "xyz": [0.0, e + sign * k1, 0.0]},
+               {"frame": "wrist_fixed", "xyz": [0.0, 0.0, 0.0]}] for sign in (1.0, -1.0)]
+             if p.elbow_sheave_radius_m == 0.0 else _sheave_cables(p))
     wrist = _joint_cable_anchors(p, "wrist_fixed", "wrist_moving")
     # q_urdf = E q with a = θm, b = θb, c = θr - θm per 3-DOF joint.
     joint_map = []
@@ -340,11 +342,32 @@ def paper_arm_routing(p: PaperArmParams) -> dict:
             "max_n": p.tension_max_n,
             "stiffness_n_per_m": p.cable_stiffness_n_per_m,
         },
-        "cables": [
-            {"name": f"L{i + 1}", "anchors": anchors}
-            for i, anchors in enumerate(shoulder + elbow + wrist)
-        ],
+        "cables": [_cable(i, anchors) for i, anchors in enumerate(shoulder + elbow + wrist)],
     }
+
+
+def _cable(i: int, anchors: list[dict] | tuple[list[dict], list[dict]]) -> dict:
+    """Cable L{i+1}: a polyline of anchors, or (anchors, wraps) for a cable on a sheave."""
+    if isinstance(anchors, tuple):
+        return {"name": f"L{i + 1}", "anchors": anchors[0], "wraps": anchors[1]}
+    return {"name": f"L{i + 1}", "anchors": anchors}
+
+
+def _sheave_cables(p: PaperArmParams) -> list[tuple[list[dict], list[dict]]]:
+    """L5, L6 on a sheave of radius r concentric with the elbow axis (routing.py's wraps): each
+    runs along the upper arm at y = e ± r from the shoulder's moving platform to the elbow (a
+    constant length), then lies on the sheave, its arc r (α_max ± α) never negative in limits:
+    L = l + r (α_max ± α), so ∂L/∂α = ±r at every α (+ for the +Y cable, which winds on as α grows)."""
+    r, e = p.elbow_sheave_radius_m, p.elbow_offset_m
+    alpha_max = math.radians(p.elbow_limit_deg)
+    cables = []
+    for sign in (1.0, -1.0):
+        y = _clean([e + sign * r])[0]
+        cables.append(([{"frame": "shoulder_moving", "xyz": [0.0, y, 0.0]},
+                        {"frame": "upper_arm", "xyz": [0.0, y, 0.0]}],
+                       [{"coordinate": "alpha", "radius_m": r, "sign": sign,
+                         "angle_at_zero_rad": alpha_max}]))
+    return cables
 
 
 def export_paper_arm(p: PaperArmParams, directory: str | Path) -> tuple[Path, Path]:

@@ -338,10 +338,14 @@ class IKSolver:
         colliding: _Check | None = None
         starts = iterations = 0
         blocked = False
-        for q0 in seeds[: self.params.max_starts]:
-            if starts == 1 and self.robot.analytic_seeds is not None:
-                # The nearest sample did not lead to a solution: the closed form goes next.
+        tried = 0
+        while tried < min(len(seeds), self.params.max_starts):
+            if tried == 1 and self.robot.analytic_seeds is not None:
+                # The nearest sample did not lead to a solution: the closed form goes next. (The
+                # list grows in place, so the loop runs over it by index, not over a copy.)
                 seeds[1:1] = self._analytic_seeds(tgt)
+            q0 = seeds[tried]
+            tried += 1
             planes, blocked = self._start_planes(tgt, q0)
             # A target that leaves the probe too close to the scene needs no clearance rows to
             # fail: the first valid pose found without them says "collision" and where.

@@ -1,7 +1,7 @@
 """Planner presets: one TOML file in `planners/` per way of working, picked with `--preset`.
 
 A preset holds the parameters of every planning stage that has them, each in its own table
-([ik], [clearance], [probe], [plan], [timing], [carrier], [capability], [stops]); unknown tables
+([ik], [clearance], [probe], [plan], [timing], [carrier], [capability], [stops], [design]); unknown tables
 and keys are rejected. The dataclass defaults are the `default` preset, and a test holds
 `planners/default.toml` to them, so defaults are tuned in one place.
 """
@@ -15,6 +15,7 @@ from tendonplan.config import Checked, checked, from_mapping, ge, le, lt, read_t
 from tendonplan.errors import ConfigError
 from tendonplan.plan.capability import CapabilityParams
 from tendonplan.plan.carrier import CarrierParams
+from tendonplan.plan.design_space import DesignParams
 from tendonplan.plan.ik import IKParams
 from tendonplan.plan.motion import MotionParams
 from tendonplan.plan.stops import StopsParams
@@ -47,6 +48,7 @@ class Preset:
     carrier: CarrierParams = field(default_factory=CarrierParams)
     capability: CapabilityParams = field(default_factory=CapabilityParams)
     stops: StopsParams = field(default_factory=StopsParams)
+    design: DesignParams = field(default_factory=DesignParams)
 
 
 def preset_names() -> list[str]:

@@ -13,7 +13,8 @@ from tendonplan.cli.common import OneLineParser
 from tendonplan.errors import TendonplanError
 
 # Each module defines `register(subparsers)`; its sub-commands set `func(args) -> int`.
-COMMAND_MODULES = ("arm", "scene", "analyze", "ik", "plan", "time", "check", "stops", "inspect", "demo")
+COMMAND_MODULES = ("arm", "scene", "analyze", "ik", "plan", "time", "check", "stops", "inspect", "design",
+                   "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

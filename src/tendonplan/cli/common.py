@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -242,3 +244,27 @@ class Progress:
     def done(self) -> None:
         if self.enabled and self.tty and self.stage:
             print(file=sys.stderr)
+
+
+@contextlib.contextmanager
+def dask_client(args: argparse.Namespace) -> Iterator[Any]:
+    """None (this process) for one worker; a LocalCluster of N processes; or the given scheduler.
+    Both flags at once are refused before anything starts."""
+    if args.scheduler and args.workers != 1:
+        raise UserInputError("--workers starts a local cluster; --scheduler uses an existing one: give one")
+    if args.scheduler is None and args.workers == 1:
+        yield None
+        return
+    from distributed import Client, LocalCluster
+
+    if args.scheduler is not None:
+        try:
+            client = Client(args.scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise UserInputError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+        with client:
+            yield client
+        return
+    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        yield client

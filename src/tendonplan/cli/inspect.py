@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +14,7 @@ from tendonplan.cli.common import (
     Progress,
     add_robot_arguments,
     builtin_scene,
+    dask_client,
     load_robot,
     positive_int,
     print_json,
@@ -24,7 +23,6 @@ from tendonplan.cli.common import (
     seed_int,
 )
 from tendonplan.cli.stops import NOTHING_REACHED_EXIT
-from tendonplan.errors import UserInputError
 
 DEFAULT_OUT = Path("out/inspect")
 INSPECT_FILES = ("plan.json", "scene_view.json", "coverage.png", "report.html", "scene", "stop*")
@@ -83,13 +81,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from tendonplan.presets import load_preset
     from tendonplan.scene.scene import load_scene
 
-    if args.scheduler and args.workers != 1:
-        raise UserInputError("--workers starts a local cluster; --scheduler uses an existing one: give one")
     robot = load_robot(args)
     preset = load_preset(args.preset)  # refused here, before any folder or cluster exists
     staged = OutputSet(args.output, "inspection", robot.name, INSPECT_FILES, keep_on_failure=(CHECKPOINT,))
     # The cluster first: an unreachable scheduler is refused before the output folder is touched.
-    with _client(args) as client:
+    with dask_client(args) as client:
         staged.prepare()
         try:
             scene_path = (Path(args.scene).resolve() if args.scene
@@ -142,27 +138,6 @@ def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace,
     _write_outputs(job, plan, routes, cov, staging)
     summary = {k: v for k, v in plan.items() if k not in ("stops", "viewpoints")}
     return summary, plan["status"]
-
-
-@contextlib.contextmanager
-def _client(args: argparse.Namespace) -> Iterator[Any]:
-    """None (this process) for one worker; a LocalCluster of N processes; or the given scheduler."""
-    if args.scheduler is None and args.workers == 1:
-        yield None
-        return
-    from distributed import Client, LocalCluster
-
-    if args.scheduler is not None:
-        try:
-            client = Client(args.scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise UserInputError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
-        with client:
-            yield client
-        return
-    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        yield client
 
 
 def _plan_json(job: Any, stops: dict[str, Any], routes: dict[str, Any], cov: Any, records: dict[str, Any],

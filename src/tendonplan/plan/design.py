@@ -1,0 +1,395 @@
+"""The design study: which mount, probe and arm dimensions reach the whole jacket, and what each
+change buys (issue 14). Designs come from plan/design_space.py.
+
+For every design, two numbers:
+
+- **bound**: the coverage the stops stage could at most confirm with the design's capability maps.
+  Every viewpoint that some candidate stop's map scores at least `min_score` counts as reached,
+  with its footprint grown by the farthest the acceptance cone can move a footprint (a reached
+  viewpoint's footprint follows its tilted probe axis). The stops stage tries only the pairs the
+  same maps score that high, so the bound is never below the confirmed coverage. It is a bound on
+  what these maps let the stops stage find, not on what the arm can physically reach: the maps
+  have no collisions, and a sampled map can miss a rare valid pose (benchmarks/capability.py).
+- **confirmed**: the stops stage's coverage (scene-aware IK, selection, reasons), for the paper arm
+  and the designs with the best bounds; then the chosen design's changes one at a time (the
+  ablation).
+
+Tasks are plain data in, plain data out (`bound_task`, `confirm_task`), one per design, run in
+this process or as Dask tasks; a worker builds the scene and its viewpoints once per study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tendonplan.config import write_text_atomic
+from tendonplan.errors import UserInputError
+from tendonplan.plan.capability import CapabilityMap
+from tendonplan.plan.carrier import candidate_stops
+from tendonplan.plan.coverage import coverage, footprint_centre
+from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
+from tendonplan.plan.ik_verdict import angle_limit_deg
+from tendonplan.plan.stops import ViewpointStatus, score_pairs
+from tendonplan.plan.targets import Viewpoint, scene_viewpoints
+from tendonplan.presets import Preset, load_preset
+from tendonplan.robot import PaperArmParams, paper_arm_robot
+from tendonplan.robot.statics import solve_tensions
+
+Progress = Callable[[str, int, int], None]
+CONE_EDGE_AXES = 24  # axes on the acceptance cone's edge that bound a footprint's shift
+# Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
+# build per sample, the map scoring per (stop, viewpoint) pair, an IK call of the selection and
+# a diagnosed one. They turn a sweep into the time it would take, so a too-long one is refused.
+MAP_S_PER_SAMPLE = 1.2e-5
+SCORE_S_PER_PAIR = 1.2e-6
+IK_S_PER_CALL = 0.25
+DIAGNOSIS_S_PER_CALL = 0.55
+STAGE_OVERHEAD_S = 15.0  # the IK's build, the viewpoints, the coverage grid of one stops run
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What a design study is, as plain data a worker rebuilds it from."""
+
+    scene: str  # absolute path of scene.toml
+    preset: str  # name or path
+    seed: int
+    arm: PaperArmParams  # the design everything is changed from (the paper arm by default)
+    cables: tuple[str, ...] | None = None
+    cache_dir: str | None = None  # the capability maps' cache (default: the user's cache)
+
+    def key(self) -> str:
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class _Context:
+    scene: Any
+    preset: Preset
+    cables: list[Any]
+    viewpoints: list[Viewpoint]
+    grown: list[Viewpoint]  # the viewpoints with footprints grown by the cone's largest shift
+
+
+@functools.lru_cache(maxsize=2)
+def _context(spec: StudySpec) -> _Context:
+    """Scene, preset, cables and viewpoints of a study, once per process."""
+    from tendonplan.scene.scene import load_scene
+
+    preset = study_preset(spec)
+    scene = load_scene(spec.scene)
+    cables = list(scene.cables) if spec.cables is None else [c for c in scene.cables if c.id in spec.cables]
+    viewpoints = scene_viewpoints(cables)
+    cone_deg = angle_limit_deg(preset.ik, preset.probe.acceptance_deg)
+    return _Context(scene, preset, cables, viewpoints, [_grown(vp, cone_deg) for vp in viewpoints])
+
+
+def study_preset(spec: StudySpec) -> Preset:
+    """The preset with the study's seed and the [design] table's map resolution in [capability]."""
+    preset = load_preset(spec.preset)
+    return dataclasses.replace(
+        preset, ik=dataclasses.replace(preset.ik, library_seed=spec.seed),
+        capability=dataclasses.replace(preset.capability, seed=spec.seed,
+                                       samples=preset.design.map_samples))
+
+
+def _grown(vp: Viewpoint, cone_deg: float) -> Viewpoint:
+    """`vp` with its footprint radius grown by the largest shift of its foot over the cone's edge
+    (the shift grows with the tilt, so the edge bounds the inside)."""
+    foot = vp.footprint
+    assert foot is not None
+    s0, phi0 = footprint_centre(vp)
+    t = np.radians(cone_deg)
+    shift = 0.0
+    for psi in np.linspace(0.0, 2.0 * math.pi, CONE_EDGE_AXES, endpoint=False):
+        across = math.cos(psi) * foot.tangent + math.sin(psi) * np.cross(vp.approach, foot.tangent)
+        axis = math.cos(t) * vp.approach + math.sin(t) * across
+        s, phi = footprint_centre(vp, axis)
+        dphi = (phi - phi0 + math.pi) % (2.0 * math.pi) - math.pi
+        shift = max(shift, math.hypot(s - s0, foot.jacket_radius_m * dphi))
+    # 1 % and a tenth of a millimetre over the sampled edge: the largest shift may fall between axes.
+    grown = dataclasses.replace(foot, radius_m=foot.radius_m + 1.01 * shift + 1e-4)
+    return dataclasses.replace(vp, footprint=grown)
+
+
+def _design(spec: StudySpec, ctx: _Context, changes: dict[str, Any]) -> tuple[PaperArmParams, Preset]:
+    arm, carrier = apply_changes(spec.arm, ctx.preset.carrier, changes)
+    return arm, dataclasses.replace(ctx.preset, carrier=carrier)
+
+
+def _maps(robot: Any, preset: Preset, spec: StudySpec) -> dict[float, CapabilityMap]:
+    cache = None if spec.cache_dir is None else Path(spec.cache_dir)
+    return {tilt: CapabilityMap.load_or_build(
+        robot, tilt_rad=tilt, sigma_required=preset.ik.sigma_required,
+        tension_margin_n=preset.ik.tension_margin_n, contact_force_n=preset.probe.contact_force_n,
+        params=preset.capability, cache_dir=cache) for tilt in preset.carrier.tilts_rad}
+
+
+def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
+    """One design's coverage bound from its capability maps (module docstring), and its mass."""
+    t0 = time.perf_counter()
+    ctx = _context(spec)
+    arm, preset = _design(spec, ctx, changes)
+    robot = paper_arm_robot(arm)
+    maps = _maps(robot, preset, spec)
+    candidates = candidate_stops(ctx.scene, preset.carrier)
+    pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
+                        preset.stops.min_score)
+    likely = np.zeros(len(ctx.viewpoints), dtype=bool)
+    for vps in pairs.vps:  # exactly the pairs the stops stage would try
+        likely[vps] = True
+    possible = [vp.id for vp, ok in zip(ctx.viewpoints, likely, strict=True) if ok]
+    cov = coverage(ctx.cables, ctx.grown, possible)
+    return {"bound": cov.total, "bound_per_cable": cov.per_cable, "possible_viewpoints": len(possible),
+            "viewpoints": len(ctx.viewpoints), "candidate_stops": len(candidates),
+            "mass_kg": robot.total_mass(), "reach_m": robot.reach_m,
+            "seconds": time.perf_counter() - t0}
+
+
+def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
+    """One design's coverage confirmed by the stops stage, its stops, peak tension and reasons."""
+    from tendonplan.plan.stop_plan import plan_stops
+
+    t0 = time.perf_counter()
+    ctx = _context(spec)
+    arm, preset = _design(spec, ctx, changes)
+    robot = paper_arm_robot(arm)
+    cache = None if spec.cache_dir is None else Path(spec.cache_dir)
+    plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, params=preset.stops,
+                      capability=preset.capability, cache_dir=cache)
+    unreached = [{"id": o.viewpoint.id, "cable": o.viewpoint.cable, "status": str(o.status),
+                  "category": o.category, "reason": o.reason}
+                 for o in plan.outcomes if o.status is not ViewpointStatus.REACHED]
+    return {"confirmed": plan.coverage.total, "confirmed_per_cable": plan.coverage.per_cable,
+            "stops": len(plan.stops), "peak_tension_n": peak_tension_n(robot, plan, preset),
+            "area_by_reason_m2": plan.coverage.area_by_label(), "unreached": unreached,
+            "counts": plan.counts, "seconds": time.perf_counter() - t0}
+
+
+def peak_tension_n(robot: Any, plan: Any, preset: Preset) -> float | None:
+    """The largest cable tension over the reached viewpoints' configurations, each at its stop's
+    mount with the probe's contact force (the exact statics test's max-margin tensions)."""
+    poses = {s.id: s.pose for s in plan.stops}
+    peak = None
+    for o in plan.outcomes:
+        if o.status is not ViewpointStatus.REACHED or o.q is None:
+            continue
+        mounted = robot.with_mount(poses[o.stop].se3())
+        force = -preset.probe.contact_force_n * o.probe_axis if o.probe_axis is not None else None
+        result = solve_tensions(mounted, o.q, force)
+        if result.tensions is not None:
+            peak = max(peak or 0.0, float(np.max(result.tensions)))
+    return peak
+
+
+# ----------------------------------------------------------------------------------------------
+# The study
+
+
+class ResultStore:
+    """Finished tasks of a study on disk (one JSON per task), so an interrupted study resumes."""
+
+    def __init__(self, folder: Path | None) -> None:
+        self.folder = folder
+
+    def _path(self, key: str) -> Path | None:
+        return None if self.folder is None else self.folder / f"{key}.json"
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        path = self._path(key)
+        if path is None or not path.is_file():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None  # a torn file: do the task again
+
+    def put(self, key: str, data: dict[str, Any]) -> None:
+        path = self._path(key)
+        if path is not None:
+            write_text_atomic(path, json.dumps(data))
+
+
+def _task_key(stage: str, spec: StudySpec, changes: dict[str, Any]) -> str:
+    text = json.dumps([stage, spec.key(), sorted((k, repr(v)) for k, v in changes.items())])
+    return f"{stage}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
+
+
+def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str, Any]], spec: StudySpec,
+               changes: list[dict[str, Any]], client: Any, store: ResultStore,
+               progress: Progress | None, label: str = "") -> list[dict[str, Any]]:
+    """`task` for each design's changes: from the store (by `stage` and the changes), else in this
+    process or on the cluster; progress is reported as `label` (default: the stage)."""
+    keys = [_task_key(stage, spec, c) for c in changes]
+    results: dict[int, dict[str, Any]] = {}
+    for i, key in enumerate(keys):
+        if (hit := store.get(key)) is not None:
+            results[i] = hit
+    todo = [i for i in range(len(changes)) if i not in results]
+
+    def finished(i: int, result: dict[str, Any]) -> None:
+        store.put(keys[i], result)
+        results[i] = result
+        if progress is not None:
+            progress(label or stage, len(results), len(changes))
+
+    if client is None:
+        for i in todo:
+            finished(i, task(spec, changes[i]))
+    else:
+        from distributed import as_completed
+
+        futures = {client.submit(task, spec, changes[i], pure=False): i for i in todo}
+        for future in as_completed(futures):
+            finished(futures[future], future.result())
+    return [results[i] for i in range(len(changes))]
+
+
+def estimate_s(spec: StudySpec, designs: int, confirms: int, workers: int) -> tuple[float, str]:
+    """How long a study would take at most (s), and how the number comes about (every map built,
+    every confirmation using its whole IK budget)."""
+    ctx = _context(spec)
+    preset = ctx.preset
+    tilts = len(preset.carrier.tilts_rad)
+    candidates = len(candidate_stops(ctx.scene, preset.carrier))
+    pairs = candidates * _viewpoints_in_reach(ctx)
+    bound = tilts * preset.capability.samples * MAP_S_PER_SAMPLE + pairs * SCORE_S_PER_PAIR
+    stops = preset.stops
+    confirm = (STAGE_OVERHEAD_S + stops.max_ik_calls * IK_S_PER_CALL
+               + stops.max_diagnoses * stops.diagnose_stops * DIAGNOSIS_S_PER_CALL)
+    total = (designs * bound + confirms * confirm) / max(1, workers)
+    how = (f"{designs} bounds × {bound:.0f} s ({tilts} maps of {preset.capability.samples} samples, "
+           f"{pairs} pairs) + {confirms} confirmations × up to {confirm:.0f} s (max_ik_calls "
+           f"{stops.max_ik_calls}), on {workers} worker(s)")
+    return total, how
+
+
+def _viewpoints_in_reach(ctx: _Context) -> int:
+    """Viewpoints within the paper arm's reach of a stop, on average: the tunnel's cables within a
+    reach-long stretch of corridor."""
+    length = max(1e-9, float(ctx.scene.corridor.length_m))
+    reach = paper_arm_robot(PaperArmParams()).reach_m
+    return math.ceil(len(ctx.viewpoints) * min(1.0, 2.0 * reach / length))
+
+
+@dataclass
+class StudyResult:
+    """design.json's content, and the chosen design's parameters for the files beside it."""
+
+    data: dict[str, Any]
+    chosen: Design | None
+    paper: Design
+    preset: Preset
+
+
+def run_study(spec: StudySpec, varies: list[Vary], *, workers: int = 1, client: Any = None,
+              store: ResultStore | None = None, progress: Progress | None = None,
+              budget_s: float | None = None) -> StudyResult:
+    """Screen every design by its bound, confirm the paper arm and the best bounds, choose, ablate."""
+    t0 = time.perf_counter()
+    store = store or ResultStore(None)
+    ctx = _context(spec)
+    params = ctx.preset.design
+    paper = Design(spec.arm, ctx.preset.carrier, {})
+    designs = design_grid(spec.arm, ctx.preset.carrier, varies)
+    # The paper arm, the best bounds, and the chosen design's changes one at a time.
+    singles = len(varies) if params.ablation and len(varies) > 1 else 0
+    confirms = 1 + min(params.confirm_best, len(designs)) + singles
+    need_s, how = estimate_s(spec, len(designs) + 1, confirms, workers)
+    budget = params.budget_s if budget_s is None else budget_s
+    if need_s > budget:
+        raise UserInputError(f"the sweep would take about {need_s / 60:.1f} min ({how}); the budget is "
+                             f"{budget:g} s ([design] budget_s or --budget-s): vary fewer values, or "
+                             "raise the budget")
+    sizes = [change_size(d, varies, spec.arm, ctx.preset.carrier) for d in designs]
+    bounds = _run_tasks("bound", bound_task, spec, [{}] + [d.changes for d in designs], client, store,
+                        progress)
+    paper_bound, bounds = bounds[0], bounds[1:]
+    ranked = sorted(range(len(designs)), key=lambda i: (-bounds[i]["bound"], sizes[i], i))
+    best = [i for i in ranked if designs[i].changes][:params.confirm_best]
+    confirmed = _run_tasks("confirm", confirm_task, spec, [{}] + [designs[i].changes for i in best],
+                           client, store, progress)
+    paper_confirm = confirmed[0]
+    by_design = dict(zip(best, confirmed[1:], strict=True))
+    for i, d in enumerate(designs):  # a grid point equal to the paper arm is the paper arm
+        if not d.changes:
+            by_design[i] = paper_confirm
+    chosen = _choose(by_design, sizes, params.target_coverage)
+    ablation = _ablation(spec, designs[chosen], paper_confirm, by_design[chosen], client, store,
+                         progress) if chosen is not None and params.ablation else []
+    rows = [_row(d, bounds[i], by_design.get(i), sizes[i]) for i, d in enumerate(designs)]
+    data = {
+        "varies": [v.to_json() for v in varies], "designs": rows, "chosen": chosen,
+        "paper_arm": _row(paper, paper_bound, paper_confirm, 0.0),
+        "target_coverage": params.target_coverage,
+        "reached_target": chosen is not None and by_design[chosen]["confirmed"] >= params.target_coverage,
+        "ablation": ablation,
+        "uncovered": _uncovered(by_design[chosen] if chosen is not None else paper_confirm),
+        "estimate_s": need_s, "seconds": time.perf_counter() - t0,
+    }
+    return StudyResult(data, designs[chosen] if chosen is not None else None, paper, ctx.preset)
+
+
+def _choose(confirmed: dict[int, dict[str, Any]], sizes: list[float], target: float) -> int | None:
+    """Among the confirmed designs: the smallest change that reaches the target, else the best
+    confirmed coverage (the smaller change on a tie)."""
+    if not confirmed:
+        return None
+    reaching = [i for i, r in confirmed.items() if r["confirmed"] >= target]
+    if reaching:
+        return min(reaching, key=lambda i: (sizes[i], -confirmed[i]["confirmed"], i))
+    return min(confirmed, key=lambda i: (-round(confirmed[i]["confirmed"], 6), sizes[i], i))
+
+
+def _ablation(spec: StudySpec, chosen: Design, paper: dict[str, Any], full: dict[str, Any], client: Any,
+              store: ResultStore, progress: Progress | None) -> list[dict[str, Any]]:
+    """The paper arm, each of the chosen design's changes alone, then all of them: confirmed."""
+    singles = [{name: value} for name, value in chosen.changes.items()]
+    if len(singles) < 2:  # one change: the chosen design is its own ablation
+        singles = []
+    alone = _run_tasks("confirm", confirm_task, spec, singles, client, store, progress, "ablation")
+    steps = [{"step": "paper arm", "changes": {}, "confirmed": paper["confirmed"], "stops": paper["stops"]}]
+    for change, result in zip(singles, alone, strict=True):
+        steps.append({"step": "only " + Design(spec.arm, chosen.carrier, change).label(),
+                      "changes": _jsonable(change), "confirmed": result["confirmed"],
+                      "stops": result["stops"]})
+    steps.append({"step": "all: " + chosen.label(), "changes": _jsonable(chosen.changes),
+                  "confirmed": full["confirmed"], "stops": full["stops"]})
+    return steps
+
+
+def _jsonable(changes: dict[str, Any]) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in changes.items()}
+
+
+def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
+         size: float) -> dict[str, Any]:
+    """One design in design.json."""
+    return {
+        "parameters": _jsonable(design.changes), "label": design.label(), "change": size,
+        "bound": bound["bound"], "bound_per_cable": bound["bound_per_cable"],
+        "confirmed": None if confirm is None else confirm["confirmed"],
+        "confirmed_per_cable": None if confirm is None else confirm["confirmed_per_cable"],
+        "stops": None if confirm is None else confirm["stops"],
+        "mass_kg": bound["mass_kg"], "reach_m": bound["reach_m"],
+        "peak_tension_n": None if confirm is None else confirm["peak_tension_n"],
+    }
+
+
+def _uncovered(confirm: dict[str, Any]) -> dict[str, Any]:
+    """The chosen design's uncovered jacket: area by reason, the one that binds, every viewpoint."""
+    areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != "covered" and v > 0}
+    binding = max(areas, key=areas.get) if areas else None
+    return {"area_by_reason_m2": areas, "binding": binding, "viewpoints": confirm["unreached"]}

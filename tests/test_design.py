@@ -1,0 +1,283 @@
+"""The design study: --vary specs, the design grid, the bound's footprint growth, a small real study
+(bound never below confirmed, the chosen files reproduce the confirmation through `stops`), resume,
+Dask, the Pareto front and the bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_bad_input import _run
+
+from tendonplan.errors import UserInputError
+from tendonplan.plan import design as design_module
+from tendonplan.plan.carrier import CarrierParams
+from tendonplan.plan.coverage import footprint_centre
+from tendonplan.plan.design import ResultStore, StudySpec, _grown, _run_tasks, bound_task, run_study
+from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
+from tendonplan.plan.ik_verdict import angle_limit_deg
+from tendonplan.plan.targets import scene_viewpoints
+from tendonplan.presets import load_preset
+from tendonplan.report.design_figure import pareto_front
+from tendonplan.robot import PaperArmParams, load_routing
+from tendonplan.robot.arm import paper_arm_urdf
+from tendonplan.scene import build_scene, load_scene
+
+CABLE = "L3-C"  # reachable from upright stops (test_stops.py)
+# A small study: 4 m of corridor at 1 m steps, two masts, two tilts, small maps and IK budgets.
+SMALL_PRESET = """
+[carrier]
+mast_min_m = 0.7
+mast_max_m = 1.0
+mast_steps = 2
+tilts_deg = [0.0, 90.0]
+yaw_step_deg = 180.0
+stop_step_m = 1.0
+lateral_steps = 1
+
+[stops]
+max_ik_calls = 40
+max_diagnoses = 4
+diagnose_stops = 1
+
+[design]
+map_samples = 60000
+confirm_best = 1
+"""
+VARIES = ["probe_length_m=0.05,0.1", "elbow_sheave_radius_m=0,0.03"]
+
+
+@pytest.fixture(scope="module")
+def scene_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_scene("rect", length_m=4.0).write(tmp_path_factory.mktemp("rect4"))
+
+
+@pytest.fixture(scope="module")
+def small_preset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("preset") / "small.toml"
+    path.write_text(SMALL_PRESET)
+    return path
+
+
+# --- the design space ---------------------------------------------------------------------------
+
+
+def test_vary_specs_give_the_values_they_say() -> None:
+    assert parse_vary("probe_length_m=0.05:0.25:5").values == pytest.approx((0.05, 0.1, 0.15, 0.2, 0.25))
+    assert parse_vary("probe_bend_deg=0,45,-90").values == (0.0, 45.0, -90.0)
+    assert parse_vary("carrier.tilts_deg=0,90,-90/0").values == ((0.0, 90.0, -90.0), (0.0,))
+    steps = parse_vary("carrier.mast_steps=1,3").values
+    assert steps == (1, 3) and all(type(v) is int for v in steps)
+    assert parse_vary("geometry.upper_arm_radius_m=0.01").values == (0.01,)
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("forearm_m=0.1", "--vary forearm_m: unknown parameter"),
+    ("probe_length_m", "expected NAME=SPEC"),
+    ("probe_length_m=0.1:0.2", "a range is A:B:N"),
+    ("probe_length_m=0.1:0.2:1", "N must be >= 2"),
+    ("probe_length_m=a", "'a' is not a number"),
+    ("probe_length_m=inf", "'inf' is not finite"),
+    ("probe_length_m=-0.1", "probe_length_m"),
+    ("upper_arm_m=0", "upper_arm_m"),
+    ("probe_bend_deg=0,150", "probe_bend_deg must be <= 120"),
+    ("carrier.mast_steps=1.5", "1.5 is not a whole number"),
+    ("probe_length_m=0.1,0.1", "a value is given twice"),
+    ("carrier.tilts_deg=0,0", "carrier.tilts_deg=0,0"),
+])
+def test_bad_vary_is_refused_naming_it(text: str, needle: str) -> None:
+    with pytest.raises(UserInputError, match=None) as info:
+        parse_vary(text)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_the_grid_is_the_product_and_records_only_real_changes() -> None:
+    arm, carrier = PaperArmParams(), CarrierParams()
+    varies = [parse_vary("probe_length_m=0.05,0.15"), parse_vary("geometry.probe_radius_m=0.008,0.005,0.004")]
+    designs = design_grid(arm, carrier, varies)
+    assert len(designs) == 6
+    assert designs[0].changes == {} and designs[0].arm == arm  # the paper arm's own values
+    last = designs[-1]
+    assert last.changes == {"probe_length_m": 0.15, "geometry.probe_radius_m": 0.004}
+    assert last.arm.probe_length_m == 0.15 and last.arm.geometry.probe_radius_m == 0.004
+    assert last.arm.geometry.upper_arm_radius_m == arm.geometry.upper_arm_radius_m
+    # change size: a share of each sweep's span (0.1 of 0.1, 0.004 of 0.004)
+    assert change_size(last, varies, arm, carrier) == pytest.approx(2.0)
+    assert change_size(designs[1], varies, arm, carrier) == pytest.approx(0.003 / 0.004)
+    with pytest.raises(UserInputError, match="is varied twice"):
+        design_grid(arm, carrier, [varies[0], varies[0]])
+    a, c = apply_changes(arm, carrier, {"carrier.tilts_deg": (0.0, 90.0), "masses.probe_kg": 1.0})
+    assert c.tilts_deg == (0.0, 90.0) and a.masses.probe_kg == 1.0 and a.probe_length_m == arm.probe_length_m
+
+
+def test_grown_footprints_hold_every_tilted_foot(scene_toml: Path, rng: np.random.Generator) -> None:
+    """A reached viewpoint's footprint follows its axis anywhere in the cone: the grown nominal
+    footprint must hold each such footprint whole (foot shift + radius within the grown radius)."""
+    scene = load_scene(scene_toml)
+    preset = load_preset("default")
+    cone = math.radians(angle_limit_deg(preset.ik, preset.probe.acceptance_deg))
+    vps = [vp for vp in scene_viewpoints(scene.cables) if vp.cable in ("L3-C", "R3-B")][::7]
+    assert len(vps) > 40
+    for vp in vps:
+        grown = _grown(vp, math.degrees(cone))
+        extra = grown.footprint.radius_m - vp.footprint.radius_m
+        assert 0.005 < extra < 0.02  # ~ standoff · tan 15° on a 0.06 m jacket, more on the joint
+        s0, phi0 = footprint_centre(vp)
+        for _ in range(20):
+            u = rng.normal(size=3)
+            u -= (u @ vp.approach) * vp.approach
+            u /= np.linalg.norm(u)
+            tilt = cone * math.sqrt(rng.uniform())
+            s, phi = footprint_centre(vp, math.cos(tilt) * vp.approach + math.sin(tilt) * u)
+            dphi = (phi - phi0 + math.pi) % (2 * math.pi) - math.pi
+            assert math.hypot(s - s0, vp.footprint.jacket_radius_m * dphi) <= extra
+
+
+def test_pareto_front_keeps_the_undominated() -> None:
+    points = [(3.0, 0.5), (3.0, 0.7), (4.0, 0.6), (4.5, 0.9), (2.0, 0.1), (5.0, 0.9)]
+    assert pareto_front(points) == [4, 1, 3]
+
+
+# --- a small real study -----------------------------------------------------------------------
+
+
+def _spec(scene_toml: Path, preset: Path, tmp_path: Path) -> StudySpec:
+    return StudySpec(str(scene_toml), str(preset), 0, PaperArmParams(), (CABLE,), str(tmp_path / "maps"))
+
+
+def _timeless(data: dict) -> dict:
+    return {k: v for k, v in data.items() if k != "seconds"}
+
+
+@pytest.fixture(scope="module")
+def study(scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.TempPathFactory):
+    """`tendonplan design` on the 4 m rect, one cable, 2 × 2 designs."""
+    out = tmp_path_factory.mktemp("design") / "out"
+    args = ["design", str(scene_toml), "-o", str(out), "--preset", str(small_preset), "--cables", CABLE,
+            "--json"] + [a for v in VARIES for a in ("--vary", v)]
+    assert _run(args) == 0
+    return out, json.loads((out / "design.json").read_text())
+
+
+def test_the_bound_is_never_below_the_confirmed_coverage(study) -> None:
+    _, data = study
+    rows = [data["paper_arm"], *data["designs"]]
+    confirmed = [r for r in rows if r["confirmed"] is not None]
+    assert len(confirmed) >= 3  # the paper arm (twice: it is a grid point too) and the best bound
+    assert data["paper_arm"]["confirmed"] > 0.0
+    for r in confirmed:
+        assert 0.0 <= r["confirmed"] <= r["bound"] <= 1.0
+        for cable, value in r["confirmed_per_cable"].items():
+            assert value <= r["bound_per_cable"][cable]
+
+
+def test_design_json_says_what_the_issue_asks(study) -> None:
+    _, data = study
+    assert len(data["designs"]) == 4 and isinstance(data["chosen"], int)
+    for r in [data["paper_arm"], *data["designs"]]:
+        assert {"parameters", "bound", "confirmed", "stops", "mass_kg", "peak_tension_n"} <= r.keys()
+        # the arm's mass: its bodies' masses, summed independently of Pinocchio
+        assert r["mass_kg"] == pytest.approx(sum(vars(PaperArmParams().masses).values()), rel=1e-12)
+        if r["peak_tension_n"] is not None:
+            assert PaperArmParams().tension_min_n <= r["peak_tension_n"] <= PaperArmParams().tension_max_n
+    assert data["paper_arm"]["parameters"] == {}
+    chosen = data["designs"][data["chosen"]]
+    best = max(r["confirmed"] for r in data["designs"] if r["confirmed"] is not None)
+    assert chosen["confirmed"] == best  # no design reaches 95 % here: the best confirmed is chosen
+    assert data["reached_target"] is False
+    steps = data["ablation"]
+    assert steps[0]["step"] == "paper arm" and steps[0]["confirmed"] == data["paper_arm"]["confirmed"]
+    assert steps[-1]["confirmed"] == chosen["confirmed"]
+    uncovered = data["uncovered"]
+    assert uncovered["binding"] == max(uncovered["area_by_reason_m2"], key=uncovered["area_by_reason_m2"].get)
+    assert all(v["reason"] or v["category"] for v in uncovered["viewpoints"])
+
+
+def test_the_chosen_files_reproduce_the_confirmation(study, scene_toml: Path, tmp_path: Path) -> None:
+    """chosen/ holds the arm (params, URDF, routing) and preset: `stops` with them confirms the
+    same coverage as the study did for the chosen design."""
+    out, data = study
+    chosen = data["designs"][data["chosen"]]
+    arm = PaperArmParams.load(out / "chosen" / "params.toml")
+    expected, _ = apply_changes(PaperArmParams(), CarrierParams(), {
+        k: tuple(v) if isinstance(v, list) else v for k, v in chosen["parameters"].items()})
+    assert arm == expected
+    assert (out / "chosen" / "paper_arm.urdf").read_text() == paper_arm_urdf(arm)
+    assert len(load_routing(out / "chosen" / "paper_arm.routing.toml").cables) == 10
+    preset = load_preset(out / "chosen" / "preset.toml")
+    assert preset.capability.samples == 60000 and preset.carrier.tilts_deg == (0.0, 90.0)
+    stops_out = tmp_path / "stops"
+    assert _run(["stops", str(scene_toml), "-o", str(stops_out), "--params",
+                 str(out / "chosen" / "params.toml"), "--preset", str(out / "chosen" / "preset.toml"),
+                 "--cables", CABLE, "--json"]) == 0
+    again = json.loads((stops_out / "stops.json").read_text())
+    assert again["coverage"]["total"] == pytest.approx(chosen["confirmed"], abs=1e-12)
+
+
+def test_a_study_resumes_from_its_finished_tasks(scene_toml: Path, small_preset: Path, tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    spec = _spec(scene_toml, small_preset, tmp_path)
+    varies = [parse_vary("probe_length_m=0.05,0.1")]
+    store = ResultStore(tmp_path / "store")
+    first = run_study(spec, varies, store=store).data
+
+    def never(*_args: object) -> None:
+        raise AssertionError("a finished task ran again")
+
+    monkeypatch.setattr(design_module, "bound_task", never)
+    monkeypatch.setattr(design_module, "confirm_task", never)
+    again = run_study(spec, varies, store=store).data
+    assert _timeless(again) == _timeless(first)
+
+
+def test_bounds_on_a_dask_cluster_equal_the_in_process_ones(scene_toml: Path, small_preset: Path,
+                                                            tmp_path: Path) -> None:
+    from distributed import Client, LocalCluster
+
+    spec = _spec(scene_toml, small_preset, tmp_path)
+    changes = [{}, {"probe_length_m": 0.1}]
+    here = [bound_task(spec, c) for c in changes]
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        there = _run_tasks("bound", bound_task, spec, changes, client, ResultStore(None), None)
+    for a, b in zip(here, there, strict=True):
+        assert _timeless(a) == _timeless(b)
+
+
+def test_a_sweep_over_the_budget_is_refused_with_the_estimate(scene_toml: Path, small_preset: Path,
+                                                              tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    code = _run(["design", str(scene_toml), "-o", str(out), "--preset", str(small_preset), "--cables", CABLE,
+                 "--vary", "probe_length_m=0.05:0.3:40", "--vary", "probe_bend_deg=0:90:10",
+                 "--budget-s", "60"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "the sweep would take about" in err and "401 bounds" in err and "--budget-s" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--vary", "forearm_m=1"], "unknown parameter"),
+    (["--vary", "probe_bend_deg=130"], "probe_bend_deg must be <= 120"),
+    (["--vary", "upper_arm_m=-0.5,0.65"], "upper_arm_m"),
+    (["--budget-s", "0"], "--budget-s must be > 0"),
+    (["--preset", "nosuch"], "unknown preset 'nosuch'"),
+])
+def test_bad_design_input_is_one_line(argv: list[str], needle: str, scene_toml: Path, tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    code = _run(["design", str(scene_toml), "-o", str(out), *argv])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_design_labels_name_the_changes() -> None:
+    d = Design(PaperArmParams(), CarrierParams(), {"probe_length_m": 0.25, "carrier.tilts_deg": (0.0, 90.0)})
+    assert d.label() == "probe_length_m = 0.25, carrier.tilts_deg = (0, 90)"
+    assert replace(d, changes={}).label() == "paper arm"

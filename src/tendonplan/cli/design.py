@@ -22,13 +22,13 @@ from tendonplan.errors import UserInputError
 
 DESIGN_FILES = ("design.json", "pareto.png", "chosen", "chosen/*", "scene/*")
 CHECKPOINT = ".design_checkpoint"
-# Swept when no --vary is given: the probe, its bend, the elbow's cable guide, the tension limit and
-# the mast head's tilts (4 × 3 × 2 × 2 × 2 = 96 designs), the changes the issue names first.
+# Swept when no --vary is given (5 × 4 × 2 × 2 = 80 designs): the probe's bend and length, the
+# elbow's cable guide and the mast head's tilts. A bend turns the sensor to undersides and far
+# sides the upright wrist cannot face; a longer probe keeps the wrist platform's clearance then.
 DEFAULT_VARIES = (
-    "probe_length_m=0.05,0.1,0.15,0.25",
-    "probe_bend_deg=0,45,90",
+    "probe_bend_deg=0,30,45,60,90",
+    "probe_length_m=0.05,0.1,0.15,0.2",
     "elbow_sheave_radius_m=0,0.03",
-    "tension_max_n=600,1200",
     "carrier.tilts_deg=0,45,-45,90,-90,180/0,30,-30,60,-60,90,-90,120,-120,150,-150,180",
 )
 

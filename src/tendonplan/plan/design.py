@@ -385,6 +385,7 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
         "stops": None if confirm is None else confirm["stops"],
         "mass_kg": bound["mass_kg"], "reach_m": bound["reach_m"],
         "peak_tension_n": None if confirm is None else confirm["peak_tension_n"],
+        "bound_s": bound["seconds"], "confirm_s": None if confirm is None else confirm["seconds"],
     }
 
 

@@ -48,7 +48,7 @@ def _pct(x: float | None) -> str:
 def run_sweep(args: argparse.Namespace, work: Path) -> tuple[dict, float]:
     scene = build_scene("rect", length_m=args.length).write(work / "scene")
     argv = ["design", str(scene), "-o", str(work / "design"), "--preset", args.preset,
-            "--workers", str(args.workers), "--budget-s", str(args.budget_s), "--json"]
+            "--workers", str(args.workers), "--budget-s", str(args.budget_s)]
     argv += ["--cables", args.cables] if args.cables else []
     for v in args.vary:
         argv += ["--vary", v]
@@ -97,12 +97,14 @@ def report(data: dict, wall: float, workers: int) -> None:
           f"{confirm_s:.0f} s |")
     print(f"\nratio naive / this run: {naive / wall:.1f}x; goal: >= {GOAL_DESIGNS} designs in <= "
           f"{GOAL_WALL_S:.0f} s: {'met' if len(rows) >= GOAL_DESIGNS and wall <= GOAL_WALL_S else 'not met'}")
-    print("\n| design | bound | confirmed | stops | mass (kg) | peak tension (N) |")
-    print("|---|---|---|---|---|---|")
+    print("\n| design | bound | bound (sampled rings) | confirmed (sampled rings) | stops | mass (kg) | "
+          "peak tension (N) |")
+    print("|---|---|---|---|---|---|---|")
     best = sorted(rows, key=lambda r: -r["bound"])[:8]
     for r in [paper, *best]:
         peak = "-" if r["peak_tension_n"] is None else f"{r['peak_tension_n']:.0f}"
-        print(f"| {r['label']} | {_pct(r['bound'])} | {_pct(r['confirmed'])} | {r['stops'] or '-'} | "
+        print(f"| {r['label']} | {_pct(r['bound'])} | {_pct(r['bound_sampled'])} | {_pct(r['confirmed'])} | "
+              f"{r['stops'] or '-'} | "
               f"{r['mass_kg']:.2f} | {peak} |")
     chosen = rows[data["chosen"]] if data["chosen"] is not None else None
     if chosen is not None:
@@ -113,8 +115,9 @@ def report(data: dict, wall: float, workers: int) -> None:
     print("|---|---|---|")
     for step in data["ablation"]:
         print(f"| {step['step']} | {_pct(step['confirmed'])} | {step['stops']} |")
-    print("\nuncovered jacket area of the chosen design by reason (m²): binding = "
-          f"{data['uncovered']['binding']}")
+    uncovered = data["uncovered"]
+    print(f"\nuncovered jacket area of the chosen design by reason (m²): binding = {uncovered['binding']}; "
+          f"unexplored by the search: {uncovered['unexplored_m2']:.3f}")
     for label, area in sorted(data["uncovered"]["area_by_reason_m2"].items(), key=lambda kv: -kv[1]):
         print(f"  {label}: {area:.3f}")
 

@@ -170,9 +170,11 @@ def test_the_bound_is_never_below_the_confirmed_coverage(study) -> None:
     assert len(confirmed) >= 3  # the paper arm (twice: it is a grid point too) and the best bound
     assert data["paper_arm"]["confirmed"] > 0.0
     for r in confirmed:
-        assert 0.0 <= r["confirmed"] <= r["bound"] <= 1.0
+        # the same cells on both sides (the rings' bands), and the whole jacket
+        assert 0.0 <= r["confirmed"] <= r["bound_sampled"] <= 1.0
+        assert 0.0 <= r["confirmed_total"] <= r["bound"] <= 1.0
         for cable, value in r["confirmed_per_cable"].items():
-            assert value <= r["bound_per_cable"][cable]
+            assert value <= r["bound_sampled_per_cable"][cable]
 
 
 def test_design_json_says_what_the_issue_asks(study) -> None:
@@ -193,7 +195,13 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert steps[0]["step"] == "paper arm" and steps[0]["confirmed"] == data["paper_arm"]["confirmed"]
     assert steps[-1]["confirmed"] == chosen["confirmed"]
     uncovered = data["uncovered"]
-    assert uncovered["binding"] == max(uncovered["area_by_reason_m2"], key=uncovered["area_by_reason_m2"].get)
+    # what binds is the arm's or the scene's, not the search's budget or the viewpoints' sampling
+    physical = {k: v for k, v in uncovered["area_by_reason_m2"].items()
+                if k not in ("not diagnosed", "reachable, no chosen stop",
+                             "outside every viewpoint's footprint")}
+    assert uncovered["binding"] == max(physical, key=physical.get)
+    assert uncovered["unexplored_m2"] == pytest.approx(sum(uncovered["area_by_reason_m2"].values())
+                                                       - sum(physical.values()), rel=1e-12)
     assert all(v["reason"] or v["category"] for v in uncovered["viewpoints"])
 
 
@@ -215,15 +223,24 @@ def test_the_chosen_files_reproduce_the_confirmation(study, scene_toml: Path, tm
                  str(out / "chosen" / "params.toml"), "--preset", str(out / "chosen" / "preset.toml"),
                  "--cables", CABLE, "--json"]) == 0
     again = json.loads((stops_out / "stops.json").read_text())
-    assert again["coverage"]["total"] == pytest.approx(chosen["confirmed"], abs=1e-12)
+    assert again["coverage"]["total"] == pytest.approx(chosen["confirmed_total"], abs=1e-12)
 
 
-def test_a_study_resumes_from_its_finished_tasks(scene_toml: Path, small_preset: Path, tmp_path: Path,
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    spec = _spec(scene_toml, small_preset, tmp_path)
+def test_a_sampled_study_resumes_from_its_finished_tasks(scene_toml: Path, small_preset: Path, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rings 0.5 m apart: the confirmation plans a fifth of the viewpoints, its share stays below
+    the bound on the same bands; a second run takes every task from the store."""
+    sampled = tmp_path / "sampled.toml"
+    sampled.write_text(SMALL_PRESET + "confirm_axial_step_m = 0.5\nablation = false\n")
+    spec = _spec(scene_toml, sampled, tmp_path)
     varies = [parse_vary("probe_length_m=0.05,0.1")]
     store = ResultStore(tmp_path / "store")
     first = run_study(spec, varies, store=store).data
+    paper = first["paper_arm"]
+    assert 0.0 < paper["confirmed"] <= paper["bound_sampled"] <= 1.0
+    full = len(scene_viewpoints([c for c in load_scene(scene_toml).cables if c.id == CABLE]))
+    confirmation = json.loads(next((tmp_path / "store").glob("confirm_*.json")).read_text())
+    assert confirmation["viewpoints"] < full / 4
 
     def never(*_args: object) -> None:
         raise AssertionError("a finished task ran again")

@@ -23,13 +23,14 @@ from tendonplan.errors import UserInputError
 DESIGN_FILES = ("design.json", "pareto.png", "chosen", "chosen/*", "scene/*")
 CHECKPOINT = ".design_checkpoint"
 # Swept when no --vary is given (5 × 4 × 2 × 2 = 80 designs): the probe's bend and length, the
-# elbow's cable guide and the mast head's tilts. A bend turns the sensor to undersides and far
+# elbow's cable guide and the carrier's yaw step. A bend turns the sensor to undersides and far
 # sides the upright wrist cannot face; a longer probe keeps the wrist platform's clearance then.
+# Carrier options share the arm's capability maps, so the yaw step costs no map.
 DEFAULT_VARIES = (
     "probe_bend_deg=0,30,45,60,90",
     "probe_length_m=0.05,0.1,0.15,0.2",
     "elbow_sheave_radius_m=0,0.03",
-    "carrier.tilts_deg=0,45,-45,90,-90,180/0,30,-30,60,-60,90,-90,120,-120,150,-150,180",
+    "carrier.yaw_step_deg=180,90",
 )
 
 

@@ -14,6 +14,20 @@ For every design, two numbers:
   and the designs with the best bounds; then the chosen design's changes one at a time (the
   ablation).
 
+`bound` is the whole jacket's bound at the viewpoints' full density: it ranks the designs.
+`bound_sampled` and `confirmed` are shares of the **sampled rings' bands**: with
+`[design] confirm_axial_step_m` = Δ > 0 the
+confirmation plans viewpoint rings Δ apart along every cable (a systematic sample: a 10 m job's
+IK budget would buy a few stops of the full density), and coverage is the covered share of the
+jacket inside those rings' nominal footprints, the same cells for the bound and the confirmation
+(so the bound stays above). With Δ = 0 the rings are the viewpoints' own and the bands are the
+whole jacket less the sampling's lens gaps. `confirmed_total` is the plain covered share of the
+whole jacket by the confirmation's stops.
+
+The uncovered patches' reasons say what binds. Two of them are about the search, not the arm: a
+viewpoint the IK budget never reached ("not diagnosed") and one reachable from a stop that was not
+chosen; they are reported as unexplored, and `binding` is the largest of the others.
+
 Tasks are plain data in, plain data out (`bound_task`, `confirm_task`), one per design, run in
 this process or as Dask tasks; a worker builds the scene and its viewpoints once per study.
 """
@@ -37,16 +51,18 @@ from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.coverage import coverage, footprint_centre
+from tendonplan.plan.coverage import COVERED, OUTSIDE, Coverage, coverage, footprint_centre
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
-from tendonplan.plan.targets import Viewpoint, scene_viewpoints
+from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
+from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.presets import Preset, load_preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 from tendonplan.robot.statics import solve_tensions
 
 Progress = Callable[[str, int, int], None]
+SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE)  # the search's or the sampling's, not the arm's
 CONE_EDGE_AXES = 24  # axes on the acceptance cone's edge that bound a footprint's shift
 # Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
 # build per sample, the map scoring per (stop, viewpoint) pair, an IK call of the selection and
@@ -79,8 +95,12 @@ class _Context:
     scene: Any
     preset: Preset
     cables: list[Any]
-    viewpoints: list[Viewpoint]
-    grown: list[Viewpoint]  # the viewpoints with footprints grown by the cone's largest shift
+    viewpoints: list[Viewpoint]  # the full density: the bound that ranks designs
+    grown: list[Viewpoint]  # the same, footprints grown by the cone's largest shift
+    sampled: list[Viewpoint]  # the confirmation's rings
+    sampled_grown: list[Viewpoint]
+    bands: dict[str, np.ndarray]  # per cable, the cells inside the sampled rings' nominal footprints
+    viewpoint_params: ViewpointParams
 
 
 @functools.lru_cache(maxsize=2)
@@ -91,9 +111,27 @@ def _context(spec: StudySpec) -> _Context:
     preset = study_preset(spec)
     scene = load_scene(spec.scene)
     cables = list(scene.cables) if spec.cables is None else [c for c in scene.cables if c.id in spec.cables]
-    viewpoints = scene_viewpoints(cables)
     cone_deg = angle_limit_deg(preset.ik, preset.probe.acceptance_deg)
-    return _Context(scene, preset, cables, viewpoints, [_grown(vp, cone_deg) for vp in viewpoints])
+    viewpoints = scene_viewpoints(cables)
+    step = preset.design.confirm_axial_step_m
+    vp_params = ViewpointParams(axial_step_m=step) if step > 0 else ViewpointParams()
+    sampled = scene_viewpoints(cables, vp_params) if step > 0 else viewpoints
+    nominal = coverage(cables, sampled, [vp.id for vp in sampled])
+    bands = {cid: c.covered for cid, c in nominal.cables.items()}
+    grown = [_grown(vp, cone_deg) for vp in viewpoints]
+    sampled_grown = [_grown(vp, cone_deg) for vp in sampled] if step > 0 else grown
+    return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params)
+
+
+def band_share(cov: Coverage, bands: dict[str, np.ndarray]) -> tuple[float, dict[str, float]]:
+    """Covered share of the cells inside `bands` (module docstring), in total and per cable."""
+    per_cable, covered, inside = {}, 0.0, 0.0
+    for cid, c in cov.cables.items():
+        area = c.grid.area
+        a_in, a_cov = float(area[bands[cid]].sum()), float(area[bands[cid] & c.covered].sum())
+        per_cable[cid] = a_cov / a_in if a_in > 0 else 0.0
+        covered, inside = covered + a_cov, inside + a_in
+    return (covered / inside if inside > 0 else 0.0), per_cable
 
 
 def study_preset(spec: StudySpec) -> Preset:
@@ -147,12 +185,17 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     candidates = candidate_stops(ctx.scene, preset.carrier)
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score)
-    likely = np.zeros(len(ctx.viewpoints), dtype=bool)
-    for vps in pairs.vps:  # exactly the pairs the stops stage would try
-        likely[vps] = True
-    possible = [vp.id for vp, ok in zip(ctx.viewpoints, likely, strict=True) if ok]
-    cov = coverage(ctx.cables, ctx.grown, possible)
-    return {"bound": cov.total, "bound_per_cable": cov.per_cable, "possible_viewpoints": len(possible),
+    full = coverage(ctx.cables, ctx.grown, _likely(ctx.viewpoints, pairs))
+    if ctx.sampled is ctx.viewpoints:
+        sampled = full
+    else:  # the confirmation's own rings, so that the bound stays above its number
+        sampled_pairs = score_pairs(ctx.sampled, candidates, maps, robot.reach_m,
+                                    preset.probe.acceptance_deg, preset.stops.min_score)
+        sampled = coverage(ctx.cables, ctx.sampled_grown, _likely(ctx.sampled, sampled_pairs))
+    bound_sampled, sampled_per_cable = band_share(sampled, ctx.bands)
+    return {"bound": full.total, "bound_per_cable": full.per_cable, "bound_sampled": bound_sampled,
+            "bound_sampled_per_cable": sampled_per_cable,
+            "possible_viewpoints": len(_likely(ctx.viewpoints, pairs)),
             "viewpoints": len(ctx.viewpoints), "candidate_stops": len(candidates),
             "mass_kg": robot.total_mass(), "reach_m": robot.reach_m,
             "seconds": time.perf_counter() - t0}
@@ -167,15 +210,26 @@ def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     arm, preset = _design(spec, ctx, changes)
     robot = paper_arm_robot(arm)
     cache = None if spec.cache_dir is None else Path(spec.cache_dir)
-    plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, params=preset.stops,
-                      capability=preset.capability, cache_dir=cache)
+    plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, viewpoint_params=ctx.viewpoint_params,
+                      params=preset.stops, capability=preset.capability, cache_dir=cache)
+    share, share_per_cable = band_share(plan.coverage, ctx.bands)
     unreached = [{"id": o.viewpoint.id, "cable": o.viewpoint.cable, "status": str(o.status),
                   "category": o.category, "reason": o.reason}
                  for o in plan.outcomes if o.status is not ViewpointStatus.REACHED]
-    return {"confirmed": plan.coverage.total, "confirmed_per_cable": plan.coverage.per_cable,
+    return {"confirmed": share, "confirmed_per_cable": share_per_cable,
+            "confirmed_total": plan.coverage.total, "viewpoints": len(ctx.sampled),
             "stops": len(plan.stops), "peak_tension_n": peak_tension_n(robot, plan, preset),
             "area_by_reason_m2": plan.coverage.area_by_label(), "unreached": unreached,
             "counts": plan.counts, "seconds": time.perf_counter() - t0}
+
+
+def _likely(viewpoints: list[Viewpoint], pairs: Any) -> list[str]:
+    """Ids of the viewpoints some candidate stop's map scores likely: exactly the pairs the stops
+    stage would try."""
+    likely = np.zeros(len(viewpoints), dtype=bool)
+    for vps in pairs.vps:
+        likely[vps] = True
+    return [vp.id for vp, ok in zip(viewpoints, likely, strict=True) if ok]
 
 
 def peak_tension_n(robot: Any, plan: Any, preset: Preset) -> float | None:
@@ -233,17 +287,18 @@ def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str,
     """`task` for each design's changes: from the store (by `stage` and the changes), else in this
     process or on the cluster; progress is reported as `label` (default: the stage)."""
     keys = [_task_key(stage, spec, c) for c in changes]
+    first = {key: keys.index(key) for key in keys}  # a design given twice runs once
     results: dict[int, dict[str, Any]] = {}
-    for i, key in enumerate(keys):
+    for key, i in first.items():
         if (hit := store.get(key)) is not None:
             results[i] = hit
-    todo = [i for i in range(len(changes)) if i not in results]
+    todo = [i for i in first.values() if i not in results]
 
     def finished(i: int, result: dict[str, Any]) -> None:
         store.put(keys[i], result)
         results[i] = result
         if progress is not None:
-            progress(label or stage, len(results), len(changes))
+            progress(label or stage, len(results), len(first))
 
     if client is None:
         for i in todo:
@@ -254,7 +309,7 @@ def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str,
         futures = {client.submit(task, spec, changes[i], pure=False): i for i in todo}
         for future in as_completed(futures):
             finished(futures[future], future.result())
-    return [results[i] for i in range(len(changes))]
+    return [results[first[key]] for key in keys]
 
 
 def estimate_s(spec: StudySpec, designs: int, confirms: int, workers: int) -> tuple[float, str]:
@@ -380,7 +435,9 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
     return {
         "parameters": _jsonable(design.changes), "label": design.label(), "change": size,
         "bound": bound["bound"], "bound_per_cable": bound["bound_per_cable"],
+        "bound_sampled": bound["bound_sampled"], "bound_sampled_per_cable": bound["bound_sampled_per_cable"],
         "confirmed": None if confirm is None else confirm["confirmed"],
+        "confirmed_total": None if confirm is None else confirm["confirmed_total"],
         "confirmed_per_cable": None if confirm is None else confirm["confirmed_per_cable"],
         "stops": None if confirm is None else confirm["stops"],
         "mass_kg": bound["mass_kg"], "reach_m": bound["reach_m"],
@@ -390,7 +447,11 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
 
 
 def _uncovered(confirm: dict[str, Any]) -> dict[str, Any]:
-    """The chosen design's uncovered jacket: area by reason, the one that binds, every viewpoint."""
-    areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != "covered" and v > 0}
-    binding = max(areas, key=areas.get) if areas else None
-    return {"area_by_reason_m2": areas, "binding": binding, "viewpoints": confirm["unreached"]}
+    """The chosen design's uncovered jacket: area by reason, the one that binds (module
+    docstring), the area the search left unexplored, every viewpoint."""
+    areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
+    physical = {k: v for k, v in areas.items() if k not in SEARCH_LABELS}
+    binding = max(physical, key=physical.get) if physical else None
+    return {"area_by_reason_m2": areas, "binding": binding,
+            "unexplored_m2": sum(v for k, v in areas.items() if k in SEARCH_LABELS),
+            "viewpoints": confirm["unreached"]}

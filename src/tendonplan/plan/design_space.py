@@ -41,12 +41,16 @@ class DesignParams(Checked):
     """The preset's [design] table: how a sweep screens designs and which it confirms.
 
     map_samples: configurations per capability map of each design (the maps give its bound; the
-    stops stage confirms with the same maps). confirm_best: designs beside the paper arm confirmed
+    stops stage confirms with the same maps). confirm_axial_step_m: see below (plan/design.py,
+    "sampled rings"). confirm_best: designs beside the paper arm confirmed
     by the stops stage, the best bounds first. target_coverage: the confirmed coverage a chosen
     design should reach. budget_s: a sweep estimated to take longer is refused before it starts.
     """
 
     map_samples: int = checked(200_000, integer, ge(1000), le(100_000_000))
+    # Rings of the confirmation's viewpoints this far apart (0: the viewpoints' own step, the whole
+    # jacket): a systematic sample along every cable, so one confirmation costs a fraction of a job.
+    confirm_axial_step_m: float = checked(0.0, ge(0.0), le(100.0))
     confirm_best: int = checked(3, integer, ge(0), le(1000))
     target_coverage: float = checked(0.95, gt(0.0), le(1.0))
     budget_s: float = checked(600.0, gt(0.0), le(1e7))

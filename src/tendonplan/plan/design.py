@@ -134,6 +134,19 @@ def band_share(cov: Coverage, bands: dict[str, np.ndarray]) -> tuple[float, dict
     return (covered / inside if inside > 0 else 0.0), per_cable
 
 
+def band_areas(cov: Coverage, bands: dict[str, np.ndarray]) -> dict[str, float]:
+    """Jacket area (m²) under each label inside `bands`: the confirmation's reasons on its own
+    cells (outside them lie the rings it did not plan)."""
+    out: dict[str, float] = {}
+    for cid, c in cov.cables.items():
+        inside = bands[cid]
+        sums = np.bincount(c.label[inside], c.grid.area[inside], len(c.labels))
+        for name, area in zip(c.labels, sums, strict=True):
+            if area > 0.0:
+                out[name] = out.get(name, 0.0) + float(area)
+    return out
+
+
 def study_preset(spec: StudySpec) -> Preset:
     """The preset with the study's seed and the [design] table's map resolution in [capability]."""
     preset = load_preset(spec.preset)
@@ -219,7 +232,7 @@ def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     return {"confirmed": share, "confirmed_per_cable": share_per_cable,
             "confirmed_total": plan.coverage.total, "viewpoints": len(ctx.sampled),
             "stops": len(plan.stops), "peak_tension_n": peak_tension_n(robot, plan, preset),
-            "area_by_reason_m2": plan.coverage.area_by_label(), "unreached": unreached,
+            "area_by_reason_m2": band_areas(plan.coverage, ctx.bands), "unreached": unreached,
             "counts": plan.counts, "seconds": time.perf_counter() - t0}
 
 
@@ -447,8 +460,8 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
 
 
 def _uncovered(confirm: dict[str, Any]) -> dict[str, Any]:
-    """The chosen design's uncovered jacket: area by reason, the one that binds (module
-    docstring), the area the search left unexplored, every viewpoint."""
+    """The chosen design's uncovered jacket inside the confirmation's bands: area by reason, the
+    one that binds (module docstring), the area the search left unexplored, every viewpoint."""
     areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
     physical = {k: v for k, v in areas.items() if k not in SEARCH_LABELS}
     binding = max(physical, key=physical.get) if physical else None

@@ -101,11 +101,13 @@ class _Context:
     sampled_grown: list[Viewpoint]
     bands: dict[str, np.ndarray]  # per cable, the cells inside the sampled rings' nominal footprints
     viewpoint_params: ViewpointParams
+    inputs: str  # pipeline.inputs_digest: what the preset and the scene's files hold
 
 
 @functools.lru_cache(maxsize=2)
 def _context(spec: StudySpec) -> _Context:
     """Scene, preset, cables and viewpoints of a study, once per process."""
+    from tendonplan.pipeline import inputs_digest
     from tendonplan.scene.scene import load_scene
 
     preset = study_preset(spec)
@@ -120,7 +122,8 @@ def _context(spec: StudySpec) -> _Context:
     bands = {cid: c.covered for cid, c in nominal.cables.items()}
     grown = [_grown(vp, cone_deg) for vp in viewpoints]
     sampled_grown = [_grown(vp, cone_deg) for vp in sampled] if step > 0 else grown
-    return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params)
+    return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params,
+                    inputs_digest(scene, preset))
 
 
 def band_share(cov: Coverage, bands: dict[str, np.ndarray]) -> tuple[float, dict[str, float]]:
@@ -290,7 +293,10 @@ class ResultStore:
 
 
 def _task_key(stage: str, spec: StudySpec, changes: dict[str, Any]) -> str:
-    text = json.dumps([stage, spec.key(), sorted((k, repr(v)) for k, v in changes.items())])
+    """A task's name in the store: its stage, the study (and what its files hold, so a result of an
+    edited preset or scene is not taken for the new one's) and the design's changes."""
+    text = json.dumps([stage, spec.key(), _context(spec).inputs,
+                       sorted((k, repr(v)) for k, v in changes.items())])
     return f"{stage}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
 
 

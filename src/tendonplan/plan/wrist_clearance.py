@@ -1,0 +1,620 @@
+"""Can the probe and the wrist keep their clearance at a viewpoint at all, from any carrier stop?
+
+A viewpoint fixes the tip position p and, within the acceptance cone, the probe axis: whatever the
+stop and the joints, the tip frame's +Z lies within θ of the approach d (θ the IK's angle limit,
+plan/ik_verdict.py `angle_limit_deg`), its roll about that axis is free, and the tip is within the
+IK's position tolerance ε of p. Everything rigidly fixed to the tip frame (for the paper arm: the
+probe rod, the wrist's moving platform and its shaft, all on the joint that carries the tip) is
+then placed by the tip pose alone. Each of these shapes must keep its gap from the scene in any
+valid configuration: the probe its margin to cables (standoff less tolerance) and `clearance_m`
+to the structure, every other link `clearance_m` to both (scene/collision.py). When no tip pose
+in the set lets them, no stop can reach the viewpoint, and the IK need not be asked.
+
+The proof. Write the tip rotation as R = F · S(α, φ) · Rz(ψ): F a fixed frame whose +Z is d,
+S(α, φ) the turn by α ∈ [0, θ] about the horizontal axis (−sin φ, cos φ, 0) of F, ψ the roll;
+every rotation with its +Z within θ of d has this form. A cell of (α, φ, ψ) with centre
+(α_c, φ_c, ψ_c) holds rotations at most
+
+    D = Δα + ω(α_c, Δφ) + Δψ,   cos(ω/2) = 1 − sin²(α_c/2)(1 − cos Δφ)
+
+from its centre's (Δ the half-widths; the geodesic metric of SO(3) is bi-invariant, so the
+three steps α → α_c, φ → φ_c, ψ → ψ_c add up; ω is the angle between two turns by α_c about
+axes Δφ apart). A point x of the body (tip frame) then moves by at most
+2|x| sin((Δα + ω)/2) + 2 r(x) sin(Δψ/2), r(x) its distance from the tip axis (the roll turns about
+it), plus ε for the tip's own offset. With ρ_k and r_k the farthest any point of shape k lies
+from the tip and from the tip axis, every distance of shape k in the cell is at most its distance
+at the centre plus δ_k = 2ρ_k sin((Δα + ω)/2) + 2r_k sin(Δψ/2) + ε (distances are 1-Lipschitz in
+rigid motion). So a cell is empty of valid poses when some shape's distance at the centre is
+below its requirement by more than δ_k, and the viewpoint is blocked when every cell is. Cells
+that are neither provably empty nor clear at their centre are halved along their largest
+contribution to the slack, down to `resolution_deg`; one such cell left, one centre that keeps
+every gap, or the per-viewpoint sample budget spent, and the viewpoint passes. A body that is
+round about the tip axis (the straight probe: a coaxial rod and disc) needs no roll.
+
+Distances, exact or from above (a larger distance only weakens the test, never makes it wrong):
+cables as round capsules (centre-line segments and radius, joint sleeves too; the collision
+world's 16-sided tubes contain them, so a valid pose is at least as far from these), each
+segment against a shape by a golden-section search of the convex distance along the segment;
+the structure with coal, the scene's own mesh (or voxel OcTree), asked only where it could
+settle something (the tip's distance to it less ρ_k bounds shape k's from below). Only
+cylinders, capsules and spheres are read (the distances above are exact for them); other shapes
+are left out, and a robot with none fixed to its tip frame (a Panda's hand is a mesh) passes
+every viewpoint.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+from trimesh.remesh import subdivide_to_size
+
+from tendonplan.config import Checked, checked, ge, gt, integer, le
+from tendonplan.plan.ik_verdict import angle_limit_deg
+from tendonplan.plan.targets import Viewpoint
+from tendonplan.presets import Preset
+from tendonplan.robot.model import Robot
+from tendonplan.robot.selfcollision import geometry_link
+from tendonplan.robot.shapes import bounding_cylinder
+from tendonplan.scene.collision import MAX_EDGE_M, STRUCTURE, ClearanceParams, bvh_model
+from tendonplan.scene.scene import Scene
+
+# Beyond the IK's own position tolerance: coal's GJK and the collision check's rounding (m).
+DISTANCE_EPS_M = 1e-5
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_EXACT = (coal.Cylinder, coal.Capsule, coal.Sphere)
+
+
+@dataclass(frozen=True)
+class WristParams(Checked):
+    """How finely the test searches the cone and the roll, and how long it may."""
+
+    resolution_deg: float = checked(0.5, gt(0.0), le(10.0))  # cells of this rotation radius are not split
+    max_samples: int = checked(6000, integer, ge(1), le(10**7))  # per viewpoint; past it, it passes
+    # along a clipped cable segment: the bracket shrinks to 0.618^20 ≈ 7e-5 of it
+    golden_steps: int = checked(20, integer, ge(1), le(200))
+
+
+class WristStatus(StrEnum):
+    CLEAR = "clear"  # some tip pose in the cone keeps every gap
+    UNPROVEN = "unproven"  # neither shown clear nor shown blocked at the resolution or the budget
+    BLOCKED = "blocked"  # proved: no tip pose in the cone keeps the gaps
+    UNCHECKED = "unchecked"  # no shape fixed to the tip frame that the test can read
+
+
+@dataclass(frozen=True)
+class TipShape:
+    """One collision shape fixed to the tip frame, in the tip frame (m)."""
+
+    name: str  # the geometry object's name
+    link: str
+    probe: bool  # the probe link: only it may come to the standoff of a cable
+    centre: np.ndarray  # (3,)
+    axis: np.ndarray  # (3,) unit
+    radius_m: float
+    half_length_m: float
+    sweep_m: float  # a capsule's or sphere's radius about its core segment
+    reach_m: float  # ρ: its farthest point from the tip origin
+    axis_reach_m: float  # its farthest point from the tip's +Z axis (bounds what a roll moves)
+    geometry: coal.CollisionGeometry
+    tip_T_shape: pin.SE3
+
+    def describe(self) -> str:
+        if isinstance(self.geometry, coal.Cylinder):
+            size = f"cylinder r {self.radius_m * 1e3:.3g} mm × {2e3 * self.half_length_m:.3g} mm"
+        elif isinstance(self.geometry, coal.Capsule):
+            size = f"capsule r {self.sweep_m * 1e3:.3g} mm × {2e3 * self.half_length_m:.3g} mm"
+        else:
+            size = f"sphere r {self.sweep_m * 1e3:.3g} mm"
+        tilt = math.degrees(math.acos(float(np.clip(abs(self.axis[2]), 0.0, 1.0))))
+        return (f"{self.name} ({self.link}: {size}, centre {-self.centre[2] * 1e3:.3g} mm behind the "
+                f"tip, axis {tilt:.3g}° off the tip axis)")
+
+
+@dataclass(frozen=True)
+class TipBody:
+    """The collision shapes fixed to a robot's tip frame, read from its model."""
+
+    shapes: tuple[TipShape, ...]
+    symmetric: bool  # every shape is round about the tip's +Z: the roll changes nothing
+
+    @classmethod
+    def of_robot(cls, robot: Robot) -> TipBody:
+        """The cylinders, capsules and spheres on the joint that carries the tip frame, placed by
+        the model's fixed placements (for the paper arm: the `probe_mount` joint, bend included)."""
+        model = robot.model
+        tip = model.frames[robot.tip_frame_id]
+        probe_link = _probe_link(robot)
+        shapes = []
+        for g in robot.collision_model.geometryObjects:
+            if g.parentJoint != tip.parentJoint or not isinstance(g.geometry, _EXACT):
+                continue
+            tip_T_shape = tip.placement.inverse() * g.placement
+            cyl = bounding_cylinder(g.geometry)  # exact for these three kinds
+            centre = tip_T_shape.act(np.asarray(cyl.centre, dtype=float))
+            axis = tip_T_shape.rotation @ np.asarray(cyl.axis, dtype=float)
+            link = geometry_link(model, g)
+            # off the tip axis: the centre's offset, plus half the length along the axis's own
+            # offset, plus the radius (every direction across the axis has a horizontal one)
+            across = (math.hypot(centre[0], centre[1]) + cyl.half_length * math.hypot(axis[0], axis[1])
+                      + cyl.radius + cyl.sweep)
+            shapes.append(TipShape(g.name, link, link == probe_link, centre, axis, float(cyl.radius),
+                                   float(cyl.half_length), float(cyl.sweep),
+                                   _farthest(centre, axis, cyl.radius, cyl.half_length) + cyl.sweep,
+                                   across, g.geometry, tip_T_shape))
+        symmetric = all(_round_about_z(s) for s in shapes)
+        return cls(tuple(shapes), symmetric)
+
+    def describe(self) -> str:
+        if not self.shapes:
+            return "no cylinder, capsule or sphere fixed to the tip frame: nothing to test"
+        roll = "round about the tip axis" if self.symmetric else "rolls searched"
+        return "; ".join(s.describe() for s in self.shapes) + f"; {roll}"
+
+
+def _probe_link(robot: Robot) -> str | None:
+    """The link carrying the tip frame, as the collision world names it (the first link with
+    geometry up the frame tree from the tip)."""
+    model = robot.model
+    links = {geometry_link(model, g) for g in robot.collision_model.geometryObjects}
+    frame = robot.tip_frame_id
+    while True:
+        f = model.frames[frame]
+        if f.type == pin.FrameType.BODY and f.name in links:
+            return f.name
+        if frame == 0:
+            return None
+        frame = f.parentFrame
+
+
+def _farthest(centre: np.ndarray, axis: np.ndarray, radius: float, half: float) -> float:
+    """The largest |x| over a solid cylinder: on a rim, at one end, on the side away from 0."""
+    along = float(centre @ axis)
+    across = float(np.linalg.norm(centre - along * axis))
+    return max(math.hypot(along + s * half, across + radius) for s in (-1.0, 1.0))
+
+
+def _round_about_z(s: TipShape) -> bool:
+    on_axis = math.hypot(s.centre[0], s.centre[1]) < 1e-12
+    along = s.axis[0] ** 2 + s.axis[1] ** 2 < 1e-24 or (s.radius_m == 0.0 and s.half_length_m == 0.0)
+    return on_axis and along
+
+
+@dataclass(frozen=True)
+class WristVerdict:
+    """One viewpoint's answer: whether it passes, and the best tip pose the search tried."""
+
+    status: WristStatus
+    best_distance_m: float  # at the best pose tried: the binding shape's distance ...
+    required_m: float  # ... and the gap it must keep
+    shape: str  # the binding shape (TipShape.describe's name)
+    obstacle: str  # "cable <id>" or "structure"
+    samples: int  # tip poses tried
+
+    @property
+    def passed(self) -> bool:
+        return self.status is not WristStatus.BLOCKED
+
+    def reason(self, cone_deg: float) -> str:
+        if self.status is not WristStatus.BLOCKED:
+            return ""
+        return (f"no probe axis within {cone_deg:.3g}° of the approach (and no roll about it) lets the "
+                f"parts fixed to the tip keep their clearance, from any stop: at best {self.shape} is "
+                f"{self.best_distance_m * 1e3:.3g} mm from {self.obstacle}, {self.required_m * 1e3:.3g} mm "
+                f"needed ({self.samples} tip poses tried)")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"status": str(self.status), "passed": self.passed, "best_distance_m": self.best_distance_m,
+                "required_m": self.required_m, "shape": self.shape, "obstacle": self.obstacle,
+                "samples": self.samples}
+
+
+@dataclass
+class WristClearance:
+    """The test over many viewpoints: one verdict each, the body it read, its cost."""
+
+    verdicts: list[WristVerdict]
+    body: TipBody
+    cone_deg: float
+    seconds: float
+
+    @property
+    def passed(self) -> np.ndarray:
+        return np.array([v.passed for v in self.verdicts], dtype=bool)
+
+    def summary(self) -> dict[str, Any]:
+        counts: dict[str, int] = {}
+        for v in self.verdicts:
+            counts[str(v.status)] = counts.get(str(v.status), 0) + 1
+        n = max(1, len(self.verdicts))
+        return {"viewpoints": len(self.verdicts), "by_status": dict(sorted(counts.items())),
+                "cone_deg": self.cone_deg, "seconds": self.seconds,
+                "ms_per_viewpoint": 1e3 * self.seconds / n, "body": self.body.describe()}
+
+
+# --- the search ------------------------------------------------------------------------------
+
+
+@dataclass
+class _Cells:
+    """Cells of (α, φ, ψ) per viewpoint: their lower corners and widths (rad)."""
+
+    v: np.ndarray  # (N,) viewpoint index
+    lo: np.ndarray  # (N, 3) α, φ, ψ
+    width: np.ndarray  # (N, 3)
+
+    def centres(self) -> np.ndarray:
+        return self.lo + 0.5 * self.width
+
+    def contributions(self) -> np.ndarray:
+        """(N, 3): each parameter's share of the cell's rotation radius D (module docstring)."""
+        half = 0.5 * self.width
+        alpha_c = self.lo[:, 0] + half[:, 0]
+        cos_half = 1.0 - np.sin(0.5 * alpha_c) ** 2 * (1.0 - np.cos(np.minimum(half[:, 1], math.pi)))
+        omega = 2.0 * np.arccos(np.clip(cos_half, -1.0, 1.0))
+        return np.column_stack([half[:, 0], omega, half[:, 2]])
+
+    def split(self, keep: np.ndarray, weights: np.ndarray) -> _Cells:
+        """The kept cells halved along their largest contribution to the slack (D's parts times
+        what a turn of each moves the body by)."""
+        k = np.argmax(self.contributions()[keep] * weights, axis=1)
+        lo, width, v = self.lo[keep], self.width[keep].copy(), self.v[keep]
+        rows = np.arange(len(k))
+        width[rows, k] *= 0.5
+        upper = lo.copy()
+        upper[rows, k] += width[rows, k]
+        return _Cells(np.concatenate([v, v]), np.concatenate([lo, upper]), np.concatenate([width, width]))
+
+
+def _frames(approaches: np.ndarray) -> np.ndarray:
+    """(V, 3, 3) rotations whose third column is each unit approach."""
+    d = approaches / np.linalg.norm(approaches, axis=1, keepdims=True)
+    helper = np.where(np.abs(d[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(helper, d)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.stack([u, np.cross(d, u), d], axis=2)
+
+
+def _rotations(frames: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """F · S(α, φ) · Rz(ψ) per row of (α, φ, ψ) (module docstring)."""
+    a, phi, psi = params.T
+    axis = np.column_stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)])
+    K = np.zeros((len(a), 3, 3))
+    K[:, 0, 2], K[:, 1, 2] = axis[:, 1], -axis[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -axis[:, 1], axis[:, 0]
+    S = np.eye(3) + np.sin(a)[:, None, None] * K + (1.0 - np.cos(a))[:, None, None] * (K @ K)
+    c, s = np.cos(psi), np.sin(psi)
+    Rz = np.zeros((len(a), 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    return frames @ S @ Rz
+
+
+class _Scene:
+    """What the shapes are measured against: per viewpoint and shape, the capsule segments near
+    enough to matter; the structure in coal, and which shapes it can come near at all."""
+
+    def __init__(self, scene: Scene, positions: np.ndarray, reach_m: np.ndarray) -> None:
+        tubes = [(a, b, r, k) for k, c in enumerate(scene.cables) for xyz, r in c.tubes()
+                 for a, b in itertools.pairwise(xyz)]
+        self.cable_ids = [c.id for c in scene.cables]
+        self.segments = [_segments(positions, tubes, float(r)) for r in reach_m]
+        self.structure = _structure_object(scene)
+        self.structure_m = self._structure_distances(positions)
+
+    def _structure_distances(self, P: np.ndarray) -> np.ndarray:
+        """(V,) each tip's distance to the structure: less a shape's reach, it bounds the shape's
+        distance from below at every pose with the tip there (inf without a structure)."""
+        d = np.full(len(P), np.inf)
+        if self.structure is None:
+            return d
+        point = coal.Sphere(1e-9)
+        req, res = coal.DistanceRequest(), coal.DistanceResult()
+        identity = coal.Transform3s()
+        for i, p in enumerate(P):
+            res.clear()
+            d[i] = coal.distance(point, coal.Transform3s(np.eye(3), p), self.structure, identity, req, res)
+        return d
+
+
+@dataclass
+class _Segments:
+    """Per viewpoint, capsule segments clipped to a ball about the tip, padded to one width."""
+
+    a: np.ndarray  # (V, M, 3)
+    b: np.ndarray  # (V, M, 3)
+    r: np.ndarray  # (V, M) jacket radius
+    cable: np.ndarray  # (V, M) index into the scene's cables
+    valid: np.ndarray  # (V, M)
+
+
+def _segments(P: np.ndarray, tubes: list, reach_m: float) -> _Segments:
+    """Each capsule's axis clipped to the ball of radius reach + its radius about each tip:
+    beyond it the jacket is farther than reach from the tip, so farther than any requirement
+    from every point of the shape (reach_m includes the largest requirement)."""
+    V = len(P)
+    if not tubes:
+        return _Segments(np.zeros((V, 0, 3)), np.zeros((V, 0, 3)), np.zeros((V, 0)),
+                         np.zeros((V, 0), dtype=int), np.zeros((V, 0), dtype=bool))
+    A = np.array([t[0] for t in tubes])
+    ab = np.array([t[1] for t in tubes]) - A
+    r = np.array([t[2] for t in tubes])
+    owner = np.array([t[3] for t in tubes])
+    L2 = (ab * ab).sum(axis=1)
+    rel = A[None, :, :] - P[:, None, :]  # (V, S, 3)
+    # |rel + t ab|² = (reach + r)²: where the axis enters and leaves the ball
+    bq = (rel * ab[None]).sum(axis=2) / L2
+    cq = ((rel * rel).sum(axis=2) - (reach_m + r[None, :]) ** 2) / L2
+    disc = bq**2 - cq
+    root = np.sqrt(np.maximum(disc, 0.0))
+    t0, t1 = np.maximum(-bq - root, 0.0), np.minimum(-bq + root, 1.0)
+    hit = (disc > 0.0) & (t1 > t0)
+    m = int(hit.sum(axis=1).max())
+    out = _Segments(np.zeros((V, m, 3)), np.zeros((V, m, 3)), np.zeros((V, m)),
+                    np.zeros((V, m), dtype=int), np.zeros((V, m), dtype=bool))
+    for v in range(V):
+        idx = np.flatnonzero(hit[v])
+        n = len(idx)
+        out.a[v, :n] = A[idx] + t0[v, idx, None] * ab[idx]
+        out.b[v, :n] = A[idx] + t1[v, idx, None] * ab[idx]
+        out.r[v, :n], out.cable[v, :n], out.valid[v, :n] = r[idx], owner[idx], True
+    return out
+
+
+def _structure_object(scene: Scene) -> coal.CollisionGeometry | None:
+    """The scene's structure as the collision world holds it (its triangles split to short edges,
+    or its voxels as an OcTree), uncropped."""
+    if scene.mesh is not None:
+        vertices, faces = subdivide_to_size(np.asarray(scene.mesh.vertices, dtype=float),
+                                            np.asarray(scene.mesh.faces), MAX_EDGE_M)
+        return bvh_model(vertices, faces)
+    if scene.voxels is not None and len(scene.voxels):
+        return coal.makeOctree(np.ascontiguousarray(scene.voxels, dtype=float), scene.voxel_m)
+    return None
+
+
+def _cylinder_segment_distance(shape: TipShape, centre: np.ndarray, axis: np.ndarray, a: np.ndarray,
+                               b: np.ndarray, steps: int) -> np.ndarray:
+    """Distance from each segment a-b (..., M, 3) to the shape placed at centre, axis (..., 3),
+    from above: the convex distance along the segment is minimised by golden section and the
+    smallest value met is returned (each is the distance of a point of the segment)."""
+    va, vb = a - centre[:, None, :], b - centre[:, None, :]
+    za, zb = (va * axis[:, None, :]).sum(-1), (vb * axis[:, None, :]).sum(-1)
+    wa, wb = va - za[..., None] * axis[:, None, :], vb - zb[..., None] * axis[:, None, :]
+    dw = wb - wa
+    A, B, C = (wa * wa).sum(-1), (wa * dw).sum(-1), (dw * dw).sum(-1)
+    dz = zb - za
+    R, h = shape.radius_m, shape.half_length_m
+
+    def f(t: np.ndarray) -> np.ndarray:
+        rho = np.sqrt(np.maximum(A + t * (2.0 * B + t * C), 0.0))
+        return np.hypot(np.maximum(rho - R, 0.0), np.maximum(np.abs(za + t * dz) - h, 0.0))
+
+    lo, hi = np.zeros_like(A), np.ones_like(A)
+    x1, x2 = hi - _GOLDEN, lo + _GOLDEN
+    f1, f2 = f(x1), f(x2)
+    best = np.minimum(np.minimum(f(lo), f(hi)), np.minimum(f1, f2))
+    for _ in range(steps):
+        left = f1 <= f2
+        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
+        kept_x, kept_f = np.where(left, x1, x2), np.where(left, f1, f2)
+        new = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+        fn = f(new)
+        best = np.minimum(best, fn)
+        x1, f1 = np.where(left, new, kept_x), np.where(left, fn, kept_f)
+        x2, f2 = np.where(left, kept_x, new), np.where(left, kept_f, fn)
+    return best - shape.sweep_m
+
+
+class _Search:
+    """The branch and bound of every viewpoint at once, level by level (module docstring).
+
+    Each pose has two margins per shape (distance less requirement): to the cables (column 2k)
+    and to the structure (2k + 1), and what each is measured to (a cable index, or -1)."""
+
+    def __init__(self, body: TipBody, world: _Scene, positions: np.ndarray, approaches: np.ndarray,
+                 cone_rad: float, required: tuple[np.ndarray, float], position_tol_m: float,
+                 params: WristParams) -> None:
+        self.body, self.world, self.P, self.params = body, world, positions, params
+        self.F = _frames(approaches)
+        self.cone = cone_rad
+        self.req_cable, self.req_structure = required
+        self.rho = np.array([s.reach_m for s in body.shapes])
+        self.rho_axis = np.array([s.axis_reach_m for s in body.shapes])
+        self.kills = np.zeros(len(body.shapes), dtype=int)
+        # what a turn of each parameter moves the body by, per radian: it decides where to split
+        self.weights = np.array([self.rho.max(), self.rho.max(), self.rho_axis.max()])
+        self.slack0 = position_tol_m + DISTANCE_EPS_M
+        V = len(positions)
+        self.status = np.full(V, WristStatus.UNPROVEN, dtype=object)
+        self.open = np.ones(V, dtype=bool)
+        self.samples = np.zeros(V, dtype=int)
+        self.best = np.full(V, -np.inf)  # the best pose's smallest margin
+        self.best_column = np.full(V, -1)
+        self.best_obstacle = np.full(V, -2)
+        self._req, self._res = coal.DistanceRequest(), coal.DistanceResult()
+
+    def run(self) -> None:
+        V = len(self.P)
+        roll = 1 if self.body.symmetric else 8
+        # The approach itself first: most viewpoints are clear there and need nothing more.
+        psi = np.linspace(0.0, 2 * math.pi, roll, endpoint=False)
+        v0 = np.repeat(np.arange(V), roll)
+        self._evaluate(v0, np.column_stack([np.zeros(len(v0)), np.zeros(len(v0)), np.tile(psi, V)]),
+                       np.zeros((len(v0), 2)))
+        n_alpha = max(1, math.ceil(math.degrees(self.cone) / 4.0))
+        lo, width = _grid([(0.0, self.cone, n_alpha), (0.0, 2 * math.pi, 6),
+                           (0.0, 2 * math.pi, 1 if self.body.symmetric else 8)])
+        if self.body.symmetric:
+            width[:, 2] = 0.0  # the roll changes nothing: no ψ term in D
+        open_v = np.flatnonzero(self.open)
+        cells = _Cells(np.repeat(open_v, len(lo)), np.tile(lo, (len(open_v), 1)),
+                       np.tile(width, (len(open_v), 1)))
+        while len(cells.v):
+            cells = self._level(cells)
+        self.status[self.open] = WristStatus.BLOCKED  # every cell of theirs was shown empty
+
+    def _level(self, cells: _Cells) -> _Cells:
+        """Evaluate the cells' centres, settle what they settle, return the cells still open."""
+        keep = self.open[cells.v]
+        cells = _Cells(cells.v[keep], cells.lo[keep], cells.width[keep])
+        parts = cells.contributions()
+        D = parts.sum(axis=1)
+        turns = np.column_stack([parts[:, 0] + parts[:, 1], parts[:, 2]])
+        alive = self._evaluate(cells.v, cells.centres(), turns)
+        fine = alive & (D <= math.radians(self.params.resolution_deg))
+        self._settle(np.unique(cells.v[fine]), WristStatus.UNPROVEN)
+        alive &= self.open[cells.v]
+        children = 2 * np.bincount(cells.v[alive], minlength=len(self.P))
+        self._settle(np.flatnonzero(children + self.samples > self.params.max_samples), WristStatus.UNPROVEN)
+        alive &= self.open[cells.v]
+        return cells.split(alive, self.weights)
+
+    def _settle(self, vs: np.ndarray, status: WristStatus) -> None:
+        vs = vs[self.open[vs]]
+        self.status[vs] = status
+        self.open[vs] = False
+
+    def _evaluate(self, v: np.ndarray, params: np.ndarray, turns: np.ndarray) -> np.ndarray:
+        """Measure the shapes at the poses (viewpoint v, params); settle the viewpoints with a pose
+        clear of every gap; return which cells may hold a valid pose. `turns` (N, 2): the cell's
+        rotation radius without the roll (Δα + ω) and its roll half-width Δψ."""
+        R = _rotations(self.F[v], params)
+        slack = (2.0 * self.rho[None, :] * np.sin(0.5 * np.minimum(turns[:, [0]], math.pi))
+                 + 2.0 * self.rho_axis[None, :] * np.sin(0.5 * np.minimum(turns[:, [1]], math.pi))
+                 + self.slack0)
+        np.add.at(self.samples, v, 1)
+        margins = np.full((len(v), 2 * len(self.body.shapes)), np.inf)
+        obstacle = np.full(margins.shape, -1)
+        alive = np.ones(len(v), dtype=bool)
+        for k in np.argsort(-self.kills, kind="stable"):  # the shapes that settle most, first
+            rows = np.flatnonzero(alive)
+            dead = self._cables(int(k), v[rows], R[rows], slack[rows, k], rows, margins, obstacle)
+            alive[rows[dead]] = False
+            self.kills[k] += dead.sum()
+        unknown = self._structure(v, R, slack, margins, alive)
+        self._record(v, margins, obstacle)
+        clear = alive & ~unknown & (margins >= 0.0).all(axis=1)
+        self._settle(np.unique(v[clear]), WristStatus.CLEAR)
+        return alive
+
+    def _cables(self, k: int, v: np.ndarray, R: np.ndarray, slack: np.ndarray, rows: np.ndarray,
+                margins: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
+        """Shape k's margins to the cables at the given rows; which of them it shows empty."""
+        seg = self.world.segments[k]
+        if not seg.valid.shape[1] or not len(v):
+            return np.zeros(len(v), dtype=bool)
+        s = self.body.shapes[k]
+        d = _cylinder_segment_distance(s, self.P[v] + R @ s.centre, R @ s.axis, seg.a[v], seg.b[v],
+                                       self.params.golden_steps) - seg.r[v]
+        d = np.where(seg.valid[v], d, np.inf)
+        j = np.argmin(d, axis=1)
+        m = d[np.arange(len(v)), j] - self.req_cable[k]
+        margins[rows, 2 * k] = m
+        obstacle[rows, 2 * k] = seg.cable[v, j]
+        return m + slack < 0.0
+
+    def _structure(self, v: np.ndarray, R: np.ndarray, slack: np.ndarray, margins: np.ndarray,
+                   alive: np.ndarray) -> np.ndarray:
+        """coal's distances of the open cells to the structure, only where one could settle
+        something: empty the cell, or clear a pose whose cable margins are all met. Returns the
+        poses left with a structure margin unknown (and possibly short)."""
+        lower = self.world.structure_m[v][:, None] - self.rho[None, :] - self.req_structure  # margin ≥ this
+        candidate = (margins[:, 0::2] >= 0.0).all(axis=1)
+        short = lower < 0.0
+        need = short & ((lower + slack < 0.0) | candidate[:, None])
+        need &= (alive & self.open[v])[:, None]
+        unknown = (short & ~need).any(axis=1)
+        margins[:, 1::2] = np.where(short, margins[:, 1::2], lower)
+        identity = coal.Transform3s()
+        for i in np.flatnonzero(need.any(axis=1)):
+            for k in np.flatnonzero(need[i]):
+                s = self.body.shapes[k]
+                place = coal.Transform3s(R[i] @ s.tip_T_shape.rotation,
+                                         self.P[v[i]] + R[i] @ s.tip_T_shape.translation)
+                self._res.clear()
+                d = coal.distance(s.geometry, place, self.world.structure, identity, self._req, self._res)
+                margins[i, 2 * k + 1] = d - self.req_structure
+                if margins[i, 2 * k + 1] + slack[i, k] < 0.0:
+                    alive[i] = False
+                    break
+        return unknown
+
+    def _record(self, v: np.ndarray, margins: np.ndarray, obstacle: np.ndarray) -> None:
+        """Keep, per viewpoint, the pose whose smallest margin is the largest yet."""
+        j = np.argmin(margins, axis=1)
+        rows = np.arange(len(v))
+        worst = margins[rows, j]
+        order = np.lexsort((worst, v))  # by viewpoint, then margin: each group's last is its best
+        last = np.flatnonzero(np.r_[v[order][1:] != v[order][:-1], True]) if len(v) else np.zeros(0, int)
+        idx = order[last]
+        vv = v[idx]
+        better = np.isfinite(worst[idx]) & (worst[idx] > self.best[vv])
+        idx, vv = idx[better], vv[better]
+        self.best[vv] = worst[idx]
+        self.best_column[vv] = j[idx]
+        self.best_obstacle[vv] = obstacle[idx, j[idx]]
+
+    def verdict(self, i: int, cable_ids: Sequence[str]) -> WristVerdict:
+        column = int(self.best_column[i])
+        if column < 0:
+            return WristVerdict(self.status[i], math.inf, 0.0, "", "", int(self.samples[i]))
+        k = column // 2
+        req = float(self.req_cable[k] if column % 2 == 0 else self.req_structure)
+        what = STRUCTURE if column % 2 else f"cable {cable_ids[int(self.best_obstacle[i])]}"
+        return WristVerdict(self.status[i], float(self.best[i]) + req, req, self.body.shapes[k].name, what,
+                            int(self.samples[i]))
+
+
+def _grid(ranges: Sequence[tuple[float, float, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower corners and widths of the product grid of (start, stop, n) ranges."""
+    axes = [start + (stop - start) * np.arange(n) / n for start, stop, n in ranges]
+    lo = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(ranges))
+    width = np.array([(stop - start) / n for start, stop, n in ranges])
+    return lo, np.tile(width, (len(lo), 1))
+
+
+def wrist_clearance(robot: Robot, scene: Scene, positions: np.ndarray, approaches: np.ndarray, *,
+                    cone_deg: float, clearance: ClearanceParams, position_tol_m: float,
+                    params: WristParams | None = None) -> WristClearance:
+    """The test of every viewpoint (tip position, approach; scene frame, m) at once.
+
+    cone_deg: the largest angle of the probe axis from the approach that reaches a viewpoint
+    (the IK's, `angle_limit_deg`); position_tol_m: how far the tip may be from it."""
+    t0 = time.perf_counter()
+    params = params or WristParams()
+    body = TipBody.of_robot(robot)
+    P = np.asarray(positions, dtype=float).reshape(-1, 3)
+    D = np.asarray(approaches, dtype=float).reshape(-1, 3)
+    if not body.shapes or not len(P):
+        verdicts = [WristVerdict(WristStatus.UNCHECKED, math.inf, 0.0, "", "", 0)] * len(P)
+        return WristClearance(verdicts, body, cone_deg, time.perf_counter() - t0)
+    probe_margin = max(clearance.probe_standoff_m - clearance.probe_tolerance_m, 0.0)
+    req_cable = np.array([probe_margin if s.probe else clearance.clearance_m for s in body.shapes])
+    # Beyond this from the tip nothing can come within any requirement of shape k.
+    reach = (np.array([s.reach_m for s in body.shapes]) + position_tol_m
+             + max(clearance.clearance_m, probe_margin) + DISTANCE_EPS_M)
+    world = _Scene(scene, P, reach)
+    search = _Search(body, world, P, D, math.radians(cone_deg), (req_cable, clearance.clearance_m),
+                     position_tol_m, params)
+    search.run()
+    verdicts = [search.verdict(i, world.cable_ids) for i in range(len(P))]
+    return WristClearance(verdicts, body, cone_deg, time.perf_counter() - t0)
+
+
+def check_viewpoints(robot: Robot, scene: Scene, viewpoints: Sequence[Viewpoint], preset: Preset,
+                     params: WristParams | None = None) -> WristClearance:
+    """`wrist_clearance` for the stops stage's viewpoints with the preset's cone, IK tolerances
+    and clearances."""
+    cone = angle_limit_deg(preset.ik, preset.probe.acceptance_deg)
+    P = np.array([vp.position for vp in viewpoints]).reshape(-1, 3)
+    D = np.array([vp.approach for vp in viewpoints]).reshape(-1, 3)
+    return wrist_clearance(robot, scene, P, D, cone_deg=cone, clearance=preset.clearance,
+                           position_tol_m=preset.ik.position_tol_m, params=params)

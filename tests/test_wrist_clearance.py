@@ -1,5 +1,5 @@
 """The wrist-clearance prefilter: the bound it rests on, its distances, that it never rejects a
-viewpoint a valid configuration reaches, and that it does reject."""
+viewpoint a valid configuration reaches, that it does reject, and what it buys the stops stage."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ from test_stops import SMALL_PRESET
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKSolver
-from tendonplan.plan.stops import score_pairs, solve_viewpoint
+from tendonplan.plan.stop_plan import plan_stops
+from tendonplan.plan.stops import StopSelector, ViewpointStatus, score_pairs, solve_viewpoint
+from tendonplan.plan.stops_reasons import WRIST_BLOCKED
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.plan.wrist_clearance import (
     TipBody,
@@ -259,3 +261,50 @@ def test_a_robot_it_cannot_read_passes_everything(panda, scene, preset) -> None:
     vps = scene_viewpoints([c for c in scene.cables if c.id == WALL_CABLE])
     res = check_viewpoints(panda, scene, vps, preset)
     assert res.passed.all() and {v.status for v in res.verdicts} == {WristStatus.UNCHECKED}
+
+
+# --- what it buys the stops stage -------------------------------------------------------------
+
+
+def test_the_switch_spends_the_ik_budget_on_reachable_viewpoints(scene, preset, maps_dir,
+                                                                 monkeypatch) -> None:
+    """The small case of tests/test_stops.py (L3-C, 80 IK calls): with the prefilter the same
+    budget reaches at least the coverage without it, and no IK call goes to a viewpoint the
+    filter rejects (without it, measured 37 of 86); those viewpoints carry its reason."""
+    robot = paper_arm_robot()
+    cables = [c for c in scene.cables if c.id == "L3-C"]
+    vps = scene_viewpoints(cables)
+    hopeless = {v for v, verdict in enumerate(check_viewpoints(robot, scene, vps, preset).verdicts)
+                if not verdict.passed}
+    calls: list[int] = []
+    store = StopSelector.store
+
+    def counted(self, c, v, res):
+        calls.append(v)
+        return store(self, c, v, res)
+
+    monkeypatch.setattr(StopSelector, "store", counted)
+    runs = {}
+    for on in (False, True):
+        calls.clear()
+        params = dataclasses.replace(preset.stops, wrist_prefilter=on)
+        plan = plan_stops(robot, scene, preset, cables=cables, params=params, capability=preset.capability,
+                          cache_dir=maps_dir)
+        runs[on] = (plan, len(calls), sum(v in hopeless for v in calls))
+    (off, off_calls, off_hopeless), (on, on_calls, on_hopeless) = runs[False], runs[True]
+    numbers = (f"coverage {off.coverage.total:.2%} -> {on.coverage.total:.2%}, IK calls on rejected "
+               f"viewpoints {off_hopeless}/{off_calls} -> {on_hopeless}/{on_calls}")
+    assert on.counts["ik_calls_selection"] == off.counts["ik_calls_selection"] == preset.stops.max_ik_calls
+    assert on.coverage.total >= off.coverage.total, numbers
+    assert on_hopeless == 0 < off_hopeless, numbers
+    assert on.counts["wrist_rejected"] > 0 and "wrist_rejected" not in off.counts
+    index = {vp.id: v for v, vp in enumerate(vps)}
+    for plan in (off, on):  # and without the filter the IK reached none of them either
+        assert not any(index[o.viewpoint.id] in hopeless for o in plan.outcomes
+                       if o.status is ViewpointStatus.REACHED)
+    rejected = [o for o in on.outcomes if o.category == WRIST_BLOCKED]
+    assert 0 < len(rejected) <= on.counts["wrist_rejected"]
+    for o in rejected:
+        assert o.status is ViewpointStatus.COLLISION and index[o.viewpoint.id] in hopeless
+        assert "mm needed" in o.reason and ("from cable " in o.reason or "from structure" in o.reason)
+    print(numbers)

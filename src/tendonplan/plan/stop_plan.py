@@ -30,12 +30,14 @@ from tendonplan.plan.stops import (
     StopsStatus,
     ViewpointOutcome,
     ViewpointStatus,
+    _Pairs,
     order_along,
     prune_stops,
     score_pairs,
 )
 from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, SolveMany, diagnose
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
+from tendonplan.plan.wrist_clearance import check_viewpoints
 from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
 from tendonplan.scene.cables import Cable
@@ -126,6 +128,8 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         params.min_score, progress)
     lap("map_scores")
+    wrist = _wrist_prefilter(robot, scene, viewpoints, pairs, preset) if params.wrist_prefilter else {}
+    lap("wrist_prefilter")
     cover = CoverGrid(cables, viewpoints, GridParams(params.selection_axial_m, params.selection_angle_deg))
     arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance)
     ik = IKSolver(arm, preset.ik, collision=world)
@@ -149,9 +153,23 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
                                  f"{len(viewpoints)} viewpoints; see each viewpoint's reason")
     counts = {"candidate_stops": len(candidates), "pairs_scored": pairs.scored,
               "pairs_likely": int(sum(len(v) for v in pairs.vps)), "ik_calls": selector.ik_calls,
-              "ik_calls_selection": greedy_calls, "greedy_stops": len(chosen), "stops": len(stops)}
+              "ik_calls_selection": greedy_calls, "greedy_stops": len(chosen), "stops": len(stops),
+              **wrist}
     timings["ik_solving"] = selector.ik_s
     return StopPlan(status, reason, stops, outcomes, cov, timings, counts)
+
+
+def _wrist_prefilter(robot: Robot, scene: Scene, viewpoints: Sequence[Viewpoint], pairs: _Pairs,
+                     preset: Preset) -> dict[str, int]:
+    """Take out of every stop's likely pairs the viewpoints where no probe axis in the cone lets
+    the parts fixed to the tip keep their clearance (plan/wrist_clearance.py): the test depends on
+    the viewpoint alone, so it runs once per viewpoint that some stop calls likely."""
+    likely = np.unique(np.concatenate(pairs.vps)) if pairs.vps else np.zeros(0, dtype=int)
+    test = check_viewpoints(robot, scene, [viewpoints[v] for v in likely], preset)
+    rejected = {int(v): verdict.reason(test.cone_deg)
+                for v, verdict in zip(likely, test.verdicts, strict=True) if not verdict.passed}
+    dropped = pairs.drop(rejected)
+    return {"wrist_tested": len(likely), "wrist_rejected": len(rejected), "pairs_dropped_wrist": dropped}
 
 
 def _refuse_cables_outside(scene: Scene, cables: Sequence[Cable]) -> None:

@@ -81,6 +81,9 @@ class StopsParams(Checked):
     max_ik_calls: int = checked(20000, integer, ge(0), le(10**8))  # the selection's IK budget
     selection_axial_m: float = checked(0.01, gt(0.0), le(1.0))  # the cover's grid (coarser than the report's)
     selection_angle_deg: float = checked(5.0, gt(0.0), le(90.0))
+    # drop the viewpoints where no probe axis in the cone lets the wrist keep its clearance, from
+    # any stop (plan/wrist_clearance.py), before the IK spends its budget on them
+    wrist_prefilter: bool = True
 
 
 @dataclass
@@ -124,6 +127,19 @@ class _Pairs:
     within_reach: np.ndarray  # (V,) candidate stops within geometric reach of each viewpoint
     best_score: np.ndarray  # (V,) the best map score over all candidate stops
     scored: int  # pairs scored
+    # viewpoints taken out of every stop's likely pairs: no stop can reach them (the reason why)
+    rejected: dict[int, str] = field(default_factory=dict)
+
+    def drop(self, rejected: Mapping[int, str]) -> int:
+        """Take the rejected viewpoints out of every candidate's likely pairs; the pairs dropped."""
+        self.rejected.update(rejected)
+        gone = np.array(sorted(rejected), dtype=int)
+        dropped = 0
+        for c, vps in enumerate(self.vps):
+            keep = ~np.isin(vps, gone)
+            dropped += int((~keep).sum())
+            self.vps[c], self.scores[c] = vps[keep], self.scores[c][keep]
+        return dropped
 
 
 class CoverGrid:

@@ -1,13 +1,16 @@
-"""Why a viewpoint is not reached: the capability maps first, then the IK's own diagnosis.
+"""Why a viewpoint is not reached: the wrist's clearance, the capability maps, then the IK's own
+diagnosis.
 
-A viewpoint that no candidate stop's map calls likely is out of reach (no stop within the arm's
-reach), or has no valid configuration near it in any map (limits, σmin, tensions at every tilt),
-or is unlikely (the best map score is below the selection threshold). Otherwise the scene-aware
-IK is run from the `diagnose_stops` best-scoring candidate stops (the answers of the selection are
-reused) and the verdict closest to success names the binding constraint: a collision, and with
-what; tension-infeasible; singular; out of reach. Past `max_diagnoses` viewpoints, the nearest
-diagnosed viewpoint on the same side of the same cable (within INHERIT_M) lends its verdict,
-said so in the reason; the rest are "not diagnosed".
+A viewpoint where no probe axis in the cone lets the parts fixed to the tip keep their clearance
+(plan/wrist_clearance.py, a proof that holds for every stop) is a collision, and the IK is not
+asked. A viewpoint that no candidate stop's map calls likely is out of reach (no stop within the
+arm's reach), or has no valid configuration near it in any map (limits, σmin, tensions at every
+tilt), or is unlikely (the best map score is below the selection threshold). Otherwise the
+scene-aware IK is run from the `diagnose_stops` best-scoring candidate stops (the answers of the
+selection are reused) and the verdict closest to success names the binding constraint: a
+collision, and with what; tension-infeasible; singular; out of reach. Past `max_diagnoses`
+viewpoints, the nearest diagnosed viewpoint on the same side of the same cable (within INHERIT_M)
+lends its verdict, said so in the reason; the rest are "not diagnosed".
 
 The category is the coverage label of the viewpoint's patch; the reason is the detail.
 """
@@ -32,6 +35,7 @@ NO_VALID = "no valid configuration (capability map)"
 UNLIKELY = "unlikely (capability map)"
 NOT_DIAGNOSED = "not diagnosed"
 UNASSIGNED = "reachable, no chosen stop"
+WRIST_BLOCKED = "collision: the wrist cannot keep its clearance"
 INHERIT_M = 0.3
 # Verdicts closest to success first: a collision means limits, σ and tensions could all be met.
 _RANK = {"collision": 0, "tension-infeasible": 1, "singular": 2, "unreachable": 3, "solver-failure": 4}
@@ -131,7 +135,10 @@ def diagnose(outcomes: Sequence[ViewpointOutcome], sel: StopSelector, params: St
     done: list[int] = []
     for k, v in enumerate(todo):
         o = outcomes[v]
-        if v not in likely:
+        if v in sel.pairs.rejected:
+            o.status, o.category = ViewpointStatus.COLLISION, WRIST_BLOCKED
+            o.reason = sel.pairs.rejected[v]
+        elif v not in likely:
             _from_map(o, v, sel, params)
         elif len(done) < params.max_diagnoses:
             _from_ik(o, v, likely[v], sel, params)

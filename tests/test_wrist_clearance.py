@@ -128,7 +128,7 @@ def test_the_segment_distance_is_coal_s_from_above(rng: np.random.Generator) -> 
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
         a = centre + rng.normal(scale=0.2, size=(200, 3))
         b = a + rng.normal(scale=0.3, size=(200, 3))
-        ours = _cylinder_segment_distance(s, centre, axis, a[:, None], b[:, None], 40)[:, 0] - 0.06
+        ours = _cylinder_segment_distance(s, centre, axis, a, b, 40) - 0.06
         for i in range(200):
             frame = _frames(axis[i][None])[0]
             seg = _frames((b[i] - a[i])[None])[0]

@@ -71,6 +71,8 @@ from tendonplan.scene.scene import Scene
 DISTANCE_EPS_M = 1e-5
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _EXACT = (coal.Cylinder, coal.Capsule, coal.Sphere)
+VIEWPOINT_BATCH = 512  # viewpoints searched together
+POSE_CHUNK = 16384  # poses measured together
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,7 @@ class TipShape:
     sweep_m: float  # a capsule's or sphere's radius about its core segment
     reach_m: float  # ρ: its farthest point from the tip origin
     axis_reach_m: float  # its farthest point from the tip's +Z axis (bounds what a roll moves)
+    circumradius_m: float  # its farthest point from its own centre
     geometry: coal.CollisionGeometry
     tip_T_shape: pin.SE3
 
@@ -149,7 +152,8 @@ class TipBody:
             shapes.append(TipShape(g.name, link, link == probe_link, centre, axis, float(cyl.radius),
                                    float(cyl.half_length), float(cyl.sweep),
                                    _farthest(centre, axis, cyl.radius, cyl.half_length) + cyl.sweep,
-                                   across, g.geometry, tip_T_shape))
+                                   across, math.hypot(cyl.radius, cyl.half_length) + cyl.sweep,
+                                   g.geometry, tip_T_shape))
         symmetric = all(_round_about_z(s) for s in shapes)
         return cls(tuple(shapes), symmetric)
 
@@ -380,14 +384,21 @@ def _structure_object(scene: Scene) -> coal.CollisionGeometry | None:
     return None
 
 
+def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|x - segment a-b| row by row (all (P, 3))."""
+    ab = b - a
+    t = np.clip(((x - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * ab - x, axis=-1)
+
+
 def _cylinder_segment_distance(shape: TipShape, centre: np.ndarray, axis: np.ndarray, a: np.ndarray,
                                b: np.ndarray, steps: int) -> np.ndarray:
-    """Distance from each segment a-b (..., M, 3) to the shape placed at centre, axis (..., 3),
-    from above: the convex distance along the segment is minimised by golden section and the
-    smallest value met is returned (each is the distance of a point of the segment)."""
-    va, vb = a - centre[:, None, :], b - centre[:, None, :]
-    za, zb = (va * axis[:, None, :]).sum(-1), (vb * axis[:, None, :]).sum(-1)
-    wa, wb = va - za[..., None] * axis[:, None, :], vb - zb[..., None] * axis[:, None, :]
+    """Distance from each segment a-b to the shape placed at centre, axis (all (..., 3)), from
+    above: the convex distance along the segment is minimised by golden section and the smallest
+    value met is returned (each is the distance of a point of the segment)."""
+    va, vb = a - centre, b - centre
+    za, zb = (va * axis).sum(-1), (vb * axis).sum(-1)
+    wa, wb = va - za[..., None] * axis, vb - zb[..., None] * axis
     dw = wb - wa
     A, B, C = (wa * wa).sum(-1), (wa * dw).sum(-1), (dw * dw).sum(-1)
     dz = zb - za
@@ -447,18 +458,21 @@ class _Search:
         # The approach itself first: most viewpoints are clear there and need nothing more.
         psi = np.linspace(0.0, 2 * math.pi, roll, endpoint=False)
         v0 = np.repeat(np.arange(V), roll)
-        self._evaluate(v0, np.column_stack([np.zeros(len(v0)), np.zeros(len(v0)), np.tile(psi, V)]),
-                       np.zeros((len(v0), 2)))
+        self._in_chunks(v0, np.column_stack([np.zeros(len(v0)), np.zeros(len(v0)), np.tile(psi, V)]),
+                        np.zeros((len(v0), 2)))
         n_alpha = max(1, math.ceil(math.degrees(self.cone) / 4.0))
         lo, width = _grid([(0.0, self.cone, n_alpha), (0.0, 2 * math.pi, 6),
                            (0.0, 2 * math.pi, 1 if self.body.symmetric else 8)])
         if self.body.symmetric:
             width[:, 2] = 0.0  # the roll changes nothing: no ψ term in D
+        # A batch of viewpoints at a time keeps the open cells (at most max_samples each) in memory.
         open_v = np.flatnonzero(self.open)
-        cells = _Cells(np.repeat(open_v, len(lo)), np.tile(lo, (len(open_v), 1)),
-                       np.tile(width, (len(open_v), 1)))
-        while len(cells.v):
-            cells = self._level(cells)
+        for start in range(0, len(open_v), VIEWPOINT_BATCH):
+            batch = open_v[start:start + VIEWPOINT_BATCH]
+            cells = _Cells(np.repeat(batch, len(lo)), np.tile(lo, (len(batch), 1)),
+                           np.tile(width, (len(batch), 1)))
+            while len(cells.v):
+                cells = self._level(cells)
         self.status[self.open] = WristStatus.BLOCKED  # every cell of theirs was shown empty
 
     def _level(self, cells: _Cells) -> _Cells:
@@ -468,7 +482,7 @@ class _Search:
         parts = cells.contributions()
         D = parts.sum(axis=1)
         turns = np.column_stack([parts[:, 0] + parts[:, 1], parts[:, 2]])
-        alive = self._evaluate(cells.v, cells.centres(), turns)
+        alive = self._in_chunks(cells.v, cells.centres(), turns)
         fine = alive & (D <= math.radians(self.params.resolution_deg))
         self._settle(np.unique(cells.v[fine]), WristStatus.UNPROVEN)
         alive &= self.open[cells.v]
@@ -476,6 +490,17 @@ class _Search:
         self._settle(np.flatnonzero(children + self.samples > self.params.max_samples), WristStatus.UNPROVEN)
         alive &= self.open[cells.v]
         return cells.split(alive, self.weights)
+
+    def _in_chunks(self, v: np.ndarray, params: np.ndarray, turns: np.ndarray) -> np.ndarray:
+        """`_evaluate` a bounded number of poses at a time (its arrays are poses × segments); a
+        viewpoint settled by one chunk is skipped in the next."""
+        alive = np.zeros(len(v), dtype=bool)
+        for start in range(0, len(v), POSE_CHUNK):
+            part = slice(start, start + POSE_CHUNK)
+            todo = np.flatnonzero(self.open[v[part]]) + start
+            if len(todo):
+                alive[todo] = self._evaluate(v[todo], params[todo], turns[todo])
+        return alive
 
     def _settle(self, vs: np.ndarray, status: WristStatus) -> None:
         vs = vs[self.open[vs]]
@@ -507,19 +532,29 @@ class _Search:
 
     def _cables(self, k: int, v: np.ndarray, R: np.ndarray, slack: np.ndarray, rows: np.ndarray,
                 margins: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
-        """Shape k's margins to the cables at the given rows; which of them it shows empty."""
+        """Shape k's margins to the cables at the given rows; which of them it shows empty.
+
+        Per (pose, segment) pair the distance from the shape's centre less its circumradius
+        bounds the margin from below; only pairs where that is short are measured (the others
+        cannot empty the cell, nor keep a pose from being clear)."""
         seg = self.world.segments[k]
-        if not seg.valid.shape[1] or not len(v):
+        i, j = np.nonzero(seg.valid[v])  # pose, segment: sorted by pose
+        if not len(i):
             return np.zeros(len(v), dtype=bool)
         s = self.body.shapes[k]
-        d = _cylinder_segment_distance(s, self.P[v] + R @ s.centre, R @ s.axis, seg.a[v], seg.b[v],
-                                       self.params.golden_steps) - seg.r[v]
-        d = np.where(seg.valid[v], d, np.inf)
-        j = np.argmin(d, axis=1)
-        m = d[np.arange(len(v)), j] - self.req_cable[k]
-        margins[rows, 2 * k] = m
-        obstacle[rows, 2 * k] = seg.cable[v, j]
-        return m + slack < 0.0
+        centre, axis = self.P[v] + R @ s.centre, R @ s.axis
+        a, b, r = seg.a[v[i], j], seg.b[v[i], j], seg.r[v[i], j]
+        m = _point_segment_distance(centre[i], a, b) - s.circumradius_m - r - self.req_cable[k]
+        short = np.flatnonzero(m < 0.0)
+        m[short] = (_cylinder_segment_distance(s, centre[i[short]], axis[i[short]], a[short], b[short],
+                                               self.params.golden_steps) - r[short] - self.req_cable[k])
+        order = np.lexsort((m, i))  # by pose, then margin: each pose's first is its nearest cable
+        first = order[np.r_[True, i[order][1:] != i[order][:-1]]]
+        margins[rows[i[first]], 2 * k] = m[first]
+        obstacle[rows[i[first]], 2 * k] = seg.cable[v[i[first]], j[first]]
+        dead = np.zeros(len(v), dtype=bool)
+        dead[i[first]] = m[first] + slack[i[first]] < 0.0
+        return dead
 
     def _structure(self, v: np.ndarray, R: np.ndarray, slack: np.ndarray, margins: np.ndarray,
                    alive: np.ndarray) -> np.ndarray:

@@ -4,6 +4,7 @@ viewpoint a valid configuration reaches, that it does reject, and what it buys t
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 import pytest
+import trimesh
 from test_stops import SMALL_PRESET
 
 from tendonplan.plan.capability import CapabilityMap
@@ -152,15 +154,34 @@ def _tilted(z: np.ndarray, angle: float, rng: np.random.Generator) -> np.ndarray
     return pin.exp3(angle * w / np.linalg.norm(w)) @ z
 
 
+@pytest.mark.parametrize("cone", [15.0, 3.0], ids=["15deg", "3deg"])
 @pytest.mark.parametrize("params", [PaperArmParams(), BENT], ids=["straight", "bent60"])
-def test_a_valid_configuration_s_own_viewpoint_always_passes(scene, preset, params,
+def test_a_valid_configuration_s_own_viewpoint_always_passes(scene, preset, params, cone,
                                                              rng: np.random.Generator) -> None:
     """Random configurations at four stops that the collision world calls free: the viewpoint of
     their own tip pose passes, and so does one whose approach is turned from the probe axis by up
     to the whole cone and whose position is off the tip by up to the IK's tolerance (the pose is
     then inside the cone, not at a sample). Many of them are close to a cable or the racks."""
-    robot = paper_arm_robot(params)
-    cone = 15.0
+    _own_viewpoints_pass(paper_arm_robot(params), scene, preset, cone, rng)
+
+
+def test_a_scan_s_octree_is_read_as_the_world_reads_it(scene, preset, rng: np.random.Generator) -> None:
+    """The same with the structure as 2 cm voxels (an OcTree, as a point-cloud scene gives it):
+    free configurations' viewpoints pass, and the wall cable is rejected about as often."""
+    points = trimesh.sample.sample_surface(scene.mesh, 300_000, seed=9)[0]
+    voxels = (np.unique(np.floor(points / 0.02), axis=0) + 0.5) * 0.02
+    scan = dataclasses.replace(scene, kind="cloud", mesh=None, voxels=voxels, voxel_m=0.02)
+    robot = paper_arm_robot()
+    _own_viewpoints_pass(robot, scan, preset, 15.0, rng, per_stop=1000)
+    vps = scene_viewpoints([c for c in scene.cables if c.id == WALL_CABLE])
+    mesh, cloud = (np.mean(~check_viewpoints(robot, sc, vps, preset).passed) for sc in (scene, scan))
+    measured = f"{WALL_CABLE} rejected: mesh {mesh:.1%}, voxels {cloud:.1%}"
+    print(measured)
+    assert abs(cloud - mesh) < 0.1, measured
+
+
+def _own_viewpoints_pass(robot, scene, preset, cone: float, rng: np.random.Generator,
+                         per_stop: int = 3000) -> None:
     tol = preset.ik.position_tol_m
     c = preset.clearance
     closer = dataclasses.replace(c, clearance_m=c.clearance_m + 0.02,
@@ -169,7 +190,7 @@ def test_a_valid_configuration_s_own_viewpoint_always_passes(scene, preset, para
     for pose in STOPS:
         arm, world = CollisionWorld.on_carrier(robot, scene, pose, params=c)
         _, inflated = CollisionWorld.on_carrier(robot, scene, pose, params=closer)
-        Q = robot.random_q(3000, rng)
+        Q = robot.random_q(per_stop, rng)
         free = Q[~world.collides_many(Q)]
         near += int(inflated.collides_many(free).sum())  # within 2 cm of a limit somewhere
         for q in free:
@@ -180,15 +201,67 @@ def test_a_valid_configuration_s_own_viewpoint_always_passes(scene, preset, para
             turned.append((p + 0.999 * tol * offset / np.linalg.norm(offset),
                            _tilted(z, rng.uniform(0.5, 0.9999) * math.radians(cone), rng)))
     print(f"{near} of {len(own)} free configurations within 2 cm of a limit")
-    assert near >= 300, f"only {near} of {len(own)} free configurations come within 2 cm of a limit"
+    assert near >= per_stop / 10, f"only {near} of {len(own)} free configurations come within 2 cm of a limit"
     for cases in (own, turned):
         P, D = np.array([c[0] for c in cases]), np.array([c[1] for c in cases])
         res = wrist_clearance(robot, scene, P, D, cone_deg=cone, clearance=preset.clearance,
                               position_tol_m=tol)
         blocked = [i for i, v in enumerate(res.verdicts) if not v.passed]
         assert not blocked, res.verdicts[blocked[0]].reason(cone)
-    searched = sum(v.samples > (1 if params.probe_bend_deg == 0 else 8) for v in res.verdicts)
-    assert searched > 0  # some turned viewpoints were only passed by the search, not the first pose
+    first = 1 if TipBody.of_robot(robot).symmetric else 8
+    assert sum(v.samples > first for v in res.verdicts) > 0  # some passed only by the search
+
+
+def _capsule(a: np.ndarray, b: np.ndarray, r: float) -> tuple[coal.Capsule, coal.Transform3s, np.ndarray]:
+    """A cable segment as a coal capsule, its placement and its middle."""
+    mid = 0.5 * (a + b)
+    place = coal.Transform3s(_frames((b - a)[None])[0], mid)  # a capsule runs along its own z
+    return coal.Capsule(r, float(np.linalg.norm(b - a))), place, mid
+
+
+@pytest.mark.parametrize(("params", "cable"), [(PaperArmParams(), WALL_CABLE), (BENT, "L3-C")],
+                         ids=["straight", "bent60"])
+def test_no_random_tip_pose_clears_a_rejected_viewpoint(scene, preset, params, cable,
+                                                        rng: np.random.Generator) -> None:
+    """An oracle of coal's own: at rejected viewpoints, random tip poses in the cone (any roll,
+    the tip anywhere within the IK's tolerance) against the cables as coal capsules and the
+    scene's mesh: in none of them do all the shapes fixed to the tip keep their gaps."""
+    robot = paper_arm_robot(params)
+    vps = scene_viewpoints([c for c in scene.cables if c.id == cable])
+    res = check_viewpoints(robot, scene, vps, preset)
+    rejected = [vp for vp, v in zip(vps, res.verdicts, strict=True) if not v.passed]
+    rejected = [rejected[i] for i in np.linspace(0, len(rejected) - 1, 12).astype(int)]
+    body = TipBody.of_robot(robot)
+    c = preset.clearance
+    capsules = [_capsule(a, b, r) for cab in scene.cables for xyz, r in cab.tubes()
+                for a, b in itertools.pairwise(xyz)]
+    mesh = coal.BVHModelOBBRSS()
+    mesh.beginModel(len(scene.mesh.faces), len(scene.mesh.vertices))
+    mesh.addVertices(np.asarray(scene.mesh.vertices, dtype=float))
+    mesh.addTriangles(np.asarray(scene.mesh.faces, dtype=np.int64))
+    mesh.endModel()
+    req, out = coal.DistanceRequest(), coal.DistanceResult()
+    cone = math.radians(res.cone_deg)
+    for vp in rejected:
+        near = [(cap, tf) for cap, tf, mid in capsules if np.linalg.norm(mid - vp.position) < 2.5]
+        F = _frames(vp.approach[None])[0]
+        for _ in range(150):
+            alpha = math.acos(1 - rng.uniform() * (1 - math.cos(cone)))
+            R = _rotations(F[None], np.array([[alpha, rng.uniform(0, 2 * math.pi),
+                                               rng.uniform(0, 2 * math.pi)]]))[0]
+            offset = rng.normal(size=3)
+            p = vp.position + rng.uniform() * preset.ik.position_tol_m * offset / np.linalg.norm(offset)
+            margins = []
+            for sh in body.shapes:
+                place = coal.Transform3s(R @ sh.tip_T_shape.rotation, p + R @ sh.tip_T_shape.translation)
+                need = max(c.probe_standoff_m - c.probe_tolerance_m, 0.0) if sh.probe else c.clearance_m
+                for geom, tf in near:
+                    out.clear()
+                    margins.append(coal.distance(sh.geometry, place, geom, tf, req, out) - need)
+                out.clear()
+                margins.append(coal.distance(sh.geometry, place, mesh, coal.Transform3s(), req, out)
+                               - c.clearance_m)
+            assert min(margins) < 0.0, f"{vp.id}: a pose keeps every gap"
 
 
 def _likely(robot, scene, preset, cables, maps_dir):

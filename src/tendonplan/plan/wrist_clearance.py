@@ -344,30 +344,29 @@ def _segments(P: np.ndarray, tubes: list, reach_m: float) -> _Segments:
     beyond it the jacket is farther than reach from the tip, so farther than any requirement
     from every point of the shape (reach_m includes the largest requirement)."""
     V = len(P)
-    if not tubes:
-        return _Segments(np.zeros((V, 0, 3)), np.zeros((V, 0, 3)), np.zeros((V, 0)),
-                         np.zeros((V, 0), dtype=int), np.zeros((V, 0), dtype=bool))
-    A = np.array([t[0] for t in tubes])
-    ab = np.array([t[1] for t in tubes]) - A
-    r = np.array([t[2] for t in tubes])
-    owner = np.array([t[3] for t in tubes])
-    L2 = (ab * ab).sum(axis=1)
-    rel = A[None, :, :] - P[:, None, :]  # (V, S, 3)
-    # |rel + t ab|² = (reach + r)²: where the axis enters and leaves the ball
-    bq = (rel * ab[None]).sum(axis=2) / L2
-    cq = ((rel * rel).sum(axis=2) - (reach_m + r[None, :]) ** 2) / L2
-    disc = bq**2 - cq
-    root = np.sqrt(np.maximum(disc, 0.0))
-    t0, t1 = np.maximum(-bq - root, 0.0), np.minimum(-bq + root, 1.0)
-    hit = (disc > 0.0) & (t1 > t0)
-    m = int(hit.sum(axis=1).max())
+    A = np.array([t[0] for t in tubes]).reshape(-1, 3)
+    ab = np.array([t[1] for t in tubes]).reshape(-1, 3) - A
+    r = np.array([t[2] for t in tubes], dtype=float)
+    owner = np.array([t[3] for t in tubes], dtype=int)
+    clipped: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per viewpoint: index, t0, t1
+    for start in range(0, V, VIEWPOINT_BATCH):  # viewpoints × segments at a time, in memory
+        rel = A[None, :, :] - P[start:start + VIEWPOINT_BATCH, None, :]
+        # |rel + t ab|² = (reach + r)²: where the axis enters and leaves the ball
+        L2 = (ab * ab).sum(axis=1)
+        bq = (rel * ab[None]).sum(axis=2) / L2
+        cq = ((rel * rel).sum(axis=2) - (reach_m + r[None, :]) ** 2) / L2
+        disc = bq**2 - cq
+        root = np.sqrt(np.maximum(disc, 0.0))
+        t0, t1 = np.maximum(-bq - root, 0.0), np.minimum(-bq + root, 1.0)
+        hit = (disc > 0.0) & (t1 > t0)
+        clipped += [(np.flatnonzero(h), t0[k, h], t1[k, h]) for k, h in enumerate(hit)]
+    m = max((len(c[0]) for c in clipped), default=0)
     out = _Segments(np.zeros((V, m, 3)), np.zeros((V, m, 3)), np.zeros((V, m)),
                     np.zeros((V, m), dtype=int), np.zeros((V, m), dtype=bool))
-    for v in range(V):
-        idx = np.flatnonzero(hit[v])
+    for v, (idx, t0v, t1v) in enumerate(clipped):
         n = len(idx)
-        out.a[v, :n] = A[idx] + t0[v, idx, None] * ab[idx]
-        out.b[v, :n] = A[idx] + t1[v, idx, None] * ab[idx]
+        out.a[v, :n] = A[idx] + t0v[:, None] * ab[idx]
+        out.b[v, :n] = A[idx] + t1v[:, None] * ab[idx]
         out.r[v, :n], out.cable[v, :n], out.valid[v, :n] = r[idx], owner[idx], True
     return out
 

@@ -11,8 +11,9 @@ For every design, two numbers:
   what these maps let the stops stage find, not on what the arm can physically reach: the maps
   have no collisions, and a sampled map can miss a rare valid pose (benchmarks/capability.py).
   The stops stage's wrist prefilter ([stops] wrist_prefilter) only takes pairs away, so it is not
-  run here: it would tighten the bound, but a bent probe's roll search costs ~30 ms a viewpoint
-  (1 ms for the straight probe), minutes per design at the full density.
+  run here: it would tighten the bound a lot (it proves 66 % of the rect's viewpoints out of the
+  paper arm's reach), but a bent probe's roll search costs 5-8 ms a viewpoint (0.4 ms straight),
+  about a minute per design at the full density.
 - **confirmed**: the stops stage's coverage (scene-aware IK, selection, reasons), for the paper arm
   and the designs with the best bounds; then the chosen design's changes one at a time (the
   ablation).

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import tomli_w
+from test_robot_derivatives import _central  # central differences, step 1e-6
 
 from tendonplan.cli import main
 from tendonplan.config import from_mapping
@@ -39,7 +40,6 @@ from tendonplan.robot.symbolic import robot_expressions
 PARAMS = PaperArmParams()
 R_M = 0.03  # sheave radius
 L5, L6, ALPHA = 4, 5, 3  # indices of the elbow cables and of α
-STEP = 1e-6  # central differences: truncation ~1e-12, rounding ~1e-10 on lengths below 1 m
 # Poses whose shoulder and wrist blocks hold; α is set to ±90° in them (degrees).
 POSES_DEG = [[-50, 55, -25, 0, 20, -35, 50], [30, -20, 40, 0, -45, 10, 35], [0, 0, 20, 0, 0, 0, 20]]
 LIMITS = {"joint_speed_rad_s": 1.0, "joint_accel_rad_s2": 2.0, "cable_speed_m_s": 0.1,
@@ -75,15 +75,6 @@ def sheave() -> Robot:
 @pytest.fixture(scope="module")
 def straight() -> Robot:
     return build(paper_arm_routing(PARAMS))
-
-
-def _central(f, q: np.ndarray) -> np.ndarray:
-    cols = []
-    for j in range(len(q)):
-        dq = np.zeros(len(q))
-        dq[j] = STEP
-        cols.append((f(q + dq) - f(q - dq)) / (2 * STEP))
-    return np.stack(cols, axis=-1)
 
 
 def _at_ninety(alpha_deg: float) -> list[np.ndarray]:

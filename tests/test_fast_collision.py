@@ -19,7 +19,7 @@ from tendonplan.plan.fast_collision import (
     cover_cylinder,
     mesh_field,
 )
-from tendonplan.plan.validity import StateBatch
+from tendonplan.plan.validity import StateBatch, StateKernel
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.shapes import BoundingCylinder
@@ -47,15 +47,33 @@ def paper_term(rect: Scene) -> tuple[Robot, FastCollisionTerm]:
     return robot, FastCollisionTerm(world)
 
 
+_KERNELS: dict[int, StateKernel] = {}
+
+
+def compiled_kernel(robot: Robot, term: FastCollisionTerm) -> StateKernel:
+    """The term's outputs compiled (one build per term: its grid and spheres are fixed)."""
+    if id(term) not in _KERNELS:
+        _KERNELS[id(term)] = StateKernel(robot, [term])
+        assert _KERNELS[id(term)].function.compiled, "no C compiler: the kernel path is untested"
+    return _KERNELS[id(term)]
+
+
 def check_against_coal(robot: Robot, term: FastCollisionTerm, Q: np.ndarray) -> tuple[float, float]:
-    """Assert the screen frees no state coal calls colliding and the term's verdict is coal's;
-    return the fractions of states the screen proves free, and that coal calls free."""
+    """Assert the screen frees no state coal calls colliding and the term's verdict is coal's,
+    on the numpy path and on the compiled kernel's, each on its own; return the fractions of
+    states the screen proves free, and that coal calls free."""
     kinematics = BatchKinematics(robot)
     coal = term.world.collides_many(Q)
-    _, free = term.screen(StateBatch(Q, kinematics))
-    assert not np.any(free & coal), f"{int(np.sum(free & coal))} colliding states called free"
-    np.testing.assert_array_equal(term.valid_many(StateBatch(Q, kinematics)), ~coal)
-    return float(free.mean()), float(1.0 - coal.mean())
+    kernel = compiled_kernel(robot, term)
+    frees = []
+    for batch in (lambda: StateBatch(Q, kinematics), lambda: StateBatch(Q, kinematics, kernel=kernel)):
+        _, free = term.screen(batch())
+        assert not np.any(free & coal), f"{int(np.sum(free & coal))} colliding states called free"
+        np.testing.assert_array_equal(term.valid_many(batch()), ~coal)
+        frees.append(free)
+    # Double-precision centres can only clear more than float32 ones, and hardly ever do.
+    assert np.mean(frees[0] != frees[1]) < 1e-3
+    return float(frees[0].mean()), float(1.0 - coal.mean())
 
 
 def boundary_states(world: CollisionWorld, Q: np.ndarray, steps: int = 12) -> np.ndarray:
@@ -104,9 +122,9 @@ def test_a_pose_whose_base_collides_is_decided_without_coal(
     term.world.set_base(BASE_IN_RACK)
     Q = robot.random_q(300, np.random.default_rng(3))
     assert term.pose_screen().base_collides
-    sent = term.stats.full_coal
+    sent = term.stats.coal_states
     check_against_coal(robot, term, Q)
-    assert term.stats.full_coal == sent
+    assert term.stats.coal_states == sent
 
 
 def test_fields_follow_the_carrier_pose(paper_term: tuple[Robot, FastCollisionTerm]) -> None:
@@ -239,7 +257,7 @@ def test_a_scan_scene_as_an_octree(rect: Scene) -> None:
 
 def test_panda_against_the_same_scene(panda: Robot, rect: Scene) -> None:
     """No cables on the arm, meshes bounded by fat cylinders: the capsule screen seldom clears
-    its self pairs, so coal checks those alone where the spheres cleared the scene."""
+    its self pairs, so coal checks those, and only the pairs left open, on most states."""
     robot, world = CollisionWorld.on_carrier(panda, rect, CENTRE)
     term = FastCollisionTerm(world)
     rng = np.random.default_rng(8)
@@ -250,4 +268,6 @@ def test_panda_against_the_same_scene(panda: Robot, rect: Scene) -> None:
         free, coal_free = check_against_coal(robot, term, Q)
         print(f"\nPanda, {n} states at {pose}: scene pairs cleared {scene_clear.mean():.1%}, "
               f"all pairs {free:.1%}, coal free {coal_free:.1%}")
-    assert term.stats.self_coal > 0.3 * term.stats.states
+    assert term.stats.coal_states > 0.3 * term.stats.states
+    # coal is asked about the open pairs alone: far fewer than every pair of those states
+    assert term.stats.coal_pairs < 0.5 * term.stats.coal_states * len(world.pairs)

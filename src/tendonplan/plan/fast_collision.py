@@ -29,10 +29,17 @@ absorbs float32 rounding and coal's tolerance); cap = R_max + m_max + spacing is
 capped node to clear any sphere near it, so no value above cap is ever needed. Spheres on the
 base joint never move: coal checks those geometries once per pose (`base_collides`).
 
-Verdict. A state is FREE if its scene pairs are clear and every self pair's capsules are
-farther apart than their radii and the pair's margin (`SelfScreen`); if only the scene pairs are
-clear, coal checks its self pairs alone; otherwise coal checks the whole state
-(`CollisionWorld.collides_many`). So `FastCollisionTerm` gives coal's verdict on every state.
+Verdict. A state is FREE if every sphere clears the scene and every self pair's capsules are
+farther apart than their radii and the pair's margin (`SelfScreen`). Otherwise coal checks the
+pairs the screen could not clear, and only those (`CollisionWorld.collides_pairs`): the pairs of
+each geometry with a sphere that failed against the scene parts, and each self pair that failed.
+A state collides iff one of its pairs does, and the other pairs are proved clear, so
+`FastCollisionTerm` gives coal's verdict on every state; one pair costs coal about 7 µs against
+about 50 µs for all 41 of the paper arm in `rect`.
+
+Compiled. With the planner's state kernel (`plan.validity.StateKernel`) the sphere centres'
+nearest grid nodes and distances to them, and the capsules' points, are computed in C from q
+(the same formulas in double precision), and numpy only gathers the slack values.
 """
 
 from __future__ import annotations
@@ -43,15 +50,22 @@ from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
+import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
 
-from tendonplan.plan.validity import CollisionTerm, StateBatch
+from tendonplan.plan.validity import CollisionTerm, CompiledOutputs, StateBatch
 from tendonplan.robot.batch import BatchState, cross
-from tendonplan.robot.selfcollision import _capsule_bound, coal_transform, segment_distances
+from tendonplan.robot.selfcollision import (
+    _capsule_bound,
+    coal_transform,
+    segment_distance_expression,
+    segment_distances,
+)
 from tendonplan.robot.shapes import BoundingCylinder, bounding_cylinder
+from tendonplan.robot.symbolic import RobotExpressions
 from tendonplan.scene.cables import Cable, tube
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
 
@@ -163,6 +177,19 @@ class Grid:
         u -= i
         gap2 = np.einsum("i...,i...->...", u, u) * X.dtype.type(self.spacing**2)
         return self.flat(*i), gap2
+
+
+def nearest_expressions(grid: Grid, x: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """`Grid.nearest` of one point x (3) as CasADi expressions: (flat index, squared distance).
+    A NaN point clamps to a node and keeps a NaN distance, which clears nothing, as there."""
+    i, d = [], []
+    for axis in range(3):
+        u = (x[axis] - float(grid.origin[axis])) / grid.spacing
+        k = ca.fmin(ca.fmax(ca.floor(u + 0.5), 0.0), float(grid.shape[axis] - 1))
+        i.append(k)
+        d.append((u - k) * grid.spacing)
+    flat = (i[0] * grid.shape[1] + i[1]) * grid.shape[2] + i[2]
+    return flat, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 
 
 def _expand(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -445,21 +472,29 @@ def scene_margins(world: CollisionWorld) -> np.ndarray:
     return out
 
 
-class PoseScreen:
-    """The slack fields of one carrier pose (module docstring), one per margin pair."""
+PARTS = 2  # scene parts with a field: the structure, then the cables
 
-    def __init__(self, world: CollisionWorld, spheres: SphereModel, spacing_m: float) -> None:
+
+class PoseScreen:
+    """The slack fields of one carrier pose (module docstring): per scene part, one per margin.
+
+    The parts are kept apart so that a sphere that fails against one of them sends only that
+    part's pair to coal."""
+
+    def __init__(self, world: CollisionWorld, spheres: SphereModel, grid: Grid) -> None:
         margins = scene_margins(world)
         # A capped node must still clear the largest sphere with its margin from anywhere within
         # √3/2 spacing of it (its nearest points): a spacing's worth is enough.
         largest = margins[np.isfinite(margins)].max(initial=0.0)
-        self.cap = float(spheres.radius.max() + largest + spacing_m)
-        self.grid = Grid.cube(world.reach_m, spacing_m)
+        self.cap = float(spheres.radius.max() + largest + grid.spacing)
+        self.grid = grid
         fields = [self._field(world, k) for k in (world.structure_id, world.cables_id)]
-        classes, klass = np.unique(margins[spheres.geometry], axis=0, return_inverse=True)
-        self.slack = np.concatenate([self._slack(fields, m) for m in classes]).astype(np.float32)
-        # Rounding to float32 may raise a value by half an ulp (1e-8 m); SLACK_M absorbs it.
-        self.offset = klass.ravel() * self.grid.size
+        self.slack, self.offset = [], []
+        for part, f in enumerate(fields):
+            classes, klass = np.unique(margins[spheres.geometry, part], return_inverse=True)
+            # Rounding to float32 may raise a value by half an ulp (1e-8 m); SLACK_M absorbs it.
+            self.slack.append(np.concatenate([self._slack(f, m) for m in classes]).astype(np.float32))
+            self.offset.append(klass.ravel() * self.grid.size)
         self.radius = (spheres.radius + SLACK_M).astype(np.float32)
         self.base_collides = base_collides(world)
 
@@ -473,20 +508,25 @@ class PoseScreen:
             return cables_field(self.grid, world.scene.cables, obj.placement, self.cap)
         return structure_field(self.grid, obj, self.cap)
 
-    def _slack(self, fields: list[np.ndarray | None], margins: np.ndarray) -> np.ndarray:
-        """min over the scene parts of field − margin; +inf where no part constrains."""
-        out = np.full(self.grid.size, np.inf)
-        for f, m in zip(fields, margins, strict=True):
-            if f is not None and np.isfinite(m):
-                np.minimum(out, f - m, out=out)
-        return out
+    def _slack(self, f: np.ndarray | None, margin: float) -> np.ndarray:
+        """field − margin; +inf where the part constrains nothing (no field, or no such pair)."""
+        if f is None or not np.isfinite(margin):
+            return np.full(self.grid.size, np.inf)
+        return f - margin
 
     def clear(self, X: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """Whether each sphere `which` (S,) at centres X (3, S, K) provably keeps its margins
-        (S, K): slack(n) − R > |x − n|, compared squared."""
-        flat, gap2 = self.grid.nearest(X)
-        room = self.slack[flat + self.offset[which, None]] - self.radius[which, None]
-        return (room > 0.0) & (room * room > gap2)
+        """Whether each sphere `which` (S,) at centres X (3, S, K) provably keeps its margin to
+        each scene part (PARTS, S, K): slack(n) − R > |x − n|, compared squared."""
+        return self.clear_at(*self.grid.nearest(X), which)
+
+    def clear_at(self, flat: np.ndarray, gap2: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """The same from each centre's nearest node `flat` (S, K) and squared distance to it."""
+        radius = self.radius[which, None]
+        out = np.empty((PARTS, *flat.shape), bool)
+        for part, (slack, offset) in enumerate(zip(self.slack, self.offset, strict=True)):
+            room = slack[flat + offset[which, None]] - radius
+            np.logical_and(room > 0.0, room * room > gap2, out=out[part])
+        return out
 
 
 # --- points on joints, self pairs ----------------------------------------------------------
@@ -499,6 +539,7 @@ class JointPoints:
     def __init__(self, joint: np.ndarray, local: np.ndarray) -> None:
         self.order = np.argsort(joint, kind="stable")
         self.position = np.argsort(self.order)
+        self.joint, self.local = joint[self.order], np.asarray(local, float)[self.order]
         cuts = np.flatnonzero(np.diff(joint[self.order])) + 1
         # Per joint: its slice of the output and its points (m, 3) in float32.
         self.groups = [(int(joint[self.order[a]]), slice(int(a), int(b)),
@@ -520,6 +561,12 @@ class JointPoints:
                 np.add(C @ R[3 * a : 3 * a + 3], p[a], out=X[a, out, :])
         return X
 
+    def expressions(self, ex: RobotExpressions) -> list[ca.SX]:
+        """The same positions as CasADi expressions of q (3 each), in `order`."""
+        poses = {j: ex.model.joint_pose(j) for j in np.unique(self.joint).tolist()}
+        return [poses[j][1] + ca.mtimes(poses[j][0], ca.DM(c))
+                for j, c in zip(self.joint.tolist(), self.local, strict=True)]
+
 
 class SelfScreen:
     """The world's self pairs as capsules (hulls of the bounding cylinders) with their margins:
@@ -530,6 +577,7 @@ class SelfScreen:
     def __init__(self, world: CollisionWorld) -> None:
         pairs = [(i, j, m) for (i, j), m in zip(world.pairs, world.margins, strict=True)
                  if j < world.structure_id]
+        self.pair_ids = np.array([k for k, (_, j) in enumerate(world.pairs) if j < world.structure_id], int)
         self.first = np.array([i for i, _, _ in pairs], int)
         self.second = np.array([j for _, j, _ in pairs], int)
         margin = np.array([m for _, _, m in pairs])
@@ -545,41 +593,30 @@ class SelfScreen:
         self.reach = radius[self.first] + radius[self.second] + margin + SLACK_M
         sphere = half[self.first] + half[self.second] + self.reach
         self.sphere_reach2 = (sphere**2).astype(np.float32)[:, None]
-        self._exact_model(world, pairs)
 
-    def _exact_model(self, world: CollisionWorld, pairs: list[tuple[int, int, float]]) -> None:
-        """The world's robot geometry with its self pairs and their margins only."""
-        self.model, self.data, self.E = world.model, world.model.createData(), world.E
-        self.geom = pin.GeometryModel()
-        for g in world.geom.geometryObjects[: world.structure_id]:
-            self.geom.addGeometryObject(g.copy())
-        for i, j, _ in pairs:
-            self.geom.addCollisionPair(pin.CollisionPair(i, j))
-        self.geom_data = pin.GeometryData(self.geom)
-        for request, (_, _, margin) in zip(self.geom_data.collisionRequests, pairs, strict=True):
-            request.security_margin = margin
+    def gap_expressions(self, points: list[ca.SX]) -> list[ca.SX]:
+        """Per pair, the capsules' segment distance less the pair's reach, from the capsule points
+        (JointPoints order) as expressions: the pair provably clears where it is > 0."""
+        ends = [(points[int(self.a[g])], points[int(self.b[g])]) for g in range(len(self.a))]
+        return [segment_distance_expression(*ends[i], *ends[j]) - float(reach)
+                for i, j, reach in zip(self.first, self.second, self.reach, strict=True)]
 
-    def clear(self, st: BatchState, rows: slice, which: np.ndarray) -> np.ndarray:
-        """Whether every pair clears, for the states `rows` of `st` where `which` holds."""
+    def clear(self, points: np.ndarray) -> np.ndarray:
+        """(P, K): whether each self pair provably clears, `points` (3, M, K) the placed capsule
+        points of K states (JointPoints order)."""
+        K = points.shape[-1]
+        clear = np.ones((len(self.first), K), bool)
         if not len(self.first):
-            return np.ones(int(which.sum()), bool)
-        E = self.points.place(st, rows)[:, :, which]
+            return clear
         i, j = self.first, self.second
-        gap = E[:, self.mid[i]] - E[:, self.mid[j]]
+        gap = points[:, self.mid[i]] - points[:, self.mid[j]]
         pair, row = np.nonzero(np.einsum("i...,i...->...", gap, gap) <= self.sphere_reach2)
-        clear = np.ones(E.shape[-1], bool)
         if len(pair):
-            ends = [E[:, end[g[pair]], row].T.astype(float)
+            ends = [points[:, end[g[pair]], row].T.astype(float)
                     for g in (i, j) for end in (self.a, self.b)]
             close = segment_distances(*ends) <= self.reach[pair]
-            clear[row[close]] = False
+            clear[pair[close], row[close]] = False
         return clear
-
-    def collides_many(self, Q: np.ndarray) -> np.ndarray:
-        """Coal: whether any self pair is within its margin, per row of Q."""
-        Qm = np.atleast_2d(Q) @ self.E.T
-        return np.array([pin.computeCollisions(self.model, self.data, self.geom, self.geom_data,
-                                               q, True) for q in Qm], dtype=bool)
 
 
 # --- the term -------------------------------------------------------------------------------
@@ -591,8 +628,8 @@ class ScreenStats:
 
     states: int = 0
     by_screen: int = 0  # proved free, or the pose's base geometry collides (all states do)
-    self_coal: int = 0  # scene pairs cleared, self pairs checked by coal
-    full_coal: int = 0  # the whole state checked by coal
+    coal_states: int = 0  # states with a pair left to coal
+    coal_pairs: int = 0  # pairs coal was asked about (at most every pair of those states)
 
     @property
     def screen_fraction(self) -> float:
@@ -611,6 +648,7 @@ class FastCollisionTerm(CollisionTerm):
             raise ValueError(f"spacing_m and cell_m must be > 0, got {spacing_m}, {cell_m}")
         super().__init__(world)
         self.spacing_m = spacing_m
+        self.grid = Grid.cube(world.reach_m, spacing_m)  # in the base frame: the same at every pose
         self.spheres = sphere_model(world.robot_geom, cell_m)
         self.self_screen = SelfScreen(world)
         self.poses_cached = poses_cached
@@ -619,6 +657,16 @@ class FastCollisionTerm(CollisionTerm):
         moving = np.flatnonzero(self.spheres.joint != 0)
         self.centres = JointPoints(self.spheres.joint[moving], self.spheres.centre[moving])
         self._moving = moving[self.centres.order]  # the spheres in placement order
+        # Which world pairs coal must check when a sphere (in placement order) or a self pair
+        # is not cleared: the sphere's geometry against each scene part, or that self pair.
+        self._sphere_pairs = np.zeros((PARTS, len(self._moving), len(world.pairs)), np.float32)
+        geometry = self.spheres.geometry[self._moving]
+        for k, (i, j) in enumerate(world.pairs):
+            for part, scene_id in enumerate((world.structure_id, world.cables_id)):
+                if j == scene_id:
+                    self._sphere_pairs[part, geometry == i, k] = 1.0
+        self._self_pairs = np.zeros((len(self.self_screen.pair_ids), len(world.pairs)), np.float32)
+        self._self_pairs[np.arange(len(self.self_screen.pair_ids)), self.self_screen.pair_ids] = 1.0
         self.stats = ScreenStats()
 
     def pose_screen(self) -> PoseScreen:
@@ -626,27 +674,55 @@ class FastCollisionTerm(CollisionTerm):
         pose = self.world.base
         screen = self._poses.get(pose)
         if screen is None:
-            screen = self._poses[pose] = PoseScreen(self.world, self.spheres, self.spacing_m)
+            screen = self._poses[pose] = PoseScreen(self.world, self.spheres, self.grid)
             while len(self._poses) > self.poses_cached:
                 self._poses.popitem(last=False)
         self._poses.move_to_end(pose)
         return screen
 
-    def screen(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
-        """(scene, self) (K,) masks: where every scene pair is proved clear, and where the self
-        pairs are too (only computed, and only True, where the scene pairs are)."""
-        screen, st, K = self.pose_screen(), batch.placements, len(batch.Q)
-        if screen.base_collides or K == 0:
-            return np.zeros(K, bool), np.zeros(K, bool)
-        parts = [self._screen_rows(screen, st, slice(s, min(s + CHUNK, K))) for s in range(0, K, CHUNK)]
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs:
+        """Per moving sphere its nearest grid node and squared distance to it (2 each), then per
+        self pair its capsules' gap beyond the pair's reach (1 each), in the base frame."""
+        nearest = [v for x in self.centres.expressions(ex) for v in nearest_expressions(self.grid, x)]
+        gaps = self.self_screen.gap_expressions(self.self_screen.points.expressions(ex))
+        return CompiledOutputs(ca.vertcat(*nearest, *gaps))
 
-    def _screen_rows(self, screen: PoseScreen, st: BatchState, rows: slice) -> tuple[np.ndarray, np.ndarray]:
-        scene = screen.clear(self.centres.place(st, rows), self._moving).all(axis=0)
-        both = scene.copy()
-        if scene.any():
-            both[scene] = self.self_screen.clear(st, rows, scene)
-        return scene, both
+    def proofs(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(PARTS, S, K) which moving spheres provably keep their margin to each scene part and
+        (P, K) which self pairs provably clear, per state of the batch (at a pose whose base is
+        free)."""
+        screen, K = self.pose_screen(), len(batch.Q)
+        values = batch.compiled(self)
+        parts = []
+        for start in range(0, K, CHUNK):
+            rows = slice(start, min(start + CHUNK, K))
+            if values is None:
+                st = batch.placements
+                scene = screen.clear(self.centres.place(st, rows), self._moving)
+                own = self.self_screen.clear(self.self_screen.points.place(st, rows))
+            else:
+                scene, own = self._proofs_compiled(screen, values[rows])
+            parts.append((scene, own))
+        if len(parts) == 1:
+            return parts[0]
+        return (np.concatenate([p[0] for p in parts], axis=-1),
+                np.concatenate([p[1] for p in parts], axis=-1))
+
+    def _proofs_compiled(self, screen: PoseScreen, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        S = len(self._moving)
+        nearest = values[:, : 2 * S].reshape(len(values), S, 2)
+        scene = screen.clear_at(nearest[:, :, 0].T.astype(np.intp), nearest[:, :, 1].T, self._moving)
+        return scene, values[:, 2 * S :].T > 0.0
+
+    def screen(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(scene, all) (K,) masks: where every scene pair is proved clear, and where every pair
+        is (self pairs too)."""
+        K = len(batch.Q)
+        if self.pose_screen().base_collides or K == 0:
+            return np.zeros(K, bool), np.zeros(K, bool)
+        scene, own = self.proofs(batch)
+        scene_clear = scene.all(axis=(0, 1))
+        return scene_clear, scene_clear & own.all(axis=0)
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
         K = len(batch.Q)
@@ -654,15 +730,26 @@ class FastCollisionTerm(CollisionTerm):
         if self.pose_screen().base_collides:  # coal's verdict on every state at this pose
             self.stats.by_screen += K
             return np.zeros(K, bool)
-        scene, valid = self.screen(batch)
+        if K == 0:
+            return np.zeros(0, bool)
+        scene, own = self.proofs(batch)
+        valid = scene.all(axis=(0, 1)) & own.all(axis=0)
         self.stats.by_screen += int(valid.sum())
-        # Scene pairs cleared: the state collides iff a self pair does.
-        self_only = np.flatnonzero(scene & ~valid)
-        rest = np.flatnonzero(~scene)
-        self.stats.self_coal += len(self_only)
-        self.stats.full_coal += len(rest)
-        if len(self_only):
-            valid[self_only] = ~self.self_screen.collides_many(batch.Q[self_only])
-        if len(rest):
-            valid[rest] = ~self.world.collides_many(batch.Q[rest])
+        rows = np.flatnonzero(~valid)
+        if not len(rows):
+            return valid
+        # Per such state, the world pairs no proof covers (module docstring, "Verdict"), as
+        # counts from float products (numpy's boolean matmul has no BLAS path).
+        counts = (~own[:, rows]).T.astype(np.float32) @ self._self_pairs
+        for part in range(PARTS):
+            counts += (~scene[part][:, rows]).T.astype(np.float32) @ self._sphere_pairs[part]
+        open_pairs = counts > 0.0
+        for k, row in enumerate(rows):  # in row order
+            pairs = np.flatnonzero(open_pairs[k])
+            self.stats.coal_states += 1
+            self.stats.coal_pairs += len(pairs)
+            valid[row] = not self.world.collides_pairs(batch.Q[row], pairs)
+            if batch.first_only and not valid[row]:
+                valid[row:] = False  # undecided past the first collision (StateBatch.first_only)
+                break
         return valid

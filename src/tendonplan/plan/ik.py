@@ -32,13 +32,7 @@ before it is called solved.
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -48,7 +42,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from tendonplan.config import atomic_path
+from tendonplan.compiled import c_compiler, compiled_library, generated_source
 from tendonplan.interrupts import raise_if_interrupted
 from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
 from tendonplan.plan.ik_params import IPOPT_OPTIONS, IKParams
@@ -646,38 +640,16 @@ class IKSolver:
         )
 
 
-def _cache_dir() -> Path:
-    root = os.environ.get("TENDONPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME")
-    return (Path(root) if root else Path.home() / ".cache") / "tendonplan" / "ik"
-
-
 def _compiled(nlp: ca.Function) -> Path | None:
     """The NLP's functions as C, compiled once into a shared library cached by source hash.
 
     Compiled evaluation roughly halves an IPOPT iteration; without a C compiler (or on any
     build error) the interpreted functions are used instead.
     """
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if compiler is None:
+    if c_compiler() is None:
         return None
-    with tempfile.TemporaryDirectory() as tmp:
-        with contextlib.chdir(tmp):  # casadi writes the source into the working directory
-            source = Path(tmp) / nlp.generate_dependencies("tension_ik.c", {"with_header": False})
-        digest = hashlib.sha256(source.read_bytes() + _CFLAGS.encode()).hexdigest()[:20]
-        target = _cache_dir() / f"tension_ik_{digest}.so"
-        if target.is_file():
-            return target
-        try:
-            with atomic_path(target) as out:
-                subprocess.run(
-                    [compiler, *_CFLAGS.split(), str(source), "-o", str(out)],
-                    check=True,
-                    capture_output=True,
-                    timeout=300,
-                )
-        except (OSError, subprocess.SubprocessError):
-            return None
-    return target
+    source = generated_source(nlp, "tension_ik", dependencies=True)
+    return compiled_library(source, "tension_ik", "ik", _CFLAGS)
 
 
 def _task_error(c: _Check) -> float:

@@ -120,14 +120,16 @@ class _Query:
 
 def default_terms(robot: Robot, world: CollisionWorld | None, params: MotionParams,
                   force_world: np.ndarray | None = None) -> list[StateTerm]:
-    """Limits, σmin, collision (with a world), tensions (a robot with cables), cheapest per state
-    first (measured on 1 cm segments of the paper arm: 0.2, 0.6 and 1.2 ms per 33 states). The
-    collision term is coal's exact verdict, behind the distance-field screen unless turned off."""
+    """Limits, σmin, tensions (a robot with cables), collision (with a world). σmin, the tensions
+    and the collision screen come from one compiled kernel call per batch (plan.validity), so
+    their order costs nothing; coal, for the pairs the screen cannot clear (about 7 µs a pair),
+    is the dearest step and comes last, on the states every other check passed. The collision
+    term is coal's exact verdict, behind the distance-field screen unless turned off."""
     terms: list[StateTerm] = [LimitsTerm(robot), SigmaTerm(robot, params.sigma_required)]
-    if world is not None:
-        terms.append(FastCollisionTerm(world) if params.collision_screen else CollisionTerm(world))
     if robot.cables is not None:
         terms.append(TensionTerm(robot, params.tension_margin_n, force_world))
+    if world is not None:
+        terms.append(FastCollisionTerm(world) if params.collision_screen else CollisionTerm(world))
     return terms
 
 

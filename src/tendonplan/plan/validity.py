@@ -6,6 +6,14 @@ Jacobian at least `sigma_min`, tensions within [T_min + margin, T_max − margin
 carrier pose. Terms see a batch of states at once (`StateBatch` computes the placements once for
 all of them) and are run cheapest first; the first term a state fails names its reason.
 
+Compiled kernel. A term may also write what it needs of one state as CasADi expressions
+(`compiled_outputs`: σmin's Gram matrix, the tension blocks' closed-form margin, the collision
+spheres' centres). The checker joins them into one `StateKernel`, compiled to C once per robot
+and term set (`robot.kernel.BatchFunction`), and a batch evaluates it in one call; each term
+reads its columns. The expressions are the same formulas as the numpy paths (tests hold them
+equal), and a term keeps its numpy path for the rows the kernel does not decide (a tension block
+near rank loss) and for machines without a C compiler.
+
 A straight segment q(s) = q0 + s (q1 − q0) is checked at states close enough that no point of
 any link moves more than `resolution_m` between two of them. For a point p on a link and a
 motion Δq, |Δp| ≤ Σ_j |Δu_j| ρ_j, with Δu = E Δq the URDF joint motion and ρ_j the largest distance
@@ -16,19 +24,26 @@ n = ⌈Σ_j |Δu_j| ρ_j / resolution_m⌉ steps bound every point's travel per 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
+import casadi as ca
 import numpy as np
 
 from tendonplan.robot.batch import BatchKinematics, BatchState, singular_values
 from tendonplan.robot.joints import joint_kind
+from tendonplan.robot.kernel import BatchFunction
 from tendonplan.robot.shapes import chain_distance_bound, link_extents
+from tendonplan.robot.symbolic import RobotExpressions, base_frame_expressions
+from tendonplan.robot.tension_closed_form import tension_margin_outputs
 
 if TYPE_CHECKING:
     from tendonplan.robot import Robot
     from tendonplan.scene.collision import CollisionWorld
+
+
+COARSE_STRIDE = 8  # segment_valid's first pass: every 8th state (8 resolutions of travel apart)
 
 
 @dataclass
@@ -38,6 +53,11 @@ class StateBatch:
     Q: np.ndarray
     kinematics: BatchKinematics
     _placements: BatchState | None = field(default=None, repr=False)
+    kernel: StateKernel | None = None
+    _compiled: np.ndarray | None = field(default=None, repr=False)
+    # Only the first invalid row matters (a segment's check): a term may stop at its first
+    # failing row and report the rows after it invalid without deciding them.
+    first_only: bool = False
 
     @property
     def placements(self) -> BatchState:
@@ -45,14 +65,65 @@ class StateBatch:
             self._placements = self.kinematics.placements(self.Q)
         return self._placements
 
+    def compiled(self, term: object) -> np.ndarray | None:
+        """The kernel's columns for `term` (K, width), or None when the kernel does not serve it."""
+        if self.kernel is None or term not in self.kernel.columns:
+            return None
+        if self._compiled is None:
+            self._compiled = self.kernel(self.Q)
+        return self._compiled[:, self.kernel.columns[term]]
+
     def subset(self, rows: np.ndarray) -> StateBatch:
-        """The batch of rows `rows`, sharing the placements already computed (no new FK)."""
+        """The batch of rows `rows`, sharing the placements and kernel values already computed."""
         st = self._placements
+        compiled = None if self._compiled is None else self._compiled[rows]
         if st is None:
-            return StateBatch(self.Q[rows], self.kinematics)
+            return StateBatch(self.Q[rows], self.kinematics, None, self.kernel, compiled, self.first_only)
         picked = BatchState(st.q[rows], [R[rows] for R in st.R],
                             [p[rows] for p in st.p], [z[rows] for z in st.z])
-        return StateBatch(self.Q[rows], self.kinematics, picked)
+        return StateBatch(self.Q[rows], self.kinematics, picked, self.kernel, compiled, self.first_only)
+
+
+@dataclass(frozen=True)
+class CompiledOutputs:
+    """What a term needs of one state, as expressions in q (and its own parameters)."""
+
+    values: ca.SX  # a column
+    parameters: ca.SX = field(default_factory=lambda: ca.SX(0, 1))  # symbols, a column
+    parameter_values: Callable[[], np.ndarray] = lambda: np.zeros(0)  # read at each evaluation
+
+
+class StateKernel:
+    """The compiled outputs of several terms as one batch function of q (module docstring).
+
+    Gravity (base frame) is a parameter, read from the robot at each call, so the library does
+    not depend on the carrier pose and one build serves every stop."""
+
+    def __init__(self, robot: Robot, terms: Sequence[object], compile: bool = True) -> None:
+        self.robot = robot
+        g = ca.SX.sym("g", 3)
+        expressions = base_frame_expressions(robot, g)
+        self.columns: dict[object, slice] = {}
+        values, parameters, self._readers = [], [g], []
+        width = 0
+        for term in terms:
+            outputs = getattr(term, "compiled_outputs", lambda _: None)(expressions)
+            if outputs is None:
+                continue
+            n = outputs.values.numel()
+            self.columns[term] = slice(width, width + n)
+            width += n
+            values.append(outputs.values)
+            parameters.append(outputs.parameters)
+            self._readers.append(outputs.parameter_values)
+        self.function = BatchFunction(
+            ca.Function("state_kernel", [expressions.q, ca.vertcat(*parameters)],
+                        [ca.vertcat(*values) if values else ca.SX(0, 1)]), compile=compile)
+
+    def __call__(self, Q: np.ndarray) -> np.ndarray:
+        p = np.concatenate([np.asarray(self.robot.model.gravity.linear, float),
+                            *(read() for read in self._readers)])
+        return self.function(Q, p)
 
 
 class StateTerm(Protocol):
@@ -95,8 +166,16 @@ class SigmaTerm:
     def values(self, batch: StateBatch) -> np.ndarray:
         return singular_values(batch.kinematics.tip_jacobians(batch.placements))[:, -1]
 
+    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs:
+        """The Gram matrix J Jᵀ of the tip's base-frame position Jacobian, upper triangle (6)."""
+        G = ca.mtimes(ex.position_jacobian, ex.position_jacobian.T)
+        return CompiledOutputs(ca.vertcat(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]))
+
     def valid_many(self, batch: StateBatch) -> np.ndarray:
-        return self.values(batch) >= self.minimum
+        gram = batch.compiled(self)
+        if gram is None:
+            return self.values(batch) >= self.minimum
+        return gram_exceeds(gram, self.minimum**2)
 
     def explain(self, q: np.ndarray) -> str:
         return f"singular: σmin {self.robot.sigma_min(q):.4f} < {self.minimum:.4f} required"
@@ -119,8 +198,31 @@ class TensionTerm:
         _, margin, _ = self.robot.tension_solver.solve_batch(J_L, rhs)
         return margin
 
+    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs | None:
+        """(margin, decided) of the closed-form tension solve (robot.tension_closed_form), with the
+        tip force in the base frame a parameter; None when a block is not k × (k + 1)."""
+        force = ca.SX.sym("force_base", 3)
+        outputs = tension_margin_outputs(
+            self.robot.tension_solver, ex.balance_jacobian,
+            ex.balance_load + ca.mtimes(ex.balance_force, force))
+        if outputs is None:
+            return None
+        return CompiledOutputs(outputs, force, self._force_base)
+
+    def _force_base(self) -> np.ndarray:
+        if self.force_world is None:
+            return np.zeros(3)
+        return self.robot.mount.rotation.T @ self.force_world
+
     def valid_many(self, batch: StateBatch) -> np.ndarray:
-        return self.margins(batch) >= self.margin_n
+        part = batch.compiled(self)
+        if part is None:
+            return self.margins(batch) >= self.margin_n
+        valid = part[:, 0] >= self.margin_n
+        undecided = np.flatnonzero(part[:, 1] != 1.0)
+        if len(undecided):  # near rank loss, large or non-finite loads: the exact numpy path
+            valid[undecided] = self.margins(batch.subset(undecided)) >= self.margin_n
+        return valid
 
     def explain(self, q: np.ndarray) -> str:
         from tendonplan.robot.statics import solve_tensions
@@ -141,7 +243,14 @@ class CollisionTerm:
         self.world = world
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
-        return ~self.world.collides_many(batch.Q)
+        if not batch.first_only:
+            return ~self.world.collides_many(batch.Q)
+        valid = np.zeros(len(batch.Q), bool)
+        for k, q in enumerate(batch.Q):
+            if self.world.collides(q):
+                break
+            valid[k] = True
+        return valid
 
     def explain(self, q: np.ndarray) -> str:
         result = self.world.check(q)
@@ -162,12 +271,16 @@ class Verdict:
 class ValidityChecker:
     """Composes terms over batches; counts the states it has checked."""
 
-    def __init__(self, robot: Robot, terms: Sequence[StateTerm], resolution_m: float) -> None:
+    def __init__(self, robot: Robot, terms: Sequence[StateTerm], resolution_m: float,
+                 compiled: bool = True) -> None:
         if resolution_m <= 0.0:
             raise ValueError(f"resolution_m must be > 0, got {resolution_m}")
         self.robot = robot
         self.terms = list(terms)
         self.kinematics = BatchKinematics(robot)
+        # Without a C compiler the numpy paths are faster than CasADi's interpreter: use them.
+        kernel = StateKernel(robot, self.terms) if compiled else None
+        self.kernel = kernel if kernel is not None and kernel.function.compiled and kernel.columns else None
         self.resolution_m = resolution_m
         self.lever_m = joint_levers(robot)
         self.states_checked = 0
@@ -176,7 +289,7 @@ class ValidityChecker:
         """The first (in row order) state of Q (K, n) failing a term, and the term; None if all pass."""
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         self.states_checked += len(Q)
-        batch = StateBatch(Q, self.kinematics)
+        batch = StateBatch(Q, self.kinematics, kernel=self.kernel, first_only=True)
         alive = np.arange(len(Q))
         worst: tuple[int, StateTerm] | None = None
         for term in self.terms:
@@ -197,7 +310,7 @@ class ValidityChecker:
         the cheaper ones passed)."""
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         self.states_checked += len(Q)
-        batch = StateBatch(Q, self.kinematics)
+        batch = StateBatch(Q, self.kinematics, kernel=self.kernel)
         alive = np.arange(len(Q))
         for term in self.terms:
             if len(alive) == 0:
@@ -236,8 +349,32 @@ class ValidityChecker:
         return Verdict(False, term.name, term.explain(Q[k]), Q[k])
 
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
-        """check_segment's verdict without the explanation (the planner's inner loop)."""
-        return self.first_invalid(self.segment_states(q0, q1)) is None
+        """check_segment's verdict without the explanation (the planner's inner loop).
+
+        Every COARSE_STRIDE-th state first, then the others: most invalid motions the planner
+        tries enter a region several centimetres wide (measured on rect: 80 % of the states it
+        checked lay on invalid segments, their first failure a median 18 % along), so the coarse
+        pass refutes them at an eighth of the cost; a valid verdict still checks every state."""
+        Q = self.segment_states(q0, q1)
+        if len(Q) <= 2 * COARSE_STRIDE:
+            return self.first_invalid(Q) is None
+        coarse = np.zeros(len(Q), bool)
+        coarse[::COARSE_STRIDE] = True
+        return self.first_invalid(Q[coarse]) is None and self.first_invalid(Q[~coarse]) is None
+
+
+def gram_exceeds(gram: np.ndarray, floor: float) -> np.ndarray:
+    """(K,) whether λmin(G) > floor for Gram matrices G (K, 6: the upper triangle 00 01 02 11 12
+    22), by Sylvester's criterion on G − floor·I: its leading principal minors are all positive
+    exactly when it is positive definite. So σmin > √floor with no eigen-solve; a zero floor
+    holds everywhere (σmin ≥ 0)."""
+    if floor <= 0.0:
+        return np.ones(len(gram), bool)
+    a, b, c, d, e, f = (gram[:, i] for i in range(6))
+    a, d, f = a - floor, d - floor, f - floor
+    minor2 = a * d - b * b
+    minor3 = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+    return (a > 0.0) & (minor2 > 0.0) & (minor3 > 0.0)
 
 
 def joint_levers(robot: Robot) -> np.ndarray:

@@ -295,6 +295,14 @@ class CollisionWorld:
         return bool(pin.computeCollisions(self.model, self.data, self.geom, self.geom_data,
                                           self.E @ np.asarray(q, dtype=float), True))
 
+    def collides_pairs(self, q: np.ndarray, pairs: Sequence[int]) -> bool:
+        """collides() over the pairs `pairs` (indices into `self.pairs`) alone: for a caller that
+        has proved every other pair clear. Inactive pairs (a scene part absent here) are skipped."""
+        pin.updateGeometryPlacements(self.model, self.data, self.geom, self.geom_data,
+                                     self.E @ np.asarray(q, dtype=float))
+        active = self.geom_data.activeCollisionPairs
+        return any(active[k] and pin.computeCollision(self.geom, self.geom_data, k) for k in map(int, pairs))
+
     def collides_many(self, Q: np.ndarray, bases: Sequence[CarrierPose] | None = None) -> np.ndarray:
         """collides() for each row of Q (n, nq), optionally each at its own carrier pose.
 

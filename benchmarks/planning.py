@@ -51,7 +51,7 @@ import tempfile
 import time
 import traceback
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -77,6 +77,7 @@ PYROBOPLAN_DEFAULT_STEP = 0.05  # RRTPlannerOptions.max_step_size's default (rad
 PANDA_PAIRS = 50
 STATE_POOL = 300  # valid states timed one by one
 END_INVALID = ["start-invalid", "goal-invalid", "in collision"]  # ours, ours, pyroboplan's
+NUMPY_PATH = "all checks, numpy path"  # the same checks without the compiled state kernel
 
 GOALS = {
     "exact": 0.99,  # exact solutions within 1 s
@@ -241,8 +242,9 @@ def other_collision_class(cls: type) -> type | None:
 
 
 def variant_terms(name: str, arm: Robot, world: CollisionWorld, params: MotionParams) -> list[StateTerm]:
-    """"all checks": the preset's default terms; "all checks, <class>": the same with that collision
-    term; "checks off": limits and the default's collision term (no σmin, no tensions)."""
+    """"all checks" (and NUMPY_PATH, the same terms without the compiled kernel): the preset's
+    default terms; "all checks, <class>": the same with that collision term; "checks off": limits
+    and the default's collision term (no σmin, no tensions)."""
     from tendonplan.plan.motion import default_terms
     from tendonplan.plan.validity import CollisionTerm, LimitsTerm
 
@@ -250,7 +252,7 @@ def variant_terms(name: str, arm: Robot, world: CollisionWorld, params: MotionPa
     cls = collision_class(terms)
     if name == "checks off":
         return [LimitsTerm(arm), cls(world)]
-    if name.startswith("all checks, "):
+    if name.startswith("all checks, ") and name != NUMPY_PATH:
         other = other_collision_class(cls)
         assert other is not None and name == f"all checks, {other.__name__}"
         return [other(world) if isinstance(t, CollisionTerm) else t for t in terms]
@@ -518,8 +520,9 @@ def state_costs(stop: Stop, params: MotionParams, runs: dict[str, Run],
     pool = pool[np.random.default_rng(0).permutation(len(pool))[:STATE_POOL]]
     repeats = 2 if quick else 5
     terms = {"all checks": full.terms, **{f"{t.name} ({type(t).__name__})": [t] for t in full.terms}}
+    terms[NUMPY_PATH] = full.terms
     for name, planner in stop.planners.items():  # the other collision term, its fields built
-        if name.startswith("all checks, "):
+        if name.startswith("all checks, ") and name != NUMPY_PATH:
             terms[name] = planner.checker.terms
             other = next(t for t in planner.checker.terms if t.name == "collision")
             terms[f"collision ({type(other).__name__})"] = [other]
@@ -532,7 +535,7 @@ def state_costs(stop: Stop, params: MotionParams, runs: dict[str, Run],
              "segment total / states (µs) |", "|---|---:|---:|---:|---:|"]
     single_us = batch_us = math.nan
     for name, chosen in terms.items():
-        checker = ValidityChecker(stop.arm, chosen, params.resolution_m)
+        checker = ValidityChecker(stop.arm, chosen, params.resolution_m, compiled=name != NUMPY_PATH)
         one = time_calls(lambda q, c=checker: c.first_invalid(q[None]), list(pool), repeats) * 1e6
         seg_states = [len(checker.segment_states(a, b)) for a, b in segments]
         seg = time_calls(lambda ab, c=checker: c.first_invalid(c.segment_states(*ab)), segments, repeats)
@@ -629,13 +632,15 @@ def measure(args: argparse.Namespace) -> None:
     first = all_stops[0]
     default_cls = collision_class(default_terms(first.arm, first.world, params))
     other_cls = other_collision_class(default_cls)
-    names = ["all checks", "checks off"] + ([f"all checks, {other_cls.__name__}"] if other_cls else [])
+    names = (["all checks", NUMPY_PATH, "checks off"]
+             + ([f"all checks, {other_cls.__name__}"] if other_cls else []))
     build_s: dict[str, float] = {}
     for stop in all_stops:
         for name in names:
             t0 = time.perf_counter()
+            chosen = replace(params, compiled_checks=False) if name == NUMPY_PATH else params
             planner = stop.planners[name] = MotionPlanner(
-                stop.arm, stop.world, params, terms=variant_terms(name, stop.arm, stop.world, params))
+                stop.arm, stop.world, chosen, terms=variant_terms(name, stop.arm, stop.world, params))
             if stop.solutions:  # first-use costs (a collision screen's fields) belong to the set-up
                 planner.checker.first_invalid(np.array([s["q"] for s in stop.solutions]))
             build_s[name] = build_s.get(name, 0.0) + time.perf_counter() - t0
@@ -675,6 +680,7 @@ def measure(args: argparse.Namespace) -> None:
     print(f"## rect tunnel, paper arm, {n} pairs\n")
     print("Variants: all checks = the preset's default terms, in order "
           + ", ".join(f"{t.name} ({type(t).__name__})" for t in first.planners["all checks"].checker.terms)
+          + f"; {NUMPY_PATH} = the same terms evaluated by numpy, without the compiled state kernel"
           + f"; checks off = limits and {default_cls.__name__}"
           + (f"; all checks, {other_cls.__name__} = the default terms with that collision term" if other_cls
              else "") + ".\n")
@@ -704,6 +710,12 @@ def measure(args: argparse.Namespace) -> None:
         a, b = _med(full.array("ms")[both]), _med(runs["checks off"].array("ms")[both])
         ratios.append(f"- all checks / checks off, median time over the {both.sum()} pairs both solve: "
                       f"{a:.1f} / {b:.1f} ms = {a / b:.2f}×")
+    numpy_run = runs[NUMPY_PATH]
+    both = full.solved & numpy_run.solved
+    if both.any():
+        a, b = _med(numpy_run.array("ms")[both]), _med(full.array("ms")[both])
+        ratios.append(f"- {NUMPY_PATH} / all checks (compiled kernel), median time over the {both.sum()} "
+                      f"pairs both solve: {a:.1f} / {b:.1f} ms = {a / b:.2f}×")
     if other_cls is not None:
         alt = runs[f"all checks, {other_cls.__name__}"]
         both = full.solved & alt.solved

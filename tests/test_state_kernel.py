@@ -51,16 +51,17 @@ def test_batch_function_matches_casadi_and_checks_shapes(rng: np.random.Generato
 
 
 def test_gram_test_is_sigma_min_above_the_floor(rng: np.random.Generator) -> None:
+    G, floor = ca.SX.sym("G", 6), ca.SX.sym("floor")
+    test = BatchFunction(ca.Function("t", [G, floor], [gram_exceeds(ca.vertsplit(G), floor)]))
     J = rng.normal(size=(20_000, 3, 7)) * rng.uniform(0.001, 0.3, size=(20_000, 1, 1))
-    G = J @ np.swapaxes(J, 1, 2)
-    upper = G[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    gram = J @ np.swapaxes(J, 1, 2)
+    upper = gram[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
     sigma = singular_values(J)[:, -1]
-    floor = 0.065
-    near = np.abs(sigma - floor) < 1e-9
-    got = gram_exceeds(upper, floor**2)
-    np.testing.assert_array_equal(got[~near], sigma[~near] > floor)
+    near = np.abs(sigma - 0.065) < 1e-9
+    got = test(upper, np.array([0.065**2]))[:, 0] == 1.0
+    np.testing.assert_array_equal(got[~near], sigma[~near] > 0.065)
     assert 0.05 < got.mean() < 0.95  # both verdicts occur
-    assert gram_exceeds(np.zeros((3, 6)), 0.0).all()  # σmin ≥ 0 always holds
+    assert (test(np.zeros((3, 6)), np.array([0.0])) == 1.0).all()  # σmin ≥ 0 always holds
 
 
 @pytest.mark.parametrize("mounted", [False, True])

@@ -57,7 +57,9 @@ def find_barriers(checker: ValidityChecker, samples: int, seed: int = 0) -> list
     if samples <= 0:
         return []
     terms = [t for t in checker.terms if not isinstance(t, CollisionTerm)]
-    probe = ValidityChecker(checker.robot, terms, checker.resolution_m)
+    # The checker's own compiled kernel serves these terms (it holds their outputs already).
+    probe = ValidityChecker(checker.robot, terms, checker.resolution_m,
+                            compiled=checker.kernel or False)
     robot = checker.robot
     rng = np.random.default_rng(seed)
     found = []
@@ -82,7 +84,7 @@ def _fraction_held(probe: ValidityChecker, index: int, value: float, samples: in
     Q[:, index] = value
     failing: dict[str, int] = {}
     alive = np.ones(samples, dtype=bool)
-    batch = StateBatch(Q, probe.kinematics)
+    batch = StateBatch(Q, probe.kinematics, kernel=probe.kernel)
     for term in probe.terms:
         ok = term.valid_many(batch)
         failing[term.name] = int((alive & ~ok).sum())

@@ -489,12 +489,15 @@ class PoseScreen:
         self.cap = float(spheres.radius.max() + largest + grid.spacing)
         self.grid = grid
         fields = [self._field(world, k) for k in (world.structure_id, world.cables_id)]
-        self.slack, self.offset = [], []
+        # One flat array of every (part, margin class) field; offset[part, sphere] is where the
+        # sphere's field for that part starts. Rounding to float32 may raise a value by half an
+        # ulp (1e-8 m); SLACK_M absorbs it.
+        slack, self.offset = [], np.zeros((PARTS, len(spheres.radius)), np.intp)
         for part, f in enumerate(fields):
             classes, klass = np.unique(margins[spheres.geometry, part], return_inverse=True)
-            # Rounding to float32 may raise a value by half an ulp (1e-8 m); SLACK_M absorbs it.
-            self.slack.append(np.concatenate([self._slack(f, m) for m in classes]).astype(np.float32))
-            self.offset.append(klass.ravel() * self.grid.size)
+            self.offset[part] = (len(slack) + klass.ravel()) * self.grid.size
+            slack.extend(self._slack(f, m) for m in classes)
+        self.slack = np.concatenate(slack).astype(np.float32)
         self.radius = (spheres.radius + SLACK_M).astype(np.float32)
         self.base_collides = base_collides(world)
 
@@ -521,12 +524,8 @@ class PoseScreen:
 
     def clear_at(self, flat: np.ndarray, gap2: np.ndarray, which: np.ndarray) -> np.ndarray:
         """The same from each centre's nearest node `flat` (S, K) and squared distance to it."""
-        radius = self.radius[which, None]
-        out = np.empty((PARTS, *flat.shape), bool)
-        for part, (slack, offset) in enumerate(zip(self.slack, self.offset, strict=True)):
-            room = slack[flat + offset[which, None]] - radius
-            np.logical_and(room > 0.0, room * room > gap2, out=out[part])
-        return out
+        room = self.slack[flat + self.offset[:, which, None]] - self.radius[which, None]
+        return (room > 0.0) & (room * room > gap2)
 
 
 # --- points on joints, self pairs ----------------------------------------------------------
@@ -687,11 +686,11 @@ class FastCollisionTerm(CollisionTerm):
         gaps = self.self_screen.gap_expressions(self.self_screen.points.expressions(ex))
         return CompiledOutputs(ca.vertcat(*nearest, *gaps))
 
-    def proofs(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
+    def proofs(self, batch: StateBatch, screen: PoseScreen | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(PARTS, S, K) which moving spheres provably keep their margin to each scene part and
         (P, K) which self pairs provably clear, per state of the batch (at a pose whose base is
         free)."""
-        screen, K = self.pose_screen(), len(batch.Q)
+        screen, K = screen or self.pose_screen(), len(batch.Q)
         values = batch.compiled(self)
         parts = []
         for start in range(0, K, CHUNK):
@@ -709,10 +708,9 @@ class FastCollisionTerm(CollisionTerm):
                 np.concatenate([p[1] for p in parts], axis=-1))
 
     def _proofs_compiled(self, screen: PoseScreen, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        S = len(self._moving)
-        nearest = values[:, : 2 * S].reshape(len(values), S, 2)
-        scene = screen.clear_at(nearest[:, :, 0].T.astype(np.intp), nearest[:, :, 1].T, self._moving)
-        return scene, values[:, 2 * S :].T > 0.0
+        S2 = 2 * len(self._moving)
+        flat = values[:, 0:S2:2].T.astype(np.intp)
+        return screen.clear_at(flat, values[:, 1:S2:2].T, self._moving), values[:, S2:].T > 0.0
 
     def screen(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
         """(scene, all) (K,) masks: where every scene pair is proved clear, and where every pair
@@ -725,14 +723,14 @@ class FastCollisionTerm(CollisionTerm):
         return scene_clear, scene_clear & own.all(axis=0)
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
-        K = len(batch.Q)
+        K, screen = len(batch.Q), self.pose_screen()
         self.stats.states += K
-        if self.pose_screen().base_collides:  # coal's verdict on every state at this pose
+        if screen.base_collides:  # coal's verdict on every state at this pose
             self.stats.by_screen += K
             return np.zeros(K, bool)
         if K == 0:
             return np.zeros(0, bool)
-        scene, own = self.proofs(batch)
+        scene, own = self.proofs(batch, screen)
         valid = scene.all(axis=(0, 1)) & own.all(axis=0)
         self.stats.by_screen += int(valid.sum())
         rows = np.flatnonzero(~valid)

@@ -56,7 +56,7 @@ class MotionParams(Checked):
     time_limit_s: float = checked(1.0, gt(0.0), le(3600.0))  # OMPL's budget for one query
     # shortcut + vertex-reduction passes after a solution (a count, not seconds: the same seed
     # must give the same path on a busy machine too)
-    simplify_rounds: int = checked(5, ge(0), le(1000))
+    simplify_rounds: int = checked(2, ge(0), le(1000))
     resolution_m: float = checked(0.01, gt(0.0), le(1.0))  # largest travel of any link point per check
     sigma_threshold: float = checked(0.06, ge(0.0))  # the paper's singular region: σmin < 0.06
     sigma_margin: float = checked(0.005, ge(0.0))  # kept above it (below the IK's, so IK answers start)
@@ -65,6 +65,9 @@ class MotionParams(Checked):
     singular_weight: float = checked(1.0, ge(0.0))  # optimal planners: cost per unit length near σ limit
     barrier_samples: int = checked(400, ge(0), le(100_000))  # per probed value; 0 = no barrier search
     collision_screen: bool = True  # the distance-field screen before coal (same verdicts, faster)
+    # σmin, tensions and the screen in one compiled C call per batch (plan.validity; same
+    # verdicts); without a C compiler, or when false, the numpy paths
+    compiled_checks: bool = True
     seed: int = checked(1, ge(1), le(2**32 - 1))  # OMPL's seed (it refuses 0)
 
     @property
@@ -152,7 +155,8 @@ class MotionPlanner:
         self.params = params or MotionParams()
         chosen = list(terms) if terms is not None else default_terms(robot, world, self.params,
                                                                      force_world)
-        self.checker = ValidityChecker(robot, chosen, self.params.resolution_m)
+        self.checker = ValidityChecker(robot, chosen, self.params.resolution_m,
+                                       compiled=self.params.compiled_checks)
         self.barriers: list[Barrier] = find_barriers(self.checker, self.params.barrier_samples)
         self._ompl = _OmplSetup(robot, self.checker, self.params)
 
@@ -273,12 +277,14 @@ class _OmplSetup:
         return Q, raw
 
     def _simplify(self, og: Any, path: Any) -> None:
-        """Shortcut and drop vertices, a pass at a time until nothing changes or the rounds are
-        spent; every change passes the motion validator."""
+        """Drop vertices, then shortcut, a pass at a time until nothing changes or the rounds are
+        spent; every change passes the motion validator. Dropping first leaves the shortcuts
+        fewer, longer segments to try: on 64 rect pairs 2 passes in this order gave a tip path
+        0.3 % shorter than 5 in the other, in half the time (benchmarks/planning.py pairs)."""
         simplifier = og.PathSimplifier(self.si)
         for _ in range(self.params.simplify_rounds):
-            changed = simplifier.ropeShortcutPath(path)
-            changed = simplifier.reduceVertices(path) or changed
+            changed = simplifier.reduceVertices(path)
+            changed = simplifier.ropeShortcutPath(path) or changed
             if not changed or path.getStateCount() <= 2:
                 break
 

@@ -146,7 +146,17 @@ class LimitsTerm:
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
 
+    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs:
+        """1 where every coordinate is within its limits (NaN is not)."""
+        inside = ca.SX(1.0)
+        for i, (lo, hi) in enumerate(zip(self.robot.lower, self.robot.upper, strict=True)):
+            inside = inside * (ex.q[i] >= float(lo)) * (ex.q[i] <= float(hi))
+        return CompiledOutputs(inside)
+
     def valid_many(self, batch: StateBatch) -> np.ndarray:
+        flag = batch.compiled(self)
+        if flag is not None:
+            return flag[:, 0] == 1.0
         Q = batch.Q
         return np.all((Q >= self.robot.lower) & (Q <= self.robot.upper), axis=1)
 
@@ -167,15 +177,18 @@ class SigmaTerm:
         return singular_values(batch.kinematics.tip_jacobians(batch.placements))[:, -1]
 
     def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs:
-        """The Gram matrix J Jᵀ of the tip's base-frame position Jacobian, upper triangle (6)."""
+        """1 where σmin > minimum: `gram_exceeds` on J Jᵀ of the tip's base-frame position
+        Jacobian (rotating the base changes no singular value), the floor a parameter."""
         G = ca.mtimes(ex.position_jacobian, ex.position_jacobian.T)
-        return CompiledOutputs(ca.vertcat(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]))
+        floor = ca.SX.sym("sigma_floor")
+        upper = [G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]]
+        return CompiledOutputs(gram_exceeds(upper, floor), floor, lambda: np.array([self.minimum**2]))
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
-        gram = batch.compiled(self)
-        if gram is None:
+        flag = batch.compiled(self)
+        if flag is None:
             return self.values(batch) >= self.minimum
-        return gram_exceeds(gram, self.minimum**2)
+        return flag[:, 0] == 1.0
 
     def explain(self, q: np.ndarray) -> str:
         return f"singular: σmin {self.robot.sigma_min(q):.4f} < {self.minimum:.4f} required"
@@ -272,14 +285,16 @@ class ValidityChecker:
     """Composes terms over batches; counts the states it has checked."""
 
     def __init__(self, robot: Robot, terms: Sequence[StateTerm], resolution_m: float,
-                 compiled: bool = True) -> None:
+                 compiled: bool | StateKernel = True) -> None:
+        """`compiled`: True builds the terms' kernel, False uses the numpy paths, and a
+        StateKernel (built for a superset of these terms) is shared."""
         if resolution_m <= 0.0:
             raise ValueError(f"resolution_m must be > 0, got {resolution_m}")
         self.robot = robot
         self.terms = list(terms)
         self.kinematics = BatchKinematics(robot)
         # Without a C compiler the numpy paths are faster than CasADi's interpreter: use them.
-        kernel = StateKernel(robot, self.terms) if compiled else None
+        kernel = StateKernel(robot, self.terms) if compiled is True else compiled or None
         self.kernel = kernel if kernel is not None and kernel.function.compiled and kernel.columns else None
         self.resolution_m = resolution_m
         self.lever_m = joint_levers(robot)
@@ -363,18 +378,16 @@ class ValidityChecker:
         return self.first_invalid(Q[coarse]) is None and self.first_invalid(Q[~coarse]) is None
 
 
-def gram_exceeds(gram: np.ndarray, floor: float) -> np.ndarray:
-    """(K,) whether λmin(G) > floor for Gram matrices G (K, 6: the upper triangle 00 01 02 11 12
-    22), by Sylvester's criterion on G − floor·I: its leading principal minors are all positive
-    exactly when it is positive definite. So σmin > √floor with no eigen-solve; a zero floor
-    holds everywhere (σmin ≥ 0)."""
-    if floor <= 0.0:
-        return np.ones(len(gram), bool)
-    a, b, c, d, e, f = (gram[:, i] for i in range(6))
+def gram_exceeds(upper: Sequence[ca.SX], floor: ca.SX) -> ca.SX:
+    """1 where λmin(G) > floor for a symmetric 3 × 3 G given by its upper triangle (00 01 02 11
+    12 22), else 0: Sylvester's criterion on G − floor·I, whose leading principal minors are all
+    positive exactly when it is positive definite. So σmin > √floor with no eigen-solve; a floor
+    ≤ 0 holds everywhere (σmin ≥ 0)."""
+    a, b, c, d, e, f = upper
     a, d, f = a - floor, d - floor, f - floor
     minor2 = a * d - b * b
     minor3 = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
-    return (a > 0.0) & (minor2 > 0.0) & (minor3 > 0.0)
+    return ca.if_else(floor <= 0.0, 1.0, (a > 0.0) * (minor2 > 0.0) * (minor3 > 0.0))
 
 
 def joint_levers(robot: Robot) -> np.ndarray:

@@ -499,6 +499,8 @@ class PoseScreen:
             slack.extend(self._slack(f, m) for m in classes)
         self.slack = np.concatenate(slack).astype(np.float32)
         self.radius = (spheres.radius + SLACK_M).astype(np.float32)
+        self._which: np.ndarray | None = None
+        self._terms: tuple[np.ndarray, np.ndarray] = (self.offset[:, :0, None], self.radius[:0, None])
         self.base_collides = base_collides(world)
 
     def _field(self, world: CollisionWorld, k: int) -> np.ndarray | None:
@@ -524,8 +526,16 @@ class PoseScreen:
 
     def clear_at(self, flat: np.ndarray, gap2: np.ndarray, which: np.ndarray) -> np.ndarray:
         """The same from each centre's nearest node `flat` (S, K) and squared distance to it."""
-        room = self.slack[flat + self.offset[:, which, None]] - self.radius[which, None]
+        offset, radius = self._sphere_terms(which)
+        room = self.slack[flat + offset] - radius
         return (room > 0.0) & (room * room > gap2)
+
+    def _sphere_terms(self, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(offsets (PARTS, S, 1), radii (S, 1)) of the spheres `which`, kept for the last `which`
+        (a term always asks about its moving spheres)."""
+        if self._which is not which:
+            self._which, self._terms = which, (self.offset[:, which, None], self.radius[which, None])
+        return self._terms
 
 
 # --- points on joints, self pairs ----------------------------------------------------------
@@ -692,6 +702,8 @@ class FastCollisionTerm(CollisionTerm):
         free)."""
         screen, K = screen or self.pose_screen(), len(batch.Q)
         values = batch.compiled(self)
+        if values is not None and K <= CHUNK:
+            return self._proofs_compiled(screen, values)
         parts = []
         for start in range(0, K, CHUNK):
             rows = slice(start, min(start + CHUNK, K))

@@ -24,7 +24,7 @@ n = ⌈Σ_j |Δu_j| ρ_j / resolution_m⌉ steps bound every point's travel per 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -90,21 +90,23 @@ class CompiledOutputs:
 
     values: ca.SX  # a column
     parameters: ca.SX = field(default_factory=lambda: ca.SX(0, 1))  # symbols, a column
-    parameter_values: Callable[[], np.ndarray] = lambda: np.zeros(0)  # read at each evaluation
+    parameter_values: np.ndarray = field(default_factory=lambda: np.zeros(0))  # their values
 
 
 class StateKernel:
     """The compiled outputs of several terms as one batch function of q (module docstring).
 
-    Gravity (base frame) is a parameter, read from the robot at each call, so the library does
-    not depend on the carrier pose and one build serves every stop."""
+    Gravity (base frame) is a parameter, like each term's own (σ floor, tip force), so the
+    library depends on neither the carrier pose nor the preset, and one build serves every stop;
+    the values are the robot's and the terms' when the kernel is built (both are fixed)."""
 
     def __init__(self, robot: Robot, terms: Sequence[object], compile: bool = True) -> None:
         self.robot = robot
         g = ca.SX.sym("g", 3)
         expressions = base_frame_expressions(robot, g)
         self.columns: dict[object, slice] = {}
-        values, parameters, self._readers = [], [g], []
+        values, parameters = [], [g]
+        parameter_values = [np.asarray(robot.model.gravity.linear, float)]
         width = 0
         for term in terms:
             outputs = getattr(term, "compiled_outputs", lambda _: None)(expressions)
@@ -115,15 +117,14 @@ class StateKernel:
             width += n
             values.append(outputs.values)
             parameters.append(outputs.parameters)
-            self._readers.append(outputs.parameter_values)
+            parameter_values.append(outputs.parameter_values)
         self.function = BatchFunction(
             ca.Function("state_kernel", [expressions.q, ca.vertcat(*parameters)],
                         [ca.vertcat(*values) if values else ca.SX(0, 1)]), compile=compile)
+        self._bound = self.function.bind(np.concatenate(parameter_values))
 
     def __call__(self, Q: np.ndarray) -> np.ndarray:
-        p = np.concatenate([np.asarray(self.robot.model.gravity.linear, float),
-                            *(read() for read in self._readers)])
-        return self.function(Q, p)
+        return self._bound(Q)
 
 
 class StateTerm(Protocol):
@@ -182,7 +183,7 @@ class SigmaTerm:
         G = ca.mtimes(ex.position_jacobian, ex.position_jacobian.T)
         floor = ca.SX.sym("sigma_floor")
         upper = [G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]]
-        return CompiledOutputs(gram_exceeds(upper, floor), floor, lambda: np.array([self.minimum**2]))
+        return CompiledOutputs(gram_exceeds(upper, floor), floor, np.array([self.minimum**2]))
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
         flag = batch.compiled(self)
@@ -220,12 +221,9 @@ class TensionTerm:
             ex.balance_load + ca.mtimes(ex.balance_force, force))
         if outputs is None:
             return None
-        return CompiledOutputs(outputs, force, self._force_base)
-
-    def _force_base(self) -> np.ndarray:
-        if self.force_world is None:
-            return np.zeros(3)
-        return self.robot.mount.rotation.T @ self.force_world
+        force_base = (np.zeros(3) if self.force_world is None
+                      else self.robot.mount.rotation.T @ self.force_world)
+        return CompiledOutputs(outputs, force, force_base)
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
         part = batch.compiled(self)

@@ -78,16 +78,32 @@ class BatchFunction:
 
     def __call__(self, X: np.ndarray, p: np.ndarray) -> np.ndarray:
         """(K, ny) for X (K, nx) and p (np,)."""
+        return self.bind(p)(X)
+
+    def bind(self, p: np.ndarray) -> BoundBatchFunction:
+        """The function with p fixed (a planner's parameters do not change between batches)."""
+        return BoundBatchFunction(self, p)
+
+
+class BoundBatchFunction:
+    """A BatchFunction with its parameters fixed: X (K, nx) -> Y (K, ny), nothing else per call."""
+
+    def __init__(self, function: BatchFunction, p: np.ndarray) -> None:
+        self.function = function
+        self.p = np.array(p, dtype=float).reshape(function.np)  # owned: its address stays valid
+        self._p_address = self.p.ctypes.data
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        f = self.function
         X = np.ascontiguousarray(X, dtype=float)
-        p = np.ascontiguousarray(p, dtype=float).reshape(self.np)
-        if X.ndim != 2 or X.shape[1] != self.nx:
-            raise ValueError(f"X must be (K, {self.nx}), got {X.shape}")
-        Y = np.empty((len(X), self.ny))
+        if X.ndim != 2 or X.shape[1] != f.nx:
+            raise ValueError(f"X must be (K, {f.nx}), got {X.shape}")
+        Y = np.empty((len(X), f.ny))
         if not len(X):
             return Y
-        if self._rows is None:
-            return np.asarray(self._dense.map(len(X))(X.T, p)).T.reshape(len(X), self.ny)
-        if self._rows(len(X), X.ctypes.data, p.ctypes.data, Y.ctypes.data) != 0:
+        if f._rows is None:
+            return np.asarray(f._dense.map(len(X))(X.T, self.p)).T.reshape(len(X), f.ny)
+        if f._rows(len(X), X.ctypes.data, self._p_address, Y.ctypes.data) != 0:
             raise MemoryError("the compiled kernel could not allocate its work arrays")
         return Y
 

@@ -6,7 +6,9 @@ Rect tunnel, paper arm at the carrier pose (5, 0, 0) (and the Panda, random stat
 coal's `CollisionWorld.collides_many`; the batched FK every validity term shares
 (`BatchKinematics.placements`); the screen alone (FK included, and on placements already
 computed, as the terms of one ValidityChecker batch share them); `FastCollisionTerm.valid_many`
-(FK, screen and the coal fallback: coal's verdict on every state). Inputs: uniform random states,
+(FK, screen and the coal fallback: coal's verdict on every state), on numpy's path and on the
+compiled state kernel's (plan.validity.StateKernel: centres, nearest nodes and self gaps in C).
+Inputs: uniform random states,
 and the states `ValidityChecker.segment_states` checks at 1 cm of workspace travel along
 segments between random coal-free states. Each time is the best of --repeat runs, all in this
 run, on one core; the ratio is coal's time over the row's. The field build is timed at three
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tendonplan.plan.fast_collision import FastCollisionTerm, ScreenStats
-from tendonplan.plan.validity import StateBatch, ValidityChecker
+from tendonplan.plan.validity import StateBatch, StateKernel, ValidityChecker
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
@@ -71,14 +73,20 @@ def rows_for(label: str, robot: Robot, term: FastCollisionTerm, Q: np.ndarray, r
     valid = term.valid_many(StateBatch(Q, kinematics))
     assert np.array_equal(valid, ~world.collides_many(Q)), "the term must give coal's verdict"
     stats = term.stats
-    decided = (f"screen decides {stats.screen_fraction:.1%}, coal on self pairs only "
-               f"{stats.self_coal / stats.states:.1%}, whole state {stats.full_coal / stats.states:.1%}")
+    decided = (f"screen decides {stats.screen_fraction:.1%}; coal on {stats.coal_states / stats.states:.1%} "
+               f"of states, {stats.coal_pairs / max(stats.coal_states, 1):.1f} of "
+               f"{len(world.pairs)} pairs each")
     term_us = best_us(lambda: term.valid_many(StateBatch(Q, kinematics)), len(Q), repeat)
+    kernel = StateKernel(robot, [term])
+    compiled = best_us(lambda: term.valid_many(StateBatch(Q, kinematics, kernel=kernel)), len(Q), repeat)
+    assert np.array_equal(term.valid_many(StateBatch(Q, kinematics, kernel=kernel)), valid)
     return [(f"{label}: coal collides_many", len(Q), coal, 1.0, f"{1 - valid.mean():.1%} collide"),
             (f"{label}: batch FK (shared)", len(Q), fk, coal / fk, "BatchKinematics.placements"),
             (f"{label}: screen (FK incl.)", len(Q), screen, coal / screen, "no coal"),
             (f"{label}: screen (FK excl.)", len(Q), lookup, coal / lookup, "spheres, fields, capsules"),
-            (f"{label}: FastCollisionTerm", len(Q), term_us, coal / term_us, decided)]
+            (f"{label}: FastCollisionTerm", len(Q), term_us, coal / term_us, decided),
+            (f"{label}: FastCollisionTerm, compiled kernel", len(Q), compiled, coal / compiled,
+             "the same verdicts" + ("" if kernel.function.compiled else " (no C compiler: CasADi VM)"))]
 
 
 def build_times(robot: Robot, scene: Scene) -> str:

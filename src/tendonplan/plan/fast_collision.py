@@ -183,8 +183,9 @@ def nearest_expressions(grid: Grid, x: ca.SX) -> tuple[ca.SX, ca.SX]:
     """`Grid.nearest` of one point x (3) as CasADi expressions: (flat index, squared distance).
     A NaN point clamps to a node and keeps a NaN distance, which clears nothing, as there."""
     i, d = [], []
+    inverse = 1.0 / grid.spacing  # as Grid.nearest: a product, not a division (a fifth of the cost)
     for axis in range(3):
-        u = (x[axis] - float(grid.origin[axis])) / grid.spacing
+        u = (x[axis] - float(grid.origin[axis])) * inverse
         k = ca.fmin(ca.fmax(ca.floor(u + 0.5), 0.0), float(grid.shape[axis] - 1))
         i.append(k)
         d.append((u - k) * grid.spacing)

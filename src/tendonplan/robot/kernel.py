@@ -15,6 +15,7 @@ works on any machine; `compiled` says which path runs.
 from __future__ import annotations
 
 import ctypes
+import platform
 from pathlib import Path
 
 import casadi as ca
@@ -73,7 +74,7 @@ class BatchFunction:
         source = generated_source(f, name) + _LOOP.format(
             name=name, n_arg=max(f.sz_arg(), 2), n_res=max(f.sz_res(), 1), n_iw=max(f.sz_iw(), 1),
             n_w=max(f.sz_w(), 1), nx=self.nx, ny=self.ny)
-        library = compiled_library(source, "state_kernel", "kernels", _CFLAGS)
+        library = compiled_library(source, "state_kernel", "kernels", _cflags())
         return None if library is None else _entry(library, f"{name}_rows")
 
     def __call__(self, X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -106,6 +107,19 @@ class BoundBatchFunction:
         if f._rows(len(X), X.ctypes.data, self._p_address, Y.ctypes.data) != 0:
             raise MemoryError("the compiled kernel could not allocate its work arrays")
         return Y
+
+
+def _cflags() -> str:
+    """-O2, and SSE4.1 where this x86-64 CPU has it: floor() becomes one instruction (the
+    collision screen's nearest grid nodes take a quarter less time). The flags are part of the
+    cache key, so a machine without it builds its own library."""
+    if platform.machine() in ("x86_64", "AMD64"):
+        try:
+            if " sse4_1 " in Path("/proc/cpuinfo").read_text().replace("\n", " "):
+                return _CFLAGS + " -msse4.1"
+        except OSError:
+            pass
+    return _CFLAGS
 
 
 def _entry(library: Path, symbol: str) -> ctypes._CFuncPtr:

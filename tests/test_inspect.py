@@ -235,15 +235,20 @@ def test_bad_input_is_exit_2(job, tmp_path: Path, capsys) -> None:
     assert "--cables: no cable 'NOPE'" in capsys.readouterr().err
 
 
-def test_the_stops_stage_diagnoses_on_dask_as_in_this_process(job) -> None:
-    """The stops stage with its diagnoses as Dask tasks (2 worker processes) gives the stops,
-    the viewpoints' statuses and reasons, and the coverage of the in-process stage."""
+@pytest.mark.parametrize("confirm_batch", [1, 2])
+def test_the_stops_stage_on_dask_is_the_stage_in_this_process(job, tmp_path: Path,
+                                                               confirm_batch: int) -> None:
+    """The stops stage with its confirmations and diagnoses as Dask tasks (2 worker processes)
+    gives the stops, the viewpoints' statuses and reasons, and the coverage of the in-process
+    stage, one candidate or two confirmed per round."""
     from distributed import Client, LocalCluster
 
     from tendonplan.cli.common import paper_arm_record
     from tendonplan.pipeline import run_stops_stage
 
-    _, scene, preset = job
+    _, scene, _ = job
+    preset = tmp_path / "batch.toml"
+    preset.write_text(SMALL_PRESET.replace("[stops]\n", f"[stops]\nconfirm_batch = {confirm_batch}\n"))
     where = str(scene.resolve())
     spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 30, where)
     here = run_stops_stage(spec, None)

@@ -243,3 +243,12 @@ def test_a_base_at_a_tilt_the_carrier_does_not_lock_at_is_refused(scene_toml: Pa
     assert _run(["plan", "--json", "--deg", "--scene", str(scene_toml), "--base", "2,0,0,0.7,10",
                        "--start", *["0"] * 7, "--goal", *["5"] * 7]) == 2
     assert "tilt 10° is not one" in capsys.readouterr().err
+
+
+def test_a_round_shares_the_ik_budget_left_over_its_confirmations() -> None:
+    from tendonplan.plan.stops_confirm import budget_shares
+
+    assert budget_shares(10, 3) == [4, 3, 3]
+    assert budget_shares(2, 4) == [1, 1, 0, 0]
+    assert budget_shares(-5, 2) == [0, 0]  # an overspent budget confirms nothing more
+    assert all(sum(budget_shares(b, k)) == b for b in range(40) for k in range(1, 9))

@@ -156,16 +156,26 @@ class Checkpoint:
 
 
 def run_stops_stage(job: JobSpec, progress: Progress | None, client: Any = None) -> dict[str, Any]:
-    """The stops stage; with a Dask client its per-viewpoint diagnoses run as tasks, one per
-    candidate stop."""
+    """The stops stage; with a Dask client each selection round's confirmations run as tasks,
+    one per candidate, and so do its per-viewpoint diagnoses, one per candidate stop."""
     from tendonplan.plan.stop_plan import plan_stops
 
     robot, scene, preset = _context(job)
-    cables = None if job.cables is None else [c for c in scene.cables if c.id in job.cables]
     solve_many = None if client is None else functools.partial(_solve_on_cluster, client, job)
-    plan = plan_stops(robot, scene, preset, cables=cables, params=preset.stops,
-                      capability=preset.capability, progress=progress, solve_many=solve_many)
+    confirm_many = None if client is None else functools.partial(_confirm_on_cluster, client, job)
+    plan = plan_stops(robot, scene, preset, cables=_job_cables(job, scene), params=preset.stops,
+                      capability=preset.capability, progress=progress, solve_many=solve_many,
+                      confirm_many=confirm_many)
     return plan.to_json()
+
+
+def _job_cables(job: JobSpec, scene: Any) -> list[Any] | None:
+    return None if job.cables is None else [c for c in scene.cables if c.id in job.cables]
+
+
+def _confirm_on_cluster(client: Any, job: JobSpec, sel: Any, tasks: list[Any]) -> list[Any]:
+    """A selection round's confirmations (plan/stops_confirm.py), one Dask task per candidate."""
+    return client.gather([client.submit(confirm_at_stop, job, task, pure=False) for task in tasks])
 
 
 def _solve_on_cluster(client: Any, job: JobSpec, sel: Any, pairs: list[tuple[int, int]]) -> list[Any]:
@@ -183,23 +193,55 @@ def _solve_on_cluster(client: Any, job: JobSpec, sel: Any, pairs: list[tuple[int
 _WORKER_IK: dict[str, Any] = {}
 
 
-def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any]) -> list[Any]:
-    """The stops stage's diagnosed IK for viewpoints from one carrier pose. A Dask task: the
-    worker keeps one scene IKSolver per job and moves it (`set_base`) from pose to pose."""
+def _worker_ik(job: JobSpec, at: CarrierPose) -> Any:
+    """The worker's scene IKSolver for the job (one per process), moved to `at`."""
     from tendonplan.plan.ik import IKSolver
-    from tendonplan.plan.stops import solve_viewpoint
     from tendonplan.scene.collision import CollisionWorld
 
     robot, scene, preset = _context(job)
-    at = CarrierPose(*pose)
     ik = _WORKER_IK.get(job.key())
     if ik is None:
         _WORKER_IK.clear()
         arm, world = CollisionWorld.on_carrier(robot, scene, at, params=preset.clearance)
         ik = _WORKER_IK[job.key()] = IKSolver(arm, preset.ik, collision=world)
     ik.set_base(at)
+    return ik
+
+
+def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any]) -> list[Any]:
+    """The stops stage's diagnosed IK for viewpoints from one carrier pose. A Dask task: the
+    worker keeps one scene IKSolver per job and moves it (`set_base`) from pose to pose."""
+    from tendonplan.plan.stops import solve_viewpoint
+
+    _, _, preset = _context(job)
+    ik = _worker_ik(job, CarrierPose(*pose))
     return [solve_viewpoint(ik, vp, preset.probe.contact_force_n, preset.probe.acceptance_deg, None, True)
             for vp in viewpoints]
+
+
+_WORKER_COVER: dict[str, Any] = {}
+
+
+def confirm_at_stop(job: JobSpec, task: Any) -> list[Any]:
+    """One candidate's confirmation (plan/stops_confirm.py). A Dask task: the worker builds the
+    job's viewpoints and selection grid once, as plan_stops does, and keeps its IKSolver."""
+    from tendonplan.plan.coverage import GridParams
+    from tendonplan.plan.stops import CoverGrid
+    from tendonplan.plan.stops_confirm import confirm_candidate
+    from tendonplan.plan.targets import scene_viewpoints
+
+    _, scene, preset = _context(job)
+    found = _WORKER_COVER.get(job.key())
+    if found is None:
+        _WORKER_COVER.clear()
+        cables = _job_cables(job, scene)
+        cables = list(scene.cables if cables is None else cables)
+        viewpoints = scene_viewpoints(cables)
+        grid = GridParams(preset.stops.selection_axial_m, preset.stops.selection_angle_deg)
+        found = _WORKER_COVER[job.key()] = (viewpoints, CoverGrid(cables, viewpoints, grid))
+    viewpoints, cover = found
+    return confirm_candidate(_worker_ik(job, task.pose), viewpoints, cover, task,
+                             preset.probe.contact_force_n, preset.probe.acceptance_deg)
 
 
 def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, client: Any,

@@ -35,6 +35,7 @@ from tendonplan.plan.stops import (
     prune_stops,
     score_pairs,
 )
+from tendonplan.plan.stops_confirm import ConfirmMany
 from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, SolveMany, diagnose
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.plan.wrist_clearance import check_viewpoints
@@ -86,7 +87,7 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
                viewpoint_params: ViewpointParams | None = None, grid: GridParams | None = None,
                params: StopsParams | None = None, capability: CapabilityParams | None = None,
                cache_dir: Path | None = None, progress: Progress | None = None,
-               solve_many: SolveMany | None = None) -> StopPlan:
+               solve_many: SolveMany | None = None, confirm_many: ConfirmMany | None = None) -> StopPlan:
     """Stops, assignments, reasons and coverage for the cables to inspect (module docstring).
 
     Args:
@@ -100,6 +101,8 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
         progress: called with (stage, done, total) on long steps.
         solve_many: computes the reasons' IK verdicts together, e.g. as Dask tasks
             (pipeline.py); the answers are the same as in this process.
+        confirm_many: runs each selection round's confirmations (plan/stops_confirm.py)
+            together, e.g. as Dask tasks; the stops are the same as in this process.
     """
     params = params or StopsParams()
     cables = list(scene.cables if cables is None else cables)
@@ -136,7 +139,8 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     lap("ik_build")
     selector = StopSelector(viewpoints, candidates, pairs, cover, ik,
                             acceptance_deg=preset.probe.acceptance_deg,
-                            contact_force_n=preset.probe.contact_force_n, params=params, progress=progress)
+                            contact_force_n=preset.probe.contact_force_n, params=params, progress=progress,
+                            confirm_many=confirm_many)
     chosen = selector.run()
     greedy_calls = selector.ik_calls
     kept = prune_stops(chosen, selector, params.ilp_max_stops) if chosen else []

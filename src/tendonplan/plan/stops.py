@@ -13,10 +13,12 @@ per round:
   p = 1 or 0 for pairs the IK has answered, else the map score times a calibration κ (the IK's
   successes over the summed scores of the pairs it tried), so a map that is optimistic near the
   racks learns to expect less;
-* the best candidate is confirmed: the scene-aware IK (clearance rows, the acceptance cone) runs
-  at that stop for its likely viewpoints, best score first, skipping those whose footprint its
-  answers already cover; it is taken when the jacket area its answers add (their actual
-  footprints) reaches min_gain_m2, and never looked at again otherwise.
+* the best `confirm_batch` candidates are confirmed (plan/stops_confirm.py): the scene-aware IK
+  (clearance rows, the acceptance cone) runs at each stop for its likely viewpoints, best score
+  first, skipping those whose footprint its answers already cover; in order of expected gain,
+  each is taken when the jacket area its answers add (their actual footprints) reaches
+  min_gain_m2, and never looked at again otherwise. The confirmations of one round see the cover
+  as it stood when the round began, so they can run at once (Dask) with the same result.
 
 The IK budget (max_ik_calls) bounds the run: the map only says where to look, the IK decides.
 Then stops whose covered area the others cover too are dropped, by an exact cover ILP (HiGHS via
@@ -45,6 +47,7 @@ from tendonplan.config import Checked, checked, ge, gt, integer, le
 from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.coverage import GridParams, JacketGrid, footprint_cells, footprint_centre, jacket_grid
 from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
+from tendonplan.plan.stops_confirm import ConfirmMany, ConfirmTask, budget_shares, confirm_candidate
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.collision import CarrierPose
@@ -84,6 +87,9 @@ class StopsParams(Checked):
     # drop the viewpoints where no probe axis in the cone lets the wrist keep its clearance, from
     # any stop (plan/wrist_clearance.py), before the IK spends its budget on them
     wrist_prefilter: bool = True
+    # candidates confirmed per greedy round, together (as Dask tasks with workers); the stops do
+    # not depend on the worker count, but do on this (1: one at a time, the pure lazy greedy)
+    confirm_batch: int = checked(1, integer, ge(1), le(64))
 
 
 @dataclass
@@ -248,10 +254,12 @@ class StopSelector:
 
     def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: _Pairs,
                  cover: CoverGrid, ik: IKSolver, *, acceptance_deg: float, contact_force_n: float,
-                 params: StopsParams, progress: Progress | None = None) -> None:
+                 params: StopsParams, progress: Progress | None = None,
+                 confirm_many: ConfirmMany | None = None) -> None:
         self.vps, self.candidates, self.pairs, self.cover, self.ik = viewpoints, candidates, pairs, cover, ik
         self.acceptance_deg, self.force_n, self.params, self.progress = (
             acceptance_deg, contact_force_n, params, progress)
+        self.confirm_many = confirm_many
         self.covered = np.zeros(cover.area.size, dtype=bool)
         self.reached: dict[int, int] = {}  # viewpoint -> chosen candidate that reached it first
         self.confirmed: dict[int, dict[int, IKResult]] = {}  # stop -> viewpoint -> the IK's answer
@@ -280,15 +288,18 @@ class StopSelector:
         self.store(c, v, res)
         return res
 
-    def store(self, c: int, v: int, res: IKResult) -> None:
-        """Keep the IK's answer for (c, v), wherever it was computed."""
+    def store(self, c: int, v: int, res: IKResult, axis: np.ndarray | None = None) -> None:
+        """Keep the IK's answer for (c, v), wherever it was computed (with its probe axis, if
+        known)."""
         self.ik_calls += 1
         self.confirmed.setdefault(c, {})[v] = res
         if res.solved:
             assert res.q is not None
-            here = self.ik.collision is not None and self.ik.collision.base == self.candidates[c]
-            arm = self.ik.robot if here else self.ik.robot.with_mount(self.candidates[c].se3())
-            self.axes[c, v] = arm.state(res.q).probe_axis
+            if axis is None:
+                here = self.ik.collision is not None and self.ik.collision.base == self.candidates[c]
+                arm = self.ik.robot if here else self.ik.robot.with_mount(self.candidates[c].se3())
+                axis = arm.state(res.q).probe_axis
+            self.axes[c, v] = axis
 
     def _remaining(self, c: int) -> list[int]:
         """c's likely viewpoints, best score first, not tried at c, not reached, whose nominal
@@ -298,26 +309,30 @@ class StopSelector:
                 if int(v) not in tried and int(v) not in self.reached
                 and not self.covered[self.cover.nominal[int(v)]].all()]
 
-    def _confirm(self, c: int) -> None:
-        """The IK at c for all its remaining viewpoints, each seeded from the last answer at c;
-        a viewpoint whose footprint this stop's answers already cover is skipped."""
-        solved = [r for r in self.confirmed.get(c, {}).values() if r.solved]
-        seed = solved[-1].q if solved else None
-        covered = self.covered.copy()
-        for v in self._remaining(c):
-            if self.ik_calls >= self.params.max_ik_calls:
-                break
-            if covered[self.cover.nominal[v]].all():
-                continue
-            res = self.solve(c, v, seed)
-            self.tries += 1
-            self.successes += res.solved
-            self.tried_score += float(self._score(c, v))
-            if self.progress is not None and self.ik_calls % 25 == 0:
-                self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
-            if res.solved:
-                seed = res.q
-                covered[self._actual_cells(c, v)] = True
+    def _confirm(self, cs: list[int]) -> None:
+        """Confirm the candidates `cs` together (plan/stops_confirm.py), sharing the budget left."""
+        covered = np.packbits(self.covered)
+        shares = budget_shares(self.params.max_ik_calls - self.ik_calls, len(cs))
+        tasks = []
+        for c, share in zip(cs, shares, strict=True):
+            solved = [r for r in self.confirmed.get(c, {}).values() if r.solved]
+            tasks.append(ConfirmTask(c, self.candidates[c], self._remaining(c),
+                                     solved[-1].q if solved else None, covered, self.covered.size, share))
+        t0 = time.perf_counter()
+        if self.confirm_many is None:
+            answers = [confirm_candidate(self.ik, self.vps, self.cover, task, self.force_n,
+                                         self.acceptance_deg) for task in tasks]
+        else:
+            answers = self.confirm_many(self, tasks)
+        self.ik_s += time.perf_counter() - t0
+        for task, found in zip(tasks, answers, strict=True):
+            for v, res, axis in found:
+                self.store(task.candidate, v, res, axis)
+                self.tries += 1
+                self.successes += res.solved
+                self.tried_score += float(self._score(task.candidate, v))
+        if self.progress is not None:
+            self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
 
     def _score(self, c: int, v: int) -> float:
         k = np.searchsorted(self._sorted_vps[c], v)
@@ -387,22 +402,24 @@ class StopSelector:
         while len(chosen) < self.params.max_stops and self.ik_calls < self.params.max_ik_calls:
             expected = self._expected_gains()
             expected[list(looked)] = 0.0  # a stop confirmed and left out stays out
-            c = int(np.argmax(expected)) if expected.size else 0
-            if not expected.size or expected[c] < self.params.min_gain_m2:
+            best = np.argsort(-expected, kind="stable")[: self.params.confirm_batch]
+            cs = [int(c) for c in best if expected[c] >= self.params.min_gain_m2]
+            if not cs:
                 break
-            looked.add(c)
-            self._confirm(c)
-            gain, used = self._true_gain(c)
-            if gain < self.params.min_gain_m2:
-                continue
-            for v in used:
-                self.reached[v] = c
-                self.covered[self._actual_cells(c, v)] = True
-            chosen.append((c, gain, used))
-            if self.progress is not None:
-                self.progress(f"stops chosen {len(chosen)}, jacket covered "
-                              f"{100 * self.cover.area[self.covered].sum() / total_area:.1f}%",
-                              self.ik_calls, self.params.max_ik_calls)
+            looked.update(cs)
+            self._confirm(cs)
+            for c in cs:  # in order of expected gain, each against the cover the earlier ones left
+                gain, used = self._true_gain(c)
+                if gain < self.params.min_gain_m2 or len(chosen) >= self.params.max_stops:
+                    continue
+                for v in used:
+                    self.reached[v] = c
+                    self.covered[self._actual_cells(c, v)] = True
+                chosen.append((c, gain, used))
+                if self.progress is not None:
+                    self.progress(f"stops chosen {len(chosen)}, jacket covered "
+                                  f"{100 * self.cover.area[self.covered].sum() / total_area:.1f}%",
+                                  self.ik_calls, self.params.max_ik_calls)
         self.budget_spent = self.ik_calls >= self.params.max_ik_calls
         return chosen
 

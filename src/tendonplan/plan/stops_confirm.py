@@ -1,0 +1,72 @@
+"""Confirming candidate stops with the scene IK: one function for this process and for Dask.
+
+A greedy round of the stop selection (plan/stops.py) confirms the `confirm_batch` candidates with
+the largest expected gains. Each confirmation runs the IK at its stop for the stop's remaining
+likely viewpoints, best score first, each seeded from the last answer at that stop, skipping a
+viewpoint whose footprint that stop's answers already cover, within its share of the IK budget.
+A confirmation sees only the cover as it stood when the round began, so the candidates of one
+round are independent: `confirm_candidate` gives the same answers wherever it runs, and the
+stops chosen do not depend on how many workers confirm them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from tendonplan.plan.ik import IKResult, IKSolver
+    from tendonplan.plan.stops import CoverGrid, StopSelector
+    from tendonplan.plan.targets import Viewpoint
+    from tendonplan.scene.collision import CarrierPose
+
+
+@dataclass(frozen=True)
+class ConfirmTask:
+    """One candidate's confirmation, as plain data (a Dask task's argument)."""
+
+    candidate: int
+    pose: CarrierPose
+    todo: list[int]  # viewpoint indices, best score first
+    seed: np.ndarray | None  # the last configuration that reached a viewpoint from this stop
+    covered: np.ndarray  # the cover when the round began, np.packbits of the selection grid
+    cells: int  # cells of the selection grid (unpacking needs the count)
+    budget: int  # IK calls this confirmation may spend
+
+
+Answer = tuple[int, "IKResult", "np.ndarray | None"]  # viewpoint, the IK's answer, probe axis (world)
+ConfirmMany = Callable[["StopSelector", list[ConfirmTask]], list[list[Answer]]]
+
+
+def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: CoverGrid, task: ConfirmTask,
+                      force_n: float, acceptance_deg: float) -> list[Answer]:
+    """The IK's answers at the task's stop (module docstring), in the order they were computed."""
+    from tendonplan.plan.stops import solve_viewpoint
+
+    if ik.collision is None or ik.collision.base != task.pose:
+        ik.set_base(task.pose)
+    covered = np.unpackbits(task.covered, count=task.cells).astype(bool)
+    seed, answers = task.seed, []
+    for v in task.todo:
+        if len(answers) >= task.budget:
+            break
+        if covered[cover.nominal[v]].all():
+            continue
+        res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed)
+        axis = None
+        if res.solved:
+            assert res.q is not None
+            axis = ik.robot.state(res.q).probe_axis  # the solver's robot is mounted at the stop
+            seed = res.q
+            covered[cover.cells(viewpoints[v], axis)] = True
+        answers.append((v, res, axis))
+    return answers
+
+
+def budget_shares(budget: int, count: int) -> list[int]:
+    """`budget` IK calls split over `count` confirmations, the first ones taking the remainder."""
+    base, extra = divmod(max(budget, 0), count)
+    return [base + (k < extra) for k in range(count)]

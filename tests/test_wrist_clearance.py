@@ -352,9 +352,9 @@ def test_the_switch_spends_the_ik_budget_on_reachable_viewpoints(scene, preset, 
     calls: list[int] = []
     store = StopSelector.store
 
-    def counted(self, c, v, res):
+    def counted(self, c, v, res, axis=None):
         calls.append(v)
-        return store(self, c, v, res)
+        return store(self, c, v, res, axis)
 
     monkeypatch.setattr(StopSelector, "store", counted)
     runs = {}

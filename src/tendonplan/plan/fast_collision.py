@@ -678,6 +678,7 @@ class FastCollisionTerm(CollisionTerm):
         self._self_pairs = np.zeros((len(self.self_screen.pair_ids), len(world.pairs)), np.float32)
         self._self_pairs[np.arange(len(self.self_screen.pair_ids)), self.self_screen.pair_ids] = 1.0
         self.stats = ScreenStats()
+        self.pose_screen()  # the fields of the world's pose now: a first query should not pay for them
 
     def pose_screen(self) -> PoseScreen:
         """The screen at the world's current carrier pose (built on first use, then cached)."""

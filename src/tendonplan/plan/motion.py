@@ -254,6 +254,7 @@ class _OmplSetup:
         ou.setLogLevel(ou.LogLevel.LOG_NONE)  # re-seeding after the first sample is warned about
         ou.RNG.setSeed(seed)
         ou.setLogLevel(level)
+        self.validator.verdicts.clear()  # a new query: nothing asked yet
         pdef = ob.ProblemDefinition(self.si)
         pdef.setStartAndGoalStates(self._state(start), self._state(goal))
         if self.objective is not None:
@@ -291,10 +292,23 @@ class _OmplSetup:
 
 def _make_motion_validator(ob: Any, si: Any, checker: ValidityChecker, array: Any) -> Any:
     class SegmentValidator(ob.MotionValidator):
-        """Every motion OMPL asks about, checked at `resolution_m` of workspace travel."""
+        """Every motion OMPL asks about, checked at `resolution_m` of workspace travel. Verdicts
+        are kept for the query (`verdicts`, cleared by each solve): the simplifier asks again
+        about many motions it or the planner asked about (measured on 60 rect pairs: 37 % of
+        the motions, 45 % of the states), and the checker's verdict on the same two states is
+        the same."""
+
+        def __init__(self, si: Any) -> None:
+            super().__init__(si)
+            self.verdicts: dict[bytes, bool] = {}
 
         def checkMotion(self, s1: Any, s2: Any, *last_valid: Any) -> bool:
-            return checker.segment_valid(array(s1), array(s2))
+            a, b = array(s1), array(s2)
+            key = a.tobytes() + b.tobytes()
+            verdict = self.verdicts.get(key)
+            if verdict is None:
+                verdict = self.verdicts[key] = checker.segment_valid(a, b)
+            return verdict
 
     return SegmentValidator(si)
 

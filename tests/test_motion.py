@@ -113,6 +113,28 @@ def test_a_singular_middle_is_never_one_segment(free_planner: MotionPlanner) -> 
     assert independent_check(free_planner.robot, None, result.waypoints, free_planner.params) == []
 
 
+def test_the_last_check_of_a_path_catches_a_segment_the_validator_never_accepted(
+        free_planner: MotionPlanner) -> None:
+    """The re-check of a returned path skips only the segments the motion validator accepted in
+    that query, and raises on any other that fails (a planted singular one)."""
+    a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
+    b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])
+    result = free_planner.plan(a, b)
+    assert result.solved and len(result.waypoints) > 2
+    checker = free_planner.checker
+    segments = list(zip(result.waypoints[:-1], result.waypoints[1:], strict=True))
+    # A shortcut's new sub-segments (OMPL copies interpolated states in) were never asked about.
+    fresh = [(x, y) for x, y in segments if not free_planner._ompl.validated(x, y)]
+    assert len(fresh) < len(segments)
+    before = checker.states_checked
+    free_planner._assert_valid(result.waypoints)
+    assert checker.states_checked - before == sum(len(checker.segment_states(x, y)) for x, y in fresh)
+    before = checker.states_checked
+    with pytest.raises(AssertionError, match=r"singular"):
+        free_planner._assert_valid(np.array([a, b]))
+    assert checker.states_checked > before
+
+
 def test_a_tension_infeasible_middle_is_never_one_segment(free_planner: MotionPlanner) -> None:
     checker = free_planner.checker
     rng = np.random.default_rng(11)

@@ -196,9 +196,15 @@ class MotionPlanner:
         return Verdict(True)
 
     def _assert_valid(self, waypoints: np.ndarray) -> None:
-        verdict = self.check_path(waypoints)
-        if not verdict.valid:  # OMPL validated each segment through the same checker
-            raise AssertionError(f"planner returned an invalid segment: {verdict.reason}")
+        """Every returned segment passed this checker: those the validator accepted for these
+        exact two states this query are not checked twice; any other (OMPL may have rounded or
+        interpolated a state) is checked here."""
+        for a, b in itertools.pairwise(waypoints):
+            if self._ompl.validated(a, b):
+                continue
+            verdict = self.checker.check_segment(a, b)
+            if not verdict.valid:  # OMPL validated each segment through the same checker
+                raise AssertionError(f"planner returned an invalid segment: {verdict.reason}")
 
     def _result(self, query: _Query, status: MotionStatus, reason: str,
                 waypoints: np.ndarray | None = None, raw_count: int = 0) -> MotionResult:
@@ -238,6 +244,12 @@ class _OmplSetup:
 
     def array(self, state: Any) -> np.ndarray:
         return np.fromiter((state[i] for i in range(self.n)), dtype=float, count=self.n)
+
+    def validated(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether the motion validator accepted the motion between a and b during this query
+        (either way: the states checked are the same segment's at the same resolution)."""
+        verdicts = self.validator.verdicts
+        return verdicts.get(_motion_key(a, b)) is True or verdicts.get(_motion_key(b, a)) is True
 
     def _state(self, q: np.ndarray) -> Any:
         s = self.si.allocState()
@@ -290,6 +302,10 @@ class _OmplSetup:
                 break
 
 
+def _motion_key(a: np.ndarray, b: np.ndarray) -> bytes:
+    return np.asarray(a, float).tobytes() + np.asarray(b, float).tobytes()
+
+
 def _make_motion_validator(ob: Any, si: Any, checker: ValidityChecker, array: Any) -> Any:
     class SegmentValidator(ob.MotionValidator):
         """Every motion OMPL asks about, checked at `resolution_m` of workspace travel. Verdicts
@@ -304,7 +320,7 @@ def _make_motion_validator(ob: Any, si: Any, checker: ValidityChecker, array: An
 
         def checkMotion(self, s1: Any, s2: Any, *last_valid: Any) -> bool:
             a, b = array(s1), array(s2)
-            key = a.tobytes() + b.tobytes()
+            key = _motion_key(a, b)
             verdict = self.verdicts.get(key)
             if verdict is None:
                 verdict = self.verdicts[key] = checker.segment_valid(a, b)

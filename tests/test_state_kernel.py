@@ -163,3 +163,23 @@ def test_checkers_with_and_without_the_kernel_agree(robot_name: str, sigma_floor
             assert not slow.valid_mask(Q)[found[0]] and slow.valid_mask(Q[: found[0]]).all()
         assert fast.segment_valid(a, b) == (expected is None)
     assert 20 < invalid < 140
+
+
+def test_without_a_c_compiler_the_checker_takes_the_numpy_paths(paper: Robot, monkeypatch,
+                                                                rng: np.random.Generator) -> None:
+    """No compiler: the kernel would run in CasADi's interpreter (slower than numpy), so the
+    checker keeps the numpy paths, with the same verdicts; BatchFunction still evaluates."""
+    import tendonplan.compiled
+
+    monkeypatch.setattr(tendonplan.compiled.shutil, "which", lambda name: None)
+    monkeypatch.delenv("CC", raising=False)
+    terms = [LimitsTerm(paper), SigmaTerm(paper, 0.065), TensionTerm(paper, 0.5)]
+    checker = ValidityChecker(paper, terms, 0.01)
+    assert checker.kernel is None
+    kernel = StateKernel(paper, terms)
+    assert not kernel.function.compiled
+    Q = paper.random_q(200, rng)
+    with_vm = StateBatch(Q, checker.kinematics, kernel=kernel)
+    for term in terms:
+        np.testing.assert_array_equal(term.valid_many(with_vm),
+                                      term.valid_many(StateBatch(Q, checker.kinematics)))

@@ -7,12 +7,13 @@ carrier pose. Terms see a batch of states at once (`StateBatch` computes the pla
 all of them) and are run cheapest first; the first term a state fails names its reason.
 
 Compiled kernel. A term may also write what it needs of one state as CasADi expressions
-(`compiled_outputs`: σmin's Gram matrix, the tension blocks' closed-form margin, the collision
-spheres' centres). The checker joins them into one `StateKernel`, compiled to C once per robot
-and term set (`robot.kernel.BatchFunction`), and a batch evaluates it in one call; each term
-reads its columns. The expressions are the same formulas as the numpy paths (tests hold them
-equal), and a term keeps its numpy path for the rows the kernel does not decide (a tension block
-near rank loss) and for machines without a C compiler.
+(`compiled_outputs`: the limits and σmin as flags, σmin by Sylvester's criterion on the tip's
+Gram matrix; the tension blocks' closed-form margin; the collision spheres' nearest grid nodes
+and the self capsules' gaps). The checker joins them into one `StateKernel`, compiled to C once
+per robot and term set (`robot.kernel.BatchFunction`), and a batch evaluates it in one call;
+each term reads its columns. The expressions are the same formulas as the numpy paths (tests
+hold them equal), and a term keeps its numpy path for the rows the kernel does not decide (a
+tension block near rank loss) and for machines without a C compiler.
 
 A straight segment q(s) = q0 + s (q1 − q0) is checked at states close enough that no point of
 any link moves more than `resolution_m` between two of them. For a point p on a link and a

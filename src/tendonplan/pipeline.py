@@ -186,7 +186,10 @@ def run_stops_stage(job: JobSpec, progress: Progress | None, client: Any = None)
 
     robot, scene, preset = _context(job)
     solve_many = None if client is None else functools.partial(_solve_on_cluster, client, job)
-    confirm_many = None if client is None else functools.partial(_confirm_on_cluster, client, job)
+    # One confirmation a round gains nothing from a cluster and pays its round trip (measured: the
+    # stops stage of a 1200-call demo job took 172 s with 2 workers against 101 s in process).
+    parallel = client is not None and preset.stops.confirm_batch > 1
+    confirm_many = functools.partial(_confirm_on_cluster, client, job) if parallel else None
     plan = plan_stops(robot, scene, preset, cables=_job_cables(job, scene), params=preset.stops,
                       capability=preset.capability, progress=progress, solve_many=solve_many,
                       confirm_many=confirm_many)

@@ -62,7 +62,7 @@ from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
-from tendonplan.robot.selfcollision import geometry_link
+from tendonplan.robot.selfcollision import geometry_link, tip_link
 from tendonplan.robot.shapes import bounding_cylinder
 from tendonplan.scene.collision import MAX_EDGE_M, STRUCTURE, ClearanceParams, bvh_model
 from tendonplan.scene.scene import Scene
@@ -135,7 +135,8 @@ class TipBody:
         the model's fixed placements (for the paper arm: the `probe_mount` joint, bend included)."""
         model = robot.model
         tip = model.frames[robot.tip_frame_id]
-        probe_link = _probe_link(robot)
+        links = {geometry_link(model, g) for g in robot.collision_model.geometryObjects}
+        probe_link = tip_link(model, links, robot.tip_frame_id)  # as the collision world names it
         shapes = []
         for g in robot.collision_model.geometryObjects:
             if g.parentJoint != tip.parentJoint or not isinstance(g.geometry, _EXACT):
@@ -162,21 +163,6 @@ class TipBody:
             return "no cylinder, capsule or sphere fixed to the tip frame: nothing to test"
         roll = "round about the tip axis" if self.symmetric else "rolls searched"
         return "; ".join(s.describe() for s in self.shapes) + f"; {roll}"
-
-
-def _probe_link(robot: Robot) -> str | None:
-    """The link carrying the tip frame, as the collision world names it (the first link with
-    geometry up the frame tree from the tip)."""
-    model = robot.model
-    links = {geometry_link(model, g) for g in robot.collision_model.geometryObjects}
-    frame = robot.tip_frame_id
-    while True:
-        f = model.frames[frame]
-        if f.type == pin.FrameType.BODY and f.name in links:
-            return f.name
-        if frame == 0:
-            return None
-        frame = f.parentFrame
 
 
 def _farthest(centre: np.ndarray, axis: np.ndarray, radius: float, half: float) -> float:

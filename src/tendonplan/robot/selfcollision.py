@@ -26,6 +26,7 @@ from __future__ import annotations
 import itertools
 import weakref
 from collections import deque
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -121,6 +122,18 @@ def coal_transform(M: pin.SE3) -> coal.Transform3s:
 def geometry_link(model: pin.Model, geom: pin.GeometryObject) -> str:
     """The URDF link a geometry object belongs to."""
     return model.frames[_body_frame(model, geom.parentFrame)].name
+
+
+def tip_link(model: pin.Model, links: Collection[str], frame: int) -> str | None:
+    """The link carrying `frame`: the first BODY frame up the frame tree from it that is one of
+    `links` (those with collision geometry); None if the tree's root is reached first."""
+    while True:
+        f = model.frames[frame]
+        if f.type == pin.FrameType.BODY and f.name in links:
+            return f.name
+        if frame == 0:
+            return None
+        frame = f.parentFrame
 
 
 def _body_frame(model: pin.Model, frame: int) -> int:

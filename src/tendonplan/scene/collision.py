@@ -29,7 +29,7 @@ import trimesh
 from trimesh.remesh import subdivide_to_size
 
 from tendonplan.errors import UserInputError
-from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule
+from tendonplan.robot.selfcollision import TOUCHING, geometry_link, self_pair_rule, tip_link
 from tendonplan.robot.shapes import reach_bound
 from tendonplan.scene.cables import Cable, cables_mesh, segment_distance
 from tendonplan.scene.scene import Scene
@@ -228,14 +228,7 @@ class CollisionWorld:
             return None
         if not self.model.existFrame(tip_frame):
             raise UserInputError(f"tip frame {tip_frame!r} is not a frame of the model")
-        frame = self.model.getFrameId(tip_frame)
-        while True:  # up the tree to the first link with geometry
-            name = self.model.frames[frame].name
-            if self.model.frames[frame].type == pin.FrameType.BODY and name in self.links:
-                return name
-            if frame == 0:
-                return None
-            frame = self.model.frames[frame].parentFrame
+        return tip_link(self.model, self.links, self.model.getFrameId(tip_frame))
 
     def _add_scene_pairs(self) -> None:
         p = self.params

@@ -17,13 +17,10 @@ plain results (IK results; the route's JSON and its trajectory).
 
 from __future__ import annotations
 
-import atexit
 import functools
 import hashlib
 import json
-import os
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, astuple, dataclass
@@ -105,30 +102,9 @@ def _build_context(job: JobSpec) -> tuple[Any, Any, Any]:
     return robot_from_record(job.robot, "the job"), load_scene(job.scene), preset
 
 
-_QUIET = []
-
-
-def _quiet_teardown() -> None:
-    """OMPL 2's nanobind bindings report reference "leaks" on stderr at interpreter teardown, dozens
-    of lines that a Dask worker prints on the user's terminal (the CLI's own process leaves with
-    os._exit). After everything else at exit has run, fd 2 goes to /dev/null (once per process)."""
-    if _QUIET:
-        return
-    _QUIET.append(True)
-
-    def mute() -> None:
-        sys.stderr.flush()
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 2)
-        os.close(devnull)
-
-    atexit.register(mute)
-
-
 def solve_stop(job: JobSpec, stop: dict[str, Any], targets: list[tuple[str, list[float]]]
                ) -> tuple[dict[str, Any], Trajectory | None]:
     """One stop's route as data: (route JSON, its trajectory or None). A Dask task."""
-    _quiet_teardown()
     robot, scene, preset = _context(job)
     pose = CarrierPose(*stop["pose"])
     meta = trajectory_metadata(job.robot, job.scene_record or job.scene, None, f"inspect {stop['id']}",

@@ -18,7 +18,10 @@ every returned segment.
 
 from __future__ import annotations
 
+import atexit
 import itertools
+import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -225,6 +228,7 @@ class _OmplSetup:
         # Errors only: OMPL's info lines, and its warning that a combined objective has no
         # cost-to-go heuristic (the binding takes no Python one), are not the user's business.
         ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+        _quiet_teardown()
         self.ob, self.ou = ob, ou
         self.params = params
         self.n = robot.nq
@@ -300,6 +304,27 @@ class _OmplSetup:
             changed = simplifier.ropeShortcutPath(path) or changed
             if not changed or path.getStateCount() <= 2:
                 break
+
+
+_QUIET: list[bool] = []
+
+
+def _quiet_teardown() -> None:
+    """OMPL 2's nanobind bindings report reference "leaks" on stderr at interpreter teardown,
+    dozens of lines on the user's terminal (from a Dask worker too; the CLI's own process leaves
+    with os._exit). In any process that plans, fd 2 goes to /dev/null after everything else at
+    exit has run (registered once)."""
+    if _QUIET:
+        return
+    _QUIET.append(True)
+
+    def mute() -> None:
+        sys.stderr.flush()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+        os.close(devnull)
+
+    atexit.register(mute)
 
 
 def _motion_key(a: np.ndarray, b: np.ndarray) -> bytes:

@@ -271,3 +271,23 @@ def test_panda_against_the_same_scene(panda: Robot, rect: Scene) -> None:
     assert term.stats.coal_states > 0.3 * term.stats.states
     # coal is asked about the open pairs alone: far fewer than every pair of those states
     assert term.stats.coal_pairs < 0.5 * term.stats.coal_states * len(world.pairs)
+
+
+def test_a_segment_check_stops_coal_at_the_first_collision(
+        paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    """With StateBatch.first_only the verdicts up to the first colliding state are coal's, that
+    state is invalid, later ones are reported invalid unchecked, and coal saw none of them."""
+    robot, term = paper_term
+    term.world.set_base(NEAR_RACKS[0])
+    R = robot.random_q(400, np.random.default_rng(21))
+    hit = term.world.collides_many(R)
+    Q = np.vstack([R[~hit][:30], R[hit][:1], R[:100]])  # free states, a collision, then a mix
+    coal = term.world.collides_many(Q)
+    first = int(np.argmax(coal))
+    assert first == 30 and (~coal[31:]).any()
+    kernel = compiled_kernel(robot, term)
+    sent = term.stats.coal_states
+    got = term.valid_many(StateBatch(Q, BatchKinematics(robot), kernel=kernel, first_only=True))
+    np.testing.assert_array_equal(got[:first], ~coal[:first])
+    assert not got[first:].any()
+    assert term.stats.coal_states - sent <= first + 1

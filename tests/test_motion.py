@@ -282,3 +282,27 @@ def test_ctrl_c_stops_a_long_plan_at_once(tmp_path: Path) -> None:
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and time.monotonic() - sent < 5.0
     assert out == "" and err.strip() == "tendonplan: interrupted"
+
+
+def test_the_motion_validator_keeps_each_verdict_for_the_query(free_planner: MotionPlanner) -> None:
+    """Asked again about the same two states, the validator answers from its verdicts without
+    checking (the count does not move), and the answer is the checker's, invalid ones included;
+    a new query starts with none kept."""
+    a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
+    b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])  # the straight motion is singular
+    c = a + np.array([0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0])  # a short valid one
+    setup, checker = free_planner._ompl, free_planner.checker
+    setup.validator.verdicts.clear()
+    states = [setup._state(q) for q in (a, b, c)]
+    for (s1, s2), expected in (((0, 1), False), ((0, 2), True)):
+        assert checker.segment_valid((a, b, c)[s1], (a, b, c)[s2]) is expected
+        first = setup.validator.checkMotion(states[s1], states[s2])
+        counted = checker.states_checked
+        again = setup.validator.checkMotion(states[s1], states[s2])
+        assert first is again is expected and checker.states_checked == counted
+    from tendonplan.plan.motion import _motion_key
+
+    planted = _motion_key(c, np.zeros(7))
+    setup.validator.verdicts[planted] = True  # a stale (and false) verdict from "another query"
+    assert free_planner.plan(a, b).solved  # through OMPL: the query starts with none kept
+    assert planted not in setup.validator.verdicts

@@ -3,6 +3,7 @@ the selection's pruning, the CLI and its bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -252,3 +253,31 @@ def test_a_round_shares_the_ik_budget_left_over_its_confirmations() -> None:
     assert budget_shares(2, 4) == [1, 1, 0, 0]
     assert budget_shares(-5, 2) == [0, 0]  # an overspent budget confirms nothing more
     assert all(sum(budget_shares(b, k)) == b for b in range(40) for k in range(1, 9))
+
+
+def test_a_round_confirms_confirm_batch_candidates_from_the_cover_at_its_start(
+        scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """With confirm_batch = 2 the rounds hand two candidates at once to `confirm_many`, all with
+    the cover packed when the round began; computing them there (in this process, as the Dask
+    tasks do) gives the plan of the selector's own loop."""
+    from tendonplan.plan.stops_confirm import confirm_candidate
+
+    scene = load_scene(scene_toml)
+    cables = [c for c in scene.cables if c.id == CABLE]
+    preset = load_preset(small_preset)
+    params = dataclasses.replace(preset.stops, confirm_batch=2)
+    maps = tmp_path_factory.mktemp("maps_batch")
+    rounds: list[int] = []
+
+    def elsewhere(sel, tasks):
+        rounds.append(len(tasks))
+        assert all(np.array_equal(t.covered, tasks[0].covered) for t in tasks)
+        return [confirm_candidate(sel.ik, sel.vps, sel.cover, t, sel.force_n, sel.acceptance_deg)
+                for t in tasks]
+
+    plans = [plan_stops(paper_arm_robot(), scene, preset, cables=cables, params=params,
+                        capability=preset.capability, cache_dir=maps, confirm_many=many)
+             for many in (None, elsewhere)]
+    assert max(rounds) == 2
+    here, there = (dict(p.to_json(), timings=None) for p in plans)
+    assert here == there

@@ -121,14 +121,13 @@ class RouteResult:
 
 def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
           seed: int) -> tuple[np.ndarray | None, str, str]:
-    """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not."""
-    if planner.check_path(np.vstack([a, b])).valid:
-        return b[None], "direct", ""
+    """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
+    The planner tries the straight segment first and returns it alone when it is valid."""
     result = planner.plan(a, b, seed=seed)
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")
-    return result.waypoints[1:], "planned", ""
+    return result.waypoints[1:], "direct" if len(result.waypoints) == 2 else "planned", ""
 
 
 Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, int]]

@@ -130,6 +130,69 @@ def test_a_degenerate_part_is_named():
                    box_face_classifier(lo, hi, {f"{s}{c}": "o" for s in "+-" for c in "xyz"}))
 
 
+
+def _two_rods(sizing: MeshSizing):
+    """A grounded box with two 3 cm conductor rods 0.3 m apart: one `fine`, one not."""
+    lo, hi = np.array([-0.4, -0.4, 0.0]), np.array([0.4, 0.4, 0.2])
+    rods = [Solid(Cylinder((x, 0.0, 0.0), (x, 0.0, 0.2), 0.03), name, conductor=True, fine=fine)
+            for x, name, fine in ((-0.15, "fine", True), (0.15, "coarse", False))]
+    classify = box_face_classifier(lo, hi, {f"{s}{c}": "outer" for s in "+-" for c in "xyz"})
+    return build_mesh(Box((0.0, 0.0, 0.1), (0.4, 0.4, 0.1)), rods, classify, sizing)
+
+
+def _mean_edge_m(mesh, label: str) -> float:
+    p = mesh.points_m[mesh.boundary[label]]
+    return float(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).mean())
+
+
+def test_a_coarse_solid_gets_its_curvature_size_and_a_fine_one_the_minimum():
+    """On the rod marked fine the triangles are size_min_m; on the other they follow its
+    curvature, 2π·3 cm/16 = 11.8 mm, and the tets beside it are well shaped: sized from the
+    fine rod alone, 72 % of them had a quality 6√2·V/l³max below 0.1 (big tets on small
+    faces), against 0.07 % when the coarse rod sizes its own neighbourhood."""
+    sizing = MeshSizing(size_min_m=0.004, size_max_m=0.1, grow_distance_m=0.4, curvature_points=16)
+    mesh = _two_rods(sizing)
+    coarse = 2 * math.pi * 0.03 / 16
+    assert _mean_edge_m(mesh, "fine") < 1.5 * sizing.size_min_m
+    assert 0.7 * coarse < _mean_edge_m(mesh, "coarse") < 1.3 * coarse
+    p = mesh.points_m[mesh.tets]
+    edges = np.linalg.norm(p[:, [0, 0, 0, 1, 1, 2]] - p[:, [1, 2, 3, 2, 3, 3]], axis=2)
+    quality = 6 * math.sqrt(2) * np.abs(np.linalg.det(p[:, 1:] - p[:, :1])) / 6 / edges.max(axis=1) ** 3
+    beside = np.isin(mesh.tets, np.unique(mesh.boundary["coarse"])).any(axis=1)
+    assert beside.sum() > 500 and (quality[beside] < 0.1).mean() < 0.01
+
+
+def test_the_locator_agrees_with_every_tet_tried():
+    """`TetLocator` against brute force (every tet's barycentric coordinates) on points inside
+    the air, inside both rods (holes: -1) and outside the box (-1); the size-class search,
+    which settles what the nearest centroids do not, on its own on the same points."""
+    from tendonplan.analysis.field_fem import TetLocator
+
+    mesh = _two_rods(MeshSizing(size_min_m=0.01, size_max_m=0.08, grow_distance_m=0.3,
+                                curvature_points=10))
+    rng = np.random.default_rng(7)
+    in_rods = [np.array([x, 0.0, 0.0]) + rng.uniform([-0.02, -0.02, 0.02], [0.02, 0.02, 0.18],
+                                                     (100, 3)) for x in (-0.15, 0.15)]
+    pts = np.vstack([rng.uniform([-0.45, -0.45, -0.02], [0.45, 0.45, 0.22], (700, 3)), *in_rods])
+    p = mesh.points_m[mesh.tets]
+    inv = np.linalg.inv(np.transpose(p[:, 1:] - p[:, :1], (0, 2, 1)))
+    truth = np.full(len(pts), False)
+    for i, x in enumerate(pts):
+        l123 = np.einsum("kij,kj->ki", inv, x - p[:, 0])
+        truth[i] = ((np.column_stack([1 - l123.sum(axis=1), l123])) >= -1e-9).all(axis=1).any()
+    assert truth[:700].sum() > 300 and not truth[700:].any()
+    locator = TetLocator(mesh)
+    for how in ("find", "by class"):
+        if how == "find":
+            tet, lam = locator.find(pts)
+        else:
+            tet, lam = np.full(len(pts), -1), np.zeros((len(pts), 4))
+            locator._settle_by_class(pts, np.arange(len(pts)), tet, lam, 1e-9)
+        assert np.array_equal(tet >= 0, truth), how
+        ok = tet >= 0
+        assert (lam[ok] >= -1e-9).all() and np.allclose(lam[ok].sum(axis=1), 1.0)
+        assert np.allclose(np.einsum("nk,nkd->nd", lam[ok], p[tet[ok]]), pts[ok], atol=1e-12), how
+
 # --- the arm --------------------------------------------------------------------------------
 
 COARSE = MeshSizing(size_min_m=0.012, size_max_m=0.5, grow_distance_m=1.0, curvature_points=10)

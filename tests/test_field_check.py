@@ -131,6 +131,36 @@ def _with_cables(scene, cables):
     return dataclasses.replace(scene, cables=tuple(cables))
 
 
+# --- the mesh in a scene ------------------------------------------------------------------------
+
+
+def test_coarse_cables_leave_the_arm_potentials_as_a_fine_mesh_gives(two_cables: Path,
+                                                                      monkeypatch) -> None:
+    """The cables are meshed at their curvature size (2π·6 cm/16 = 2.4 cm), not at the arm's
+    size_min_m (here 12 mm), except next to the arm: that takes a 15-cable rect window from
+    15 M tetrahedra (OOM) to 1.1 M. Measured here against every surface at size_min_m: about
+    0.5 kV of 220 kV on the five planes, with 40 % fewer tetrahedra."""
+    import tendonplan.analysis.field_mesh as field_mesh
+    from tendonplan.analysis.field import build_field_model
+
+    params = FieldParams(mesh=MeshSizing(size_min_m=0.012, size_max_m=0.3, grow_distance_m=1.0,
+                                         curvature_points=16),
+                         profile_points=120, plane_points=21, window_m=0.2)
+    robot, scene = paper_arm_robot().with_mount(POSE.se3()), load_scene(two_cables)
+
+    def planes_kv() -> tuple[np.ndarray, int]:
+        model = build_field_model(robot, np.array(Q_A), params, scene=scene, cable_id="L3-C")
+        mid = [(p["potential_kv_min"] + p["potential_kv_max"]) / 2 for p in model.solve().planes()]
+        return np.array(mid), len(model.mesh.tets)
+
+    coarse, coarse_tets = planes_kv()
+    monkeypatch.setattr(field_mesh, "_surface_size", lambda _solid, sizing: sizing.size_min_m)
+    fine, fine_tets = planes_kv()
+    assert coarse_tets < 0.8 * fine_tets
+    assert np.abs(coarse - fine).max() < 0.005 * 220.0, (coarse, fine)
+    assert coarse[0] > 150.0 and coarse[-1] < 1.0  # a real gradient along the arm, not zeros
+
+
 # --- the check --------------------------------------------------------------------------------
 
 

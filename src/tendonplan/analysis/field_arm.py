@@ -324,16 +324,18 @@ def tunnel_domain(structure_points_m: np.ndarray, inner: np.ndarray, window_m: f
 
 def cable_solids(cable: Cable, name: str, box_lo: np.ndarray, box_hi: np.ndarray) -> list[Solid]:
     """A cable's tubes within the box (grown by their radius) as conductor cylinders, with a
-    sphere at each kept bend so the segments join without a notch."""
+    sphere at each kept bend so the segments join without a notch. They are not `fine`: the
+    mesh on them follows their distance to the arm (and their curvature), so metres of jacket
+    far from the arm stay coarse while the contact under the probe is as fine as the probe."""
     out: list[Solid] = []
     for xyz, r in cable.tubes():
         xyz = _simplify(xyz)
         keep = [_segment_in_box(a, b, box_lo - r, box_hi + r) for a, b in itertools.pairwise(xyz)]
         for k, (a, b) in enumerate(itertools.pairwise(xyz)):
             if keep[k]:
-                out.append(Solid(Cylinder(tuple(a), tuple(b), r), name, conductor=True))
+                out.append(Solid(Cylinder(tuple(a), tuple(b), r), name, conductor=True, fine=False))
                 if k + 1 < len(keep) and keep[k + 1]:
-                    out.append(Solid(Sphere(tuple(b), r), name, conductor=True))
+                    out.append(Solid(Sphere(tuple(b), r), name, conductor=True, fine=False))
     return out
 
 

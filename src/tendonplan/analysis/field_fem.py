@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from tendonplan.analysis.field_mesh import FieldMesh
+from tendonplan.analysis.field_mesh import MAX_THREADS, FieldMesh
 from tendonplan.config import Checked, checked, ge, gt, le, one_of
 
 SOLVERS = ("auto", "direct", "amg-cg")
@@ -111,7 +111,9 @@ def solve_potential(mesh: FieldMesh, eps_r: Mapping[str, float], dirichlet: Mapp
     t0 = time.perf_counter()
     skmesh = MeshTet(np.ascontiguousarray(mesh.points_m.T), np.ascontiguousarray(mesh.tets.T),
                      validate=False)
-    basis = Basis(skmesh, ElementTetP1())
+    # One quadrature point: ∇φ of P1 and ε_r are constant on a tet, so the centroid rule is
+    # exact, and scikit-fem's default (4 points) took 33 s of a scene pose's 36 s solve.
+    basis = Basis(skmesh, ElementTetP1(), intorder=1)
     eps_tet = np.array([eps_r[r] for r in mesh.regions])[mesh.tet_region]
     A = _stiffness(basis, basis.with_element(ElementTetP0()), eps_tet)
     for label, centre in (open_faces or {}).items():
@@ -135,7 +137,8 @@ def solve_potential(mesh: FieldMesh, eps_r: Mapping[str, float], dirichlet: Mapp
 
 
 # Peak memory of the assembly and solve per tetrahedron: 2.27 GiB for the 1.10 M tets of the
-# paper arm's default mesh (benchmarks/field.py, /usr/bin/time -v), rounded up.
+# paper arm's default mesh with scikit-fem's 4-point rule (benchmarks/field.py, /usr/bin/time
+# -v), rounded up; the 1-point rule now used peaks at 1.64 GiB, so this errs on the safe side.
 BYTES_PER_TET = 2400
 
 
@@ -155,11 +158,14 @@ def _stiffness(basis, basis0, eps_tet: np.ndarray) -> sp.spmatrix:
     from skfem import BilinearForm
     from skfem.helpers import dot, grad
 
-    @BilinearForm
+    @BilinearForm(nthreads=MAX_THREADS)
     def laplace(u, v, w):  # ε_r ∇u·∇v, ε_r constant per tet
         return w["eps"] * dot(grad(u), grad(v))
 
-    return laplace.assemble(basis, eps=basis0.interpolate(eps_tet))
+    # scikit-fem's COO entries summed into CSR by scipy directly: its own `assemble` first
+    # scans the 16 entries a tet gives for zeros, 2 s of a million-tet assembly's 13.
+    coo = laplace.coo_data(basis, eps=basis0.interpolate(eps_tet))
+    return sp.csr_matrix((coo.data, (coo.indices[0], coo.indices[1])), shape=coo.shape)
 
 
 def _open_term(mesh: FieldMesh, tris: np.ndarray, centre: np.ndarray,
@@ -248,15 +254,26 @@ def tet_gradient(mesh: FieldMesh, phi: np.ndarray) -> np.ndarray:
 
 
 class TetLocator:
-    """Which tet holds each point, and its barycentric coordinates (candidates: the k tets
-    with the nearest centroids, widened, then every tet whose bounding box holds the point)."""
+    """Which tet holds each point, and its barycentric coordinates.
+
+    First the k tets with the nearest centroids (k widened twice), which settles almost every
+    point inside the mesh. The rest (a point in a big tet beside many small ones, or in no tet:
+    inside a conductor, outside the domain) are settled exactly by size classes: tets whose
+    centroid-to-vertex radius is at most R_c = 2^c R_min are kept in a k-d tree of their
+    centroids, and a tet of class c that holds p has its centroid within R_c of p. A ball of
+    R_c holds a few tens of class-c centroids, so this costs little where the scan of every
+    bounding box it replaces took 0.05 s a point (3 min for a scene's section figure, whose
+    plane crosses the cables)."""
 
     def __init__(self, mesh: FieldMesh) -> None:
         self.mesh = mesh
         p = mesh.points_m[mesh.tets]
-        self.tree = cKDTree(p.mean(axis=1))
+        centroid = p.mean(axis=1)
+        self.centroid = centroid
+        self.tree = cKDTree(centroid)
         self.origin = p[:, 0]
         self.inverse = np.linalg.inv(np.transpose(p[:, 1:] - p[:, :1], (0, 2, 1)))
+        self._classes: list[tuple[float, np.ndarray, cKDTree]] | None = None
 
     def find(self, points_m: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
         """(tet (n,), -1 if none) and barycentric coordinates (n, 4)."""
@@ -270,28 +287,54 @@ class TetLocator:
             k = min(k, len(self.mesh.tets))
             _, cand = self.tree.query(points[todo], k)
             cand = cand.reshape(len(todo), -1)
-            rel = points[todo, None, :] - self.origin[cand]
-            l123 = np.einsum("pkij,pkj->pki", self.inverse[cand], rel)
-            l_all = np.concatenate([1.0 - l123.sum(axis=2, keepdims=True), l123], axis=2)
-            inside = (l_all >= -tol).all(axis=2)
-            hit = inside.any(axis=1)
-            first = inside.argmax(axis=1)
-            rows = todo[hit]
-            tet[rows] = cand[hit, first[hit]]
-            lam[rows] = l_all[hit, first[hit]]
-            todo = todo[~hit]
-        for i in todo:  # a point in a big tet beside many small ones: every tet whose box holds it
-            tet[i], lam[i] = self._scan(points[i], tol)
+            todo = self._settle(points, todo, cand, tet, lam, tol)
+        if todo.size:
+            self._settle_by_class(points, todo, tet, lam, tol)
         return tet, lam
 
-    def _scan(self, point: np.ndarray, tol: float) -> tuple[int, np.ndarray]:
-        if not hasattr(self, "lo"):
+    def _barycentric(self, points: np.ndarray, cand: np.ndarray) -> np.ndarray:
+        """(..., 4) barycentric coordinates of points (..., 3) in tets cand (...)."""
+        l123 = np.einsum("...ij,...j->...i", self.inverse[cand], points - self.origin[cand])
+        return np.concatenate([1.0 - l123.sum(axis=-1, keepdims=True), l123], axis=-1)
+
+    def _settle(self, points: np.ndarray, todo: np.ndarray, cand: np.ndarray, tet: np.ndarray,
+                lam: np.ndarray, tol: float) -> np.ndarray:
+        """Settle the points `todo` found in one of their candidates cand (len(todo), k);
+        return the rest."""
+        l_all = self._barycentric(points[todo, None, :], cand)
+        inside = (l_all >= -tol).all(axis=2)
+        hit = inside.any(axis=1)
+        first = inside.argmax(axis=1)
+        tet[todo[hit]] = cand[hit, first[hit]]
+        lam[todo[hit]] = l_all[hit, first[hit]]
+        return todo[~hit]
+
+    def _settle_by_class(self, points: np.ndarray, todo: np.ndarray, tet: np.ndarray,
+                         lam: np.ndarray, tol: float) -> None:
+        for radius, members, tree in self._size_classes():
+            balls = tree.query_ball_point(points[todo], radius + tol)
+            counts = np.fromiter((len(b) for b in balls), int, len(balls))
+            if not counts.sum():
+                continue
+            which = np.repeat(np.arange(len(todo)), counts)
+            cand = members[np.concatenate([np.asarray(b, int) for b in balls if b])]
+            l_all = self._barycentric(points[todo[which]], cand)
+            inside = np.flatnonzero((l_all >= -tol).all(axis=1))
+            first = inside[np.unique(which[inside], return_index=True)[1]]
+            tet[todo[which[first]]] = cand[first]
+            lam[todo[which[first]]] = l_all[first]
+            todo = todo[tet[todo] < 0]
+            if not todo.size:
+                return
+
+    def _size_classes(self) -> list[tuple[float, np.ndarray, cKDTree]]:
+        if self._classes is None:
             p = self.mesh.points_m[self.mesh.tets]
-            self.lo, self.hi = p.min(axis=1), p.max(axis=1)
-        cand = np.flatnonzero(((self.lo - tol) <= point).all(axis=1) & (point <= self.hi + tol).all(axis=1))
-        if not cand.size:
-            return -1, np.zeros(4)
-        l123 = np.einsum("kij,kj->ki", self.inverse[cand], point - self.origin[cand])
-        l_all = np.column_stack([1.0 - l123.sum(axis=1), l123])
-        inside = np.flatnonzero((l_all >= -tol).all(axis=1))
-        return (int(cand[inside[0]]), l_all[inside[0]]) if inside.size else (-1, np.zeros(4))
+            radius = np.linalg.norm(p - self.centroid[:, None, :], axis=2).max(axis=1)
+            r_min = max(float(radius.min()), 1e-12)
+            level = np.ceil(np.log2(np.maximum(radius / r_min, 1.0))).astype(int)
+            self._classes = []
+            for c in np.unique(level):
+                members = np.flatnonzero(level == c)
+                self._classes.append((r_min * 2.0 ** c, members, cKDTree(self.centroid[members])))
+        return self._classes

@@ -14,9 +14,13 @@ go through one OCC `fragment`, so every interface is shared by the tetrahedra on
 Faces of the domain's outer boundary are labelled by a caller's `classify(centre, bbox)` ("wall",
 "open", "symmetry", ...), which is how the field model says where the walls are.
 
-Mesh size: `size_min_m` at the solids' surfaces growing linearly to `size_max_m` at
-`grow_distance_m` from them (gmsh Distance + Threshold fields), and at most 2πR/`curvature_points`
-on a surface of curvature radius R, so a thin probe gets its circumference resolved.
+Mesh size: `size_min_m` at the surfaces of the solids marked `fine` growing linearly to
+`size_max_m` at `grow_distance_m` from them (gmsh Distance + Threshold fields), and at most
+2πR/`curvature_points` on a surface of curvature radius R, so a thin probe gets its circumference
+resolved. A solid that is not `fine` (a scene's cables, metres of them) gets that curvature size
+on its surface instead of `size_min_m`, growing at the same rate: at 3.5 mm everywhere, a rect
+window's fifteen cables made 15 M tetrahedra. The contact under the probe stays fine, being
+next to the probe.
 
 gmsh is a process-wide singleton: every build is initialize / try / finally finalize, with the
 terminal output off and the threads bounded.
@@ -24,6 +28,7 @@ terminal output off and the threads bounded.
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -37,7 +42,10 @@ from tendonplan.errors import UserInputError
 AIR = "air"
 MAX_THREADS = 2  # the machines this runs on have two cores; more threads only contend
 _TET, _TRIANGLE = 4, 2  # gmsh element type ids
-SAMPLING = 40  # points per surface direction of the Distance field
+# Points per surface direction of a Distance field: 40 on the fine surfaces (the size there is
+# what the coax test holds); 20 on coarse ones, whose sizes are 2-5 cm and whose metres of
+# jacket made the field's look-ups 45 % of a scene pose's meshing at 40.
+SAMPLING, SAMPLING_COARSE = 40, 20
 
 
 class FieldMeshError(UserInputError):
@@ -83,6 +91,7 @@ class Solid:
     shape: Shape
     name: str
     conductor: bool = False
+    fine: bool = True  # its surface gets size_min_m; else sized by its distance to fine ones
 
 
 @dataclass(frozen=True)
@@ -159,6 +168,9 @@ def _options(gmsh, sizing: MeshSizing) -> None:
     set_("Mesh.MeshSizeFromPoints", 0)
     set_("Mesh.MeshSizeExtendFromBoundary", 0)  # the background field alone sets the sizes
     set_("Mesh.MeshSizeFromCurvature", sizing.curvature_points)
+    # How exactly the 1D mesher integrates 1/size along a curve (default 1e-9): 1e-3 places
+    # the nodes as well for a mesh, and took a scene pose's curves from 6.4 s to 0.7 s.
+    set_("Mesh.LcIntegrationPrecision", 1e-3)
     set_("Mesh.Optimize", 1)
 
 
@@ -178,6 +190,7 @@ def _build(gmsh, domain: Shape, solids: Sequence[Solid], classify: Classifier,
             owners.setdefault(piece, []).append(k - 1)
     kind = {piece: _piece_kind(src, solids) for piece, src in owners.items()}
     conductor_faces = _conductor_faces(gmsh, kind)
+    face_size = _face_sizes(gmsh, owners, solids, sizing)
     drop = [(3, p) for p, k in kind.items() if k[0] in ("conductor", "outside")]
     kept = {p: k[1] for p, k in kind.items() if k[0] == "region"}
     if not kept:
@@ -186,8 +199,7 @@ def _build(gmsh, domain: Shape, solids: Sequence[Solid], classify: Classifier,
     occ.synchronize()
     _drop_orphans(gmsh, kept)
     labels = _label_faces(gmsh, kept, conductor_faces, classify)
-    _size_field(gmsh, sizing, [s for s, lab in labels.items() if lab is not None and
-                               lab in {x.name for x in solids}] + _material_faces(gmsh, kept))
+    _size_field(gmsh, sizing, {f: h for f, h in face_size.items() if f in labels})
     _generate(gmsh, kept, labels, solids)
     return _extract(gmsh, kept, labels)
 
@@ -270,26 +282,64 @@ def _label_faces(gmsh, kept: dict[int, str], conductor_faces: dict[int, str],
     return labels
 
 
-def _material_faces(gmsh, kept: dict[int, str]) -> list[int]:
-    """Faces of the dielectric pieces: where the fine size applies besides the electrodes."""
-    return [abs(f) for p, name in kept.items() if name != AIR
-            for _, f in gmsh.model.getBoundary([(3, p)], oriented=False)]
+def _face_sizes(gmsh, owners: dict[int, list[int]], solids: Sequence[Solid],
+                sizing: MeshSizing) -> dict[int, float]:
+    """Each face of a solid's piece (taken before conductors are removed) with the element size
+    on it: `size_min_m` if a `fine` solid made the piece, else the smallest curvature size of
+    the solids that did."""
+    sizes: dict[int, float] = {}
+    for piece, src in owners.items():
+        made = [solids[k] for k in src if k >= 0]
+        if not made:
+            continue
+        h = min(_surface_size(s, sizing) for s in made)
+        for _, f in gmsh.model.getBoundary([(3, piece)], oriented=False):
+            sizes[abs(f)] = min(h, sizes.get(abs(f), h))
+    return sizes
 
 
-def _size_field(gmsh, sizing: MeshSizing, faces: list[int]) -> None:
+def _surface_size(solid: Solid, sizing: MeshSizing) -> float:
+    """`size_min_m` on a fine solid; on another, 2πR/curvature_points of its rounded surface
+    (the curvature sizing sets that on the surface anyway) within [size_min_m, size_max_m]."""
+    radius = getattr(solid.shape, "radius_m", None)
+    if solid.fine or radius is None or sizing.curvature_points == 0:
+        return sizing.size_min_m if solid.fine else sizing.size_max_m
+    return float(np.clip(2 * math.pi * radius / sizing.curvature_points, sizing.size_min_m,
+                         sizing.size_max_m))
+
+
+def _size_field(gmsh, sizing: MeshSizing, face_size: dict[int, float]) -> None:
+    """The background size: from each face's size, growing at one rate, (size_max_m −
+    size_min_m) / grow_distance_m, to size_max_m: one Distance + Threshold per surface size,
+    their minimum. The volume next to a coarse surface must be as coarse as it, not coarser
+    (big tetrahedra on small triangles are slivers: HXT then spent 97 % of 200 s failing to
+    improve 86 k of them), and no finer (that is the fine mesh everywhere again)."""
     fields = gmsh.model.mesh.field
-    if not faces:
+    by_size: dict[float, list[int]] = {}
+    for f, h in face_size.items():
+        by_size.setdefault(h, []).append(f)
+    rate = (sizing.size_max_m - sizing.size_min_m) / sizing.grow_distance_m
+    thresholds = []
+    for h, faces in sorted(by_size.items()):
+        if h >= sizing.size_max_m:
+            continue
+        dist = fields.add("Distance")
+        fields.setNumbers(dist, "SurfacesList", sorted(faces))
+        fields.setNumber(dist, "Sampling", SAMPLING if h <= sizing.size_min_m else SAMPLING_COARSE)
+        thr = fields.add("Threshold")
+        fields.setNumber(thr, "InField", dist)
+        fields.setNumber(thr, "SizeMin", h)
+        fields.setNumber(thr, "SizeMax", sizing.size_max_m)
+        fields.setNumber(thr, "DistMin", 0.0)
+        fields.setNumber(thr, "DistMax", (sizing.size_max_m - h) / rate)
+        thresholds.append(thr)
+    if not thresholds:
         return
-    dist = fields.add("Distance")
-    fields.setNumbers(dist, "SurfacesList", sorted(set(faces)))
-    fields.setNumber(dist, "Sampling", SAMPLING)
-    thr = fields.add("Threshold")
-    fields.setNumber(thr, "InField", dist)
-    fields.setNumber(thr, "SizeMin", sizing.size_min_m)
-    fields.setNumber(thr, "SizeMax", sizing.size_max_m)
-    fields.setNumber(thr, "DistMin", 0.0)
-    fields.setNumber(thr, "DistMax", sizing.grow_distance_m)
-    fields.setAsBackgroundMesh(thr)
+    background = thresholds[0]
+    if len(thresholds) > 1:
+        background = fields.add("Min")
+        fields.setNumbers(background, "FieldsList", thresholds)
+    fields.setAsBackgroundMesh(background)
 
 
 def _generate(gmsh, kept: dict[int, str], labels: dict[int, str | None],

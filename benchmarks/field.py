@@ -8,6 +8,12 @@
    assembly and solve times, unknowns, plane potentials and the maxima, direct beside pyamg-CG
    where SuperLU fits.
 3. Issue 15's goal: one pose at the default density in ≤ 60 s and ≤ 4 GiB on 2 cores.
+4. The same goal for a scene pose, run as a user runs it (`tendonplan analyze field --scene`,
+   its own process, figures included): the built-in rect at 10 m and 4 m (the 4 m window takes
+   in every cable's drops), L3-C under the probe, every cable in the window. Beside it, in the
+   same run, a narrow window (0.3 m) meshed both ways: cables at their curvature size (what the
+   model does) and every surface at size_min_m (the naive mesh; at the default window it made
+   15 M tetrahedra and was killed at 24 GiB).
 
     .venv/bin/python benchmarks/field.py [--quick]
 """
@@ -15,20 +21,33 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+import tendonplan.analysis.field_mesh as field_mesh
 from tendonplan.analysis.field import FieldParams, build_field_model
 from tendonplan.analysis.field_fem import SolverParams, solve_potential
 from tendonplan.analysis.field_mesh import Cylinder, MeshSizing, Solid, build_mesh
 from tendonplan.robot import paper_arm_robot
+from tendonplan.scene import CarrierPose, build_scene, load_scene
 
 A_M, C_M, B_M, L_M, EPS1 = 0.008, 0.03, 0.1, 0.05, 4.2
 GOAL_S, GOAL_GIB = 60.0, 4.0
 DIRECT_MAX_UNKNOWNS = 150_000  # SuperLU's fill on 3D meshes grows fast beyond this
+# A pose of the stops stage's rect job (tests/test_field_check.py): tilted 90° on the carrier,
+# the probe 30 mm from L3-C.
+SCENE_POSE = CarrierPose(2.0, 0.0, -math.pi, 1.0, math.pi / 2)
+SCENE_Q = (-1.0471975002643028, -0.13787832183525137, -1.047197542182336, 1.6392556785471135,
+           -0.6960976767414375, 0.9419527967970835, 0.45205259775927287)
 
 
 def coax_row(sizing: MeshSizing) -> dict[str, float]:
@@ -79,6 +98,76 @@ def arm_row(size_min_m: float, direct: bool) -> dict[str, object]:
     return row
 
 
+def scene_cli_row(scene_toml: Path, out: Path) -> dict[str, object]:
+    """`tendonplan analyze field --scene` in its own process: wall time, its peak RSS."""
+    p = SCENE_POSE
+    cmd = [str(Path(sys.executable).with_name("tendonplan")), "analyze", "field", "--scene", str(scene_toml),
+           "--base", f"{p.x},{p.y},{p.yaw},{p.z},{p.tilt}", "--cable", "L3-C", "-o", str(out),
+           "--json", "--", *map(str, SCENE_Q)]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        stdout = proc.stdout.read()
+        _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak RSS
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            err.seek(0)
+            raise SystemExit(f"analyze field failed ({proc.returncode}): {err.read().strip()[-400:]}")
+    s = json.loads(stdout)
+    return {"tets": s["mesh"]["tetrahedra"], "unknowns": s["solver"]["unknowns"],
+            "mesh_s": s["mesh"]["mesh_s"], "assemble_s": s["solver"]["assemble_s"],
+            "amg_s": s["solver"]["solve_s"], "total_s": wall, "gib": usage.ru_maxrss / 2**20,
+            "planes_kv": [round((q["potential_kv_min"] + q["potential_kv_max"]) / 2, 1)
+                          for q in s["planes"]], "air_near": s["max_field_air_kv_per_m"]}
+
+
+def narrow_window_row(scene_toml: Path, naive: bool) -> dict[str, object]:
+    """The model at a 0.3 m window, cables at their curvature size or (naive) at size_min_m."""
+    saved = field_mesh._surface_size
+    if naive:
+        field_mesh._surface_size = lambda _solid, sizing: sizing.size_min_m
+    try:
+        t0 = time.perf_counter()
+        model = build_field_model(paper_arm_robot().with_mount(SCENE_POSE.se3()), np.array(SCENE_Q),
+                                  FieldParams(window_m=0.3), scene=load_scene(scene_toml),
+                                  cable_id="L3-C")
+        result = model.solve()
+    finally:
+        field_mesh._surface_size = saved
+    return {"tets": len(model.mesh.tets), "total_s": time.perf_counter() - t0,
+            "planes_kv": [round((q["potential_kv_min"] + q["potential_kv_max"]) / 2, 1)
+                          for q in result.planes()]}
+
+
+def scene_section(quick: bool) -> bool:
+    print("\n4. scene pose, rect, L3-C under the probe, every cable in the window (the CLI in its "
+          "own process)")
+    print(f"{'scene':>10} {'tets':>8} {'unknowns':>8} {'mesh s':>6} {'asm s':>5} {'amg s':>5} "
+          f"{'total s':>7} {'peak GiB':>8}  planes 1-5 (kV)")
+    met = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for length in (10.0,) if quick else (10.0, 4.0):
+            toml = build_scene("rect", length_m=length).write(Path(tmp) / f"rect{length:g}")
+            r = scene_cli_row(toml, Path(tmp) / f"field{length:g}")
+            met &= r["total_s"] <= GOAL_S and r["gib"] <= GOAL_GIB
+            print(f"{f'{length:g} m':>10} {r['tets']:8d} {r['unknowns']:8d} {r['mesh_s']:6.1f} "
+                  f"{r['assemble_s']:5.1f} {r['amg_s']:5.1f} {r['total_s']:7.1f} {r['gib']:8.2f}  "
+                  f"{r['planes_kv']}")
+        print(f"\n   0.3 m window ({length:g} m rect), in this process: cables at their curvature "
+              "size against every surface at size_min_m")
+        rows = [narrow_window_row(toml, naive) for naive in (False, True)]
+        for name, r in zip(("model", "naive"), rows, strict=True):
+            print(f"{name:>10} {r['tets']:8d} tets {r['total_s']:7.1f} s  {r['planes_kv']}")
+        gap = max(abs(a - b) for a, b in zip(rows[0]["planes_kv"], rows[1]["planes_kv"], strict=True))
+        print(f"   naive / model: {rows[1]['tets'] / rows[0]['tets']:.1f}x the tetrahedra, "
+              f"{rows[1]['total_s'] / rows[0]['total_s']:.1f}x the time; planes differ by at most "
+              f"{gap:.2f} kV of 220")
+    print(f"   goal for a scene pose (<= {GOAL_S:.0f} s, <= {GOAL_GIB:.0f} GiB): "
+          f"{'met' if met else 'NOT met'}")
+    return met
+
+
 def peak_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
 
@@ -115,6 +204,7 @@ def main() -> None:
           f"passes the coax test within 1 %) in <= {GOAL_S:.0f} s and <= {GOAL_GIB:.0f} GiB: "
           f"{last['total_s']:.1f} s, peak RSS of this whole run {gib:.2f} GiB -> "
           f"{'met' if ok else 'NOT met'}")
+    scene_section(args.quick)
 
 
 if __name__ == "__main__":

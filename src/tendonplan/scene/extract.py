@@ -46,6 +46,12 @@ DEFAULT_VOLTAGE_KV = 220.0  # single-core XLPE in the built-in scenes; not measu
 MAX_SLOPE = 1.5  # of a track across or up the tunnel per metre along it (a drop at 56°)
 MAX_SECTION_POINTS = 250  # per cross-section fit; a denser scan is thinned evenly
 ARC_BINS = 36  # 10° sectors counted for the arc a cross-section's inliers cover
+OCCUPANCY_BITMAP_MAX = 400_000_000  # voxels (bytes) a spacing estimate may flag in one array
+# Rows per chunk where a pass over the scan would otherwise make scan-sized temporaries: each
+# new one of those is fresh memory from the kernel, and a page fault costs ~100 µs on these VMs
+# (a 17 M-point extraction spent 45 s of its 86 in the kernel, most of it faulting).
+CHUNK_ROWS = 1 << 20
+FIT_BATCH_POINTS = 1 << 19  # cross-section points fitted at once: temporaries of 4 MB each
 _FRACTION = (ge(0.0), le(1.0))
 
 
@@ -162,11 +168,20 @@ def point_spacing_m(points: np.ndarray, voxel_m: float = 0.05) -> float:
     """
     if len(points) < 2:
         return math.inf
-    idx = np.floor(points / voxel_m).astype(np.int64)
-    idx -= idx.min(axis=0)
-    span = idx.max(axis=0) + 1
-    keys = (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
-    occupied = len(np.unique(keys))
+    lo = np.floor(points.min(axis=0) / voxel_m).astype(np.int64)
+    span = np.floor(points.max(axis=0) / voxel_m).astype(np.int64) - lo + 1
+    cells = int(np.prod(span))
+    bitmap = cells <= OCCUPANCY_BITMAP_MAX  # a flag per voxel; else np.unique, which sorts
+    seen = np.zeros(cells if bitmap else 0, dtype=bool)
+    keys = []
+    for i in range(0, len(points), CHUNK_ROWS):  # chunks: no scan-sized temporaries (see CHUNK_ROWS)
+        idx = np.floor(points[i:i + CHUNK_ROWS] / voxel_m).astype(np.int64) - lo
+        key = (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
+        if bitmap:
+            seen[key] = True
+        else:
+            keys.append(key)
+    occupied = int(np.count_nonzero(seen)) if bitmap else len(np.unique(np.concatenate(keys)))
     return voxel_m * math.sqrt(occupied / len(points))
 
 
@@ -195,7 +210,9 @@ def extract_cables(points: np.ndarray, params: ExtractParams | None = None,
     started = time.perf_counter()
     params = params or ExtractParams()
     pts = np.asarray(points, dtype=np.float32)
-    pts = pts[np.isfinite(pts).all(axis=1)]
+    finite = np.isfinite(pts).all(axis=1)
+    if not finite.all():  # a copy only when something is dropped
+        pts = pts[finite]
     spacing = check_density(pts, params, where)
     rng = np.random.default_rng(params.seed)
     frame = estimate_frame(pts, rng)
@@ -478,26 +495,37 @@ class _Pass:
 
 def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], frame: TunnelFrame,
               p: ExtractParams, held: bool) -> list[_Pass]:
-    """One fit of the sections (s, guessed centres, radii) of every job, split back per job."""
-    if not jobs:
-        return []
-    qs, groups, tangents, offsets = [], [], [], [0]
+    """One fit of the sections (s, guessed centres, radii) of every job, split back per job.
+    Jobs are fitted together in batches of about FIT_BATCH_POINTS points (see CHUNK_ROWS)."""
+    gathered = []
     for near, s, centre, radius in jobs:
         tangent = _tangents(centre)
-        q, g = _gather(near, s, centre, tangent, radius, frame, p)
-        qs.append(q)
-        groups.append(g + offsets[-1])
-        tangents.append(tangent)
-        offsets.append(offsets[-1] + len(s))
+        gathered.append((*_gather(near, s, centre, tangent, radius, frame, p), tangent))
+    out: list[_Pass] = []
+    batch: list[int] = []
+    for i, (q, _, _) in enumerate(gathered):
+        batch.append(i)
+        if sum(len(gathered[j][0]) for j in batch) >= FIT_BATCH_POINTS or i == len(jobs) - 1:
+            out += _fit_batch([jobs[j] for j in batch], [gathered[j] for j in batch], frame, p, held)
+            batch = []
+    return out
+
+
+def _fit_batch(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]],
+               gathered: list[tuple[np.ndarray, np.ndarray, np.ndarray]], frame: TunnelFrame,
+               p: ExtractParams, held: bool) -> list[_Pass]:
+    """The fits of some jobs' gathered sections at once."""
+    offsets = np.cumsum([0] + [len(j[1]) for j in jobs])
+    q = np.concatenate([g[0] for g in gathered])
+    group = np.concatenate([g[1] + o for g, o in zip(gathered, offsets, strict=False)])
     s_all = np.concatenate([j[1] for j in jobs])
     centre = np.concatenate([j[2] for j in jobs])
     radius = np.concatenate([j[3] for j in jobs])
-    tangent = np.concatenate(tangents)
+    tangent = np.concatenate([g[2] for g in gathered])
     e1, e2 = _plane_basis(tangent)
     axis = frame.to_scene(s_all, np.zeros(len(s_all)), np.full(len(s_all), frame.mid_z)) - centre
     toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
-    judged = _fit_and_judge(np.concatenate(qs), np.concatenate(groups), radius, toward, p,
-                            radius if held else None)
+    judged = _fit_and_judge(q, group, radius, toward, p, radius if held else None)
     fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
     return [_Pass(fitted[a:b], judged.radius[a:b], judged.rms[a:b], judged.arc_deg[a:b], judged.good[a:b])
             for a, b in itertools.pairwise(offsets)]

@@ -65,13 +65,20 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
     n_par = 2 if fixed_radius is not None else 3
     lam = np.full(k, 1e-3)
     converged = np.zeros(k, dtype=bool)
-    cost = _cost(q, group, centre, radius, loss_scale_m, k)
+    x, y = (np.ascontiguousarray(q[:, i], dtype=float) for i in range(2))
+    g = np.asarray(group)
+    cost = _cost(x, y, g, centre, radius, loss_scale_m, k)
     for _ in range(iterations):
-        step = _gauss_newton_step(q, group, centre, radius, loss_scale_m, k, n_par, lam)
+        # Only the groups still moving take part: most converge in a few steps, and their
+        # points cost as much as the others' (the fits of a 20 M-point scan took 42 s).
+        moving = ~converged[g]
+        if not moving.all():
+            x, y, g = x[moving], y[moving], g[moving]
+        step = _gauss_newton_step(x, y, g, centre, radius, loss_scale_m, k, n_par, lam)
         trial_c = centre + step[:, :2]
         trial_r = radius + step[:, 2] if n_par == 3 else radius
-        trial = _cost(q, group, trial_c, trial_r, loss_scale_m, k)
-        better = trial <= cost
+        trial = _cost(x, y, g, trial_c, trial_r, loss_scale_m, k)
+        better = (trial <= cost) & ~converged
         # Levenberg-Marquardt damping per group: a step that raises the cost is refused
         centre[better], radius[better] = trial_c[better], trial_r[better]
         small = np.abs(step).max(axis=1) < 1e-6
@@ -87,26 +94,36 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
     return CircleFits(centre, np.abs(radius), rms, converged)
 
 
-def _cost(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray, f: float,
-          k: int) -> np.ndarray:
-    res = np.linalg.norm(q - centre[group], axis=1) - radius[group]
+def _residuals(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray,
+               radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """dx, dy from each point's centre, its distance rho and residual rho - R."""
+    dx, dy = x - centre[group, 0], y - centre[group, 1]
+    rho = np.sqrt(dx * dx + dy * dy)
+    return dx, dy, rho, rho - radius[group]
+
+
+def _cost(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray,
+          f: float, k: int) -> np.ndarray:
+    res = _residuals(x, y, group, centre, radius)[3]
     return np.bincount(group, np.log1p((res / f) ** 2), k)
 
 
-def _gauss_newton_step(q: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray,
-                       f: float, k: int, n_par: int, lam: np.ndarray) -> np.ndarray:
-    """One damped reweighted Gauss-Newton step (K, 3) for every group (zeros for fixed radii)."""
-    d = q - centre[group]
-    rho = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
-    res = rho - radius[group]
+def _gauss_newton_step(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray,
+                       radius: np.ndarray, f: float, k: int, n_par: int, lam: np.ndarray) -> np.ndarray:
+    """One damped reweighted Gauss-Newton step (K, 3) for every group (zeros for fixed radii,
+    and for groups with no points here)."""
+    dx, dy, rho, res = _residuals(x, y, group, centre, radius)
+    rho = np.maximum(rho, 1e-12)
     w = 1.0 / (1 + (res / f) ** 2)
-    jac = np.column_stack([-d[:, 0] / rho, -d[:, 1] / rho, -np.ones_like(rho)])[:, :n_par]
+    wr, wrr = w / rho, w / (rho * rho)
+    # Jacobian columns -dx/rho, -dy/rho, -1; the weights folded into the products
+    jac = (-dx, -dy, -rho)[:n_par]
     jtj = np.empty((k, n_par, n_par))
     jtr = np.empty((k, n_par))
     for i in range(n_par):
-        jtr[:, i] = np.bincount(group, w * jac[:, i] * res, k)
+        jtr[:, i] = np.bincount(group, wr * jac[i] * res, k)
         for j in range(i, n_par):
-            jtj[:, i, j] = jtj[:, j, i] = np.bincount(group, w * jac[:, i] * jac[:, j], k)
+            jtj[:, i, j] = jtj[:, j, i] = np.bincount(group, wrr * jac[i] * jac[j], k)
     diag = np.einsum("kii->ki", jtj)
     # groups with too few points for a circle (or none) must still solve: a floor on the diagonal
     jtj[:, range(n_par), range(n_par)] += lam[:, None] * diag + 1e-9

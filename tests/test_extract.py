@@ -220,3 +220,117 @@ def test_cli_scene_cables_structure_only_exits_3(tmp_path: Path, capsys: pytest.
     assert main(["scene", "cables", str(tmp_path / "bare.npy"), "-o", str(tmp_path / "c.toml"),
                  "--params", str(tmp_path / "p.toml")]) == 2
     assert "unknown key(s) 'radius_min'" in capsys.readouterr().err
+
+
+# --- the mechanisms, each on its own ----------------------------------------------------------
+
+
+def test_fits_in_one_batch_equal_each_group_fitted_alone() -> None:
+    """`fit_circles` drops converged groups from its iterations: a group's fit must not depend
+    on the others in the batch (half-seen jackets, 5 % strays, free and held radius)."""
+    rng = np.random.default_rng(3)
+    k = 40
+    n = rng.integers(8, 200, k)
+    group = np.repeat(np.arange(k), n)
+    r_true = rng.uniform(0.03, 0.15, k)
+    ang = rng.uniform(-0.3, 2.5, len(group))
+    q = rng.normal(0, 0.02, (k, 2))[group] + r_true[group, None] * np.column_stack(
+        [np.cos(ang), np.sin(ang)]) + rng.normal(0, 0.005, (len(group), 2))
+    q[rng.random(len(group)) < 0.05] += 0.05
+    r0 = r_true * rng.uniform(0.8, 1.2, k)
+    for fixed in (None, r_true):
+        batch = fit_circles(q, group, np.zeros((k, 2)), r0, 0.01, fixed)
+        for g in range(k):
+            alone = fit_circles(q[group == g], np.zeros(n[g], dtype=int), np.zeros((1, 2)), r0[g:g + 1],
+                                0.01, None if fixed is None else fixed[g:g + 1])
+            assert np.allclose(batch.centre[g], alone.centre[0], atol=1e-12, rtol=0)
+            assert batch.radius[g] == pytest.approx(alone.radius[0], abs=1e-12)
+            assert batch.converged[g] == alone.converged[0]
+
+
+def test_spacing_by_voxel_flags_equals_the_sorted_count(monkeypatch: pytest.MonkeyPatch) -> None:
+    import tendonplan.scene.extract as extract
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-3, -2, 0], [40, 2, 4], (300_000, 3)).astype(np.float32)
+    pts[:100_000, 2] = 0.0  # a floor: many points per voxel
+    monkeypatch.setattr(extract, "CHUNK_ROWS", 70_001)  # several uneven chunks
+    flags = extract.point_spacing_m(pts)
+    monkeypatch.setattr(extract, "OCCUPANCY_BITMAP_MAX", 0)
+    assert extract.point_spacing_m(pts) == flags
+    idx = np.floor(pts / 0.05).astype(np.int64)
+    assert flags == pytest.approx(0.05 * math.sqrt(len(np.unique(idx, axis=0)) / len(pts)), rel=1e-12)
+
+
+def test_the_fits_do_not_depend_on_the_batching(rect, monkeypatch: pytest.MonkeyPatch) -> None:
+    import tendonplan.scene.extract as extract
+
+    points, _, found, _ = rect
+    monkeypatch.setattr(extract, "FIT_BATCH_POINTS", 5000)  # a batch per track or two
+    small = extract_cables(points)
+    assert [c.id for c in small.cables] == [c.id for c in found.cables]
+    for a, b in zip(small.cables, found.cables, strict=True):
+        assert np.array_equal(a.xyz, b.xyz) and a.radius_m == b.radius_m
+
+
+def _straight(s0: float, s1: float, y: float, good: np.ndarray | None = None):
+    from tendonplan.scene.extract_assemble import Section
+
+    s = np.arange(s0, s1 + 1e-9, 0.05)
+    centre = np.column_stack([s, np.full(len(s), y), np.full(len(s), 1.31)])
+    ok = np.ones(len(s), dtype=bool) if good is None else good
+    return Section(s, centre, np.full(len(s), 0.06), np.full(len(s), 0.006), np.full(len(s), 180.0), ok)
+
+
+def test_a_piece_end_that_follows_a_post_is_trimmed_and_joined(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A track's last three sections led 2, 5 and 8 cm across (a post beside the jacket), then
+    a 0.4 m gap to the rest of the cable: joining drops the fewest of them that it must and
+    joins; without the trim the pieces stay apart (a 44 m rect scan split three cables so)."""
+    import tendonplan.scene.extract_assemble as assemble
+    from tendonplan.scene.extract_assemble import AssembleParams, _join
+
+    a, b = _straight(0.0, 5.0, 0.85), _straight(5.4, 9.0, 0.85)
+    a.centre_m[-3:, 1] -= [0.02, 0.05, 0.08]
+    p = AssembleParams(0.05, 1.4, 0.4, 3.0, 0.002, 0.3)
+    joined = _join([a, b], p)
+    assert len(joined) == 1
+    one = joined[0]
+    assert one.s_m[0] == 0.0 and one.s_m[-1] == pytest.approx(9.0)
+    # the fewest sections go: the 5 and 8 cm ones (the 2 cm one is within the join's reach)
+    assert np.abs(one.centre_m[:, 1] - 0.85).max() == pytest.approx(0.02)
+    assert not one.good[(one.s_m > 4.91) & (one.s_m < 5.39)].any()  # bridged, not claimed seen
+    monkeypatch.setattr(assemble, "TRIM_M", 0.0)
+    assert len(_join([a, b], p)) == 2
+
+
+def test_an_end_grows_along_its_last_half_metre_not_its_last_two_sections() -> None:
+    """The growth direction of an end is the line through its last 0.5 m of good sections: the
+    last two sections shifted 4 cm across and 2 cm down (an occluder) turn it by under 6°,
+    where the last four sections' end points turned it by 17°."""
+    from tendonplan.scene.extract import _end_sections, _line_direction
+
+    sec = _straight(0.0, 3.0, 0.85)
+    sec.centre_m[-2:, 1] -= 0.04
+    sec.centre_m[-2:, 2] -= 0.02
+    for sign, forward, limit in ((1, [1.0, 0.0, 0.0], 6.0), (-1, [-1.0, 0.0, 0.0], 1e-6)):
+        tail = _end_sections(sec, sign)
+        assert len(tail) == 11 and tail[-1] == (len(sec) - 1 if sign > 0 else 0)
+        angle = math.degrees(math.acos(min(1.0, _line_direction(sec.centre_m[tail]) @ forward)))
+        assert angle < limit
+    old = sec.centre_m[-1] - sec.centre_m[-4]
+    assert math.degrees(math.acos(old[0] / np.linalg.norm(old))) > 15.0
+
+
+def test_a_bridged_stretch_with_little_seen_is_structure() -> None:
+    """`_runs`: 2 good sections, 8 unseen, 4 good (0.75 m of a post and its bracket) are not a
+    cable; 0.75 m with two 0.1 m occlusions (a real jacket behind brackets) is."""
+    from tendonplan.scene.extract import _runs
+
+    p = ExtractParams()
+    post = np.zeros(15, dtype=bool)
+    post[[0, 1, 10, 11, 12, 13]] = True
+    assert _runs(_straight(0.0, 0.7, 0.85, post), p) == []
+    jacket = np.ones(15, dtype=bool)
+    jacket[[4, 5, 10, 11]] = False
+    (run,) = _runs(_straight(0.0, 0.7, 0.85, jacket), p)
+    assert len(run) == 15

@@ -503,11 +503,13 @@ def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], fram
         gathered.append((*_gather(near, s, centre, tangent, radius, frame, p), tangent))
     out: list[_Pass] = []
     batch: list[int] = []
+    points = 0
     for i, (q, _, _) in enumerate(gathered):
         batch.append(i)
-        if sum(len(gathered[j][0]) for j in batch) >= FIT_BATCH_POINTS or i == len(jobs) - 1:
+        points += len(q)
+        if points >= FIT_BATCH_POINTS or i == len(jobs) - 1:
             out += _fit_batch([jobs[j] for j in batch], [gathered[j] for j in batch], frame, p, held)
-            batch = []
+            batch, points = [], 0
     return out
 
 
@@ -577,11 +579,16 @@ def _true_runs(mask: np.ndarray, bridge: int = 0) -> list[tuple[int, int]]:
 
 def _runs(sec: Section, p: ExtractParams) -> list[Section]:
     """The stretches of a track that are cable: good sections, gaps up to max_gap_m bridged,
-    at least min_length_m long."""
+    at least min_length_m long, and seen: good over min_length_m, or over half the stretch.
+    (Two short good bits bridged into 0.75 m of a post and its bracket, 6 good sections of 15,
+    made a false cable in a 44 m rect scan; a real cable's stretches are 85-100 % good.)"""
     bridge = round(p.max_gap_m / p.fit_step_m)
     out = []
     for a, b in _true_runs(sec.good, bridge):
-        if sec.good[a:b].sum() < 3 or sec.s_m[b - 1] - sec.s_m[a] < p.min_length_m:
+        good = int(sec.good[a:b].sum())
+        if good < 3 or sec.s_m[b - 1] - sec.s_m[a] < p.min_length_m:
+            continue
+        if good * p.fit_step_m < p.min_length_m and good < 0.5 * (b - a):
             continue
         out.append(sec.cut(a, b))
     return out
@@ -613,14 +620,13 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
     for i, sec in enumerate(pieces):
         jacket = float(np.median(sec.radius_m))
         for sign in (1, -1):
-            g = np.flatnonzero(sec.good)
-            tail = g[-4:] if sign > 0 else g[:4][::-1]
+            tail = _end_sections(sec, sign)
             if len(tail) < 2:
                 continue
-            direction = sec.centre_m[tail[-1]] - sec.centre_m[tail[0]]
-            if np.linalg.norm(direction) < 1e-9:
+            direction = _line_direction(sec.centre_m[tail])
+            if direction is None:
                 continue
-            ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction / np.linalg.norm(direction), jacket))
+            ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction, jacket))
     near = _Near(scan.xyz, scan.s, scan.l)
     max_misses = max(1, round(p.max_gap_m / p.fit_step_m))
     lo_s, hi_s = scan.s[0], scan.s[-1]
@@ -654,6 +660,35 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
 
 
 MAX_GROW_STEPS = 200  # 10 m at the default step: drops and bends are far shorter
+# The stretch of good sections at a piece's end whose line sets the way it grows. From the
+# last 4 sections' end points (0.15 m), a post beside the end that shifted the last two by
+# 1.5 cm turned the direction by 22°, and the end coasted off the cable (a 44 m rect scan
+# split three cables so).
+END_BASELINE_M = 0.5
+
+
+def _end_sections(sec: Section, sign: int) -> np.ndarray:
+    """The good sections within END_BASELINE_M of a piece's end (at least 4 if it has them),
+    in the order it grows (the end last)."""
+    g = np.flatnonzero(sec.good)
+    if not len(g):
+        return g
+    end_s = sec.s_m[g[-1]] if sign > 0 else sec.s_m[g[0]]
+    near = g[np.abs(sec.s_m[g] - end_s) <= END_BASELINE_M]
+    if len(near) < 4:
+        near = g[-4:] if sign > 0 else g[:4]
+    return near if sign > 0 else near[::-1]
+
+
+def _line_direction(points: np.ndarray) -> np.ndarray | None:
+    """The unit direction of the least-squares line through points (k, 3), from the first to
+    the last; None if they do not span one."""
+    centred = points - points.mean(axis=0)
+    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+    if sv[0] < 1e-9:
+        return None
+    d = vt[0]
+    return d if d @ (points[-1] - points[0]) >= 0 else -d
 
 
 def _on_other(pieces: list[Section], own: int, s: float, centre: np.ndarray) -> bool:

@@ -8,6 +8,7 @@ so a tier that is empty on one side keeps its number there (the built-in rect's 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -22,6 +23,7 @@ TIER_BIN_M = 0.02  # rest-height histogram bins
 TIER_SHARE = 0.05  # of the fullest bin, for a bin to belong to a tier (a drop passes through)
 JOIN_GAP_M = 1.5
 JOIN_OVERLAP_M = 0.5  # pieces of one cable this far apart along it, end to start, are joined
+TRIM_M = 0.3  # of a piece's end or start that joining may drop (see _continuation)
 SMOOTH_SECTIONS = 7  # Savitzky-Golay window (quadratic: follows bends without cutting them)
 UNSURE_GAP_M = 0.2  # a bridged stretch this long is reported (a bracket hides about 0.1 m)
 
@@ -141,19 +143,40 @@ def _join(pieces: list[Section], p: AssembleParams) -> list[Section]:
                     if not len(b):
                         continue
                     gap = b.s_m[0] - a.s_m[-1]
-                step = max(gap, p.fit_step_m)
-                ahead = a.centre_m[-1] + (a.centre_m[-1] - a.centre_m[max(0, len(a) - 5)]) * step / max(
-                    a.s_m[-1] - a.s_m[max(0, len(a) - 5)], p.fit_step_m)
                 same_r = abs(np.median(a.radius_m) - np.median(b.radius_m)) <= 0.2 * np.median(a.radius_m)
-                if same_r and np.linalg.norm(ahead - b.centre_m[0]) <= 0.1 + 0.05 * gap:
-                    bridge = _bridge(a, b, p.fit_step_m)
-                    pieces[i] = _concat([a, bridge, b])
+                cut = _continuation(a, b, p) if same_r else None
+                if cut is not None:
+                    a, b = a.cut(0, cut[0]), b.cut(cut[1], len(b))
+                    pieces[i] = _concat([a, _bridge(a, b, p.fit_step_m), b])
                     del pieces[j]
                     changed = True
                     break
             if changed:
                 break
     return pieces
+
+
+def _continuation(a: Section, b: Section, p: AssembleParams) -> tuple[int, int] | None:
+    """(sections of a kept, first section of b kept) if b goes on where a's line leads: a's
+    end extrapolated over the gap lands near b's start. Up to TRIM_M of a's end and b's start
+    may be dropped first, fewest first: at an occlusion (a post beside the jacket) a track's
+    last sections can follow the post for a few centimetres across, and their line then
+    misses the rest of the cable (a 44 m rect scan had three cables split so)."""
+    trims = range(round(TRIM_M / p.fit_step_m) + 1)
+    for ta, tb in sorted(itertools.product(trims, trims), key=lambda t: (t[0] + t[1], t)):
+        na, nb = len(a) - ta, tb
+        if na < 2 or nb >= len(b) - 1:
+            continue
+        gap = b.s_m[nb] - a.s_m[na - 1]
+        if gap <= 0 or gap > JOIN_GAP_M:
+            continue
+        k = max(0, na - 5)
+        step = max(gap, p.fit_step_m)
+        ahead = a.centre_m[na - 1] + (a.centre_m[na - 1] - a.centre_m[k]) * step / max(
+            a.s_m[na - 1] - a.s_m[k], p.fit_step_m)
+        if np.linalg.norm(ahead - b.centre_m[nb]) <= 0.1 + 0.05 * gap:
+            return na, nb
+    return None
 
 
 def _bridge(a: Section, b: Section, step: float) -> Section:

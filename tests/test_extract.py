@@ -334,3 +334,57 @@ def test_a_bridged_stretch_with_little_seen_is_structure() -> None:
     jacket[[4, 5, 10, 11]] = False
     (run,) = _runs(_straight(0.0, 0.7, 0.85, jacket), p)
     assert len(run) == 15
+
+
+def test_the_slab_trees_give_each_track_the_points_a_distance_test_gives(rect) -> None:
+    """`_assign` asks one k-d tree per slab about every track there: the same points, in the
+    same order, as testing each point's distance to each track's circle."""
+    import tendonplan.scene.extract as extract
+
+    points, _, _, _ = rect
+    p = ExtractParams()
+    frame = extract.estimate_frame(points[np.isfinite(points).all(axis=1)], np.random.default_rng(0))
+    scan = extract._SortedScan.build(points[np.isfinite(points).all(axis=1)].astype(np.float32), frame)
+    tracks = extract._link(extract._detect(scan, p), p)[:6]
+    near = extract._assign(scan, tracks, p)
+    step = p.slab_step_m
+    edges = np.arange(scan.s[0], scan.s[-1] + step, step)
+    for t, got in zip(tracks, near, strict=True):
+        ts, lzr = np.asarray(t.s), np.asarray(t.lzr)
+        k = np.arange(int((ts[0] - scan.s[0]) // step), int((ts[-1] - scan.s[0]) // step) + 1)
+        mid = edges[k] + step / 2
+        circle = np.column_stack([np.interp(mid, ts, lzr[:, i]) for i in range(3)])
+        slope = np.hypot(*np.gradient(circle[:, :2], step, axis=0).T) if len(k) > 1 else np.zeros(1)
+        want = []
+        for kk, c, sl in zip(k, circle, slope, strict=True):
+            lo, hi = np.searchsorted(scan.s, [edges[kk], edges[kk] + step])
+            lz = np.column_stack([scan.l[lo:hi], scan.xyz[lo:hi, 2]]).astype(float)
+            reach = c[2] + 2 * p.gather_m + sl * step / 2 + p.fit_half_length_m
+            want.append(lo + np.flatnonzero(np.hypot(*(lz - c[:2]).T) <= reach))
+        want = np.concatenate(want)
+        assert len(got.s) == len(want) > 0
+        assert np.array_equal(got.s, scan.s[want]) and np.array_equal(got.xyz, scan.xyz[want].astype(float))
+
+
+def test_the_screen_drops_no_track_that_gives_a_cable(rect, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first pass fits only the tracks with two good fits among every 4th section: with
+    every track fitted in full the same cables come out, and the screen did drop tracks."""
+    import tendonplan.scene.extract as extract
+
+    points, _, found, _ = rect
+    seen: list[tuple[int, int]] = []
+    screened = extract._screened
+
+    def counting(jobs, frame, p):
+        kept = screened(jobs, frame, p)
+        seen.append((len(jobs), len(kept)))
+        return kept
+
+    monkeypatch.setattr(extract, "_screened", counting)
+    extract_cables(points)
+    assert seen and seen[0][1] < seen[0][0]
+    monkeypatch.setattr(extract, "_screened", lambda jobs, frame, p: jobs)
+    full = extract_cables(points)
+    assert [c.id for c in full.cables] == [c.id for c in found.cables]
+    for a, b in zip(full.cables, found.cables, strict=True):
+        assert np.array_equal(a.xyz, b.xyz) and a.radius_m == b.radius_m

@@ -371,14 +371,17 @@ def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_
         for kk, c, sl in zip(k, circle, slope, strict=True):
             by_slab.setdefault(int(kk), []).append((ti, c, float(sl)))
     for kk, items in sorted(by_slab.items()):
-        if kk + 1 >= len(bounds):
+        if kk + 1 >= len(bounds) or bounds[kk + 1] <= bounds[kk]:
             continue
         part = slice(bounds[kk], bounds[kk + 1])
-        lz = np.column_stack([scan.l[part], scan.xyz[part, 2]])
-        for ti, c, sl in items:
-            reach = c[2] + 2 * p.gather_m + sl * step / 2 + p.fit_half_length_m
-            near = np.flatnonzero(((lz - c[:2].astype(np.float32)) ** 2).sum(axis=1) <= reach**2)
-            per[ti].append(near + part.start)
+        # one k-d tree per slab, asked about every track there at once (a distance test per
+        # track and slab cost 17 s for the thousand candidate tracks of a low threshold)
+        tree = cKDTree(np.column_stack([scan.l[part], scan.xyz[part, 2]]).astype(float))
+        centres = np.array([c[:2] for _, c, _ in items], dtype=float)
+        reach = np.array([c[2] + 2 * p.gather_m + sl * step / 2 + p.fit_half_length_m
+                          for _, c, sl in items])
+        for (ti, _, _), near in zip(items, tree.query_ball_point(centres, reach), strict=True):
+            per[ti].append(np.sort(np.asarray(near, dtype=np.intp)) + part.start)
     out = []
     for idx in per:
         i = np.concatenate(idx) if idx else np.empty(0, dtype=np.intp)
@@ -473,6 +476,7 @@ def _fit_tracks(nears: list[_Near], tracks: list[_Track], frame: TunnelFrame,
             guess = np.column_stack([np.interp(s, ts, lzr[:, i]) for i in range(3)])
             centre = frame.to_scene(s, guess[:, 0], guess[:, 1])
             jobs.append((near, s, centre, guess[:, 2]))
+    jobs = _screened(jobs, frame, p)
     first = _fit_pass(jobs, frame, p, held=False)
     second_jobs, firsts = [], []
     for (near, s, _, _), f in zip(jobs, first, strict=True):
@@ -482,6 +486,19 @@ def _fit_tracks(nears: list[_Near], tracks: list[_Track], frame: TunnelFrame,
     second = _fit_pass(second_jobs, frame, p, held=True)
     return [Section(job[1], f2.centre, job[3], f2.rms, f2.arc_deg, f2.good & f1.good)
             for job, f1, f2 in zip(second_jobs, firsts, second, strict=True)]
+
+
+SCREEN_EVERY = 4  # a track's sections fitted in its screen: every 4th
+
+
+def _screened(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], frame: TunnelFrame,
+              p: ExtractParams) -> list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]]:
+    """The jobs worth a full first pass: those with two good fits among every SCREEN_EVERY-th
+    section. Most candidate tracks are structure (a rack's edge makes circles in slab after
+    slab) and none of their sections is good; a cable's are 85-100 % good."""
+    sample = [(near, s[::SCREEN_EVERY], c[::SCREEN_EVERY], r[::SCREEN_EVERY]) for near, s, c, r in jobs]
+    screen = _fit_pass(sample, frame, p, held=False)
+    return [job for job, f in zip(jobs, screen, strict=True) if f.good.sum() >= 2]
 
 
 @dataclass(frozen=True)

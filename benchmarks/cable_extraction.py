@@ -1,6 +1,6 @@
 """Issue 13's benchmark: cables found in simulated tunnel scans against the true cables files.
 
-    .venv/bin/python benchmarks/cable_extraction.py [--quick] [--out DIR]
+    .venv/bin/python benchmarks/cable_extraction.py [--quick] [--out DIR] [--min-ring-share S]
 
 Runs, each extraction in a fresh process so its peak memory is its own:
 
@@ -10,7 +10,8 @@ Runs, each extraction in a fresh process so its peak memory is its own:
 3. the baseline: a RANSAC cylinder fit (scene/extract_ransac.py) against the slice fits on the
    hard cases of the 10 mm rect scan: the drop, the joint bay's bend, an underside on a bracket.
 
-and prints one table with the issue's goals beside the figures. --quick skips the 20 M scan.
+and prints one table with the issue's goals beside the figures. --quick skips the 20 M scan;
+--min-ring-share runs every extraction at that detection threshold (ExtractParams, default 0.33).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tendonplan.scene.cables import Cable
-from tendonplan.scene.extract import extract_cables_from_file
+from tendonplan.scene.extract import ExtractParams, extract_cables_from_file
 from tendonplan.scene.extract_ransac import ransac_cylinder
 from tendonplan.scene.extract_score import MATCH_M, compare_cables, polyline_distance
 from tendonplan.scene.scan import LidarParams, read_cloud_chunks, save_cloud_ply
@@ -68,9 +69,10 @@ def make_scan(kind: str, length_m: float, noise_m: float, folder: Path, seed: in
     return folder / "cloud.ply"
 
 
-def run_one(cloud: Path, truth: Path) -> dict[str, object]:
+def run_one(cloud: Path, truth: Path, min_ring_share: float | None = None) -> dict[str, object]:
+    params = ExtractParams() if min_ring_share is None else ExtractParams(min_ring_share=min_ring_share)
     started = time.perf_counter()
-    found = extract_cables_from_file(cloud)
+    found = extract_cables_from_file(cloud, params)
     wall = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
     rows = sum(len(c) for c in read_cloud_chunks(cloud))
@@ -149,7 +151,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="skip the 20 M-point scan")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--scan", nargs=4, metavar=("KIND", "LENGTH", "NOISE", "DIR"), help=argparse.SUPPRESS)
-    ap.add_argument("--one", nargs=2, metavar=("CLOUD", "TRUTH"), help=argparse.SUPPRESS)
+    ap.add_argument("--min-ring-share", type=float, default=None, metavar="S",
+                    help="detection threshold of every extraction (default: ExtractParams')")
+    ap.add_argument("--one", nargs="+", metavar="CLOUD TRUTH [SHARE]", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.scan:
         kind, length, noise, folder = args.scan
@@ -157,7 +161,8 @@ def main() -> None:
         print(json.dumps({"cloud": str(cloud)}))
         return
     if args.one:
-        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]))))
+        share = float(args.one[2]) if len(args.one) > 2 else None
+        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), share)))
         return
     root = args.out or Path(tempfile.mkdtemp(prefix="cable-bench-"))
     rows = []
@@ -169,13 +174,16 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         _child("--scan", kind, str(length), str(noise), str(folder))
         row = {"scan": f"{kind} {length:g} m", "noise_mm": noise * 1000}
-        row.update(_child("--one", str(folder / "cloud.ply"), str(folder / "truth.toml")))
+        share = [] if args.min_ring_share is None else [str(args.min_ring_share)]
+        row.update(_child("--one", str(folder / "cloud.ply"), str(folder / "truth.toml"), *share))
         rows.append(row)
         print(f"done {row['scan']} {row['noise_mm']} mm: {row['wall_s']} s", file=sys.stderr, flush=True)
     hard = root / "rect-10m-10mm"
     baseline = ransac_rows(hard / "cloud.ply", hard / "truth.toml", hard / "found.toml")
+    share = ExtractParams().min_ring_share if args.min_ring_share is None else args.min_ring_share
     print("\nCable extraction (issue 13): slices + robust circle fits, tracks linked by KD-tree, "
-          f"ends followed along each cable; 20 % dropout, scans from {HEIGHTS_M} m, 0.5° steps")
+          f"ends followed along each cable; 20 % dropout, scans from {HEIGHTS_M} m, 0.5° steps; "
+          f"min_ring_share {share:g}")
     print(table(rows, ["scan", "noise_mm", "rows", "cables", "ids_right", "joints", "found_share",
                        "false_share", "centre_rms_m", "radius_err_max_m", "unsure", "wall_s", "peak_gib"]))
     print("\ngoals: found_share >= 0.98, false_share <= 0.01, centre_rms_m <= 0.01, radius_err_max_m "

@@ -388,3 +388,21 @@ def test_the_screen_drops_no_track_that_gives_a_cable(rect, monkeypatch: pytest.
     assert [c.id for c in full.cables] == [c.id for c in found.cables]
     for a, b in zip(full.cables, found.cables, strict=True):
         assert np.array_equal(a.xyz, b.xyz) and a.radius_m == b.radius_m
+
+
+def test_weak_candidates_find_the_shields_hidden_phases_at_low_noise(tmp_path: Path) -> None:
+    """At 2.5 mm noise the inner phases of the shield's middle tier, seen over two 70° arcs
+    between the mast heights, score under min_ring_share: weak candidates (0.25, any radius
+    but the smallest) find all 18 cables; without them three are missed."""
+    built = build_scene("shield", length_m=5.0)
+    scene = load_scene(built.write(tmp_path))
+    light = LidarParams(azimuth_step_deg=0.5, elevation_step_deg=0.5, range_noise_m=0.0025,
+                        dropout=0.2, seed=1)
+    points = simulate_scene_scan(scene, light, HEIGHTS_M)
+    found = extract_cables(points)
+    figures = compare(found.cables, built.cables)
+    assert [c.id for c in found.cables] == sorted(c.id for c in built.cables)
+    assert figures["found_share"] >= 0.98 and figures["false_share"] <= 0.01
+    strong_only = extract_cables(points, ExtractParams(weak_ring_share=0.33))
+    missed = {c.id for c in built.cables} - {c.id for c in strong_only.cables}
+    assert compare(strong_only.cables, built.cables)["found_share"] < 0.9, missed

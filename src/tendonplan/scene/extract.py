@@ -75,6 +75,9 @@ class ExtractParams(Checked):
     slab_thickness_m: float = checked(0.1, *LENGTH)
     pixel_m: float = checked(0.015, *LENGTH)  # of the Hough vote: about the range noise
     min_ring_share: float = checked(0.33, gt(0.0), le(1.0))  # of a ring's pixels seen, to be a candidate
+    # ... or this much, for any radius but the smallest: at 2.5 mm noise a jacket seen over 140°
+    # (the shield's inner middle-tier phases, between two mast heights) scores 0.26-0.36
+    weak_ring_share: float = checked(0.25, gt(0.0), le(1.0))
     link_gate_m: float = checked(0.06, *LENGTH)  # predicted centre to the next slab's circle
     max_gap_m: float = checked(0.45, ge(0.0), le(100.0))  # unseen cable bridged (brackets, posts)
     fit_step_m: float = checked(0.05, *LENGTH)  # cross-sections along each cable
@@ -269,7 +272,7 @@ class _SortedScan:
 
 def _detect(scan: _SortedScan, p: ExtractParams) -> list[tuple[float, np.ndarray]]:
     """(s, circles (m, 4): l, z, r, share) of every slab."""
-    hp = HoughParams(p.pixel_m, p.radius_min_m, p.radius_max_m, p.min_ring_share)
+    hp = HoughParams(p.pixel_m, p.radius_min_m, p.radius_max_m, p.min_ring_share, p.weak_ring_share)
     z = scan.xyz[:, 2]
     vote = CircleVote(np.array([scan.l.min(), z.min()], dtype=float),
                       np.array([scan.l.max(), z.max()], dtype=float), hp)

@@ -143,6 +143,7 @@ class HoughParams:
     radius_min_m: float
     radius_max_m: float
     min_ring_share: float
+    weak_ring_share: float | None = None  # kept below min_ring_share if not the smallest radius
 
 
 class CircleVote:
@@ -197,12 +198,17 @@ class CircleVote:
         # a centre's best radius; peaks in the plane only (the fit settles the radius)
         best = score.argmax(axis=0)
         top = np.take_along_axis(score, best[None], axis=0)[0]
-        peak = (top == ndimage.maximum_filter(top, size=5)) & (top >= p.min_ring_share)
+        least = p.min_ring_share if p.weak_ring_share is None else min(p.weak_ring_share, p.min_ring_share)
+        peak = (top == ndimage.maximum_filter(top, size=5)) & (top >= least)
         i, j = np.nonzero(peak)
         n = best[i, j]
         found = np.column_stack([self.lo[0] + (i + 0.5) * p.pixel_m, self.lo[1] + (j + 0.5) * p.pixel_m,
                                  self.radii[n], top[i, j] - self._inside_share(image, i, j, n)])
-        found = found[found[:, 3] >= p.min_ring_share]
+        # A weak candidate (a jacket seen over a short thin arc: its outline's pixels are few)
+        # counts unless it has the smallest radius tried, where the corners and edges of racks
+        # put most of their votes.
+        weak = (found[:, 3] >= least) & (found[:, 2] > self.radii[0] + 1e-9)
+        found = found[(found[:, 3] >= p.min_ring_share) | weak]
         found = found[np.argsort(-found[:, 3])]
         keep: list[int] = []
         for a in range(len(found)):

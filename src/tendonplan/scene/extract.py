@@ -76,7 +76,8 @@ class ExtractParams(Checked):
     pixel_m: float = checked(0.015, *LENGTH)  # of the Hough vote: about the range noise
     min_ring_share: float = checked(0.33, gt(0.0), le(1.0))  # of a ring's pixels seen, to be a candidate
     # ... or this much, for any radius but the smallest: at 2.5 mm noise a jacket seen over 140°
-    # (the shield's inner middle-tier phases, between two mast heights) scores 0.26-0.36
+    # (the shield's inner middle-tier phases, between two mast heights) scores 0.26-0.36. At or
+    # above min_ring_share it changes nothing.
     weak_ring_share: float = checked(0.25, gt(0.0), le(1.0))
     link_gate_m: float = checked(0.06, *LENGTH)  # predicted centre to the next slab's circle
     max_gap_m: float = checked(0.45, ge(0.0), le(100.0))  # unseen cable bridged (brackets, posts)
@@ -680,10 +681,11 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
 
 
 MAX_GROW_STEPS = 200  # 10 m at the default step: drops and bends are far shorter
-# The stretch of good sections at a piece's end whose line sets the way it grows. From the
-# last 4 sections' end points (0.15 m), a post beside the end that shifted the last two by
-# 1.5 cm turned the direction by 22°, and the end coasted off the cable (a 44 m rect scan
-# split three cables so).
+# The stretch of good sections at a piece's end whose line sets the way it grows. The last 4
+# sections' end points (0.15 m) let two sections shifted by an occluder turn it by 10-20°; on
+# the 10 m rect scan at 10 mm noise the longer line took the false length from 0.48 % to
+# 0.34 % and the right ids from 13 to 14 of 15. (The 44 m scan's split cables were mended by
+# the trim in joining, extract_assemble._continuation: this alone left them split.)
 END_BASELINE_M = 0.5
 
 

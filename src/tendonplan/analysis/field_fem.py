@@ -268,12 +268,12 @@ class TetLocator:
     def __init__(self, mesh: FieldMesh) -> None:
         self.mesh = mesh
         p = mesh.points_m[mesh.tets]
-        centroid = p.mean(axis=1)
-        self.centroid = centroid
-        self.tree = cKDTree(centroid)
+        self.centroid = p.mean(axis=1)
+        self.radius = np.linalg.norm(p - self.centroid[:, None, :], axis=2).max(axis=1)
+        self.tree = cKDTree(self.centroid)
         self.origin = p[:, 0]
         self.inverse = np.linalg.inv(np.transpose(p[:, 1:] - p[:, :1], (0, 2, 1)))
-        self._classes: list[tuple[float, np.ndarray, cKDTree]] | None = None
+        self._classes: list[tuple[float, np.ndarray, cKDTree]] | None = None  # built when needed
 
     def find(self, points_m: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
         """(tet (n,), -1 if none) and barycentric coordinates (n, 4)."""
@@ -329,10 +329,8 @@ class TetLocator:
 
     def _size_classes(self) -> list[tuple[float, np.ndarray, cKDTree]]:
         if self._classes is None:
-            p = self.mesh.points_m[self.mesh.tets]
-            radius = np.linalg.norm(p - self.centroid[:, None, :], axis=2).max(axis=1)
-            r_min = max(float(radius.min()), 1e-12)
-            level = np.ceil(np.log2(np.maximum(radius / r_min, 1.0))).astype(int)
+            r_min = max(float(self.radius.min()), 1e-12)
+            level = np.ceil(np.log2(np.maximum(self.radius / r_min, 1.0))).astype(int)
             self._classes = []
             for c in np.unique(level):
                 members = np.flatnonzero(level == c)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tendonplan.errors import ConfigError
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.extract import ExtractParams, extract_cables_from_file
 from tendonplan.scene.extract_ransac import ransac_cylinder
@@ -155,6 +156,11 @@ def main() -> None:
                     help="detection threshold of every extraction (default: ExtractParams')")
     ap.add_argument("--one", nargs="+", metavar="CLOUD TRUTH [SHARE]", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.min_ring_share is not None:
+        try:  # the parameter files' own rule, before any child runs
+            ExtractParams(min_ring_share=args.min_ring_share)
+        except ConfigError as exc:
+            ap.error(f"--min-ring-share: {exc}")
     if args.scan:
         kind, length, noise, folder = args.scan
         cloud = make_scan(kind, float(length), float(noise), Path(folder))

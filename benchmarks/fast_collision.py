@@ -85,7 +85,7 @@ def rows_for(label: str, robot: Robot, term: FastCollisionTerm, Q: np.ndarray, r
             (f"{label}: screen (FK incl.)", len(Q), screen, coal / screen, "no coal"),
             (f"{label}: screen (FK excl.)", len(Q), lookup, coal / lookup, "spheres, fields, capsules"),
             (f"{label}: FastCollisionTerm", len(Q), term_us, coal / term_us, decided),
-            (f"{label}: FastCollisionTerm, compiled kernel", len(Q), compiled, coal / compiled,
+            (f"{label}: FastCollisionTerm, compiled (kernel + screen.c)", len(Q), compiled, coal / compiled,
              "the same verdicts" + ("" if kernel.function.compiled else " (no C compiler: CasADi VM)"))]
 
 

@@ -3,6 +3,7 @@ verdict is coal's on every state (paper arm, Panda, a sphere at known gaps from 
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -19,9 +20,11 @@ from tendonplan.plan.fast_collision import (
     cover_cylinder,
     mesh_field,
 )
+from tendonplan.plan.fast_collision_compiled import screen_library
 from tendonplan.plan.validity import StateBatch, StateKernel
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
+from tendonplan.robot.selfcollision import segment_distances
 from tendonplan.robot.shapes import BoundingCylinder
 from tendonplan.scene.cables import Cable, cables_mesh
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
@@ -60,8 +63,8 @@ def compiled_kernel(robot: Robot, term: FastCollisionTerm) -> StateKernel:
 
 def check_against_coal(robot: Robot, term: FastCollisionTerm, Q: np.ndarray) -> tuple[float, float]:
     """Assert the screen frees no state coal calls colliding and the term's verdict is coal's,
-    on the numpy path and on the compiled kernel's, each on its own; return the fractions of
-    states the screen proves free, and that coal calls free."""
+    on the numpy path and on the compiled one (screen.c), each on its own; return the fractions
+    of states the compiled screen proves free, and that coal calls free."""
     kinematics = BatchKinematics(robot)
     coal = term.world.collides_many(Q)
     kernel = compiled_kernel(robot, term)
@@ -71,9 +74,11 @@ def check_against_coal(robot: Robot, term: FastCollisionTerm, Q: np.ndarray) -> 
         assert not np.any(free & coal), f"{int(np.sum(free & coal))} colliding states called free"
         np.testing.assert_array_equal(term.valid_many(batch()), ~coal)
         frees.append(free)
-    # Double-precision centres can only clear more than float32 ones, and hardly ever do.
-    assert np.mean(frees[0] != frees[1]) < 1e-3
-    return float(frees[0].mean()), float(1.0 - coal.mean())
+    # screen.c proves all numpy does (its double-precision centres differ from float32 ones only
+    # at rounding level) and more: a sphere the nearest node does not clear tries its cell's corners.
+    assert np.mean(frees[0] & ~frees[1]) < 1e-3
+    assert frees[1].sum() >= frees[0].sum()
+    return float(frees[1].mean()), float(1.0 - coal.mean())
 
 
 def boundary_states(world: CollisionWorld, Q: np.ndarray, steps: int = 12) -> np.ndarray:
@@ -194,6 +199,20 @@ def test_a_sphere_at_known_gaps_from_a_box() -> None:
     assert np.all(free[gap > margin + math.sqrt(3.0) * term.spacing_m])  # and tight to √3 spacings
     np.testing.assert_array_equal(term.valid_many(StateBatch(q, BatchKinematics(robot))),
                                   ~world.collides_many(q))
+    # screen.c: the same guarantee, and the cell's corners make it tighter: within a spacing of the
+    # clearance it frees far more, and everything beyond 0.8 spacing (the best corner's loss
+    # against a plane is at most about s/√2 here, the nearest node's up to √3 s).
+    kernel = compiled_kernel(robot, term)
+    _, compiled_free = term.screen(StateBatch(q, BatchKinematics(robot), kernel=kernel))
+    assert np.all(gap[compiled_free] > margin)
+    assert np.all(compiled_free[free]) and compiled_free.sum() > free.sum()
+    near = (gap > margin) & (gap < margin + term.spacing_m)
+    print(f"\nwithin a spacing of the clearance: numpy frees {free[near].mean():.0%}, "
+          f"screen.c {compiled_free[near].mean():.0%}")
+    assert compiled_free[near].mean() > 2.0 * free[near].mean()
+    assert np.all(compiled_free[gap > margin + 0.8 * term.spacing_m])
+    np.testing.assert_array_equal(term.valid_many(StateBatch(q, BatchKinematics(robot), kernel=kernel)),
+                                  ~world.collides_many(q))
 
 
 def test_cable_field_stays_below_the_distance_to_the_cable_mesh(rect: Scene) -> None:
@@ -252,7 +271,57 @@ def test_a_scan_scene_as_an_octree(rect: Scene) -> None:
     assert free >= 0.7 * coal_free
 
 
-# --- (c) the Panda --------------------------------------------------------------------------
+# --- (c) screen.c against its numpy twin ----------------------------------------------------
+
+
+def test_compiled_segment_distance_is_numpys() -> None:
+    """screen.c's segment distance (the self pairs' exact test) against segment_distances,
+    on general, point-against-segment, parallel and point-against-point pairs."""
+    fn = screen_library().tp_segment_distances
+    fn.argtypes, fn.restype = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p], None
+    ends = np.random.default_rng(11).normal(size=(5000, 4, 3))
+    ends[:1000, 1] = ends[:1000, 0]  # a point against a segment
+    ends[1000:2000, 3] = ends[1000:2000, 2] + 2.0 * (ends[1000:2000, 1] - ends[1000:2000, 0])  # parallel
+    ends[2000:2500, 1], ends[2000:2500, 3] = ends[2000:2500, 0], ends[2000:2500, 2]  # two points
+    ends = np.ascontiguousarray(ends)
+    got = np.empty(len(ends))
+    fn(len(ends), ends.ctypes.data, got.ctypes.data)
+    np.testing.assert_allclose(got, segment_distances(ends[:, 0], ends[:, 1], ends[:, 2], ends[:, 3]),
+                               rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("robot_name", ["paper", "panda"])
+def test_compiled_self_pairs_are_numpys(robot_name: str, rect: Scene, request: pytest.FixtureRequest) -> None:
+    """The self pairs screen.c leaves open are the ones numpy's SelfScreen cannot clear (its
+    float32 points differ at rounding level, far inside SLACK_M), on random states."""
+    robot = paper_arm_robot() if robot_name == "paper" else request.getfixturevalue("panda")
+    robot, world = CollisionWorld.on_carrier(robot, rect, CENTRE)
+    term = FastCollisionTerm(world)
+    Q = robot.random_q(5_000, np.random.default_rng(12))
+    kinematics = BatchKinematics(robot)
+    _, own = term.proofs(StateBatch(Q, kinematics))
+    _, open_ = term.open_pairs(StateBatch(Q, kinematics, kernel=compiled_kernel(robot, term)),
+                               term.pose_screen())
+    compiled_open = open_[:, term.self_screen.pair_ids].T
+    assert np.mean(compiled_open != ~own) < 1e-4
+    if robot_name == "panda":  # the paper arm's random states never bring its capsules that close
+        assert 0.01 < compiled_open.mean() < 0.99
+
+
+def test_a_nan_state_opens_every_pair_in_c(paper_term: tuple[Robot, FastCollisionTerm]) -> None:
+    """NaN clears nothing: every world pair a proof could cover is left to coal."""
+    robot, term = paper_term
+    term.world.set_base(CENTRE)
+    Q = np.vstack([robot.random_q(1, np.random.default_rng(13)), np.full((1, robot.nq), np.nan)])
+    free, open_ = term.open_pairs(StateBatch(Q, BatchKinematics(robot), kernel=compiled_kernel(robot, term)),
+                                  term.pose_screen())
+    provable = np.zeros(len(term.world.pairs), bool)
+    provable[term.layout.group_pair[term.layout.group_pair >= 0]] = True
+    provable[term.self_screen.pair_ids] = True
+    assert not free[1] and np.array_equal(open_[1], provable)
+
+
+# --- (d) the Panda --------------------------------------------------------------------------
 
 
 def test_panda_against_the_same_scene(panda: Robot, rect: Scene) -> None:

@@ -2,9 +2,9 @@
 
 Each piece on its own: the batch loop against CasADi's interpreter; the σmin test against an
 eigen-solve; the closed-form tension margin against `TensionSolver.solve_batch`, with the rows it
-must leave undecided (rank loss at α = ±90°, huge and non-finite loads); segment distances and
-nearest grid nodes against their numpy twins; then whole checkers, compiled and not, on the same
-states and segments. The collision term's compiled path is held to coal in test_fast_collision.
+must leave undecided (rank loss at α = ±90°, huge and non-finite loads); then whole checkers,
+compiled and not, on the same states and segments. The collision term's compiled path (screen.c)
+is held to coal and to its numpy twin in test_fast_collision.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tendonplan.plan.fast_collision import Grid, nearest_expressions
 from tendonplan.plan.validity import (
     LimitsTerm,
     SigmaTerm,
@@ -29,7 +28,6 @@ from tendonplan.plan.validity import (
 from tendonplan.robot import Robot
 from tendonplan.robot.batch import singular_values
 from tendonplan.robot.kernel import BatchFunction
-from tendonplan.robot.selfcollision import segment_distance_expression, segment_distances
 
 TILTED = pin.SE3(pin.utils.rpyToMatrix(0.7, -0.4, 0.3), np.array([1.0, 0.2, 0.5]))
 
@@ -108,33 +106,6 @@ def test_tension_rows_the_closed_form_cannot_decide_go_to_the_exact_solver(
     term = TensionTerm(paper, 0.5)
     nan_batch = StateBatch(nan_state, checker.kinematics, kernel=StateKernel(paper, [term]))
     assert nan_batch.compiled(term)[0, 1] == 0.0
-
-
-def test_segment_distance_expression_is_the_numpy_one(rng: np.random.Generator) -> None:
-    p1, q1, p2, q2 = (ca.SX.sym(n, 3) for n in ("p1", "q1", "p2", "q2"))
-    f = ca.Function("d", [ca.vertcat(p1, q1, p2, q2), ca.SX(0, 1)],
-                    [segment_distance_expression(p1, q1, p2, q2)])
-    ends = rng.normal(size=(5000, 4, 3))
-    ends[:1000, 1] = ends[:1000, 0]  # a point against a segment
-    ends[1000:2000, 3] = ends[1000:2000, 2] + 2.0 * (ends[1000:2000, 1] - ends[1000:2000, 0])  # parallel
-    ends[2000:2500, 1], ends[2000:2500, 3] = ends[2000:2500, 0], ends[2000:2500, 2]  # two points
-    got = BatchFunction(f)(ends.reshape(len(ends), 12), np.zeros(0))[:, 0]
-    expected = segment_distances(ends[:, 0], ends[:, 1], ends[:, 2], ends[:, 3])
-    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
-
-
-def test_nearest_node_expressions_are_the_grids(rng: np.random.Generator) -> None:
-    grid = Grid.cube(1.1, 0.02)
-    x = ca.SX.sym("x", 3)
-    f = ca.Function("n", [x, ca.SX(0, 1)], [ca.vertcat(*nearest_expressions(grid, x))])
-    X = rng.uniform(-1.4, 1.4, size=(20_000, 3))  # a quarter outside the grid: clamped
-    X[:5] = [[0.01, 0.03, -0.05], [-1.1, -1.1, -1.1], [1.1, 1.1, 1.1], [0.0, 0.0, 0.0], [2.0, -2.0, 0.0]]
-    got = BatchFunction(f)(X, np.zeros(0))
-    flat, gap2 = grid.nearest(X.T)
-    np.testing.assert_array_equal(got[:, 0].astype(np.intp), flat)
-    np.testing.assert_allclose(got[:, 1], gap2, rtol=1e-12, atol=1e-15)
-    nan = BatchFunction(f)(np.full((1, 3), np.nan), np.zeros(0))
-    assert 0 <= nan[0, 0] < grid.size and math.isnan(nan[0, 1])  # a NaN distance clears nothing
 
 
 @pytest.mark.parametrize(("robot_name", "sigma_floor"), [("paper", 0.065), ("panda", 0.15)])

@@ -37,9 +37,11 @@ A state collides iff one of its pairs does, and the other pairs are proved clear
 `FastCollisionTerm` gives coal's verdict on every state; one pair costs coal about 7 µs against
 about 50 µs for all 41 of the paper arm in `rect`.
 
-Compiled. With the planner's state kernel (`plan.validity.StateKernel`) the sphere centres'
-nearest grid nodes and distances to them, and the capsules' points, are computed in C from q
-(the same formulas in double precision), and numpy only gathers the slack values.
+Compiled. With the planner's state kernel (`plan.validity.StateKernel`) the kernel writes the
+joint poses and `screen.c` does the rest in one C loop (`fast_collision_compiled`): the same
+bounds in double precision, plus the other corners of a sphere's grid cell where the nearest
+node does not clear it (each corner's bound holds as the nearest node's does; near a surface the
+best of them is tighter), and segment distances only for self pairs whose bounding spheres meet.
 """
 
 from __future__ import annotations
@@ -50,18 +52,17 @@ from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
-import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
 
+from tendonplan.plan.fast_collision_compiled import CompiledScreen, ScreenLayout, pose_outputs, screen_rows
 from tendonplan.plan.validity import CollisionTerm, CompiledOutputs, StateBatch
 from tendonplan.robot.batch import BatchState, cross
 from tendonplan.robot.selfcollision import (
     _capsule_bound,
     coal_transform,
-    segment_distance_expression,
     segment_distances,
 )
 from tendonplan.robot.shapes import BoundingCylinder, bounding_cylinder
@@ -177,20 +178,6 @@ class Grid:
         u -= i
         gap2 = np.einsum("i...,i...->...", u, u) * X.dtype.type(self.spacing**2)
         return self.flat(*i), gap2
-
-
-def nearest_expressions(grid: Grid, x: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """`Grid.nearest` of one point x (3) as CasADi expressions: (flat index, squared distance).
-    A NaN point clamps to a node and keeps a NaN distance, which clears nothing, as there."""
-    i, d = [], []
-    inverse = 1.0 / grid.spacing  # as Grid.nearest: a product, not a division (a fifth of the cost)
-    for axis in range(3):
-        u = (x[axis] - float(grid.origin[axis])) * inverse
-        k = ca.fmin(ca.fmax(ca.floor(u + 0.5), 0.0), float(grid.shape[axis] - 1))
-        i.append(k)
-        d.append((u - k) * grid.spacing)
-    flat = (i[0] * grid.shape[1] + i[1]) * grid.shape[2] + i[2]
-    return flat, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 
 
 def _expand(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -503,6 +490,7 @@ class PoseScreen:
         self._which: np.ndarray | None = None
         self._terms: tuple[np.ndarray, np.ndarray] = (self.offset[:, :0, None], self.radius[:0, None])
         self.base_collides = base_collides(world)
+        self.compiled: CompiledScreen | None = None  # screen.c over these fields, made on first use
 
     def _field(self, world: CollisionWorld, k: int) -> np.ndarray | None:
         """The field of scene object k, or None when the world tests nothing against it here."""
@@ -571,12 +559,6 @@ class JointPoints:
                 np.add(C @ R[3 * a : 3 * a + 3], p[a], out=X[a, out, :])
         return X
 
-    def expressions(self, ex: RobotExpressions) -> list[ca.SX]:
-        """The same positions as CasADi expressions of q (3 each), in `order`."""
-        poses = {j: ex.model.joint_pose(j) for j in np.unique(self.joint).tolist()}
-        return [poses[j][1] + ca.mtimes(poses[j][0], ca.DM(c))
-                for j, c in zip(self.joint.tolist(), self.local, strict=True)]
-
 
 class SelfScreen:
     """The world's self pairs as capsules (hulls of the bounding cylinders) with their margins:
@@ -592,8 +574,9 @@ class SelfScreen:
         self.second = np.array([j for _, j, _ in pairs], int)
         margin = np.array([m for _, _, m in pairs])
         bounds = [_capsule_bound(g) for g in world.robot_geom.geometryObjects]
-        joint = np.array([b.joint for b in bounds], int)
+        joint = self.capsule_joint = np.array([b.joint for b in bounds], int)
         a, b = np.array([b.a for b in bounds]).reshape(-1, 3), np.array([b.b for b in bounds]).reshape(-1, 3)
+        self.capsule_a, self.capsule_b = a, b  # in the joint frame
         # Midpoints, then first ends, then second ends, all as points on their joints.
         self.points = JointPoints(np.tile(joint, 3), np.concatenate([(a + b) / 2.0, a, b]))
         G = len(bounds)
@@ -601,15 +584,8 @@ class SelfScreen:
         radius = np.array([b.radius for b in bounds])
         half = np.linalg.norm(b - a, axis=1) / 2.0
         self.reach = radius[self.first] + radius[self.second] + margin + SLACK_M
-        sphere = half[self.first] + half[self.second] + self.reach
-        self.sphere_reach2 = (sphere**2).astype(np.float32)[:, None]
-
-    def gap_expressions(self, points: list[ca.SX]) -> list[ca.SX]:
-        """Per pair, the capsules' segment distance less the pair's reach, from the capsule points
-        (JointPoints order) as expressions: the pair provably clears where it is > 0."""
-        ends = [(points[int(self.a[g])], points[int(self.b[g])]) for g in range(len(self.a))]
-        return [segment_distance_expression(*ends[i], *ends[j]) - float(reach)
-                for i, j, reach in zip(self.first, self.second, self.reach, strict=True)]
+        self.sphere_reach = half[self.first] + half[self.second] + self.reach
+        self.sphere_reach2 = (self.sphere_reach**2).astype(np.float32)[:, None]
 
     def clear(self, points: np.ndarray) -> np.ndarray:
         """(P, K): whether each self pair provably clears, `points` (3, M, K) the placed capsule
@@ -667,16 +643,19 @@ class FastCollisionTerm(CollisionTerm):
         moving = np.flatnonzero(self.spheres.joint != 0)
         self.centres = JointPoints(self.spheres.joint[moving], self.spheres.centre[moving])
         self._moving = moving[self.centres.order]  # the spheres in placement order
-        # Which world pairs coal must check when a sphere (in placement order) or a self pair
-        # is not cleared: the sphere's geometry against each scene part, or that self pair.
-        self._sphere_pairs = np.zeros((PARTS, len(self._moving), len(world.pairs)), np.float32)
+        # Which world pair coal must check when a sphere (in placement order) or a self pair is
+        # not cleared: the sphere's geometry against each scene part (-1: no such pair), or that
+        # self pair. Pairs are unique, so each (part, sphere) opens at most one.
         geometry = self.spheres.geometry[self._moving]
+        self._sphere_pair = np.full((PARTS, len(self._moving)), -1, np.intp)
         for k, (i, j) in enumerate(world.pairs):
             for part, scene_id in enumerate((world.structure_id, world.cables_id)):
                 if j == scene_id:
-                    self._sphere_pairs[part, geometry == i, k] = 1.0
-        self._self_pairs = np.zeros((len(self.self_screen.pair_ids), len(world.pairs)), np.float32)
-        self._self_pairs[np.arange(len(self.self_screen.pair_ids)), self.self_screen.pair_ids] = 1.0
+                    self._sphere_pair[part, geometry == i] = k
+        self._scene_pairs = np.array([j >= world.structure_id for _, j in world.pairs], bool)
+        self.layout = ScreenLayout(geometry, self.centres.joint, self.centres.local,
+                                   self.spheres.radius[self._moving], self._sphere_pair,
+                                   self.self_screen, len(world.pairs), SLACK_M)
         self.stats = ScreenStats()
         self.pose_screen()  # the fields of the world's pose now: a first query should not pay for them
 
@@ -691,50 +670,57 @@ class FastCollisionTerm(CollisionTerm):
         self._poses.move_to_end(pose)
         return screen
 
-    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs:
-        """Per moving sphere its nearest grid node and squared distance to it (2 each), then per
-        self pair its capsules' gap beyond the pair's reach (1 each), in the base frame."""
-        nearest = [v for x in self.centres.expressions(ex) for v in nearest_expressions(self.grid, x)]
-        gaps = self.self_screen.gap_expressions(self.self_screen.points.expressions(ex))
-        return CompiledOutputs(ca.vertcat(*nearest, *gaps))
+    def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs | None:
+        """The base-frame poses of the joints that carry spheres or capsules, for screen.c
+        (`fast_collision_compiled`); None where it cannot be built (the numpy path then)."""
+        if screen_rows() is None:
+            return None
+        return CompiledOutputs(pose_outputs(ex, self.layout.joints))
 
     def proofs(self, batch: StateBatch, screen: PoseScreen | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(PARTS, S, K) which moving spheres provably keep their margin to each scene part and
-        (P, K) which self pairs provably clear, per state of the batch (at a pose whose base is
-        free)."""
-        screen, K = screen or self.pose_screen(), len(batch.Q)
-        values = batch.compiled(self)
-        if values is not None and K <= CHUNK:
-            return self._proofs_compiled(screen, values)
+        """numpy's proofs: (PARTS, S, K) which moving spheres provably keep their margin to each
+        scene part and (P, K) which self pairs provably clear, per state of the batch (at a pose
+        whose base is free)."""
+        screen, K, st = screen or self.pose_screen(), len(batch.Q), batch.placements
         parts = []
         for start in range(0, K, CHUNK):
             rows = slice(start, min(start + CHUNK, K))
-            if values is None:
-                st = batch.placements
-                scene = screen.clear(self.centres.place(st, rows), self._moving)
-                own = self.self_screen.clear(self.self_screen.points.place(st, rows))
-            else:
-                scene, own = self._proofs_compiled(screen, values[rows])
-            parts.append((scene, own))
+            parts.append((screen.clear(self.centres.place(st, rows), self._moving),
+                          self.self_screen.clear(self.self_screen.points.place(st, rows))))
         if len(parts) == 1:
             return parts[0]
         return (np.concatenate([p[0] for p in parts], axis=-1),
                 np.concatenate([p[1] for p in parts], axis=-1))
 
-    def _proofs_compiled(self, screen: PoseScreen, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        S2 = 2 * len(self._moving)
-        flat = values[:, 0:S2:2].T.astype(np.intp)
-        return screen.clear_at(flat, values[:, 1:S2:2].T, self._moving), values[:, S2:].T > 0.0
+    def open_pairs(self, batch: StateBatch, screen: PoseScreen) -> tuple[np.ndarray, np.ndarray]:
+        """(free (K,), open (K, world pairs)): the states every proof clears, and per state the
+        pairs no proof covers (module docstring, "Verdict"); screen.c's when the kernel serves
+        this term, else numpy's."""
+        poses = batch.compiled(self)
+        if poses is not None:
+            if screen.compiled is None:
+                screen.compiled = CompiledScreen(self.layout, screen, self._moving)
+            return screen.compiled(poses)
+        scene, own = self.proofs(batch, screen)
+        free = scene.all(axis=(0, 1)) & own.all(axis=0)
+        open_ = np.zeros((len(free), len(self.world.pairs)), bool)
+        rows = np.flatnonzero(~free)
+        for part in range(PARTS):
+            sphere, row = np.nonzero(~scene[part][:, rows])
+            pair = self._sphere_pair[part, sphere]
+            open_[rows[row[pair >= 0]], pair[pair >= 0]] = True
+        self_pair, row = np.nonzero(~own[:, rows])
+        open_[rows[row], self.self_screen.pair_ids[self_pair]] = True
+        return free, open_
 
     def screen(self, batch: StateBatch) -> tuple[np.ndarray, np.ndarray]:
         """(scene, all) (K,) masks: where every scene pair is proved clear, and where every pair
         is (self pairs too)."""
-        K = len(batch.Q)
-        if self.pose_screen().base_collides or K == 0:
+        K, screen = len(batch.Q), self.pose_screen()
+        if screen.base_collides or K == 0:
             return np.zeros(K, bool), np.zeros(K, bool)
-        scene, own = self.proofs(batch)
-        scene_clear = scene.all(axis=(0, 1))
-        return scene_clear, scene_clear & own.all(axis=0)
+        free, open_ = self.open_pairs(batch, screen)
+        return ~open_[:, self._scene_pairs].any(axis=1), free
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
         K, screen = len(batch.Q), self.pose_screen()
@@ -744,20 +730,16 @@ class FastCollisionTerm(CollisionTerm):
             return np.zeros(K, bool)
         if K == 0:
             return np.zeros(0, bool)
-        scene, own = self.proofs(batch, screen)
-        valid = scene.all(axis=(0, 1)) & own.all(axis=0)
+        free, open_ = self.open_pairs(batch, screen)
+        valid = free.copy()
         self.stats.by_screen += int(valid.sum())
-        rows = np.flatnonzero(~valid)
-        if not len(rows):
-            return valid
-        # Per such state, the world pairs no proof covers (module docstring, "Verdict"), as
-        # counts from float products (numpy's boolean matmul has no BLAS path).
-        counts = (~own[:, rows]).T.astype(np.float32) @ self._self_pairs
-        for part in range(PARTS):
-            counts += (~scene[part][:, rows]).T.astype(np.float32) @ self._sphere_pairs[part]
-        open_pairs = counts > 0.0
-        for k, row in enumerate(rows):  # in row order
-            pairs = np.flatnonzero(open_pairs[k])
+        rows = np.flatnonzero(~free)
+        # Each such row's open pairs as a list slice: one nonzero for all rows, not one per row.
+        hit_row, hit_pair = np.nonzero(open_[rows])
+        ends = np.searchsorted(hit_row, np.arange(1, len(rows) + 1)).tolist()
+        open_lists = hit_pair.tolist()
+        for k, row in enumerate(rows.tolist()):  # in row order
+            pairs = open_lists[ends[k - 1] if k else 0 : ends[k]]
             self.stats.coal_states += 1
             self.stats.coal_pairs += len(pairs)
             valid[row] = not self.world.collides_pairs(batch.Q[row], pairs)

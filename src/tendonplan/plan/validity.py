@@ -8,8 +8,8 @@ all of them) and are run cheapest first; the first term a state fails names its 
 
 Compiled kernel. A term may also write what it needs of one state as CasADi expressions
 (`compiled_outputs`: the limits and σmin as flags, σmin by Sylvester's criterion on the tip's
-Gram matrix; the tension blocks' closed-form margin; the collision spheres' nearest grid nodes
-and the self capsules' gaps). The checker joins them into one `StateKernel`, compiled to C once
+Gram matrix; the tension blocks' closed-form margin; the joint poses the collision screen's C
+loop places its spheres and capsules with). The checker joins them into one `StateKernel`, compiled to C once
 per robot and term set (`robot.kernel.BatchFunction`), and a batch evaluates it in one call;
 each term reads its columns. The expressions are the same formulas as the numpy paths (tests
 hold them equal), and a term keeps its numpy path for the rows the kernel does not decide (a

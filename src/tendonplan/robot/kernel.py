@@ -74,7 +74,7 @@ class BatchFunction:
         source = generated_source(f, name) + _LOOP.format(
             name=name, n_arg=max(f.sz_arg(), 2), n_res=max(f.sz_res(), 1), n_iw=max(f.sz_iw(), 1),
             n_w=max(f.sz_w(), 1), nx=self.nx, ny=self.ny)
-        library = compiled_library(source, "state_kernel", "kernels", _cflags())
+        library = compiled_library(source, "state_kernel", "kernels", kernel_cflags())
         return None if library is None else _entry(library, f"{name}_rows")
 
     def __call__(self, X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -109,7 +109,7 @@ class BoundBatchFunction:
         return Y
 
 
-def _cflags() -> str:
+def kernel_cflags() -> str:
     """-O2, and SSE4.1 where this x86-64 CPU has it: floor() becomes one instruction (the
     collision screen's nearest grid nodes take a quarter less time). The flags are part of the
     cache key, so a machine without it builds its own library."""

@@ -30,7 +30,6 @@ from collections.abc import Collection
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
@@ -231,26 +230,6 @@ def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.nda
         t = np.clip(t, 0.0, 1.0)
     gap = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
     return np.sqrt(np.einsum("...i,...i->...", gap, gap))
-
-
-def segment_distance_expression(p1: ca.SX, q1: ca.SX, p2: ca.SX, q2: ca.SX) -> ca.SX:
-    """`segment_distances` of one pair of segments (each end 3) as a CasADi expression, branch
-    for branch (if_else keeps an unused branch's 0/0 out of the result)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f, c, b = ca.dot(d1, d1), ca.dot(d2, d2), ca.dot(d2, r), ca.dot(d1, r), ca.dot(d1, d2)
-    tiny = 1e-18
-    denom = a * e - b * b
-
-    def clip01(x: ca.SX) -> ca.SX:
-        return ca.fmin(ca.fmax(x, 0.0), 1.0)
-
-    s = ca.if_else(denom > tiny * ca.fmax(a * e, tiny), clip01((b * f - c * e) / denom), 0.0)
-    s = ca.if_else(a > tiny, s, 0.0)
-    t = ca.if_else(e > tiny, (b * s + f) / e, 0.0)
-    s = ca.if_else(t < 0.0, ca.if_else(a > tiny, clip01(-c / a), 0.0), s)
-    s = ca.if_else(t > 1.0, ca.if_else(a > tiny, clip01((b - c) / a), 0.0), s)
-    gap = (p1 + d1 * s) - (p2 + d2 * clip01(t))
-    return ca.norm_2(gap)
 
 
 class SelfCollision:

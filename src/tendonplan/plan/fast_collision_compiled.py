@@ -40,8 +40,7 @@ _i32, _i64, _f32, _f64 = (ctypes.POINTER(t) for t in (ctypes.c_int32, ctypes.c_i
 class _Screen(ctypes.Structure):
     """`tp_screen` of screen.c, field for field."""
 
-    _fields_ = [("row_width", ctypes.c_int32), ("pose_col", ctypes.c_int32),
-                ("world_pairs", ctypes.c_int32), ("parts", ctypes.c_int32),
+    _fields_ = [("world_pairs", ctypes.c_int32), ("parts", ctypes.c_int32),
                 ("groups", ctypes.c_int32), ("group_first", _i32), ("group_pose", _i32),
                 ("group_offset", _i64), ("group_pair", _i32),
                 ("sphere_local", _f64), ("sphere_radius", _f32), ("slack", _f32),
@@ -67,8 +66,8 @@ def screen_rows() -> ctypes._CFuncPtr | None:
     if library is None:
         return None
     fn = library.tp_screen_rows
-    fn.argtypes = [ctypes.POINTER(_Screen), ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
-                   ctypes.c_void_p, ctypes.c_void_p]
+    fn.argtypes = [ctypes.POINTER(_Screen), ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
+                   ctypes.c_void_p]
     fn.restype = ctypes.c_int
     return fn
 
@@ -134,11 +133,10 @@ class CompiledScreen:
             raise ValueError("a geometry's spheres must share their fields")
         self._offset = np.ascontiguousarray(offset[:, layout.first], np.int64)  # (parts, groups)
         self._slack = pose.slack  # float32, owned by the pose screen
-        self._ends = np.empty(6 * max(len(layout.capsule_pose), 1))
         grid = pose.grid
         L = layout
         self._struct = _Screen(
-            0, 0, L.world_pairs, self._offset.shape[0],
+            L.world_pairs, self._offset.shape[0],
             len(L.group_pose), _pointer(L.group_first, _i32), _pointer(L.group_pose, _i32),
             _pointer(self._offset, _i64),
             _pointer(L.group_pair, _i32), _pointer(L.sphere_local, _f64), _pointer(L.sphere_radius, _f32),
@@ -158,8 +156,7 @@ class CompiledScreen:
             raise ValueError(f"joint poses must be float64 rows of {POSE_WIDTH * len(self.layout.joints)}")
         open_ = np.empty((K, self.layout.world_pairs), np.uint8)
         free = np.empty(K, np.uint8)
-        if K:
-            self._struct.row_width = poses.strides[0] // 8
-            self._fn(ctypes.byref(self._struct), K, poses.ctypes.data, open_.ctypes.data,
-                     free.ctypes.data, self._ends.ctypes.data)
+        if K:  # nothing here is written but the outputs: threads may share this screen
+            self._fn(ctypes.byref(self._struct), K, poses.strides[0] // 8, poses.ctypes.data,
+                     open_.ctypes.data, free.ctypes.data)
         return free.view(bool), open_.view(bool)

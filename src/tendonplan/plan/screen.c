@@ -17,9 +17,8 @@
 #include <stdint.h>
 #include <string.h>
 
+/* Read-only once built: calls from several threads may share one. */
 typedef struct {
-  int32_t row_width;     /* values per kernel row */
-  int32_t pose_col;      /* column of the first joint pose in a row */
   int32_t world_pairs;   /* width of a row of `open` */
   int32_t parts;         /* scene parts (structure, cables) */
   /* spheres, grouped by geometry: a group shares its joint, its fields and its world pairs */
@@ -139,12 +138,13 @@ static double segment_distance(const double* p1, const double* q1, const double*
   return sqrt(dot3(gap, gap));
 }
 
-/* Per row: free_[k] = 1 when every proof holds, else 0 and open[k][pair] = 1 for each world
- * pair that coal must check. `ends` is scratch for [G][6] placed capsule ends. Returns 0. */
-int tp_screen_rows(const tp_screen* s, int rows, const double* Y, uint8_t* open, uint8_t* free_,
-                   double* ends) {
+/* Per row of Y (the joint poses of a state, rows `row_width` apart): free_[k] = 1 when every
+ * proof holds, else 0 and open[k][pair] = 1 for each world pair that coal must check. */
+int tp_screen_rows(const tp_screen* s, int rows, int row_width, const double* Y, uint8_t* open,
+                   uint8_t* free_) {
+  double ends[6 * (s->capsules > 0 ? s->capsules : 1)]; /* the placed capsule ends, a then b */
   for (int k = 0; k < rows; ++k) {
-    const double* poses = Y + (int64_t) k * s->row_width + s->pose_col;
+    const double* poses = Y + (int64_t) k * row_width;
     uint8_t* row_open = open + (int64_t) k * s->world_pairs;
     memset(row_open, 0, (size_t) s->world_pairs);
     int all = 1;

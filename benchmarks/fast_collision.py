@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tendonplan.plan.fast_collision import FastCollisionTerm, ScreenStats
+from tendonplan.plan.fast_collision import FastCollisionTerm, PoseScreen, ScreenStats
 from tendonplan.plan.validity import StateBatch, StateKernel, ValidityChecker
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
@@ -94,9 +94,9 @@ def build_times(robot: Robot, scene: Scene) -> str:
     out = []
     for pose in BUILD_POSES:
         _, world = CollisionWorld.on_carrier(robot, scene, pose)
-        term = FastCollisionTerm(world)
+        term = FastCollisionTerm(world)  # builds the pose's fields already: time a fresh build
         t0 = time.perf_counter()
-        screen = term.pose_screen()
+        screen = PoseScreen(world, term.spheres, term.grid)
         out.append(f"{time.perf_counter() - t0:.2f}")
     grid = screen.grid
     return (f"{', '.join(out)} s  ({grid.shape[0]}^3 = {grid.size / 1e6:.2f} M nodes of "

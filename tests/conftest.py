@@ -30,6 +30,26 @@ def panda() -> Robot:
     )
 
 
+# A ball of radius 5 cm on a prismatic joint along the base x axis, the ball the tip: distances
+# to a wall or a cable end ahead of it are known by hand.
+SLIDER_URDF = """<robot name="slider">
+  <link name="base"/>
+  <link name="ball">
+    <inertial><mass value="1"/><inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <joint name="slide" type="prismatic">
+    <parent link="base"/><child link="ball"/><axis xyz="1 0 0"/>
+    <limit lower="-0.5" upper="0.5" effort="1" velocity="1"/>
+  </joint>
+</robot>"""
+
+
+@pytest.fixture(scope="session")
+def slider() -> Robot:
+    return Robot.from_urdf_string(SLIDER_URDF, tip_frame="ball")
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261212)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+import trimesh
 
 from tendonplan.cli import main
 from tendonplan.cli.common import paper_arm_record
@@ -26,6 +27,8 @@ from tendonplan.plan.validity import CollisionTerm, LimitsTerm, SigmaTerm, Tensi
 from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
 from tendonplan.robot import Robot
 from tendonplan.scene import CarrierPose, ClearanceParams, CollisionWorld, build_scene, load_scene
+from tendonplan.scene.cables import Cable
+from tendonplan.scene.scene import Corridor, Scene
 
 # Under the top tier's inner cable of the left rack (an IK answer from the stop (5, 0, 0), as in
 # test_motion.py), and a pose reached by a straight move from it that the planner accepts.
@@ -280,6 +283,32 @@ def test_a_robot_without_cables(panda) -> None:
     fast = Trajectory(t / 4, q, dq * 4, empty, empty, empty, empty, traj.metadata)
     report = check(panda, None, fast, base=None)
     assert "joint_speed" not in report.terms() and "joint_accel" in report.terms()
+
+
+def test_a_cable_end_is_flat_for_the_checker_as_for_the_world(slider: Robot) -> None:
+    """A ball (r 5 cm, the probe) slides along the axis of a cable that ends at x = 0.5 m: its
+    gap to the jacket's flat end is 0.45 − q. The checker refuses it only within the probe's
+    margin (standoff − tolerance, 24 mm), at the gap itself, as the planner's world does; with
+    a capsule per segment it reached the jacket's radius (6 cm) further out."""
+    end = Cable("c", ((0.5, 0.0, 0.5), (3.0, 0.0, 0.5)), 0.06)
+    far = trimesh.creation.box((0.1, 0.1, 0.1))
+    far.apply_translation((0.0, 5.0, 0.5))
+    scene = Scene("end", Path("none"), "mesh", (end,), Corridor(((-1.0, 0.0), (1.0, 0.0))), mesh=far)
+    base = CarrierPose(0.0, 0.0, 0.0, 0.5)
+    margin = ClearanceParams().probe_standoff_m - ClearanceParams().probe_tolerance_m
+    _, world = CollisionWorld.on_carrier(slider, scene, base)
+    for q_end, refused in ((0.42, False), (0.44, True)):  # closest gaps 3 cm and 1 cm
+        t, q, dq, _ = cubic(np.array([0.30]), np.array([q_end]), 2.0)
+        empty = np.zeros((len(t), 0))
+        traj = Trajectory(t, q, dq, empty, empty, empty, empty, metadata(None, base, sigma_min=0.0))
+        report = check(slider, scene, traj, base=base)
+        clearance = [v for v in report.violations if v.term == "clearance"]
+        assert bool(clearance) == refused == bool(world.collides(q[-1]))
+        if refused:
+            assert clearance[0].detail.startswith("ball to cable c")
+            assert clearance[0].value == pytest.approx(0.45 - q_end, abs=1e-6)
+            first = float(clearance[0].detail.split("from t = ")[1].split(" ")[0])
+            assert 0.45 - float(np.interp(first, t, q[:, 0])) == pytest.approx(margin, abs=2e-3)
 
 
 # --- files and the command line ------------------------------------------------------------------

@@ -162,27 +162,14 @@ def test_mesh_field_is_exact_at_nodes_and_a_lower_bound_between() -> None:
     assert np.all(exact(x.T)[near] - bound[near] <= math.sqrt(3.0) * grid.spacing)
 
 
-SLIDER = """<robot name="slider">
-  <link name="base"/>
-  <link name="ball">
-    <inertial><mass value="1"/><inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial>
-    <collision><geometry><sphere radius="0.05"/></geometry></collision>
-  </link>
-  <joint name="slide" type="prismatic">
-    <parent link="base"/><child link="ball"/><axis xyz="1 0 0"/>
-    <limit lower="-0.5" upper="0.5" effort="1" velocity="1"/>
-  </joint>
-</robot>"""
-
-
-def test_a_sphere_at_known_gaps_from_a_box() -> None:
+def test_a_sphere_at_known_gaps_from_a_box(slider: Robot) -> None:
     """A ball of radius 5 cm slides along the base x axis towards a wall whose face is at
     x = 0.5 m: its gap is 0.45 − q, coal calls it colliding below the 5 cm clearance."""
     wall = trimesh.creation.box((0.4, 2.0, 2.0))
     wall.apply_translation((0.7, 0.0, 0.5))  # face at scene x = 0.5, the base at z = 0.5
     far = Cable("far", ((100.0, 5.0, 0.0), (101.0, 5.0, 0.0)), 0.06)
     scene = Scene("wall", Path("none"), "mesh", (far,), Corridor(((-1.0, 0.0), (1.0, 0.0))), mesh=wall)
-    robot, world = CollisionWorld.on_carrier(Robot.from_urdf_string(SLIDER, tip_frame="ball"), scene,
+    robot, world = CollisionWorld.on_carrier(slider, scene,
                                              CarrierPose(0.0, 0.0, 0.0, 0.5))
     term = FastCollisionTerm(world)
     q = np.linspace(0.2, 0.5, 3001)[:, None]

@@ -164,6 +164,45 @@ def test_a_trajectory_the_checker_rejects_is_not_exported(job, first_run: Path) 
     assert cov.total < plan["coverage"]["total"]
 
 
+def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> None:
+    """From each reached viewpoint of the first run: every retreat waypoint is a tip moved
+    straight back along the viewpoint's probe axis (within 0.1 mm of the line, at most retreat_m
+    back), and every segment from the viewpoint through them passes coal's own check at 1 cm;
+    retreat_m = 0 retreats nowhere. At least one viewpoint gets out by a centimetre or more."""
+
+    from tendonplan.plan.motion import MotionPlanner
+    from tendonplan.plan.route import retreat
+    from tendonplan.plan.validity import CollisionTerm, ValidityChecker
+    from tendonplan.presets import load_preset
+    from tendonplan.scene import CarrierPose, CollisionWorld, load_scene
+
+    _, scene_path, preset_path = job
+    plan = json.loads((first_run / "plan.json").read_text())
+    scene, preset = load_scene(scene_path), load_preset(preset_path)
+    reached = [v for v in plan["viewpoints"] if v["status"] == "reached"]
+    assert reached
+    poses = {s["id"]: CarrierPose(*s["pose"]) for s in plan["stops"]}
+    longest = 0.0
+    for vp in reached:
+        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, poses[vp["stop"]],
+                                               params=preset.clearance)
+        planner = MotionPlanner(arm, world, preset.plan)
+        coal_only = ValidityChecker(arm, [CollisionTerm(world)], 0.01, compiled=False)
+        q = np.array(vp["q"])
+        tip, axis = arm.tip_position(q), arm.tip_pose(q).rotation[:, 2]
+        out = retreat(planner, q, preset.plan.retreat_m)
+        for a, b in itertools.pairwise([q, *out]):
+            assert coal_only.check_segment(a, b).valid
+        for w in out:
+            back = tip - arm.tip_position(w)
+            along = float(back @ axis)
+            assert 0.0 < along <= preset.plan.retreat_m + 1e-4
+            assert np.linalg.norm(back - along * axis) < 1e-4
+            longest = max(longest, along)
+        assert retreat(planner, q, 0.0) == []
+    assert longest >= 0.01
+
+
 def test_a_checkpoint_of_other_inputs_is_not_resumed(job, tmp_path: Path, capsys) -> None:
     """The same arguments after the preset file changed: the checkpoint is another job's."""
     from tendonplan.cli.common import paper_arm_record

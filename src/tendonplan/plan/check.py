@@ -2,8 +2,9 @@
 
 It shares nothing with what it checks beyond the robot file (architecture.md): Pinocchio is called
 directly on a copy of the robot's model (FK, Jacobians, RNEA), the scene is queried with coal
-objects built here (the structure mesh as a BVH or its voxels as an OcTree; every cable segment
-as a capsule, the exact round jacket rather than the planner's polygonal tubes), and the statics
+objects built here (the structure mesh as a BVH or its voxels as an OcTree; every jacket and
+sleeve as cylinders with balls at the inner vertices, the exact round tube rather than the
+planner's polygonal ones, which hold it), and the statics
 are written here as torques and solved with HiGHS. It never calls BatchKinematics, CableSet,
 the tension solver, CollisionWorld, CasADi, OMPL or toppra.
 
@@ -545,7 +546,12 @@ class _Clearance:
         self._requests: dict[float, coal.CollisionRequest] = {}
 
     def _capsules(self, scene: Scene, base_T_scene: pin.SE3) -> None:
-        """Every segment of every jacket and joint sleeve as a capsule, in the base frame."""
+        """Every jacket and joint sleeve as the round tube it is, in the base frame: a cylinder
+        per segment of its centre line and a ball at each inner vertex (which holds the round
+        bend). The ends are flat: a capsule per segment, as before, reached a sleeve's radius
+        beyond each end of the sleeve (12.5 cm on rect's L2-C), stricter than the scene's
+        sleeve and than the planner's world, so the checker refused a dwell there that both
+        call clear. (Each primitive is also kept as a segment with a radius for the cull.)"""
         ends, caps, owner = [], [], []
         R, p = base_T_scene.rotation, base_T_scene.translation
         for cable in scene.cables:
@@ -553,9 +559,13 @@ class _Clearance:
                 pts = xyz @ R.T + p
                 for a, b in itertools.pairwise(pts):
                     length = float(np.linalg.norm(b - a))
-                    caps.append((coal.Capsule(radius, length),
+                    caps.append((coal.Cylinder(radius, length),
                                  coal.Transform3s(_aligned_z((b - a) / length), (a + b) / 2)))
                     ends.append((a, b, radius))
+                    owner.append(cable.id)
+                for v in pts[1:-1]:
+                    caps.append((coal.Sphere(radius), coal.Transform3s(np.eye(3), v)))
+                    ends.append((v, v, radius))
                     owner.append(cable.id)
         self.cap_a = np.array([e[0] for e in ends]).reshape(-1, 3)
         self.cap_b = np.array([e[1] for e in ends]).reshape(-1, 3)

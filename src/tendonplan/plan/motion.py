@@ -72,6 +72,9 @@ class MotionParams(Checked):
     # verdicts); without a C compiler, or when false, the numpy paths
     compiled_checks: bool = True
     seed: int = checked(1, ge(1), le(2**32 - 1))  # OMPL's seed (it refuses 0)
+    # routes (plan/route.py): when the straight segment between two viewpoints is refused, leave
+    # and reach each along the probe axis over up to this distance, planning between; 0 = never
+    retreat_m: float = checked(0.05, ge(0.0), le(0.5))
 
     @property
     def sigma_required(self) -> float:

@@ -23,6 +23,7 @@ from itertools import pairwise
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
 from tendonplan.plan.motion import MotionPlanner
@@ -42,6 +43,11 @@ class RouteStatus(StrEnum):
 
 
 MAX_STARTS = 8  # nearest-neighbour starts, spread over the viewpoints
+RETREAT_STEP_M = 0.01  # a retreat's waypoints: one per centimetre of tip travel
+RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint
+RETREAT_DAMPING = 1e-4  # λ² of the damped least squares (m², rad²)
+RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
+RETREAT_ORIENTATION_WEIGHT = 0.1  # m per rad: the tip's orientation counts, its position more
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
 
 
@@ -119,15 +125,77 @@ class RouteResult:
                 "timings": {k: round(v, 3) for k, v in self.timings_s.items()}}
 
 
+def retreat(planner: MotionPlanner, q: np.ndarray, distance_m: float) -> list[np.ndarray]:
+    """Configurations that back the probe tip out along its own axis from q, up to distance_m
+    (`_retreat_step` per centimetre). Each is joined to the one before by a segment the motion
+    validator accepts; the list ends before the first that is not (or that misses the line), so
+    it may be empty. When the straight segment from q to the last one is valid too, that one
+    alone is returned (the timing stops the arm at every corner)."""
+    arm, checker = planner.robot, planner.checker
+    start = arm.tip_pose(q)
+    out: list[np.ndarray] = []
+    here = np.asarray(q, float)
+    for k in range(1, round(distance_m / RETREAT_STEP_M) + 1):
+        target = start.translation - k * RETREAT_STEP_M * start.rotation[:, 2]
+        nxt = _retreat_step(arm, here, target, start.rotation)
+        if (np.linalg.norm(arm.tip_position(nxt) - target) > RETREAT_TOL_M
+                or not checker.segment_valid(here, nxt)):
+            break
+        out.append(nxt)
+        here = nxt
+    if len(out) > 1 and checker.segment_valid(np.asarray(q, float), out[-1]):
+        return out[-1:]
+    return out
+
+
+def _retreat_step(arm: Robot, q: np.ndarray, target: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """q moved so that the tip reaches `target`, the tip's orientation kept near `rotation`:
+    damped least squares on the tip's 6 × n Jacobian with the orientation rows weighted by
+    RETREAT_ORIENTATION_WEIGHT (IK answers sit on joint limits, and the retreat must not need
+    them to move out), a coordinate that would leave its limits held where it is."""
+    n = arm.nq
+    for _ in range(RETREAT_ITERATIONS):
+        state = arm.state(q)
+        tip = state.world_T_tip
+        e = np.r_[target - tip.translation,
+                  RETREAT_ORIENTATION_WEIGHT * pin.log3(rotation @ tip.rotation.T)]
+        J = state.tip_jacobian()
+        J[3:] *= RETREAT_ORIENTATION_WEIGHT
+        free = np.ones(n, bool)
+        dq = np.zeros(n)
+        for _ in range(n):  # hold the coordinates the step would push out of their limits
+            Jf = J[:, free]
+            dq = np.zeros(n)
+            dq[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + RETREAT_DAMPING * np.eye(6), e)
+            out = free & ((q + dq < arm.lower) | (q + dq > arm.upper))
+            if not out.any():
+                break
+            free &= ~out
+        q = np.clip(q + dq, arm.lower, arm.upper)
+    return q
+
+
 def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
           seed: int) -> tuple[np.ndarray | None, str, str]:
     """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
-    The planner tries the straight segment first and returns it alone when it is valid."""
-    result = planner.plan(a, b, seed=seed)
+
+    The straight segment when it is valid; else an OMPL plan between the two viewpoints each
+    backed out along the probe axis (`retreat`, [plan] retreat_m). A viewpoint sits in a pocket
+    beside its jacket: measured at the demo's stops, half the short random motions from one
+    bring the probe within its standoff, and OMPL's trees from there stayed at 4 vertices after
+    1 s. The retreats' segments are valid, so they join nothing that was not joined before."""
+    if planner.checker.segment_valid(a, b):
+        return np.array([b]), "direct", ""
+    distance = planner.params.retreat_m
+    leave = retreat(planner, a, distance) if distance > 0.0 else []
+    reach = retreat(planner, b, distance) if distance > 0.0 else []
+    start, goal = (leave[-1] if leave else a), (reach[-1] if reach else b)
+    result = planner.plan(start, goal, seed=seed)
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")
-    return result.waypoints[1:], "direct" if len(result.waypoints) == 2 else "planned", ""
+    path = [*leave, *result.waypoints[1:], *reach[-2::-1], *([b] if reach else [])]
+    return np.array(path), "planned", ""
 
 
 Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, int]]

@@ -6,8 +6,9 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    MAX_STARTS starts, each improved by 2-opt (segment reversals while one shortens the path), the shortest
    kept; ties go to the lower index, so the order is deterministic;
 2. joins consecutive viewpoints by the straight segment in q when the motion validator accepts it
-   (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), by an OMPL plan
-   otherwise; a viewpoint that cannot be joined to the route so far is dropped with the reason;
+   (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), otherwise by an
+   OMPL plan between the two backed out along their probe axes (`retreat`); a viewpoint that
+   cannot be joined to the route so far is dropped with the reason;
 3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
    dwell_s at each viewpoint;
 4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
@@ -150,9 +151,10 @@ def retreat(planner: MotionPlanner, q: np.ndarray, distance_m: float) -> list[np
 
 def _retreat_step(arm: Robot, q: np.ndarray, target: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """q moved so that the tip reaches `target`, the tip's orientation kept near `rotation`:
-    damped least squares on the tip's 6 × n Jacobian with the orientation rows weighted by
-    RETREAT_ORIENTATION_WEIGHT (IK answers sit on joint limits, and the retreat must not need
-    them to move out), a coordinate that would leave its limits held where it is."""
+    damped least squares on the tip's 6 × n Jacobian with the orientation rows weighted down by
+    RETREAT_ORIENTATION_WEIGHT, and a coordinate that would leave its limits held where it is.
+    IK answers sit on joint limits, where holding the orientation exactly would need them to
+    move out: at the demo job's third stop, 2 of its 4 viewpoints could not back out 1 cm so."""
     n = arm.nq
     for _ in range(RETREAT_ITERATIONS):
         state = arm.state(q)

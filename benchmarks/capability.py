@@ -8,6 +8,7 @@ margins, the robot mounted at the tilt):
 - recall: the share of IK-solved poses the map scores > 0 (must be 100 %),
 - precision: the share of map-positive random poses (uniform in the reach ball, uniform
   directions) that the IK solves.
+The same with the stops stage's sample-gap test on top (`map+gap`, `[stops] max_sample_gap_m`).
 The baseline is a brute-force nearest-sample search: a k-d tree over every valid sample's
 (tip, λ·axis) with λ = voxel / chord(θ + r), a pose positive when its nearest valid sample is
 within √2 voxel in that metric; same samples, same IK poses.
@@ -16,6 +17,7 @@ within √2 voxel in that metric; same samples, same IK poses.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 
@@ -25,6 +27,7 @@ from scipy.spatial import cKDTree
 
 from tendonplan.plan.capability import CapabilityMap, CapabilityParams, rx
 from tendonplan.plan.ik import IKParams, IKSolver, _batch_verdict
+from tendonplan.plan.stops import StopsParams
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 
@@ -127,6 +130,19 @@ def main() -> None:
         picks = np.flatnonzero(pos)[: args.precision_poses]
         precision = solved_share(ik, R, P_rand[picks], D_rand[picks])
         print(f"{'map':<9} {samples:>9} {cmap.build_s:>8.2f} {len(cmap.cells):>8} {mib:>6.1f} "
+              f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
+        gap = StopsParams().max_sample_gap_m  # the stops stage's sample-gap test on top
+        gap_score = functools.partial(cmap.score, acceptance_deg=prm.angle_tol_deg, max_gap_m=gap)
+        gap_score(P_many[:10], D_many[:10])  # its k-d tree, once
+        t = time.perf_counter()
+        gap_score(P_many, D_many)
+        rate = len(P_many) / (time.perf_counter() - t) / 1e6
+        recall = float(np.mean(gap_score(P_ik, D_ik)[solved] > 0))
+        pos = gap_score(P_rand, D_rand) > 0
+        picks = np.flatnonzero(pos)[: args.precision_poses]
+        precision = solved_share(ik, R, P_rand[picks], D_rand[picks])
+        mib += cmap.valid_poses.nbytes / 2**20
+        print(f"{'map+gap':<9} {samples:>9} {cmap.build_s:>8.2f} {len(cmap.cells):>8} {mib:>6.1f} "
               f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
         base = Baseline(mounted, params, prm, math.radians(prm.angle_tol_deg) + cmap.bins.radius_rad)
         t = time.perf_counter()

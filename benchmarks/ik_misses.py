@@ -111,7 +111,7 @@ def likely_pairs(robot: Robot, case: Case, viewpoints: Sequence[Viewpoint], cand
                  maps: dict[float, CapabilityMap]) -> np.ndarray:
     """(stop, viewpoint) rows the map calls likely: the pairs the stage gives to the IK."""
     pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, case.preset.probe.acceptance_deg,
-                        case.params.min_score)
+                        case.params.min_score, max_gap_m=case.params.max_sample_gap_m)
     rows = [(c, int(v)) for c, vs in enumerate(pairs.vps) for v in vs]
     return np.array(rows, dtype=int).reshape(-1, 2)
 

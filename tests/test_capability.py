@@ -76,6 +76,28 @@ def test_every_ik_answer_scores_above_zero(arm: Robot, cmap: CapabilityMap) -> N
     assert np.all(scores[solved] > 0.0), np.flatnonzero(solved & (scores == 0.0))
 
 
+def test_the_sample_gap_keeps_every_pose_a_valid_sample_is_near(cmap: CapabilityMap) -> None:
+    """CapabilityMap.score's sample-gap test against a brute-force search over the map's valid
+    samples: every pose with a valid sample within the gap of its tip and the cone of its axis
+    keeps its score, and the test does drop poses (its superset is not everything)."""
+    gap, cone = 0.06, 15.0
+    rng = np.random.default_rng(31)
+    poses = cmap.valid_poses.astype(float)
+    base = poses[rng.choice(len(poses), 800)]
+    p = base[:, :3] + rng.normal(scale=0.04, size=(800, 3))
+    d = base[:, 3:] + rng.normal(scale=0.3, size=(800, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    plain = cmap.score(p, d, cone)
+    gapped = cmap.score(p, d, cone, max_gap_m=gap)
+    assert np.all((gapped == plain) | (gapped == 0.0))
+    near = np.array([np.any((np.linalg.norm(poses[:, :3] - pk, axis=1) <= gap)
+                            & (poses[:, 3:] @ dk >= math.cos(math.radians(cone)) - 1e-6))
+                     for pk, dk in zip(p, d, strict=True)])
+    assert np.all(gapped[near & (plain > 0.0)] > 0.0)
+    dropped = (plain > 0.0) & (gapped == 0.0)
+    assert dropped.sum() > 0.05 * len(p) and not np.any(dropped & near)
+
+
 def test_a_valid_cell_holds_a_valid_sample(arm: Robot, cmap: CapabilityMap) -> None:
     mounted = _mounted(arm, TILT_RAD)
     R = mounted.mount.rotation

@@ -273,7 +273,7 @@ def _likely(robot, scene, preset, cables, maps_dir):
                                            params=preset.capability, cache_dir=maps_dir)
             for t in preset.carrier.tilts_rad}
     pairs = score_pairs(vps, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
-                        preset.stops.min_score)
+                        preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     return vps, candidates, pairs
 
 

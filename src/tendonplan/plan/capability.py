@@ -19,6 +19,15 @@ within θ + r of d (r the bins' covering radius). Those cells hold every sample 
 voxel_m of p on each axis and whose axis is within θ of d, so a score of 0 means that no valid
 sample lies within that resolution: the IK need not be tried.
 
+Sample gap. That resolution is coarse: the score is the best share over a 15 cm cube and a cone
+widened by the bins' radius, and on the demo job two thirds of the stops stage's IK calls (pairs
+scored ≥ 0.4) ended with the pose missed, at ~0.1 s each. `score(..., max_gap_m=g)` therefore
+also asks for a valid sample near the pose itself: some valid sample's (tip, λ·axis) within √2 g
+of (p, λ·d) with λ = g / chord(θ), which holds for every valid sample whose tip is within g of p
+and whose axis is within θ of d (|Δp|² + λ²|Δz|² ≤ g² + g²). The map keeps every valid sample's
+tip and axis for it (float32, 24 bytes a valid sample). Like the score, the test is only as
+conservative as the samples are dense; `StopsParams.max_sample_gap_m` holds what was measured.
+
 Storage is sparse: sorted flat cell indices c = voxel · D + bin with per-cell counts, valid counts
 and one witness (the index of a valid sample, regenerated on demand from the seed). Scoring uses a
 dense copy of the valid shares over the box of valid voxels, dilated by one voxel on every axis
@@ -41,6 +50,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.spatial import cKDTree
 
 from tendonplan.config import (
     Checked,
@@ -60,16 +70,17 @@ from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.model import STANDARD_GRAVITY, Robot
 
-FORMAT_VERSION = 1  # of the cache file: bump when the arrays or their meaning change
+FORMAT_VERSION = 2  # of the cache file: bump when the arrays or their meaning change
 SAMPLE_CHUNK = 8192  # configurations per block: build and witness regeneration use the same draws
 QUERY_CHUNK = 1 << 14  # poses per block of `score`: bounds its (N, D) arrays
 SHARE_SCALE = 65535  # dense scores are uint16, rounded up so that a positive share stays positive
 MAX_CONTACT_FORCE_N = 1e6  # as the IK's bound on a tip force
 # Peak bytes per sample held while building: the block's batch kinematics and statics (3.5 KiB
 # measured for 7 joints, see plan/ik.py) are per block; per sample only its cell entry stays
-# (int64 cell, two int32 counts, int64 witness), twice while blocks are merged.
+# (int64 cell, two int32 counts, int64 witness), twice while blocks are merged, and its tip and
+# axis (six float32) if it is valid, twice while they are joined.
 BLOCK_BYTES = SAMPLE_CHUNK * 4096
-CELL_BYTES = 2 * 24
+CELL_BYTES = 2 * 24 + 2 * 24
 ProgressFn = Callable[[int, int], None]
 
 
@@ -157,7 +168,7 @@ class CapabilityMap:
 
     def __init__(self, *, key: str, params: CapabilityParams, settings: ValiditySettings,
                  reach_m: float, lower: np.ndarray, upper: np.ndarray, cells: _Cells,
-                 totals: dict[str, int], build_s: float) -> None:
+                 totals: dict[str, int], build_s: float, valid_poses: np.ndarray) -> None:
         self.key = key
         self.params = params
         self.settings = settings
@@ -171,6 +182,8 @@ class CapabilityMap:
         self._dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._centres32 = self.bins.centres.astype(np.float32)
         self._witness_q: np.ndarray | None = None  # (C, n) the witnesses' q, drawn on first use
+        self.valid_poses = valid_poses  # (V, 6) float32: each valid sample's tip and axis, base frame
+        self._gap_trees: dict[float, cKDTree] = {}  # per λ, over (tip, λ·axis)
 
     # --- building ---------------------------------------------------------------------------
 
@@ -196,10 +209,10 @@ class CapabilityMap:
         t0 = time.perf_counter()
         mounted = robot.with_mount(pin.SE3(rx(settings.tilt_rad), np.zeros(3)))
         sampler = _Sampler(mounted, settings, params)
-        cells, totals = sampler.run(progress)
+        cells, totals, valid_poses = sampler.run(progress)
         return cls(key=cache_key(robot, settings, params), params=params, settings=settings,
                    reach_m=float(robot.reach_m), lower=robot.lower.copy(), upper=robot.upper.copy(),
-                   cells=cells, totals=totals, build_s=time.perf_counter() - t0)
+                   cells=cells, totals=totals, build_s=time.perf_counter() - t0, valid_poses=valid_poses)
 
     @classmethod
     def load_or_build(cls, robot: Robot, *, tilt_rad: float, sigma_required: float,
@@ -230,7 +243,8 @@ class CapabilityMap:
         c = self._cells
         with atomic_path(path) as tmp, open(tmp, "wb") as out:
             np.savez(out, meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
-                     cells=c.cells, count=c.count, valid=c.valid, witness=c.witness)
+                     cells=c.cells, count=c.count, valid=c.valid, witness=c.witness,
+                     valid_poses=self.valid_poses)
         return Path(path)
 
     @classmethod
@@ -241,14 +255,16 @@ class CapabilityMap:
                 meta = json.loads(str(data["meta"]))
                 if meta.get("format") != FORMAT_VERSION:
                     return None
-                arrays = {k: data[k] for k in ("lower", "upper", "cells", "count", "valid", "witness")}
+                arrays = {k: data[k] for k in ("lower", "upper", "cells", "count", "valid", "witness",
+                                               "valid_poses")}
         except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
             return None  # a missing, partial or foreign file: rebuild
         cells = _Cells(arrays["cells"], arrays["count"], arrays["valid"], arrays["witness"])
         return cls(key=meta["key"], params=CapabilityParams(**meta["params"]),
                    settings=ValiditySettings(**meta["settings"]), reach_m=float(meta["reach_m"]),
                    lower=arrays["lower"], upper=arrays["upper"], cells=cells,
-                   totals={k: int(v) for k, v in meta["totals"].items()}, build_s=float(meta["build_s"]))
+                   totals={k: int(v) for k, v in meta["totals"].items()}, build_s=float(meta["build_s"]),
+                   valid_poses=arrays["valid_poses"])
 
     # --- queries ----------------------------------------------------------------------------
 
@@ -329,7 +345,7 @@ class CapabilityMap:
         return self._witness_q
 
     def score(self, base_p_tip: np.ndarray, base_d_approach: np.ndarray,
-              acceptance_deg: float) -> np.ndarray:
+              acceptance_deg: float, max_gap_m: float = 0.0) -> np.ndarray:
         """Best valid share (N,) in [0, 1] within the map's resolution of each pose (module
         docstring); 0 where no valid sample is near, and beyond the robot's reach.
 
@@ -337,6 +353,8 @@ class CapabilityMap:
             base_p_tip: probe tip positions (N, 3) or (3,), base frame, m.
             base_d_approach: probe axes (N, 3) or (3,), pointing at the jacket (any length).
             acceptance_deg: the sensor's acceptance cone half-angle (deg).
+            max_gap_m: > 0 also scores 0 where no valid sample lies within this of the tip and
+                the cone of the axis (module docstring, "Sample gap"); 0 leaves that test out.
         """
         p, d = _poses(base_p_tip, base_d_approach)
         if not (math.isfinite(acceptance_deg) and 0.0 <= acceptance_deg <= 180.0):
@@ -349,7 +367,26 @@ class CapabilityMap:
         for s in range(0, len(p), QUERY_CHUNK):
             block = slice(s, s + QUERY_CHUNK)
             out[block] = self._score_block(p[block], d[block], cos_cone)
+        if max_gap_m > 0.0:
+            scored = np.flatnonzero(out > 0.0)
+            out[scored[~self._sample_near(p[scored], d[scored], acceptance_deg, max_gap_m)]] = 0.0
         return out
+
+    def _sample_near(self, p: np.ndarray, d: np.ndarray, acceptance_deg: float, gap_m: float) -> np.ndarray:
+        """(N,) whether some valid sample's (tip, λ·axis) lies within √2 gap of (p, λ·d), with
+        λ = gap / chord(θ) (θ at least the bins' radius, so a 0° cone keeps a finite λ)."""
+        if not len(p) or not len(self.valid_poses):
+            return np.zeros(len(p), bool)
+        theta = max(math.radians(acceptance_deg), self.bins.radius_rad)
+        lam = gap_m / (2.0 * math.sin(min(theta, math.pi) / 2.0))
+        tree = self._gap_trees.get(lam)
+        if tree is None:
+            poses = self.valid_poses.astype(float)
+            tree = self._gap_trees[lam] = cKDTree(np.hstack([poses[:, :3], lam * poses[:, 3:]]))
+        # float32 storage moves a sample by ~1e-7 m: the bound is widened by far more than that.
+        bound = math.sqrt(2.0) * gap_m * (1.0 + 1e-6) + 1e-6
+        dist, _ = tree.query(np.hstack([p, lam * d]), distance_upper_bound=bound)
+        return np.isfinite(dist)
 
     def _score_block(self, p: np.ndarray, d: np.ndarray, cos_cone: float) -> np.ndarray:
         """Scores of a block: the dilated shares of p's voxel row, masked to the bins whose
@@ -419,17 +456,20 @@ class _Sampler:
         self.grid = VoxelGrid.around(mounted.reach_m, params.voxel_m)
         self.bins = DirectionBins(params.direction_bins)
 
-    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int]]:
+    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int], np.ndarray]:
+        """(cells, counts by test, every valid sample's tip and axis (V, 6) float32)."""
         rng = np.random.default_rng(self.params.seed)
         total = self.params.samples
         parts: list[_Cells] = []
+        poses: list[np.ndarray] = []
         pending = 0
         totals = dict.fromkeys(("samples", "non_singular", "tension_feasible", "valid"), 0)
         for start in range(0, total, SAMPLE_CHUNK):
             Q = _draw(rng, self.robot.lower, self.robot.upper, min(SAMPLE_CHUNK, total - start))
-            cells, non_singular, feasible = self._classify(Q)
+            cells, non_singular, feasible, tip_axis = self._classify(Q)
             valid = non_singular & feasible
             parts.append(_Cells.of_samples(cells, valid, start))
+            poses.append(tip_axis[valid].astype(np.float32))
             pending += len(parts[-1].cells)
             if pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
                 parts, pending = [_Cells.merged(parts)], len(parts[0].cells)
@@ -439,10 +479,11 @@ class _Sampler:
             totals["samples"] += len(Q)
             if progress is not None:
                 progress(start + len(Q), total)
-        return _Cells.merged(parts), totals
+        return _Cells.merged(parts), totals, np.concatenate(poses or [np.zeros((0, 6), np.float32)])
 
-    def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flat cells (N,), non-singular (N,) and tension-feasible (N,) of a block."""
+    def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Flat cells (N,), non-singular (N,), tension-feasible (N,) and tip and axis (N, 6),
+        base frame, of a block."""
         v = _batch_verdict(self.robot, self.batch, Q)
         R = self.robot.mount.rotation  # the mount has no translation: base = Rᵀ world
         base_p, base_z = v.tips @ R, v.axes @ R
@@ -454,7 +495,7 @@ class _Sampler:
             raise AssertionError("a sampled tip lies outside the grid around reach_m")
         cells = self.grid.flat(ijk) * len(self.bins) + self.bins.of(base_z)
         return (cells, v.sigma_min >= self.settings.sigma_required,
-                margin >= self.settings.tension_margin_n)
+                margin >= self.settings.tension_margin_n, np.hstack([base_p, base_z]))
 
     def _contact_margins(self, Q: np.ndarray, base_z: np.ndarray) -> np.ndarray:
         """Tension margins under gravity and F_base = -f z per sample.

@@ -204,13 +204,14 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     maps = _maps(robot, preset, spec)
     candidates = candidate_stops(ctx.scene, preset.carrier)
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
-                        preset.stops.min_score)
+                        preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     full = coverage(ctx.cables, ctx.grown, _likely(ctx.viewpoints, pairs))
     if ctx.sampled is ctx.viewpoints:
         sampled = full
     else:  # the confirmation's own rings, so that the bound stays above its number
         sampled_pairs = score_pairs(ctx.sampled, candidates, maps, robot.reach_m,
-                                    preset.probe.acceptance_deg, preset.stops.min_score)
+                                    preset.probe.acceptance_deg, preset.stops.min_score,
+                                    max_gap_m=preset.stops.max_sample_gap_m)
         sampled = coverage(ctx.cables, ctx.sampled_grown, _likely(ctx.sampled, sampled_pairs))
     bound_sampled, sampled_per_cable = band_share(sampled, ctx.bands)
     return {"bound": full.total, "bound_per_cable": full.per_cable, "bound_sampled": bound_sampled,

@@ -129,7 +129,7 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
         for tilt in preset.carrier.tilts_rad}
     lap("capability_maps")
     pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
-                        params.min_score, progress)
+                        params.min_score, progress, params.max_sample_gap_m)
     lap("map_scores")
     wrist = _wrist_prefilter(robot, scene, viewpoints, pairs, preset) if params.wrist_prefilter else {}
     lap("wrist_prefilter")

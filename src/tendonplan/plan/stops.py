@@ -76,6 +76,10 @@ class StopsParams(Checked):
     """Stop selection: the map's likelihood threshold, the IK budget, the cover's resolution."""
 
     min_score: float = checked(0.02, ge(0.0), le(1.0))  # map share of valid configurations to try the IK
+    # ... and a valid sample of the map within this of the tip and within the cone of the axis
+    # (plan/capability.py "Sample gap"; 0: no such test). Measured on the demo job's 300
+    # selection calls: every solved pair passed at 0.88 of 6 cm, and 130 of 198 pose misses failed.
+    max_sample_gap_m: float = checked(0.06, ge(0.0), le(1.0))
     max_stops: int = checked(200, integer, ge(1), le(100000))
     min_gain_m2: float = checked(0.0025, ge(0.0))  # a stop must add (and promise) this much jacket area
     diagnose_stops: int = checked(2, integer, ge(0), le(100))  # IK verdicts per unreached viewpoint
@@ -209,8 +213,9 @@ def _rotation(pose: CarrierPose) -> np.ndarray:
 
 def score_pairs(viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], maps: Mapping[float, Any],
                 reach_m: float, acceptance_deg: float, min_score: float,
-                progress: Progress | None = None) -> _Pairs:
-    """The capability maps' scores of every viewpoint within reach of every candidate stop."""
+                progress: Progress | None = None, max_gap_m: float = 0.0) -> _Pairs:
+    """The capability maps' scores of every viewpoint within reach of every candidate stop
+    (`max_gap_m`: CapabilityMap.score's sample-gap test)."""
     P = np.array([vp.position for vp in viewpoints]).reshape(-1, 3)
     D = np.array([vp.approach for vp in viewpoints]).reshape(-1, 3)
     tree = cKDTree(P) if len(P) else None
@@ -231,7 +236,7 @@ def score_pairs(viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPos
         R = _rotation(pose)
         base_p = (P[near] - np.array(key)) @ R  # rows: Rᵀ (p - t)
         base_d = D[near] @ R
-        s = maps[pose.tilt].score(base_p, base_d, acceptance_deg) if len(near) else np.zeros(0)
+        s = maps[pose.tilt].score(base_p, base_d, acceptance_deg, max_gap_m) if len(near) else np.zeros(0)
         scored += len(near)
         np.maximum.at(best, near, s)
         keep = s >= max(min_score, 1e-12)

@@ -165,10 +165,11 @@ def test_a_trajectory_the_checker_rejects_is_not_exported(job, first_run: Path) 
 
 
 def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> None:
-    """From each reached viewpoint of the first run: every retreat waypoint is a tip moved
-    straight back along the viewpoint's probe axis (within 0.1 mm of the line, at most retreat_m
-    back), and every segment from the viewpoint through them passes coal's own check at 1 cm;
-    retreat_m = 0 retreats nowhere. At least one viewpoint gets out by a centimetre or more."""
+    """From each reached viewpoint of the first run, and from valid random states at its first
+    stop: every retreat waypoint is a tip moved straight back along the probe axis (within
+    0.1 mm of the line, at most retreat_m back), and every segment from the start through them
+    passes coal's own check at 1 cm; retreat_m = 0 retreats nowhere. Some get out 1 cm or more
+    (a viewpoint whose coordinates sit on limits that block the line may not)."""
 
     from tendonplan.plan.motion import MotionPlanner
     from tendonplan.plan.route import retreat
@@ -182,13 +183,17 @@ def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> N
     reached = [v for v in plan["viewpoints"] if v["status"] == "reached"]
     assert reached
     poses = {s["id"]: CarrierPose(*s["pose"]) for s in plan["stops"]}
+    starts = [(poses[vp["stop"]], np.array(vp["q"])) for vp in reached]
+    first = poses[reached[0]["stop"]]
+    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, first, params=preset.clearance)
+    checker = MotionPlanner(arm, world, preset.plan).checker
+    Q = arm.random_q(200, np.random.default_rng(5))
+    starts += [(first, q) for q in Q[checker.valid_mask(Q)][:10]]
     longest = 0.0
-    for vp in reached:
-        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, poses[vp["stop"]],
-                                               params=preset.clearance)
+    for pose, q in starts:
+        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, pose, params=preset.clearance)
         planner = MotionPlanner(arm, world, preset.plan)
         coal_only = ValidityChecker(arm, [CollisionTerm(world)], 0.01, compiled=False)
-        q = np.array(vp["q"])
         tip, axis = arm.tip_position(q), arm.tip_pose(q).rotation[:, 2]
         out = retreat(planner, q, preset.plan.retreat_m)
         for a, b in itertools.pairwise([q, *out]):

@@ -46,9 +46,9 @@ class RouteStatus(StrEnum):
 MAX_STARTS = 8  # nearest-neighbour starts, spread over the viewpoints
 RETREAT_STEP_M = 0.01  # a retreat's waypoints: one per centimetre of tip travel
 RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint
-RETREAT_DAMPING = 1e-4  # λ² of the damped least squares (m², rad²)
+RETREAT_DAMPING = 1e-8  # λ² of the position task's damped least squares (m²)
+RETREAT_ORIENTATION_DAMPING = 1e-3  # λ² of the orientation task's, in the position's null space (rad²)
 RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
-RETREAT_ORIENTATION_WEIGHT = 0.1  # m per rad: the tip's orientation counts, its position more
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
 
 
@@ -150,25 +150,30 @@ def retreat(planner: MotionPlanner, q: np.ndarray, distance_m: float) -> list[np
 
 
 def _retreat_step(arm: Robot, q: np.ndarray, target: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """q moved so that the tip reaches `target`, the tip's orientation kept near `rotation`:
-    damped least squares on the tip's 6 × n Jacobian with the orientation rows weighted down by
-    RETREAT_ORIENTATION_WEIGHT, and a coordinate that would leave its limits held where it is.
+    """q moved so that the tip reaches `target` with its orientation kept near `rotation`: the
+    position first, by damped least squares on the tip's position Jacobian, the orientation in
+    that task's null space, and a coordinate that would leave its limits held where it is.
     IK answers sit on joint limits, where holding the orientation exactly would need them to
-    move out: at the demo job's third stop, 2 of its 4 viewpoints could not back out 1 cm so."""
+    move out: at the demo job's third stop, 2 of its 4 viewpoints could not back out 1 cm so,
+    and with both tasks weighted in one least squares the tip missed the line by 4 mm."""
     n = arm.nq
     for _ in range(RETREAT_ITERATIONS):
         state = arm.state(q)
         tip = state.world_T_tip
-        e = np.r_[target - tip.translation,
-                  RETREAT_ORIENTATION_WEIGHT * pin.log3(rotation @ tip.rotation.T)]
+        e_p, e_o = target - tip.translation, pin.log3(rotation @ tip.rotation.T)
         J = state.tip_jacobian()
-        J[3:] *= RETREAT_ORIENTATION_WEIGHT
         free = np.ones(n, bool)
         dq = np.zeros(n)
         for _ in range(n):  # hold the coordinates the step would push out of their limits
-            Jf = J[:, free]
+            Jp, Jo = J[:3, free], J[3:, free]
+            Jp_pinv = Jp.T @ np.linalg.inv(Jp @ Jp.T + RETREAT_DAMPING * np.eye(3))
+            first = Jp_pinv @ e_p
+            null = np.eye(int(free.sum())) - Jp_pinv @ Jp
+            JoN = Jo @ null
+            second = null @ (JoN.T @ np.linalg.solve(JoN @ JoN.T + RETREAT_ORIENTATION_DAMPING * np.eye(3),
+                                                     e_o - Jo @ first))
             dq = np.zeros(n)
-            dq[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + RETREAT_DAMPING * np.eye(6), e)
+            dq[free] = first + second
             out = free & ((q + dq < arm.lower) | (q + dq > arm.upper))
             if not out.any():
                 break

@@ -166,8 +166,12 @@ class MotionPlanner:
         self.barriers: list[Barrier] = find_barriers(self.checker, self.params.barrier_samples)
         self._ompl = _OmplSetup(robot, self.checker, self.params)
 
-    def plan(self, q_start: Any, q_goal: Any, seed: int | None = None) -> MotionResult:
-        """A motion from q_start to q_goal (robot coordinates); malformed input raises UserInputError."""
+    def plan(self, q_start: Any, q_goal: Any, seed: int | None = None,
+             straight_refused: bool = False) -> MotionResult:
+        """A motion from q_start to q_goal (robot coordinates); malformed input raises UserInputError.
+
+        The straight segment is tried first, unless the caller has just seen this checker refuse
+        it (`straight_refused`), so that no segment is checked twice."""
         query = _Query(self.robot.check_q(q_start, "start"), self.robot.check_q(q_goal, "goal"),
                        self.params.seed if seed is None else seed, checks0=self.checker.states_checked)
         if not 1 <= query.seed < 2**32:
@@ -180,7 +184,7 @@ class MotionPlanner:
         for barrier in self.barriers:
             if barrier.separates(query.start, query.goal):
                 return self._result(query, MotionStatus.DISCONNECTED, barrier.reason(query.start, query.goal))
-        if self.checker.segment_valid(query.start, query.goal):
+        if not straight_refused and self.checker.segment_valid(query.start, query.goal):
             return self._result(query, MotionStatus.SOLVED, "", np.array([query.start, query.goal]), 2)
         raw = self._ompl.solve(query.start, query.goal, query.seed)
         if raw is None:

@@ -197,7 +197,7 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
     leave = retreat(planner, a, distance) if distance > 0.0 else []
     reach = retreat(planner, b, distance) if distance > 0.0 else []
     start, goal = (leave[-1] if leave else a), (reach[-1] if reach else b)
-    result = planner.plan(start, goal, seed=seed)
+    result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach))
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")

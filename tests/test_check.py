@@ -311,6 +311,24 @@ def test_a_cable_end_is_flat_for_the_checker_as_for_the_world(slider: Robot) -> 
             assert 0.45 - float(np.interp(first, t, q[:, 0])) == pytest.approx(margin, abs=2e-3)
 
 
+def test_the_outside_of_a_bend_is_round_for_the_checker(slider: Robot) -> None:
+    """A cable bends by 90° at (0.6, 0, 0.5), its outside facing the ball (r 5 cm, the probe)
+    that slides along x towards it: the round tube there is the ball about the bend's vertex,
+    so the gap is 0.6 − q − 0.06 − 0.05 (0.02 m at q = 0.47). The checker reports exactly that;
+    cylinders alone, without the ball at the vertex, would leave 47 mm and refuse nothing."""
+    bend = Cable("v", ((1.6, 1.0, 0.5), (0.6, 0.0, 0.5), (1.6, -1.0, 0.5)), 0.06)
+    far = trimesh.creation.box((0.1, 0.1, 0.1))
+    far.apply_translation((0.0, 5.0, 0.5))
+    scene = Scene("bend", Path("none"), "mesh", (bend,), Corridor(((-1.0, 0.0), (1.0, 0.0))), mesh=far)
+    base = CarrierPose(0.0, 0.0, 0.0, 0.5)
+    t, q, dq, _ = cubic(np.array([0.30]), np.array([0.47]), 2.0)
+    empty = np.zeros((len(t), 0))
+    traj = Trajectory(t, q, dq, empty, empty, empty, empty, metadata(None, base, sigma_min=0.0))
+    clearance = [v for v in check(slider, scene, traj, base=base).violations if v.term == "clearance"]
+    assert len(clearance) == 1 and clearance[0].detail.startswith("ball to cable v")
+    assert clearance[0].value == pytest.approx(0.6 - 0.47 - 0.06 - 0.05, abs=1e-6)
+
+
 # --- files and the command line ------------------------------------------------------------------
 
 

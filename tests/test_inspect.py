@@ -172,7 +172,7 @@ def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> N
     (a viewpoint whose coordinates sit on limits that block the line may not)."""
 
     from tendonplan.plan.motion import MotionPlanner
-    from tendonplan.plan.route import retreat
+    from tendonplan.plan.route import _join, retreat
     from tendonplan.plan.validity import CollisionTerm, ValidityChecker
     from tendonplan.presets import load_preset
     from tendonplan.scene import CarrierPose, CollisionWorld, load_scene
@@ -185,15 +185,19 @@ def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> N
     poses = {s["id"]: CarrierPose(*s["pose"]) for s in plan["stops"]}
     starts = [(poses[vp["stop"]], np.array(vp["q"])) for vp in reached]
     first = poses[reached[0]["stop"]]
-    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, first, params=preset.clearance)
-    checker = MotionPlanner(arm, world, preset.plan).checker
+    planners = {}  # per stop: a planner and coal's own segment check (one world each)
+    for pose in {first, *(p for p, _ in starts)}:
+        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, pose, params=preset.clearance)
+        planners[pose] = (MotionPlanner(arm, world, preset.plan),
+                          ValidityChecker(arm, [CollisionTerm(world)], 0.01, compiled=False))
+    arm = planners[first][0].robot
     Q = arm.random_q(200, np.random.default_rng(5))
-    starts += [(first, q) for q in Q[checker.valid_mask(Q)][:10]]
+    free = Q[planners[first][0].checker.valid_mask(Q)][:10]
+    starts += [(first, q) for q in free]
     longest = 0.0
     for pose, q in starts:
-        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, pose, params=preset.clearance)
-        planner = MotionPlanner(arm, world, preset.plan)
-        coal_only = ValidityChecker(arm, [CollisionTerm(world)], 0.01, compiled=False)
+        planner, coal_only = planners[pose]
+        arm = planner.robot
         tip, axis = arm.tip_position(q), arm.tip_pose(q).rotation[:, 2]
         out = retreat(planner, q, preset.plan.retreat_m)
         for a, b in itertools.pairwise([q, *out]):
@@ -206,6 +210,20 @@ def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> N
             longest = max(longest, along)
         assert retreat(planner, q, 0.0) == []
     assert longest >= 0.01
+    # A transition whose straight segment is refused (no barrier between) leaves and reaches
+    # along the retreats.
+    planner, coal_only = planners[first]
+    a, b = next((a, b) for a, b in itertools.combinations(free, 2)
+                if not planner.checker.segment_valid(a, b)
+                and not any(barrier.separates(a, b) for barrier in planner.barriers)
+                and retreat(planner, a, 0.05) and retreat(planner, b, 0.05))
+    path, how, why = _join(planner, a, b, seed=1)
+    assert how == "planned" and path is not None, why
+    np.testing.assert_array_equal(path[0], retreat(planner, a, 0.05)[-1])
+    np.testing.assert_array_equal(path[-2], retreat(planner, b, 0.05)[-1])
+    np.testing.assert_array_equal(path[-1], b)
+    for u, v in itertools.pairwise([a, *path]):
+        assert coal_only.check_segment(u, v).valid
 
 
 def test_a_checkpoint_of_other_inputs_is_not_resumed(job, tmp_path: Path, capsys) -> None:

@@ -122,6 +122,22 @@ def small_plan(scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.Te
                                      cache_dir=tmp_path_factory.mktemp("maps"))
 
 
+def test_the_sample_gap_reaches_the_pairs_the_stage_tries(scene_toml: Path, small_preset: Path,
+                                                          tmp_path: Path) -> None:
+    """[stops] max_sample_gap_m is what the stage passes to the maps: with it the likely pairs
+    are fewer than without (no IK is run either way: a budget of 0)."""
+    scene = load_scene(scene_toml)
+    cables = [c for c in scene.cables if c.id == CABLE]
+    preset = load_preset(small_preset)
+    likely = []
+    for gap in (0.0, preset.stops.max_sample_gap_m):
+        params = dataclasses.replace(preset.stops, max_ik_calls=0, max_diagnoses=0, max_sample_gap_m=gap)
+        plan = plan_stops(paper_arm_robot(), scene, preset, cables=cables, params=params,
+                          capability=preset.capability, cache_dir=tmp_path / "maps")
+        likely.append(plan.counts["pairs_likely"])
+    assert 0 < likely[1] < likely[0]
+
+
 def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) -> None:
     """Each reached viewpoint's q, at its stop's pose: the IK's re-check (FK, σ, statics with the
     probe force, the acceptance cone) and a collision world built afresh at that pose agree."""

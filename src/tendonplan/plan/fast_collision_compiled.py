@@ -7,12 +7,11 @@ refinement the numpy path lacks: a sphere the nearest grid node does not clear t
 corners of its cell. Both are conservative, and coal decides what either leaves open, so the
 term's verdicts are the same on both paths; tests hold each against coal.
 
-Why C and not more CasADi expressions: measured on the paper arm's solved-path states in rect,
-the screen's spheres and capsules as expressions cost about 3.7 µs a state, with numpy's gathers
-another 1.4 µs; this loop takes about 1.2 µs, as it branches where an expression graph cannot
-(a self pair whose bounding spheres are apart skips its segment distance; the corners only for a
-sphere that needs them), and the corners send a third fewer states to coal. Planning's median
-went from 23 to 9–10 ms (`benchmarks/planning.py`).
+Why C and not more CasADi expressions: it branches where an expression graph cannot (a self
+pair whose bounding spheres are apart skips its segment distance; the corners only for a sphere
+that needs them). `benchmarks/planning.py` shows the collision term along 1 cm segments at
+2.0 µs a state, coal included, against 5.8 µs with the expressions, and planning's median at
+9–10 ms against 23 ms.
 """
 
 from __future__ import annotations

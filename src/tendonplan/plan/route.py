@@ -182,8 +182,27 @@ def _retreat_step(arm: Robot, q: np.ndarray, target: np.ndarray, rotation: np.nd
     return q
 
 
-def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
-          seed: int) -> tuple[np.ndarray | None, str, str]:
+class Retreats:
+    """`retreat` of each configuration at most once per route: a viewpoint is reached by one
+    transition and left by the next, a target that cannot be joined is tried again from the
+    same place, and a route may try several chains over the same targets."""
+
+    def __init__(self, planner: MotionPlanner) -> None:
+        self.planner = planner
+        self._found: dict[bytes, list[np.ndarray]] = {}
+
+    def __call__(self, q: np.ndarray) -> list[np.ndarray]:
+        distance = self.planner.params.retreat_m
+        if distance <= 0.0:
+            return []
+        key = np.asarray(q, float).tobytes()
+        if key not in self._found:
+            self._found[key] = retreat(self.planner, q, distance)
+        return self._found[key]
+
+
+def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
+          retreats: Retreats | None = None) -> tuple[np.ndarray | None, str, str]:
     """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
 
     The straight segment when it is valid; else an OMPL plan between the two viewpoints each
@@ -193,9 +212,8 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
     1 s. The retreats' segments are valid, so they join nothing that was not joined before."""
     if planner.checker.segment_valid(a, b):
         return np.array([b]), "direct", ""
-    distance = planner.params.retreat_m
-    leave = retreat(planner, a, distance) if distance > 0.0 else []
-    reach = retreat(planner, b, distance) if distance > 0.0 else []
+    retreats = retreats or Retreats(planner)
+    leave, reach = retreats(a), retreats(b)
     start, goal = (leave[-1] if leave else a), (reach[-1] if reach else b)
     result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach))
     if not result.solved:
@@ -208,7 +226,8 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray,
 Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, int]]
 
 
-def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int) -> Chain:
+def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int,
+           retreats: Retreats) -> Chain:
     """Visit the targets in `visiting_order`, each joined to the last one visited; a target that
     cannot be joined is dropped with the reason. (waypoints, hold indices, visited, dropped, counts)"""
     Q = np.array([q for _, q in targets])
@@ -217,7 +236,7 @@ def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: 
     dropped: dict[str, str] = {}
     counts = {"direct": 0, "planned": 0}
     for k in order[1:]:
-        path, how, why = _join(planner, points[-1], Q[k], seed)
+        path, how, why = _join(planner, points[-1], Q[k], seed, retreats)
         if path is None:
             dropped[targets[k][0]] = why
             continue
@@ -234,10 +253,11 @@ def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], s
     dropped ones are chained on their own, up to CHAIN_TRIES times. A target the best chain
     leaves out is dropped as lying elsewhere if another chain visited it, else with the reason
     its first chain gave."""
-    chains = [_chain(planner, targets, seed)]
+    retreats = Retreats(planner)
+    chains = [_chain(planner, targets, seed, retreats)]
     rest = [t for t in targets if t[0] in chains[0][3]]
     while len(chains) < CHAIN_TRIES and len(rest) > max(len(c[2]) for c in chains):
-        chains.append(_chain(planner, rest, seed))
+        chains.append(_chain(planner, rest, seed, retreats))
         rest = [t for t in rest if t[0] in chains[-1][3]]
     best = max(chains, key=lambda c: len(c[2]))  # the first of the longest
     elsewhere = {vid for c in chains if c is not best for vid in c[2]}

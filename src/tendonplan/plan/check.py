@@ -509,7 +509,7 @@ def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.n
 
 
 def _aligned_z(direction: np.ndarray) -> np.ndarray:
-    """A rotation taking +Z to the unit vector `direction` (a capsule's axis)."""
+    """A rotation taking +Z to the unit vector `direction` (a cylinder's axis)."""
     z = direction
     helper = np.eye(3)[int(np.argmin(np.abs(z)))]
     x = np.cross(helper, z)
@@ -539,38 +539,38 @@ class _Clearance:
         self.scene_tf = _tf(base_T_scene)
         reach = _reach(arm.model, geoms) + max(params.clearance_m, params.probe_standoff_m)
         self.structure = _structure(scene, mount.translation, reach)
-        self._capsules(scene, base_T_scene)
+        self._tubes(scene, base_T_scene)
         reference = arm.E @ np.clip(np.zeros(arm.E.shape[1]), robot.lower, robot.upper)
         pairs, _ = self_pair_rule(arm.model, self.gmodel, reference, params.self_clearance_m)
         self.self_pairs = [(p.first, p.second) for p in pairs]
         self._requests: dict[float, coal.CollisionRequest] = {}
 
-    def _capsules(self, scene: Scene, base_T_scene: pin.SE3) -> None:
+    def _tubes(self, scene: Scene, base_T_scene: pin.SE3) -> None:
         """Every jacket and joint sleeve as the round tube it is, in the base frame: a cylinder
         per segment of its centre line and a ball at each inner vertex (which holds the round
         bend). The ends are flat: a capsule per segment, as before, reached a sleeve's radius
         beyond each end of the sleeve (12.5 cm on rect's L2-C), stricter than the scene's
         sleeve and than the planner's world, so the checker refused a dwell there that both
         call clear. (Each primitive is also kept as a segment with a radius for the cull.)"""
-        ends, caps, owner = [], [], []
+        ends, parts, owner = [], [], []
         R, p = base_T_scene.rotation, base_T_scene.translation
         for cable in scene.cables:
             for xyz, radius in cable.tubes():
                 pts = xyz @ R.T + p
                 for a, b in itertools.pairwise(pts):
                     length = float(np.linalg.norm(b - a))
-                    caps.append((coal.Cylinder(radius, length),
+                    parts.append((coal.Cylinder(radius, length),
                                  coal.Transform3s(_aligned_z((b - a) / length), (a + b) / 2)))
                     ends.append((a, b, radius))
                     owner.append(cable.id)
                 for v in pts[1:-1]:
-                    caps.append((coal.Sphere(radius), coal.Transform3s(np.eye(3), v)))
+                    parts.append((coal.Sphere(radius), coal.Transform3s(np.eye(3), v)))
                     ends.append((v, v, radius))
                     owner.append(cable.id)
-        self.cap_a = np.array([e[0] for e in ends]).reshape(-1, 3)
-        self.cap_b = np.array([e[1] for e in ends]).reshape(-1, 3)
-        self.cap_r = np.array([e[2] for e in ends])
-        self.caps, self.cap_owner = caps, owner
+        self.tube_a = np.array([e[0] for e in ends]).reshape(-1, 3)
+        self.tube_b = np.array([e[1] for e in ends]).reshape(-1, 3)
+        self.tube_r = np.array([e[2] for e in ends])
+        self.tubes, self.tube_owner = parts, owner
 
     def _request(self, margin: float) -> coal.CollisionRequest:
         req = self._requests.get(margin)
@@ -599,9 +599,9 @@ class _Clearance:
                 note(f"{link} to structure", obj, (self.structure, self.scene_tf), self.params.clearance_m)
             margin = self.cable_margin[i]
             centre = self.gdata.oMg[i].act(self.sphere[i][0])
-            gap = _segment_point_distance(self.cap_a, self.cap_b, centre) - self.cap_r - self.sphere[i][1]
+            gap = _segment_point_distance(self.tube_a, self.tube_b, centre) - self.tube_r - self.sphere[i][1]
             for k in np.flatnonzero(gap <= margin + 1e-9):
-                note(f"{link} to cable {self.cap_owner[k]}", obj, self.caps[k], margin)
+                note(f"{link} to cable {self.tube_owner[k]}", obj, self.tubes[k], margin)
         for i, k in self.self_pairs:
             note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], self.params.self_clearance_m)
         return [(s, d, r) for s, (d, r) in worst.items()]

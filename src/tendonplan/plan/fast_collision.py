@@ -211,10 +211,7 @@ class PoseScreen:
     def clear(self, X: np.ndarray, which: np.ndarray) -> np.ndarray:
         """Whether each sphere `which` (S,) at centres X (3, S, K) provably keeps its margin to
         each scene part (PARTS, S, K): slack(n) − R > |x − n|, compared squared."""
-        return self.clear_at(*self.grid.nearest(X), which)
-
-    def clear_at(self, flat: np.ndarray, gap2: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """The same from each centre's nearest node `flat` (S, K) and squared distance to it."""
+        flat, gap2 = self.grid.nearest(X)
         offset, radius = self._sphere_terms(which)
         room = self.slack[flat + offset] - radius
         return (room > 0.0) & (room * room > gap2)

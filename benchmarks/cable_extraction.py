@@ -5,9 +5,12 @@
 Runs, each extraction in a fresh process so its peak memory is its own:
 
 1. both built-in scenes (10 m) at three range-noise levels (2.5, 5 and 10 mm), 20 % dropout as
-   NaN rows, scanned from two mast heights (0.65 m and 1.15 m) at 0.5° steps;
-2. a 20 M-point scan: the rect tunnel long enough that the same scan gives 20 M rows;
-3. the baseline: a RANSAC cylinder fit (scene/extract_ransac.py) against the slice fits on the
+   NaN rows, scanned from two mast heights (0.65 m and 1.15 m) at 0.5° steps; each point
+   records the station that saw it, as `tendonplan scene scan` writes it;
+2. the 10 mm scans again without the stations (a plain x, y, z cloud: the circle fits fall
+   back to geometric residuals, which range noise along the rays biases; the baseline);
+3. a 20 M-point scan: the rect tunnel long enough that the same scan gives 20 M rows;
+4. the baseline: a RANSAC cylinder fit (scene/extract_ransac.py) against the slice fits on the
    hard cases of the 10 mm rect scan: the drop, the joint bay's bend, an underside on a bracket.
 
 and prints one table with the issue's goals beside the figures. --quick skips the 20 M scan;
@@ -30,7 +33,7 @@ import numpy as np
 
 from tendonplan.errors import ConfigError
 from tendonplan.scene.cables import Cable
-from tendonplan.scene.extract import ExtractParams, extract_cables_from_file
+from tendonplan.scene.extract import ExtractParams, extract_cables, load_scan_points
 from tendonplan.scene.extract_ransac import ransac_cylinder
 from tendonplan.scene.extract_score import MATCH_M, compare_cables, polyline_distance
 from tendonplan.scene.scan import LidarParams, read_cloud_chunks, save_cloud_ply
@@ -64,23 +67,27 @@ def make_scan(kind: str, length_m: float, noise_m: float, folder: Path, seed: in
     built = build_scene(kind, length_m=length_m)
     scene = load_scene(built.write(folder))
     params = LidarParams(range_noise_m=noise_m, dropout=DROPOUT, seed=seed)
-    points = simulate_scene_scan(scene, params, HEIGHTS_M)
+    points = simulate_scene_scan(scene, params, HEIGHTS_M, origins=True)  # as `scene scan` writes
     save_cloud_ply(points, folder / "cloud.ply")
     (folder / "truth.toml").write_text(cables_toml(built.cables))
     return folder / "cloud.ply"
 
 
-def run_one(cloud: Path, truth: Path, min_ring_share: float | None = None) -> dict[str, object]:
+def run_one(cloud: Path, truth: Path, min_ring_share: float | None = None,
+            origins: bool = True) -> dict[str, object]:
+    """One extraction, timed from reading the file; `origins=False` drops the stations read."""
     params = ExtractParams() if min_ring_share is None else ExtractParams(min_ring_share=min_ring_share)
     started = time.perf_counter()
-    found = extract_cables_from_file(cloud, params)
+    points, _ = load_scan_points(cloud, params)
+    found = extract_cables(points if origins else points[:, :3], params, where=str(cloud))
     wall = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
     rows = sum(len(c) for c in read_cloud_chunks(cloud))
     out = {"rows": rows, "wall_s": round(wall, 2), "peak_gib": round(peak / 2**30, 3),
-           "unsure": len(found.unsure)}
+           "unsure": len(found.unsure), "origins": "yes" if origins and points.shape[1] == 6 else "no"}
     out.update(compare(found.cables, load_cables(truth)))
-    (cloud.parent / "found.toml").write_text(cables_toml(found.cables))
+    if origins:  # the RANSAC comparison reads the run with the stations
+        (cloud.parent / "found.toml").write_text(cables_toml(found.cables))
     return out
 
 
@@ -155,6 +162,7 @@ def main() -> None:
     ap.add_argument("--min-ring-share", type=float, default=None, metavar="S",
                     help="detection threshold of every extraction (default: ExtractParams')")
     ap.add_argument("--one", nargs="+", metavar="CLOUD TRUTH [SHARE]", help=argparse.SUPPRESS)
+    ap.add_argument("--no-origins", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.min_ring_share is not None:
         try:  # the parameter files' own rule, before any child runs
@@ -168,20 +176,23 @@ def main() -> None:
         return
     if args.one:
         share = float(args.one[2]) if len(args.one) > 2 else None
-        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), share)))
+        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), share, not args.no_origins)))
         return
     root = args.out or Path(tempfile.mkdtemp(prefix="cable-bench-"))
     rows = []
-    runs = [(k, 10.0, n) for k in ("rect", "shield") for n in NOISES_M]
+    runs = [(k, 10.0, n, True) for k in ("rect", "shield") for n in NOISES_M]
+    runs += [(k, 10.0, NOISES_M[-1], False) for k in ("rect", "shield")]  # the same scans, bare
     if not args.quick:
-        runs.append(("rect", 44.0, 0.01))  # 2 heights x 44 stations x 245k rays: about 20 M rows
-    for kind, length, noise in runs:
+        runs.append(("rect", 44.0, 0.01, True))  # 2 heights x 44 stations x 245k rays: about 20 M rows
+    for kind, length, noise, origins in runs:
         folder = root / f"{kind}-{length:g}m-{noise * 1000:g}mm"
         folder.mkdir(parents=True, exist_ok=True)
-        _child("--scan", kind, str(length), str(noise), str(folder))
+        if origins:
+            _child("--scan", kind, str(length), str(noise), str(folder))
         row = {"scan": f"{kind} {length:g} m", "noise_mm": noise * 1000}
         share = [] if args.min_ring_share is None else [str(args.min_ring_share)]
-        row.update(_child("--one", str(folder / "cloud.ply"), str(folder / "truth.toml"), *share))
+        bare = [] if origins else ["--no-origins"]
+        row.update(_child("--one", str(folder / "cloud.ply"), str(folder / "truth.toml"), *share, *bare))
         rows.append(row)
         print(f"done {row['scan']} {row['noise_mm']} mm: {row['wall_s']} s", file=sys.stderr, flush=True)
     hard = root / "rect-10m-10mm"
@@ -190,7 +201,7 @@ def main() -> None:
     print("\nCable extraction (issue 13): slices + robust circle fits, tracks linked by KD-tree, "
           f"ends followed along each cable; 20 % dropout, scans from {HEIGHTS_M} m, 0.5° steps; "
           f"min_ring_share {share:g}")
-    print(table(rows, ["scan", "noise_mm", "rows", "cables", "ids_right", "joints", "found_share",
+    print(table(rows, ["scan", "noise_mm", "origins", "rows", "cables", "ids_right", "joints", "found_share",
                        "false_share", "centre_rms_m", "radius_err_max_m", "unsure", "wall_s", "peak_gib"]))
     print("\ngoals: found_share >= 0.98, false_share <= 0.01, centre_rms_m <= 0.01, radius_err_max_m "
           "<= 0.005; 20 M points in <= 60 s and <= 4 GiB on 2 cores")
@@ -199,7 +210,7 @@ def main() -> None:
                r["centre_rms_m"] <= GOALS["centre_rms_m"], r["radius_err_max_m"] <= GOALS["radius_err_max_m"]]
         if r["rows"] >= BIG_POINTS * 0.95:
             met += [r["wall_s"] <= GOALS["big_wall_s"], r["peak_gib"] <= GOALS["big_peak_gib"]]
-        print(f"  {r['scan']} {r['noise_mm']} mm: {sum(met)}/{len(met)} goals met")
+        print(f"  {r['scan']} {r['noise_mm']} mm, origins {r['origins']}: {sum(met)}/{len(met)} goals met")
     print("\nBaseline on the hard cases of the rect 10 m, 10 mm scan: a RANSAC cylinder in a 0.3 m "
           "ball around the true centre (it and its clutter) against the slice-fit centre line")
     print(table(baseline, ["case", "cable", "window_points", "ransac_centre_err_m", "ransac_radius_err_m",

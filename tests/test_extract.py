@@ -2,6 +2,7 @@
 
 The scans are heavier than `scene scan`'s defaults (1 cm range noise, 20 % dropout as NaN rows)
 and short (5 m) to keep the suite fast; the benchmark runs the long and the 20 M-point ones.
+Like `scene scan`'s, each point records the station that saw it; one test drops them.
 They are taken from two mast heights, 0.65 m and 1.15 m: from one height level with a tier (the
 default 0.9 m sits at the middle tier's height) the outer phase hides the two behind it entirely.
 """
@@ -25,7 +26,7 @@ from tendonplan.scene.extract import (
     ScanTooSparse,
     extract_cables,
 )
-from tendonplan.scene.extract_fit import fit_circles, kasa_fit
+from tendonplan.scene.extract_fit import MIN_INCIDENCE_COS, _FitPoints, _model, fit_circles, kasa_fit
 from tendonplan.scene.extract_score import MATCH_M, compare_cables
 from tendonplan.scene.scan import LidarParams, save_cloud_ply
 from tendonplan.scene.scene import Scene, load_cables, load_scene, simulate_scene_scan
@@ -43,7 +44,7 @@ def _scan(kind: str, folder: Path, structure_only: bool = False) -> tuple[np.nda
         scene = Scene("bare", folder / "tunnel.ply", "mesh", (), built.corridor, mesh=built.structure)
     else:
         scene = load_scene(built.write(folder))
-    return simulate_scene_scan(scene, HEAVY, HEIGHTS_M), built.cables
+    return simulate_scene_scan(scene, HEAVY, HEIGHTS_M, origins=True), built.cables
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +73,8 @@ def test_rect_scan_gives_its_cables(rect) -> None:
     assert [c.id for c in found.cables] == sorted(c.id for c in truth)  # L1-A .. R3-C, R2 spare
     assert figures["found_share"] >= 0.98
     assert figures["false_share"] <= 0.01
-    assert figures["centre_rms_m"] <= 0.01
-    assert figures["radius_err_max_m"] <= 0.006
+    assert figures["centre_rms_m"] <= 0.003  # 1.0 mm measured; 4.4 mm without the stations
+    assert figures["radius_err_max_m"] <= 0.003  # 0.9 mm measured; 5.1 mm without them
     drop = next(c for c in found.cables if c.id == "R3-A").xyz
     assert drop[0, 2] == pytest.approx(1.31, abs=0.02) and drop[-1, 2] == pytest.approx(0.91, abs=0.02)
 
@@ -94,8 +95,20 @@ def test_shield_scan_follows_the_bend(shield) -> None:
     figures = compare(found.cables, truth)
     assert [c.id for c in found.cables] == sorted(c.id for c in truth)
     assert figures["found_share"] >= 0.98 and figures["false_share"] <= 0.01
-    assert figures["centre_rms_m"] <= 0.01 and figures["radius_err_max_m"] <= 0.008
+    # the issue's goals are 1 cm and 5 mm; 1.6 mm and 1.2 mm measured (5.5 and 5.9 mm bare)
+    assert figures["centre_rms_m"] <= 0.003 and figures["radius_err_max_m"] <= 0.003
     assert not any(c.joint for c in found.cables)
+
+
+def test_a_bare_cloud_still_gives_the_cables(shield) -> None:
+    """Without the stations (a plain x, y, z cloud) the fits fall back to distances to the
+    circle: every cable still, its radius biased small by the range noise along the rays."""
+    points, truth, with_origins = shield
+    found = extract_cables(points[:, :3])
+    figures = compare(found.cables, truth)
+    assert [c.id for c in found.cables] == [c.id for c in with_origins.cables]
+    assert figures["found_share"] >= 0.98 and figures["false_share"] <= 0.01
+    assert figures["centre_rms_m"] <= 0.01 and 0.003 < figures["radius_err_max_m"] <= 0.008
 
 
 def test_structure_alone_gives_no_cable(tmp_path: Path) -> None:
@@ -138,6 +151,81 @@ def test_robust_circle_fit_is_the_least_squares_minimum() -> None:
     assert ours.centre[0] == pytest.approx(ref.x[:2], abs=1e-4)  # a tenth of a millimetre
     assert ours.radius[0] == pytest.approx(ref.x[2], abs=1e-4)
     assert ours.radius[0] == pytest.approx(0.06, abs=0.003)
+
+
+def _ray_noise_arc(rng: np.random.Generator, n: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+    """A 6 cm jacket at the origin seen from (1.2, 0.4), 1 cm range noise along each ray, its
+    points from -60° to +60° about the view direction (the rest hidden): points and origins."""
+    o = np.array([1.2, 0.4])
+    view = math.atan2(o[1], o[0])
+    centre_to_o = np.linalg.norm(o)
+    half = math.asin(0.06 / centre_to_o)
+    a = rng.uniform(-half, half, 4 * n) + view + math.pi  # rays from o, about the direction to 0
+    u = np.column_stack([np.cos(a), np.sin(a)])
+    b = u @ o
+    t = -b - np.sqrt(b * b - o @ o + 0.06**2)
+    hit = o + t[:, None] * u
+    off_view = (np.arctan2(hit[:, 1], hit[:, 0]) - view + math.pi) % (2 * math.pi) - math.pi
+    seen = np.abs(off_view) <= math.radians(60)
+    t, u = t[seen][:n], u[seen][:n]
+    q = o + (t + rng.normal(0.0, 0.01, len(t)))[:, None] * u
+    return q, np.broadcast_to(o, q.shape).copy()
+
+
+def test_range_residuals_undo_the_bias_of_ray_noise() -> None:
+    """Noise along the rays makes the geometric fit of a one-sided arc small; the range fit
+    with the stations recovers the radius, and it is scipy's minimum of the same residual."""
+    rng = np.random.default_rng(11)
+    q, o = _ray_noise_arc(rng)
+    one = np.zeros(len(q), dtype=int)
+    start = (np.zeros((1, 2)), np.array([0.06]))
+    geometric = fit_circles(q, one, *start, 0.01, iterations=60)
+    ranged = fit_circles(q, one, *start, 0.01, iterations=60, origin=o)
+    assert geometric.radius[0] < 0.06 - 0.005  # the bias: 8.6 mm small at this seed
+    assert ranged.radius[0] == pytest.approx(0.06, abs=0.0015)
+    assert np.linalg.norm(ranged.centre[0]) < 0.0015
+
+    def residual(x: np.ndarray) -> np.ndarray:  # written apart from _model: the entry range
+        u = (q - o) / np.linalg.norm(q - o, axis=1, keepdims=True)
+        e = o - x[:2]
+        b = (u * e).sum(axis=1)
+        disc = b * b - (e * e).sum(axis=1) + x[2] ** 2
+        hits = disc >= (MIN_INCIDENCE_COS * x[2]) ** 2
+        entry = -b - np.sqrt(np.maximum(disc, 0.0))
+        geo = (np.hypot(*(q - x[:2]).T) - x[2]) / MIN_INCIDENCE_COS
+        return np.where(hits, entry - np.linalg.norm(q - o, axis=1), geo)
+
+    ref = least_squares(residual, [0.0, 0.0, 0.06], loss="cauchy", f_scale=0.01, xtol=1e-12, ftol=1e-12)
+    assert ranged.centre[0] == pytest.approx(ref.x[:2], abs=1e-4)
+    assert ranged.radius[0] == pytest.approx(ref.x[2], abs=1e-4)
+
+
+def test_range_residual_derivatives_match_finite_differences() -> None:
+    rng = np.random.default_rng(5)
+    q, o = _ray_noise_arc(rng, 200)
+    o[::3] = np.nan  # points whose origin is not known keep the geometric residual
+    pts = _FitPoints.of(q, np.zeros(len(q), dtype=int), o)
+    centre, radius = np.array([[0.004, -0.003]]), np.array([0.058])
+    _, jac = _model(pts, centre, radius)
+    assert jac is not None
+    h = 1e-7
+    for i, (dc, dr) in enumerate([((h, 0.0), 0.0), ((0.0, h), 0.0), ((0.0, 0.0), h)]):
+        up = _model(pts, centre + np.array(dc), radius + dr, jacobian=False)[0]
+        down = _model(pts, centre - np.array(dc), radius - dr, jacobian=False)[0]
+        fd = (up - down) / (2 * h)
+        smooth = np.abs(fd) < 50  # a point at the grazing switch jumps there
+        assert smooth.mean() > 0.95
+        assert jac[i][smooth] == pytest.approx(fd[smooth], rel=1e-5, abs=1e-6)
+
+
+def test_unknown_origins_fit_as_if_there_were_none() -> None:
+    q, o = _ray_noise_arc(np.random.default_rng(2))
+    one = np.zeros(len(q), dtype=int)
+    start = (np.zeros((1, 2)), np.array([0.05]))
+    bare = fit_circles(q, one, *start, 0.01)
+    unknown = fit_circles(q, one, *start, 0.01, origin=np.full_like(o, np.nan))
+    assert unknown.radius == pytest.approx(bare.radius, abs=1e-15)
+    assert unknown.centre == pytest.approx(bare.centre, abs=1e-15)
 
 
 def test_sparse_and_bad_scans_are_refused(tmp_path: Path) -> None:

@@ -13,7 +13,13 @@ import trimesh
 from tendonplan.cli import main
 from tendonplan.errors import UserInputError
 from tendonplan.scene.cables import Cable, near_cables, tube
-from tendonplan.scene.scan import LidarParams, save_cloud_ply, simulate_lidar, voxelize_cloud
+from tendonplan.scene.scan import (
+    LidarParams,
+    read_cloud_chunks,
+    save_cloud_ply,
+    simulate_lidar,
+    voxelize_cloud,
+)
 from tendonplan.scene.scene import cables_toml, load_scene
 from tendonplan.scene.tunnel import RectTunnelParams, build_scene, rect_tunnel
 
@@ -130,6 +136,58 @@ def test_every_cloud_format_gives_the_same_voxels(tmp_path: Path) -> None:
     assert len(ref) == len(expected)
 
 
+def test_scanner_origins_round_trip_through_ply_and_pcd(tmp_path: Path) -> None:
+    """Each point's station (origin_x, origin_y, origin_z) is read back from binary and ASCII
+    PLY and PCD, wherever the fields sit; without asking, or from a file without them, x, y, z."""
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1, 1, (300, 6)).astype("<f4")
+    pts[::30, :3] = np.nan  # a dropout keeps its station
+    save_cloud_ply(pts, tmp_path / "bin.ply")
+    rows = "\n".join(" ".join(f"{v:.7g}" for v in p) for p in pts[:, [3, 0, 4, 1, 5, 2]])
+    (tmp_path / "ascii.ply").write_text(
+        "ply\nformat ascii 1.0\n" f"element vertex {len(pts)}\n" + "".join(
+            f"property float {n}\n" for n in ("origin_x", "x", "origin_y", "y", "origin_z", "z"))
+        + "end_header\n" + rows + "\n")
+    head = ("VERSION 0.7\nFIELDS x y z intensity origin_x origin_y origin_z\nSIZE 4 4 4 4 4 4 4\n"
+            f"TYPE F F F F F F F\nCOUNT 1 1 1 1 1 1 1\nWIDTH {len(pts)}\nHEIGHT 1\nPOINTS {len(pts)}\n")
+    with_i = np.column_stack([pts[:, :3], np.ones(len(pts)), pts[:, 3:]]).astype("<f4")
+    (tmp_path / "b.pcd").write_bytes((head + "DATA binary\n").encode() + with_i.tobytes())
+    (tmp_path / "a.pcd").write_text(head + "DATA ascii\n" + "\n".join(
+        " ".join(f"{v:.7g}" for v in p) for p in with_i) + "\n")
+    for name in ("bin.ply", "ascii.ply", "b.pcd", "a.pcd"):
+        got = np.vstack(list(read_cloud_chunks(tmp_path / name, with_origins=True)))
+        assert got.shape == (300, 6), name
+        assert np.allclose(got, pts, rtol=1e-6, equal_nan=True), name
+        assert np.vstack(list(read_cloud_chunks(tmp_path / name))).shape == (300, 3), name
+    save_cloud_ply(pts[:, :3], tmp_path / "plain.ply")
+    assert np.vstack(list(read_cloud_chunks(tmp_path / "plain.ply", with_origins=True))).shape == (300, 3)
+    with pytest.raises(ValueError, match=r"\(n, 3\) or \(n, 6\)"):
+        save_cloud_ply(pts[:, :4], tmp_path / "bad.ply")
+
+
+def test_simulated_lidar_records_each_point_s_station() -> None:
+    box = trimesh.creation.box((4, 4, 4))
+    box.invert()
+    stations = np.array([[0.0, 0.0, 0.0], [0.5, -0.3, 0.2]])
+    params = LidarParams(azimuth_step_deg=5, elevation_step_deg=5, range_noise_m=0.01, dropout=0.1)
+    bare = simulate_lidar(box, stations, params)
+    full = simulate_lidar(box, stations, params, origins=True)
+    assert full.shape == (len(bare), 6)
+    assert np.array_equal(full[:, :3], bare, equal_nan=True)  # the same points, noise included
+    per_station = len(bare) // 2
+    assert (full[:per_station, 3:] == stations[0]).all() and (full[per_station:, 3:] == stations[1]).all()
+    ok = np.isfinite(bare).all(axis=1)
+    # each point's range from its own station, less that ray's true range to the box's inner
+    # faces (|x| = 2): the 1 cm range noise and nothing else
+    o, d = full[ok, 3:], full[ok, :3] - full[ok, 3:]
+    ranges = np.linalg.norm(d, axis=1)
+    u = d / ranges[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):  # the axes a ray runs parallel to
+        to_face = np.where(u != 0, (2.0 * np.sign(u) - o) / u, np.inf).min(axis=1)
+    error = ranges - to_face
+    assert abs(error.mean()) < 0.001 and error.std() == pytest.approx(0.01, rel=0.05)
+
+
 def test_simulated_lidar_occludes_and_drops(tmp_path: Path) -> None:
     box = trimesh.creation.box((4, 4, 4))
     box.invert()
@@ -217,6 +275,8 @@ def test_cli_build_scan_show(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["scene", "scan", built["scene"], "-o", str(tmp_path / "s"),
                  "--params", str(lidar)]) == 0
     capsys.readouterr()
+    stations = np.vstack(list(read_cloud_chunks(tmp_path / "s" / "cloud.ply", with_origins=True)))[:, 3:]
+    assert stations.shape[1] == 3 and np.allclose(stations[:, 2], LidarParams().height_m)  # recorded
     assert main(["scene", "show", str(tmp_path / "s" / "scene.toml"), "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["kind"] == "cloud" and shown["points"]["non_finite_dropped"] > 0

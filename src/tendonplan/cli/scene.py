@@ -47,7 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = ssub.add_parser("scan", help="simulated LiDAR scan of a mesh scene into a point-cloud scene",
                         description="Ray-cast the scene from stations along its corridor with range "
                                     "noise, occlusion and dropouts (NaN rows); write DIR/scene.toml, "
-                                    "DIR/cloud.ply and the same cables.")
+                                    "DIR/cloud.ply (each point with the station that saw it: "
+                                    "origin_x, origin_y, origin_z) and the same cables.")
     s.add_argument("scene", type=Path, metavar="SCENE.toml")
     s.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
     s.add_argument("--params", type=Path, help="LiDAR parameters TOML (LidarParams fields)")

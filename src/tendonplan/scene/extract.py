@@ -138,7 +138,9 @@ class Extraction:
 
 
 def load_scan_points(path: Path, params: ExtractParams | None = None) -> tuple[np.ndarray, int]:
-    """Finite points (n, 3) float32 of a cloud file, or sampled from a mesh; and the rows read."""
+    """Finite points (n, 3) float32 of a cloud file, or sampled from a mesh; and the rows read.
+    A cloud that records its scanner origins (scan.ORIGIN_FIELDS) gives (n, 6): each point and
+    its origin (NaN where not known)."""
     params = params or ExtractParams()
     if not path.is_file():
         raise ScanError(f"{path}: file not found")
@@ -153,9 +155,9 @@ def load_scan_points(path: Path, params: ExtractParams | None = None) -> tuple[n
         pts, _ = trimesh.sample.sample_surface(mesh, count, seed=params.seed)
         return np.asarray(pts, dtype=np.float32), count
     parts, read = [], 0
-    for chunk in read_cloud_chunks(path):
+    for chunk in read_cloud_chunks(path, with_origins=True):
         read += len(chunk)
-        parts.append(chunk[np.isfinite(chunk).all(axis=1)].astype(np.float32))
+        parts.append(chunk[np.isfinite(chunk[:, :3]).all(axis=1)].astype(np.float32))
     if read == 0:
         raise ScanError(f"{path}: empty point cloud (no points)")
     pts = np.concatenate(parts) if parts else np.empty((0, 3), np.float32)
@@ -206,7 +208,9 @@ def check_density(points: np.ndarray, params: ExtractParams, where: str) -> floa
 
 def extract_cables(points: np.ndarray, params: ExtractParams | None = None,
                    voltage_kv: float = DEFAULT_VOLTAGE_KV, where: str = "scan") -> Extraction:
-    """Every cable run in the scan `points` (n, 3) (scene frame, m; NaN rows are dropped).
+    """Every cable run in the scan `points` (scene frame, m; rows with NaN in x, y, z are dropped):
+    (n, 3), or (n, 6) with each point's scanner origin in columns 3-5 (NaN where not known),
+    which the circle fits use to take the range noise along each ray.
 
     Raises ScanTooSparse for a scan too sparse to fit circles in, NoCablesFound when nothing
     in it passes for a cable.
@@ -214,13 +218,17 @@ def extract_cables(points: np.ndarray, params: ExtractParams | None = None,
     started = time.perf_counter()
     params = params or ExtractParams()
     pts = np.asarray(points, dtype=np.float32)
-    finite = np.isfinite(pts).all(axis=1)
+    if pts.ndim != 2 or pts.shape[1] not in (3, 6):
+        raise ValueError(f"{where}: points must be (n, 3) or (n, 6) with origins, got {pts.shape}")
+    finite = np.isfinite(pts[:, :3]).all(axis=1)
     if not finite.all():  # a copy only when something is dropped
         pts = pts[finite]
-    spacing = check_density(pts, params, where)
+    xyz = pts[:, :3] if pts.shape[1] == 3 else np.ascontiguousarray(pts[:, :3])
+    origin = np.ascontiguousarray(pts[:, 3:]) if pts.shape[1] == 6 else None
+    spacing = check_density(xyz, params, where)
     rng = np.random.default_rng(params.seed)
-    frame = estimate_frame(pts, rng)
-    scan = _SortedScan.build(pts, frame)
+    frame = estimate_frame(xyz, rng)
+    scan = _SortedScan.build(xyz, frame, origin)
     tracks = _link(_detect(scan, params), params)
     near = _assign(scan, tracks, params)
     sections = _fit_tracks(near, tracks, frame, params)
@@ -253,16 +261,18 @@ class _SortedScan:
     s: np.ndarray  # (n,) float64, increasing
     l: np.ndarray  # (n,) float32
     frame: TunnelFrame
+    origin: np.ndarray | None = None  # (n, 3) float32: where the scanner stood for each point
 
     @staticmethod
-    def build(pts: np.ndarray, frame: TunnelFrame) -> _SortedScan:
+    def build(pts: np.ndarray, frame: TunnelFrame, origin: np.ndarray | None = None) -> _SortedScan:
         s = np.empty(len(pts))
         l = np.empty(len(pts), dtype=np.float32)
         step = 1 << 21  # chunks: the float64 temporaries stay small
         for i in range(0, len(pts), step):
             s[i:i + step], l[i:i + step] = frame.to_tunnel(pts[i:i + step, :2].astype(float))
         order = np.argsort(s, kind="stable")
-        return _SortedScan(pts[order], s[order], l[order], frame)
+        return _SortedScan(pts[order], s[order], l[order], frame,
+                           None if origin is None else origin[order])
 
     def between(self, s0: float, s1: float) -> slice:
         return slice(int(np.searchsorted(self.s, s0)), int(np.searchsorted(self.s, s1)))
@@ -353,6 +363,7 @@ class _Near:
     xyz: np.ndarray  # (n, 3)
     s: np.ndarray
     l: np.ndarray  # across the tunnel: a cheap first cut around a cross-section
+    origin: np.ndarray | None = None  # (n, 3), or None when the scan records none
 
 
 def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_Near]:
@@ -389,14 +400,35 @@ def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_
     out = []
     for idx in per:
         i = np.concatenate(idx) if idx else np.empty(0, dtype=np.intp)
-        out.append(_Near(scan.xyz[i].astype(float), scan.s[i], scan.l[i]))
+        out.append(_Near(scan.xyz[i].astype(float), scan.s[i], scan.l[i],
+                         None if scan.origin is None else scan.origin[i].astype(float)))
     return out
 
 
+@dataclass(frozen=True)
+class _Gathered:
+    """Cross-section points in their planes, about the guessed centres (m)."""
+
+    q: np.ndarray  # (n, 2)
+    group: np.ndarray  # (n,) the cross-section of each
+    origin: np.ndarray | None  # (n, 2): the scanner origins, projected the same way
+
+    @staticmethod
+    def joined(parts: list[_Gathered], sections: list[int]) -> _Gathered:
+        """The parts as one, their cross-sections numbered on (part i has sections[i])."""
+        offsets = np.cumsum([0, *sections[:-1]])
+        origins = [g.origin for g in parts]
+        return _Gathered(np.concatenate([g.q for g in parts]),
+                         np.concatenate([g.group + o for g, o in zip(parts, offsets, strict=True)]),
+                         None if any(o is None for o in origins) else np.concatenate(origins))
+
+
 def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
-            radius: np.ndarray, frame: TunnelFrame, p: ExtractParams) -> tuple[np.ndarray, np.ndarray]:
-    """Points of each cross-section, in its plane (q (n, 2) about the guessed centre), and the
-    cross-section each belongs to; out to twice `gather_m` past the guessed jacket."""
+            radius: np.ndarray, frame: TunnelFrame, p: ExtractParams) -> _Gathered:
+    """Points of each cross-section, in its plane (q about the guessed centre), and the
+    cross-section each belongs to; out to twice `gather_m` past the guessed jacket. A ray
+    from an origin projects on the plane as the line from the origin's projection, and the
+    range noise along it with it."""
     e1, e2 = _plane_basis(tangent)
     # A sloping cable's cross-section spans more of the tunnel axis than a level one's.
     axis = np.column_stack([-frame.left(s)[:, 1], frame.left(s)[:, 0], np.zeros(len(s))])
@@ -406,7 +438,7 @@ def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
     hi = np.searchsorted(near.s, s + reach)
     _, l_c = frame.to_tunnel(centre[:, :2])
     box = radius + 2 * p.gather_m + p.fit_half_length_m
-    qs, groups = [], []
+    qs, groups, origins = [], [], []
     for k in range(len(s)):
         part = slice(lo[k], hi[k])
         z = near.xyz[part, 2]
@@ -420,7 +452,11 @@ def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
             keep = keep[np.linspace(0, len(keep) - 1, MAX_SECTION_POINTS).astype(int)]
         qs.append(q[keep])
         groups.append(np.full(len(keep), k))
-    return np.concatenate(qs), np.concatenate(groups)
+        if near.origin is not None:
+            o = near.origin[part][cut][keep] - centre[k]
+            origins.append(np.column_stack([o @ e1[k], o @ e2[k]]))
+    return _Gathered(np.concatenate(qs), np.concatenate(groups),
+                     np.concatenate(origins) if near.origin is not None else None)
 
 
 @dataclass(frozen=True)
@@ -432,7 +468,7 @@ class _Judged:
     good: np.ndarray
 
 
-def _fit_and_judge(q: np.ndarray, group: np.ndarray, radius0: np.ndarray, toward: np.ndarray,
+def _fit_and_judge(pts: _Gathered, radius0: np.ndarray, toward: np.ndarray,
                    p: ExtractParams, fixed: np.ndarray | None = None) -> _Judged:
     """Robust circle fits of every cross-section, and whether each looks like a jacket.
 
@@ -441,9 +477,12 @@ def _fit_and_judge(q: np.ndarray, group: np.ndarray, radius0: np.ndarray, toward
     corner of the lining or of a rack, which a circle can also touch, shows the side away.
     """
     k = len(radius0)
+    q, group = pts.q, pts.group
     # Only points near the first guess take part in the fit; the wider band is for judging.
     near = np.abs(np.hypot(*q.T) - radius0[group]) <= p.gather_m
-    fits = fit_circles(q[near], group[near], np.zeros((k, 2)), radius0, p.noise_scale_m, fixed)
+    origin = None if pts.origin is None else pts.origin[near]
+    fits = fit_circles(q[near], group[near], np.zeros((k, 2)), radius0, p.noise_scale_m, fixed,
+                       origin=origin)
     res = np.hypot(*(q - fits.centre[group]).T) - fits.radius[group]
     band = 2.5 * p.noise_scale_m
     inlier = np.abs(res) <= band
@@ -521,13 +560,13 @@ def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], fram
     gathered = []
     for near, s, centre, radius in jobs:
         tangent = _tangents(centre)
-        gathered.append((*_gather(near, s, centre, tangent, radius, frame, p), tangent))
+        gathered.append((_gather(near, s, centre, tangent, radius, frame, p), tangent))
     out: list[_Pass] = []
     batch: list[int] = []
     points = 0
-    for i, (q, _, _) in enumerate(gathered):
+    for i, (g, _) in enumerate(gathered):
         batch.append(i)
-        points += len(q)
+        points += len(g.q)
         if points >= FIT_BATCH_POINTS or i == len(jobs) - 1:
             out += _fit_batch([jobs[j] for j in batch], [gathered[j] for j in batch], frame, p, held)
             batch, points = [], 0
@@ -535,20 +574,19 @@ def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], fram
 
 
 def _fit_batch(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]],
-               gathered: list[tuple[np.ndarray, np.ndarray, np.ndarray]], frame: TunnelFrame,
+               gathered: list[tuple[_Gathered, np.ndarray]], frame: TunnelFrame,
                p: ExtractParams, held: bool) -> list[_Pass]:
     """The fits of some jobs' gathered sections at once."""
     offsets = np.cumsum([0] + [len(j[1]) for j in jobs])
-    q = np.concatenate([g[0] for g in gathered])
-    group = np.concatenate([g[1] + o for g, o in zip(gathered, offsets, strict=False)])
+    pts = _Gathered.joined([g for g, _ in gathered], [len(j[1]) for j in jobs])
     s_all = np.concatenate([j[1] for j in jobs])
     centre = np.concatenate([j[2] for j in jobs])
     radius = np.concatenate([j[3] for j in jobs])
-    tangent = np.concatenate([g[2] for g in gathered])
+    tangent = np.concatenate([t for _, t in gathered])
     e1, e2 = _plane_basis(tangent)
     axis = frame.to_scene(s_all, np.zeros(len(s_all)), np.full(len(s_all), frame.mid_z)) - centre
     toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
-    judged = _fit_and_judge(q, group, radius, toward, p, radius if held else None)
+    judged = _fit_and_judge(pts, radius, toward, p, radius if held else None)
     fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
     return [_Pass(fitted[a:b], judged.radius[a:b], judged.rms[a:b], judged.arc_deg[a:b], judged.good[a:b])
             for a, b in itertools.pairwise(offsets)]
@@ -648,7 +686,7 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
             if direction is None:
                 continue
             ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction, jacket))
-    near = _Near(scan.xyz, scan.s, scan.l)
+    near = _Near(scan.xyz, scan.s, scan.l, scan.origin)
     max_misses = max(1, round(p.max_gap_m / p.fit_step_m))
     lo_s, hi_s = scan.s[0], scan.s[-1]
     for _ in range(MAX_GROW_STEPS):
@@ -659,11 +697,11 @@ def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Se
         tangent = np.array([e.tangent for e in live])
         radius = np.array([e.radius for e in live])
         s, _ = scan.frame.to_tunnel(centre[:, :2])
-        q, group = _gather(near, s, centre, tangent, radius, scan.frame, p)
+        gathered = _gather(near, s, centre, tangent, radius, scan.frame, p)
         e1, e2 = _plane_basis(tangent)
         axis = scan.frame.to_scene(s, np.zeros(len(s)), np.full(len(s), scan.frame.mid_z)) - centre
         toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
-        judged = _fit_and_judge(q, group, radius, toward, p, radius)
+        judged = _fit_and_judge(gathered, radius, toward, p, radius)
         fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
         for k, e in enumerate(live):
             if judged.good[k]:

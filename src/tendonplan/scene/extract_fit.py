@@ -48,8 +48,8 @@ def kasa_fit(q: np.ndarray) -> tuple[np.ndarray, float]:
 
 def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: np.ndarray,
                 loss_scale_m: float, fixed_radius: np.ndarray | None = None,
-                iterations: int = 15) -> CircleFits:
-    """Robust geometric circle fits of K groups at once.
+                iterations: int = 15, origin: np.ndarray | None = None) -> CircleFits:
+    """Robust circle fits of K groups at once.
 
     Args:
         q: (n, 2) points (m), each in the plane of its group.
@@ -58,6 +58,9 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
         loss_scale_m: Cauchy scale f: residuals well under it count as squares, far above it
             hardly at all, so stray points from brackets and posts pull little.
         fixed_radius: (K,) radii to hold, or None to fit them.
+        origin: (n, 2) where the scanner stood for each point, in the same plane (NaN rows:
+            not known), or None. A point with an origin is fitted by its range residual, along
+            its ray (see `_ray_model`); the others by their distance to the circle.
     """
     k = len(centre0)
     centre = np.array(centre0, dtype=float)
@@ -65,19 +68,18 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
     n_par = 2 if fixed_radius is not None else 3
     lam = np.full(k, 1e-3)
     converged = np.zeros(k, dtype=bool)
-    x, y = (np.ascontiguousarray(q[:, i], dtype=float) for i in range(2))
-    g = np.asarray(group)
-    cost = _cost(x, y, g, centre, radius, loss_scale_m, k)
+    pts = _FitPoints.of(q, group, origin)
+    cost = _cost(pts, centre, radius, loss_scale_m, k)
     for _ in range(iterations):
         # Only the groups still moving take part: most converge in a few steps, and their
         # points cost as much as the others' (the fits of a 20 M-point scan took 42 s).
-        moving = ~converged[g]
+        moving = ~converged[pts.group]
         if not moving.all():
-            x, y, g = x[moving], y[moving], g[moving]
-        step = _gauss_newton_step(x, y, g, centre, radius, loss_scale_m, k, n_par, lam)
+            pts = pts.subset(moving)
+        step = _gauss_newton_step(pts, centre, radius, loss_scale_m, k, n_par, lam)
         trial_c = centre + step[:, :2]
         trial_r = radius + step[:, 2] if n_par == 3 else radius
-        trial = _cost(x, y, g, trial_c, trial_r, loss_scale_m, k)
+        trial = _cost(pts, trial_c, trial_r, loss_scale_m, k)
         better = (trial <= cost) & ~converged
         # Levenberg-Marquardt damping per group: a step that raises the cost is refused
         centre[better], radius[better] = trial_c[better], trial_r[better]
@@ -94,36 +96,108 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
     return CircleFits(centre, np.abs(radius), rms, converged)
 
 
-def _residuals(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray,
-               radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """dx, dy from each point's centre, its distance rho and residual rho - R."""
-    dx, dy = x - centre[group, 0], y - centre[group, 1]
-    rho = np.sqrt(dx * dx + dy * dy)
-    return dx, dy, rho, rho - radius[group]
+# The least cosine of incidence a range residual is scaled by: at grazing incidence a ray's
+# range says little about where the jacket is, and past it the ray misses the circle.
+MIN_INCIDENCE_COS = 0.3
 
 
-def _cost(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray, radius: np.ndarray,
-          f: float, k: int) -> np.ndarray:
-    res = _residuals(x, y, group, centre, radius)[3]
-    return np.bincount(group, np.log1p((res / f) ** 2), k)
+@dataclass(frozen=True)
+class _FitPoints:
+    """The points of a batch of fits as contiguous columns, with what their rays give: the
+    unit direction u from the origin o, the range measured L, and the factor a geometric
+    residual is scaled by (1 / MIN_INCIDENCE_COS where the origin is known, else 1)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    group: np.ndarray
+    ray: tuple[np.ndarray, ...] | None = None  # ox, oy, ux, uy, L, geometric scale
+
+    @staticmethod
+    def of(q: np.ndarray, group: np.ndarray, origin: np.ndarray | None) -> _FitPoints:
+        x, y = (np.ascontiguousarray(q[:, i], dtype=float) for i in range(2))
+        if origin is None or not np.isfinite(origin).any():
+            return _FitPoints(x, y, np.asarray(group))
+        ox, oy = (np.ascontiguousarray(origin[:, i], dtype=float) for i in range(2))
+        ux, uy = x - ox, y - oy
+        rng = np.maximum(np.hypot(ux, uy), 1e-12)
+        geo_scale = np.where(np.isfinite(rng), 1.0 / MIN_INCIDENCE_COS, 1.0)
+        return _FitPoints(x, y, np.asarray(group), (ox, oy, ux / rng, uy / rng, rng, geo_scale))
+
+    def subset(self, keep: np.ndarray) -> _FitPoints:
+        ray = None if self.ray is None else tuple(a[keep] for a in self.ray)
+        return _FitPoints(self.x[keep], self.y[keep], self.group[keep], ray)
 
 
-def _gauss_newton_step(x: np.ndarray, y: np.ndarray, group: np.ndarray, centre: np.ndarray,
-                       radius: np.ndarray, f: float, k: int, n_par: int, lam: np.ndarray) -> np.ndarray:
+Jacobian = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _model(pts: _FitPoints, centre: np.ndarray, radius: np.ndarray, jacobian: bool = True
+           ) -> tuple[np.ndarray, Jacobian | None]:
+    """Each point's residual and (if asked) its derivatives by the circle's cx, cy and R.
+
+    Without an origin the residual is the distance to the circle, rho - R. With one it is the
+    range residual t - L: L = |q - o| is the range measured, t the range at which the ray from
+    o through q enters the circle.
+
+    A LiDAR's noise lies along its rays, so a jacket seen from one side has points smeared
+    along the view direction. Their distances to the true circle are then skewed (a point at
+    the limb moves along the surface), and the geometric fit of a short arc follows the skew
+    with a smaller circle moved towards the scanner: on the shield scan at 1 cm range noise,
+    the wall-side phases (seen over about 100°) came out 4-5 mm small. The range residual is
+    the maximum-likelihood one for that noise.
+
+    t = -b - sqrt(disc), disc = b² - |o - c|² + R², b = u·(o - c). With h the entry point and
+    cos i = sqrt(disc) / R its cosine of incidence, dt/dc = -(h - c) / sqrt(disc) and
+    dt/dR = -R / sqrt(disc): the geometric derivatives at h, over cos i. Below MIN_INCIDENCE_COS
+    (grazing, or a ray that misses the circle) the point keeps its geometric residual over
+    MIN_INCIDENCE_COS, where the two meet to first order.
+    """
+    g = pts.group
+    cx, cy, r = centre[g, 0], centre[g, 1], radius[g]
+    dx, dy = pts.x - cx, pts.y - cy
+    rho = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-12)
+    res = rho - r
+    if pts.ray is None:
+        return res, ((-dx / rho, -dy / rho, -np.ones_like(rho)) if jacobian else None)
+    ox, oy, ux, uy, rng, geo_scale = pts.ray
+    ex, ey = ox - cx, oy - cy
+    b = ux * ex + uy * ey
+    with np.errstate(invalid="ignore"):  # NaN where the ray misses or the origin is unknown
+        root = np.sqrt(b * b + r * r - ex * ex - ey * ey)
+        on_ray = root >= MIN_INCIDENCE_COS * np.abs(r)
+    t = -b - root
+    res = np.where(on_ray, t - rng, res * geo_scale)
+    if not jacobian:
+        return res, None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv_root = 1.0 / root
+    geo = geo_scale / rho
+    jac = (np.where(on_ray, -(ex + t * ux) * inv_root, -dx * geo),
+           np.where(on_ray, -(ey + t * uy) * inv_root, -dy * geo),
+           np.where(on_ray, -r * inv_root, -geo_scale))
+    return res, jac
+
+
+def _cost(pts: _FitPoints, centre: np.ndarray, radius: np.ndarray, f: float, k: int) -> np.ndarray:
+    res = _model(pts, centre, radius, jacobian=False)[0]
+    return np.bincount(pts.group, np.log1p((res / f) ** 2), k)
+
+
+def _gauss_newton_step(pts: _FitPoints, centre: np.ndarray, radius: np.ndarray, f: float, k: int,
+                       n_par: int, lam: np.ndarray) -> np.ndarray:
     """One damped reweighted Gauss-Newton step (K, 3) for every group (zeros for fixed radii,
     and for groups with no points here)."""
-    dx, dy, rho, res = _residuals(x, y, group, centre, radius)
-    rho = np.maximum(rho, 1e-12)
+    res, jac = _model(pts, centre, radius)
+    assert jac is not None
     w = 1.0 / (1 + (res / f) ** 2)
-    wr, wrr = w / rho, w / (rho * rho)
-    # Jacobian columns -dx/rho, -dy/rho, -1; the weights folded into the products
-    jac = (-dx, -dy, -rho)[:n_par]
+    group = pts.group
     jtj = np.empty((k, n_par, n_par))
     jtr = np.empty((k, n_par))
     for i in range(n_par):
-        jtr[:, i] = np.bincount(group, wr * jac[i] * res, k)
+        wj = w * jac[i]
+        jtr[:, i] = np.bincount(group, wj * res, k)
         for j in range(i, n_par):
-            jtj[:, i, j] = jtj[:, j, i] = np.bincount(group, wrr * jac[i] * jac[j], k)
+            jtj[:, i, j] = jtj[:, j, i] = np.bincount(group, wj * jac[j], k)
     diag = np.einsum("kii->ki", jtj)
     # groups with too few points for a circle (or none) must still solve: a floor on the diagonal
     jtj[:, range(n_par), range(n_par)] += lam[:, None] * diag + 1e-9

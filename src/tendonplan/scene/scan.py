@@ -35,6 +35,10 @@ from tendonplan.errors import UserInputError
 CHUNK = 1 << 20
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".csv", ".txt", ".npy")
+# Where the scanner stood for each point, as PLY vertex properties or PCD fields: range noise
+# lies along the rays, and the cable fits use them (scene/extract_fit.py). A registered scan
+# keeps its stations; a mobile one, its trajectory. NaN where a point's origin is not known.
+ORIGIN_FIELDS = ("origin_x", "origin_y", "origin_z")
 # Voxel keys pack three 21-bit signed indices into one int64 (±1e6 voxels per axis).
 _KEY_BITS = 21
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
@@ -140,17 +144,25 @@ def _unpack(keys: np.ndarray) -> np.ndarray:
     return np.stack(cols, axis=1) - _KEY_OFFSET
 
 
-def read_cloud_chunks(path: Path) -> Iterator[np.ndarray]:
-    """The cloud's x, y, z as float64 arrays of at most CHUNK rows (NaNs kept)."""
+def read_cloud_chunks(path: Path, with_origins: bool = False) -> Iterator[np.ndarray]:
+    """The cloud's x, y, z as float64 arrays of at most CHUNK rows (NaNs kept). With
+    `with_origins`, a PLY or PCD file that records its points' scanner origins (ORIGIN_FIELDS)
+    gives six columns, x, y, z and the origin's; other files still give three."""
     suffix = path.suffix.lower()
     if suffix == ".npy":
         yield from _npy_chunks(path)
     elif suffix == ".ply":
-        yield from _ply_chunks(path)
+        yield from _ply_chunks(path, with_origins)
     elif suffix == ".pcd":
-        yield from _pcd_chunks(path)
+        yield from _pcd_chunks(path, with_origins)
     else:
         yield from _text_chunks(path)
+
+
+def _fields(names: list[str], with_origins: bool) -> tuple[str, ...]:
+    """x, y, z, and the origin's fields when asked for and all present."""
+    xyz = ("x", "y", "z")
+    return xyz + ORIGIN_FIELDS if with_origins and set(ORIGIN_FIELDS) <= set(names) else xyz
 
 
 def _npy_chunks(path: Path) -> Iterator[np.ndarray]:
@@ -164,7 +176,7 @@ def _npy_chunks(path: Path) -> Iterator[np.ndarray]:
         yield np.asarray(arr[i:i + CHUNK, :3], dtype=float)
 
 
-def _text_chunks(path: Path, offset: int = 0, columns: tuple[int, int, int] = (0, 1, 2),
+def _text_chunks(path: Path, offset: int = 0, columns: tuple[int, ...] = (0, 1, 2),
                  rows: int | None = None) -> Iterator[np.ndarray]:
     """Up to `rows` whitespace- or comma-separated rows from byte `offset`; a non-numeric first
     row of a bare text file (offset 0) is its header. Fewer than the `rows` a header promises
@@ -255,23 +267,23 @@ def _ply_header(path: Path) -> _PlyHeader:
                       first_element not in (None, "vertex"))
 
 
-def _ply_chunks(path: Path) -> Iterator[np.ndarray]:
+def _ply_chunks(path: Path, with_origins: bool = False) -> Iterator[np.ndarray]:
     head = _ply_header(path)
     if head.vertex_count == 0:
         return
     if head.before_vertex:
         raise ScanError(f"{path}: the vertex element must come first in the PLY file")
+    names = list(head.vertex_dtype.names or ())
+    fields = _fields(names, with_origins)
     if head.fmt == "ascii":
-        names = list(head.vertex_dtype.names or ())
-        cols = (names.index("x"), names.index("y"), names.index("z"))
+        cols = tuple(names.index(f) for f in fields)
         yield from _text_chunks(path, head.header_bytes, cols, head.vertex_count)
         return
-    yield from _binary_chunks(path, head.header_bytes, head.vertex_dtype, head.vertex_count,
-                              ("x", "y", "z"))
+    yield from _binary_chunks(path, head.header_bytes, head.vertex_dtype, head.vertex_count, fields)
 
 
 def _binary_chunks(path: Path, offset: int, dtype: np.dtype, count: int,
-                   fields: tuple[str, str, str]) -> Iterator[np.ndarray]:
+                   fields: tuple[str, ...]) -> Iterator[np.ndarray]:
     size = path.stat().st_size
     if offset + count * dtype.itemsize > size:
         raise ScanError(f"{path}: file is truncated: header promises {count} points of "
@@ -282,7 +294,7 @@ def _binary_chunks(path: Path, offset: int, dtype: np.dtype, count: int,
         yield np.stack([part[f].astype(float) for f in fields], axis=1)
 
 
-def _pcd_chunks(path: Path) -> Iterator[np.ndarray]:
+def _pcd_chunks(path: Path, with_origins: bool = False) -> Iterator[np.ndarray]:
     header: dict[str, list[str]] = {}
     with path.open("rb") as fh:
         while True:
@@ -307,11 +319,12 @@ def _pcd_chunks(path: Path) -> Iterator[np.ndarray]:
         raise ScanError(f"{path}: malformed PCD header ({exc})") from None
     if not {"x", "y", "z"} <= set(fields):
         raise ScanError(f"{path}: PCD fields lack x, y, z (have {', '.join(fields)})")
+    wanted = _fields(fields, with_origins)
     if mode == "ascii":
         # Columns count fields with COUNT > 1 several times.
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        cols = tuple(int(starts[fields.index(a)]) for a in "xyz")
-        yield from _text_chunks(path, offset, cols, points)  # type: ignore[arg-type]
+        cols = tuple(int(starts[fields.index(a)]) for a in wanted)
+        yield from _text_chunks(path, offset, cols, points)
     elif mode == "binary":
         kinds = {"F": "f", "I": "i", "U": "u"}
         try:
@@ -319,17 +332,21 @@ def _pcd_chunks(path: Path) -> Iterator[np.ndarray]:
                               for f, s, t, c in zip(fields, sizes, types, counts, strict=True)])
         except (KeyError, TypeError, ValueError) as exc:
             raise ScanError(f"{path}: unsupported PCD field types ({exc})") from None
-        yield from _binary_chunks(path, offset, dtype, points, ("x", "y", "z"))
+        yield from _binary_chunks(path, offset, dtype, points, wanted)
     else:
         raise ScanError(f"{path}: PCD DATA {mode!r} is not supported; save it as ascii or binary")
 
 
 def save_cloud_ply(points: np.ndarray, path: Path) -> None:
-    """Write points as a binary little-endian PLY with float32 x, y, z (NaN rows kept)."""
+    """Write points (n, 3), or (n, 6) with each point's scanner origin, as a binary
+    little-endian PLY of float32 x, y, z (and ORIGIN_FIELDS); NaN rows kept."""
     pts = np.ascontiguousarray(points, dtype="<f4")
+    names = ("x", "y", "z") + (ORIGIN_FIELDS if pts.shape[1] == 6 else ())
+    if pts.ndim != 2 or pts.shape[1] != len(names):
+        raise ValueError(f"points must be (n, 3) or (n, 6), got {pts.shape}")
     header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(pts)}\nproperty float x\nproperty float y\nproperty float z\n"
-              "end_header\n").encode("ascii")
+              f"element vertex {len(pts)}\n" + "".join(f"property float {n}\n" for n in names)
+              + "end_header\n").encode("ascii")
     with path.open("wb") as fh:
         fh.write(header)
         fh.write(pts.tobytes())
@@ -358,9 +375,10 @@ RAY_SCRATCH_BYTES = 320
 POINT_BYTES = 64
 
 
-def _scan_memory(p: LidarParams, stations: int = 1) -> tuple[float, str]:
+def _scan_memory(p: LidarParams, stations: int = 1, origins: bool = False) -> tuple[float, str]:
     rays = p.rays_per_station()
-    return rays * (RAY_SCRATCH_BYTES + stations * POINT_BYTES), f"{stations} station(s) of {rays:.3g} rays"
+    point = POINT_BYTES * (2 if origins else 1)  # the origins double each point's columns
+    return rays * (RAY_SCRATCH_BYTES + stations * point), f"{stations} station(s) of {rays:.3g} rays"
 
 
 @dataclass(frozen=True)
@@ -398,11 +416,13 @@ class LidarParams(Checked):
         return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
 
 
-def simulate_lidar(mesh: trimesh.Trimesh, stations: np.ndarray, params: LidarParams) -> np.ndarray:
+def simulate_lidar(mesh: trimesh.Trimesh, stations: np.ndarray, params: LidarParams,
+                   origins: bool = False) -> np.ndarray:
     """Points a LiDAR at each station (n, 3) would return from `mesh`: first hits (occlusion),
-    range noise, the max range, and dropouts as NaN rows. A scan that would not fit in memory
-    is refused before the first ray."""
-    complaint = memory_complaint(*_scan_memory(params, len(stations)))
+    range noise, the max range, and dropouts as NaN rows; with `origins`, (n, 6): each point
+    and the station that saw it. A scan that would not fit in memory is refused before the
+    first ray."""
+    complaint = memory_complaint(*_scan_memory(params, len(stations), origins))
     if complaint is not None:
         raise ScanError(f"simulated scan (stations x rays) {complaint}; raise station_spacing_m, "
                         "azimuth_step_deg or elevation_step_deg")
@@ -411,14 +431,14 @@ def simulate_lidar(mesh: trimesh.Trimesh, stations: np.ndarray, params: LidarPar
     directions = params.directions()
     out = []
     for origin in stations:
-        origins = np.broadcast_to(origin, directions.shape)
-        hits, ray, _ = caster.intersects_location(origins, directions, multiple_hits=False)
+        starts = np.broadcast_to(origin, directions.shape)
+        hits, ray, _ = caster.intersects_location(starts, directions, multiple_hits=False)
         rng_m = np.linalg.norm(hits - origin, axis=1)
         keep = rng_m <= params.max_range_m
         rng_m = rng_m[keep] + rng.normal(0.0, params.range_noise_m, keep.sum())
         points = origin + directions[ray[keep]] * rng_m[:, None]
         points[rng.random(len(points)) < params.dropout] = np.nan
-        out.append(points)
+        out.append(np.column_stack([points, np.broadcast_to(origin, points.shape)]) if origins else points)
     return np.vstack(out)
 
 

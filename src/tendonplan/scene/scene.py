@@ -423,10 +423,11 @@ def corridor_stations(corridor: Corridor, spacing_m: float, height_m: float) -> 
 
 
 def simulate_scene_scan(scene: Scene, params: LidarParams | None = None,
-                        heights_m: tuple[float, ...] | None = None) -> np.ndarray:
+                        heights_m: tuple[float, ...] | None = None, origins: bool = False) -> np.ndarray:
     """The points (n, 3) of a simulated LiDAR scan of a mesh scene, from stations along its corridor
     at params.height_m, or at each of `heights_m` in turn (a mast moved up between passes: one
-    height level with a tier sees only the outer cable of it)."""
+    height level with a tier sees only the outer cable of it). With `origins`, (n, 6): each
+    point and the station that saw it; the points are the same either way."""
     params = params or LidarParams()
     if scene.kind != "mesh":
         raise SceneError(f"{scene.source}: a simulated scan needs a mesh scene, this one is a cloud")
@@ -435,14 +436,16 @@ def simulate_scene_scan(scene: Scene, params: LidarParams | None = None,
     parts = []
     for k, h in enumerate(heights_m or (params.height_m,)):
         stations = corridor_stations(scene.corridor, params.station_spacing_m, h)
-        parts.append(simulate_lidar(mesh, stations, replace(params, height_m=h, seed=params.seed + k)))
+        parts.append(simulate_lidar(mesh, stations, replace(params, height_m=h, seed=params.seed + k),
+                                    origins))
     return np.vstack(parts)
 
 
 def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
     """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
-    DIR/scene.toml, DIR/cloud.ply and the same cables."""
-    points = simulate_scene_scan(scene, params)
+    DIR/scene.toml, DIR/cloud.ply (each point with its station, as a real scan records it) and
+    the same cables."""
+    points = simulate_scene_scan(scene, params, origins=True)
     with atomic_path(directory / "cloud.ply") as tmp:
         save_cloud_ply(points, tmp)
     spec = SceneSpec(scan_scene_name(scene), GeometrySpec(cloud="cloud.ply"), "cables.toml",

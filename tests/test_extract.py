@@ -494,3 +494,36 @@ def test_weak_candidates_find_the_shields_hidden_phases_at_low_noise(tmp_path: P
     strong_only = extract_cables(points, ExtractParams(weak_ring_share=0.33))
     missed = {c.id for c in built.cables} - {c.id for c in strong_only.cables}
     assert compare(strong_only.cables, built.cables)["found_share"] < 0.9, missed
+
+
+def test_a_track_does_not_coast_on_its_slope_onto_the_next_cable() -> None:
+    """At the rect's drop a track's last circles stepped across (rack-edge circles beside its
+    jacket) and, 0.4 m on, its slope carried it onto the next cable: 16 cables for 15 at 10 mm
+    noise. Past one slab a track's prediction holds its position."""
+    from tendonplan.scene.extract import _link
+
+    def circle(l: float, z: float) -> np.ndarray:
+        return np.array([l, z, 0.06, 0.5])
+
+    slabs = []
+    for k in range(17):
+        s = 0.05 + 0.1 * k
+        here = []
+        if k <= 10:
+            here.append(circle(-0.85, 1.31))
+        elif k in (11, 12):
+            here.append(circle(-0.85 + (0.04 if k == 11 else 0.08), 1.30))  # stepping across
+        if k <= 14:
+            here.append(circle(-0.65, 1.31))  # the neighbour, unseen where it starts to drop
+        if k == 16:
+            here.append(circle(-0.66, 1.27))
+        slabs.append((s, np.array(here).reshape(-1, 4)))
+    tracks = _link(slabs, ExtractParams())
+    track = next(t for t in tracks if abs(t.lzr[0][0] + 0.85) < 1e-9)
+    assert track.s[-1] == pytest.approx(1.25) and track.lzr[-1][0] == pytest.approx(-0.77)
+    neighbour = next(t for t in tracks if abs(t.lzr[0][0] + 0.65) < 1e-9)
+    assert neighbour.lzr[-1][:2] == pytest.approx([-0.66, 1.27])
+    # with the slope followed over the whole gap (a slab as long as it), it takes the neighbour's
+    coasting = _link(slabs, ExtractParams(slab_step_m=1.0, min_length_m=0.5))
+    strayed = next(t for t in coasting if abs(t.lzr[0][0] + 0.85) < 1e-9)
+    assert strayed.lzr[-1][0] == pytest.approx(-0.66)

@@ -301,8 +301,12 @@ class _Track:
     lzr: list[np.ndarray]
     slope: np.ndarray  # (dl/ds, dz/ds)
 
-    def predict(self, s: float) -> np.ndarray:
-        return self.lzr[-1][:2] + self.slope * (s - self.s[-1])
+    def predict(self, s: float, reach_m: float) -> np.ndarray:
+        """Where the track goes on to at s: its slope followed for at most reach_m past its last
+        circle. Further on, across an occlusion, a slope set by a few noisy circles leads
+        astray: at a drop of the 10 m rect scan one track's slope, taken from rack-edge circles
+        beside its jacket, carried it 0.4 m on to the next cable's circles."""
+        return self.lzr[-1][:2] + self.slope * min(s - self.s[-1], reach_m)
 
 
 def _link(slabs: list[tuple[float, np.ndarray]], p: ExtractParams) -> list[_Track]:
@@ -318,7 +322,7 @@ def _link(slabs: list[tuple[float, np.ndarray]], p: ExtractParams) -> list[_Trac
         taken = np.zeros(len(circles), dtype=bool)
         if len(circles) and open_:
             tree = cKDTree(circles[:, :2])
-            pred = np.array([t.predict(s) for t in open_])
+            pred = np.array([t.predict(s, p.slab_step_m) for t in open_])
             gate = np.full(len(open_), p.link_gate_m)
             dist, idx = tree.query(pred, k=min(3, len(circles)), distance_upper_bound=float(gate.max()))
             dist, idx = np.atleast_2d(dist.T).T.reshape(len(open_), -1), idx.reshape(len(open_), -1)

@@ -139,3 +139,23 @@ def test_mount_and_carrier_pose_must_agree(scene_toml: Path) -> None:
     world.set_base(CarrierPose(4.0, 0.0, 0.0))  # moved the carrier but not the robot
     with pytest.raises(ValueError, match="on_carrier"):
         ik.solve([4.7, 0.5864, 1.2464], [0.0, 0.7071, 0.7071])
+
+
+def test_the_obstacle_witness_is_the_same_for_an_octree_and_a_box() -> None:
+    """coal returns an OcTree's witness first, whatever the argument order (fcl issue #504);
+    the clearance planes must take the obstacle's point and the normal towards the section
+    either way: a capsule beside a 0.2 m cube, the cube as a box and as 1 cm voxels."""
+    import coal
+
+    from tendonplan.plan.ik_clearance import _obstacle_witness
+
+    cells = np.mgrid[-0.1:0.1:0.01, -0.1:0.1:0.01, -0.1:0.1:0.01].reshape(3, -1).T + 0.005
+    centre, axis = np.array([0.3, 0.05, 0.0]), np.array([0.0, 0.0, 1.0])
+    capsule, at = coal.Capsule(0.02, 0.2), coal.Transform3s(np.eye(3), centre)
+    for obstacle in (coal.Box(0.2, 0.2, 0.2), coal.makeOctree(cells, 0.01)):
+        res = coal.DistanceResult()
+        d = coal.distance(capsule, at, obstacle, coal.Transform3s(), coal.DistanceRequest(), res)
+        foot, normal = _obstacle_witness(res, centre, axis, 0.1)
+        assert d == pytest.approx(0.18, abs=1e-9)
+        assert foot[0] == pytest.approx(0.1, abs=1e-9)  # on the cube's +x face
+        assert normal == pytest.approx([1.0, 0.0, 0.0], abs=1e-9)  # from the cube to the capsule

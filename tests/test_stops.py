@@ -17,13 +17,14 @@ from tendonplan.config import ParamError
 from tendonplan.errors import UserInputError
 from tendonplan.plan.carrier import CarrierParams, candidate_stops, check_tilt, mast_heights
 from tendonplan.plan.coverage import GridParams, coverage
-from tendonplan.plan.ik import pose_verdict
+from tendonplan.plan.ik import IKSolver, pose_verdict
 from tendonplan.plan.stop_plan import plan_stops
-from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus
+from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus, solve_viewpoint
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
 from tendonplan.robot import paper_arm_robot
 from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
+from tendonplan.scene.scene import write_scan_scene
 
 CABLE = "L3-C"  # the right rack's top-tier inner cable: the demo's, reachable from upright stops
 # A small, fast search: 2 m of corridor at 1 m steps, two mast heights, two tilts, 2 yaws; small
@@ -155,6 +156,31 @@ def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) ->
                             acceptance_deg=preset.probe.acceptance_deg) == ("solved", "")
         assert not world.collides(o.q)
         np.testing.assert_allclose(arm.state(o.q).probe_axis, o.probe_axis, atol=1e-12)
+
+
+def test_the_scan_of_the_scene_solves_what_its_mesh_solves(small_plan, tmp_path: Path) -> None:
+    """The scene-aware IK on a scan of the same tunnel (its structure an OcTree of 2 cm voxels),
+    seeded at each answer of the mesh plan: wherever that answer is still clear of the scan's
+    voxels, which stand a centimetre or two proud of the surfaces, the IK solves it. With the
+    OcTree's witness points taken in coal's order it solved 3 of the 26 (issue 10, item 6)."""
+    scene, preset, plan = small_plan
+    scan = load_scene(write_scan_scene(scene, tmp_path / "scan"))
+    assert scan.kind == "cloud"
+    poses = {s.id: s.pose for s in plan.stops}
+    reached = [o for o in plan.outcomes if o.status is ViewpointStatus.REACHED]
+    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scan, poses[reached[0].stop],
+                                           params=preset.clearance)
+    ik = IKSolver(arm, preset.ik, collision=world)
+    clear = solved = 0
+    for o in reached:
+        ik.set_base(poses[o.stop])
+        if world.collides(o.q):
+            continue
+        clear += 1
+        res = solve_viewpoint(ik, o.viewpoint, preset.probe.contact_force_n, preset.probe.acceptance_deg, o.q)
+        solved += res.solved
+    assert clear >= 0.8 * len(reached)  # 24 of 26 measured
+    assert solved >= 0.9 * clear  # 23 of 24 measured
 
 
 def test_every_viewpoint_has_one_outcome_and_every_unreached_one_a_reason(small_plan) -> None:

@@ -171,14 +171,39 @@ class ClearanceRows:
                 dist = coal.distance(self._shapes[s], tf, geometry, placement, req, res)
                 if s in self._round:
                     blocked = min(blocked, dist - margin)
-                normal = -np.asarray(res.normal, float)  # coal's points from the section outwards
+                foot, normal = _obstacle_witness(res, pose.act(sec.centre), pose.rotation @ sec.axis,
+                                                 sec.half_length)
                 if not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 0.5:
                     continue
                 normal /= np.linalg.norm(normal)
-                foot = np.asarray(res.getNearestPoint2(), float)
                 out[s, k, :3] = normal
                 out[s, k, 3] = normal @ foot + sec.sweep + margin + buffer_m
         return out, blocked
+
+
+def _obstacle_witness(res: coal.DistanceResult, centre: np.ndarray, axis: np.ndarray, half_length: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacle's nearest point and the unit normal from it towards the section.
+
+    coal gives the witness points in the order of its arguments (section, obstacle) and the
+    normal from the first to the second, except against an OcTree: there the first point is
+    always on the octree and the normal points the other way (fcl issue #504, still so in coal
+    3). Taken as they come, every plane of a scan scene's structure lay on the wrong side, and
+    the IK failed from seeds the exact check accepts: 3 of 26 of a mesh scene's answers solved
+    on its own scan. So the section's witness is told by geometry: it is the one nearer the
+    section's axis segment (on its surface it lies within r + ρ of it; the obstacle's, a
+    distance d beyond that surface, lies farther).
+    """
+    p1, p2 = (np.asarray(p, float) for p in (res.getNearestPoint1(), res.getNearestPoint2()))
+    normal = -np.asarray(res.normal, float)
+    if _to_segment(p2, centre, axis, half_length) < _to_segment(p1, centre, axis, half_length):
+        return p1, -normal
+    return p2, normal
+
+
+def _to_segment(p: np.ndarray, centre: np.ndarray, axis: np.ndarray, half_length: float) -> float:
+    t = float(np.clip((p - centre) @ axis, -half_length, half_length))
+    return float(np.linalg.norm(p - centre - t * axis))
 
 
 def _align_z(axis: np.ndarray) -> np.ndarray:

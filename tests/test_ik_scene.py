@@ -144,7 +144,9 @@ def test_mount_and_carrier_pose_must_agree(scene_toml: Path) -> None:
 def test_the_obstacle_witness_is_the_same_for_an_octree_and_a_box() -> None:
     """coal returns an OcTree's witness first, whatever the argument order (fcl issue #504);
     the clearance planes must take the obstacle's point and the normal towards the section
-    either way: a capsule beside a 0.2 m cube, the cube as a box and as 1 cm voxels."""
+    either way: a capsule beside a 0.2 m cube and one into it, the cube as a box and as 1 cm
+    voxels. (Told apart by position alone, the overlapping box's witnesses swapped, and the
+    inspect test job's plan changed.)"""
     import coal
 
     from tendonplan.plan.ik_clearance import _obstacle_witness
@@ -155,7 +157,15 @@ def test_the_obstacle_witness_is_the_same_for_an_octree_and_a_box() -> None:
     for obstacle in (coal.Box(0.2, 0.2, 0.2), coal.makeOctree(cells, 0.01)):
         res = coal.DistanceResult()
         d = coal.distance(capsule, at, obstacle, coal.Transform3s(), coal.DistanceRequest(), res)
-        foot, normal = _obstacle_witness(res, centre, axis, 0.1)
+        foot, normal = _obstacle_witness(res, obstacle, centre, axis, 0.1)
         assert d == pytest.approx(0.18, abs=1e-9)
         assert foot[0] == pytest.approx(0.1, abs=1e-9)  # on the cube's +x face
         assert normal == pytest.approx([1.0, 0.0, 0.0], abs=1e-9)  # from the cube to the capsule
+        # 5 mm into the cube (an IK answer that collides sets the next planes): the same sides
+        inside = np.array([0.115, 0.05, 0.0])
+        res = coal.DistanceResult()
+        d = coal.distance(capsule, coal.Transform3s(np.eye(3), inside), obstacle, coal.Transform3s(),
+                          coal.DistanceRequest(), res)
+        foot, normal = _obstacle_witness(res, obstacle, inside, axis, 0.1)
+        assert d < 0.0 and foot[0] == pytest.approx(0.1, abs=1e-9)
+        assert normal[0] > 0.8  # out of the cube (the octree's voxel corner tilts it by 34°)

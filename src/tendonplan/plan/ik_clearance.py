@@ -171,8 +171,8 @@ class ClearanceRows:
                 dist = coal.distance(self._shapes[s], tf, geometry, placement, req, res)
                 if s in self._round:
                     blocked = min(blocked, dist - margin)
-                foot, normal = _obstacle_witness(res, pose.act(sec.centre), pose.rotation @ sec.axis,
-                                                 sec.half_length)
+                foot, normal = _obstacle_witness(res, geometry, pose.act(sec.centre),
+                                                 pose.rotation @ sec.axis, sec.half_length)
                 if not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 0.5:
                     continue
                 normal /= np.linalg.norm(normal)
@@ -181,8 +181,8 @@ class ClearanceRows:
         return out, blocked
 
 
-def _obstacle_witness(res: coal.DistanceResult, centre: np.ndarray, axis: np.ndarray, half_length: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def _obstacle_witness(res: coal.DistanceResult, obstacle: coal.CollisionGeometry, centre: np.ndarray,
+                      axis: np.ndarray, half_length: float) -> tuple[np.ndarray, np.ndarray]:
     """The obstacle's nearest point and the unit normal from it towards the section.
 
     coal gives the witness points in the order of its arguments (section, obstacle) and the
@@ -190,15 +190,18 @@ def _obstacle_witness(res: coal.DistanceResult, centre: np.ndarray, axis: np.nda
     always on the octree and the normal points the other way (fcl issue #504, still so in coal
     3). Taken as they come, every plane of a scan scene's structure lay on the wrong side, and
     the IK failed from seeds the exact check accepts: 3 of 26 of a mesh scene's answers solved
-    on its own scan. So the section's witness is told by geometry: it is the one nearer the
-    section's axis segment (on its surface it lies within r + ρ of it; the obstacle's, a
-    distance d beyond that surface, lies farther).
+    on its own scan. Apart, the section's witness is the one nearer the section's axis segment
+    (on its surface it lies within r + ρ of it, the obstacle's a distance d beyond that
+    surface), whatever coal's order; in contact or overlap (d ≤ 0) nothing tells them apart
+    by position, and the octree's known order decides.
     """
     p1, p2 = (np.asarray(p, float) for p in (res.getNearestPoint1(), res.getNearestPoint2()))
     normal = -np.asarray(res.normal, float)
-    if _to_segment(p2, centre, axis, half_length) < _to_segment(p1, centre, axis, half_length):
-        return p1, -normal
-    return p2, normal
+    if res.min_distance > 0.0:
+        swapped = _to_segment(p2, centre, axis, half_length) < _to_segment(p1, centre, axis, half_length)
+    else:
+        swapped = isinstance(obstacle, coal.OcTree)
+    return (p1, -normal) if swapped else (p2, normal)
 
 
 def _to_segment(p: np.ndarray, centre: np.ndarray, axis: np.ndarray, half_length: float) -> float:

@@ -1,7 +1,7 @@
 """The stops stage against a brute-force reference: wall time, IK calls, coverage; time vs length.
 
     .venv/bin/python benchmarks/stops.py [--length 4] [--cables L1-C,L2-A,R3-B] [--grid coarse]
-        [--preset default] [--max-ik-calls N] [--scaling 4,8] [--no-brute] [--full]
+        [--preset default] [--max-ik-calls N] [--scaling 4,8] [--no-brute] [--scan 0.02,0.01] [--full]
 
 What is measured, on the built-in `rect` tunnel (issue 10, "Performance"):
 
@@ -20,6 +20,9 @@ What is measured, on the built-in `rect` tunnel (issue 10, "Performance"):
    lose at most 1 point of it and must be ≥ 10× faster.
 3. Scaling (`--scaling`): the map-driven run alone at several tunnel lengths (all cables), wall
    time per metre: about constant if the stage is linear in length.
+4. Scans (`--scan 0.02,0.01`): the map-driven run on the comparison's mesh and on its simulated
+   scan (`scene scan`'s LiDAR defaults, the cloud voxelised at each size given): the coverage on
+   the scan must be within 2 points of the mesh's (issue 10, item 6).
 
 The full issue sizes (`--full`: 10 m, all 15 cables, the comparison on the coarse grid, scaling
 at 10, 20, 40 m on the preset's own grid) take hours on a 2-core machine; the default (4 m,
@@ -55,7 +58,7 @@ from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.scene import build_scene
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
-from tendonplan.scene.scene import Scene, load_scene
+from tendonplan.scene.scene import Scene, load_scene, write_scan_scene
 
 DEFAULT_CABLES = "L1-C,R3-B"  # left bottom nearest the corridor; right top, whose drop bends down
 # The coarse candidate grid: 1 m stations on the centre line, one mast height, two yaws, 3 tilts.
@@ -256,6 +259,36 @@ def scaling(robot: Robot, lengths: Sequence[float], args: argparse.Namespace, gr
         print(f"\n- seconds per metre, longest / shortest: {per_m[-1] / per_m[0]:.2f} (1.0 = linear)")
 
 
+MAX_SCAN_LOSS_POINTS = 2.0
+
+
+def scans(robot: Robot, case: Case, voxels_m: Sequence[float], directory: Path) -> None:
+    """The map-driven stage on the mesh and on its simulated scan at each voxel size."""
+    print("\n### The same job on the scan of the tunnel\n")
+    print("| scene | voxel m | structure voxels | wall s | IK calls | stops | coverage % | points from mesh |"
+          "\n|---|---:|---:|---:|---:|---:|---:|---:|")
+    rows = [("mesh", None, case.scene)]
+    for voxel in voxels_m:
+        scan = write_scan_scene(case.scene, directory / f"scan_{voxel:g}", voxel_m=voxel)
+        rows.append(("scan", voxel, load_scene(scan)))
+    mesh_cov = None
+    for name, voxel, scene in rows:
+        cables = [c for c in scene.cables if c.id in {k.id for k in case.cables}]
+        t0 = time.perf_counter()
+        plan = plan_stops(robot, scene, case.preset, cables=cables, params=case.params,
+                          capability=case.preset.capability)
+        wall = time.perf_counter() - t0
+        cov = 100 * plan.coverage.total
+        mesh_cov = cov if mesh_cov is None else mesh_cov
+        count = "" if scene.voxels is None else str(len(scene.voxels))
+        print(f"| {name} | {'' if voxel is None else f'{voxel:g}'} | {count} | {wall:.1f} | "
+              f"{plan.counts['ik_calls']} | {len(plan.stops)} | {cov:.2f} | {cov - mesh_cov:+.2f} |",
+              flush=True)
+        if voxel is not None:
+            print(f"  (scan at {voxel:g} m: {_met(abs(cov - mesh_cov) <= MAX_SCAN_LOSS_POINTS)}, "
+                  f"goal within {MAX_SCAN_LOSS_POINTS:g} points)")
+
+
 def carrier_overrides(args: argparse.Namespace) -> dict[str, object]:
     out: dict[str, object] = {}
     if args.stop_step is not None:
@@ -279,6 +312,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--stop-step", type=float, default=None, help="override [carrier] stop_step_m (m)")
     p.add_argument("--tilts", default=None, help="override [carrier] tilts_deg, e.g. 0,90,-90")
     p.add_argument("--no-brute", action="store_true", help="skip the comparison (scaling only)")
+    p.add_argument("--scan", default="", metavar="VOXELS",
+                   help="voxel sizes (m) of the same job on the tunnel's simulated scan: 0.02,0.01")
     p.add_argument("--full", action="store_true",
                    help="the issue's sizes: 10 m, all cables, scaling at 10,20,40 m (hours)")
     args = p.parse_args(argv)
@@ -305,6 +340,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             brute = brute_force(robot, case)
             print(table([full, lean, brute]) + "\n")
             print("\n".join(ratio_lines(full, lean, brute)), flush=True)
+        voxels = [float(x) for x in args.scan.split(",") if x.strip()]
+        if voxels:
+            case = make_case(args.length, args.cables, args.preset, args.grid, args.max_ik_calls, directory,
+                             carrier_overrides(args))
+            warm_maps(robot, case.preset)
+            scans(robot, case, voxels, directory)
         lengths = [float(x) for x in args.scaling.split(",") if x.strip()]
         if lengths:
             scaling(robot, lengths, args, args.scaling_grid, directory)

@@ -441,13 +441,14 @@ def simulate_scene_scan(scene: Scene, params: LidarParams | None = None,
     return np.vstack(parts)
 
 
-def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None) -> Path:
+def write_scan_scene(scene: Scene, directory: Path, params: LidarParams | None = None,
+                     voxel_m: float = GeometrySpec.voxel_m) -> Path:
     """Scan a mesh scene with the simulated LiDAR from stations along its corridor; write
-    DIR/scene.toml, DIR/cloud.ply (each point with its station, as a real scan records it) and
-    the same cables."""
+    DIR/scene.toml (its cloud voxelised at voxel_m), DIR/cloud.ply (each point with its station,
+    as a real scan records it) and the same cables."""
     points = simulate_scene_scan(scene, params, origins=True)
     with atomic_path(directory / "cloud.ply") as tmp:
         save_cloud_ply(points, tmp)
-    spec = SceneSpec(scan_scene_name(scene), GeometrySpec(cloud="cloud.ply"), "cables.toml",
+    spec = SceneSpec(scan_scene_name(scene), GeometrySpec(cloud="cloud.ply", voxel_m=voxel_m), "cables.toml",
                      scene.corridor)
     return write_scene(directory, spec, scene.cables)

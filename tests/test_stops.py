@@ -17,9 +17,9 @@ from tendonplan.config import ParamError
 from tendonplan.errors import UserInputError
 from tendonplan.plan.carrier import CarrierParams, candidate_stops, check_tilt, mast_heights
 from tendonplan.plan.coverage import GridParams, coverage
-from tendonplan.plan.ik import IKSolver, pose_verdict
+from tendonplan.plan.ik import pose_verdict
 from tendonplan.plan.stop_plan import plan_stops
-from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus, solve_viewpoint
+from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
 from tendonplan.robot import paper_arm_robot
@@ -114,13 +114,17 @@ def test_the_weights_share_out_the_area_the_footprints_cover(scene_toml: Path) -
 
 
 @pytest.fixture(scope="module")
-def small_plan(scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.TempPathFactory):
+def maps_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("maps")
+
+
+@pytest.fixture(scope="module")
+def small_plan(scene_toml: Path, small_preset: Path, maps_dir: Path):
     scene = load_scene(scene_toml)
     cables = [c for c in scene.cables if c.id == CABLE]
     preset = load_preset(small_preset)
     return scene, preset, plan_stops(paper_arm_robot(), scene, preset, cables=cables,
-                                     params=preset.stops, capability=preset.capability,
-                                     cache_dir=tmp_path_factory.mktemp("maps"))
+                                     params=preset.stops, capability=preset.capability, cache_dir=maps_dir)
 
 
 def test_the_sample_gap_reaches_the_pairs_the_stage_tries(scene_toml: Path, small_preset: Path,
@@ -158,29 +162,21 @@ def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) ->
         np.testing.assert_allclose(arm.state(o.q).probe_axis, o.probe_axis, atol=1e-12)
 
 
-def test_the_scan_of_the_scene_solves_what_its_mesh_solves(small_plan, tmp_path: Path) -> None:
-    """The scene-aware IK on a scan of the same tunnel (its structure an OcTree of 2 cm voxels),
-    seeded at each answer of the mesh plan: wherever that answer is still clear of the scan's
-    voxels, which stand a centimetre or two proud of the surfaces, the IK solves it. With the
-    OcTree's witness points taken in coal's order it solved 3 of the 26 (issue 10, item 6)."""
+def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir: Path,
+                                                           tmp_path: Path) -> None:
+    """Issue 10, item 6: the same job on a simulated scan of the tunnel (`scene scan`'s LiDAR, its
+    structure an OcTree of 1 cm voxels) covers within 2 points of the mesh: 10.43 % against
+    12.05 % measured. With the OcTree's witness points taken in coal's order (fcl issue #504)
+    the IK's clearance planes faced the wrong way and it covered 1.6 %. At the default 2 cm
+    voxels, which stand up to 2 cm proud of the surfaces, this job loses 1.6-3.5 points over
+    four seeds; benchmarks/stops.py --scan measures a larger job (0.5 points at 2 cm)."""
     scene, preset, plan = small_plan
-    scan = load_scene(write_scan_scene(scene, tmp_path / "scan"))
-    assert scan.kind == "cloud"
-    poses = {s.id: s.pose for s in plan.stops}
-    reached = [o for o in plan.outcomes if o.status is ViewpointStatus.REACHED]
-    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scan, poses[reached[0].stop],
-                                           params=preset.clearance)
-    ik = IKSolver(arm, preset.ik, collision=world)
-    clear = solved = 0
-    for o in reached:
-        ik.set_base(poses[o.stop])
-        if world.collides(o.q):
-            continue
-        clear += 1
-        res = solve_viewpoint(ik, o.viewpoint, preset.probe.contact_force_n, preset.probe.acceptance_deg, o.q)
-        solved += res.solved
-    assert clear >= 0.8 * len(reached)  # 24 of 26 measured
-    assert solved >= 0.9 * clear  # 23 of 24 measured
+    scan = load_scene(write_scan_scene(scene, tmp_path / "scan", voxel_m=0.01))
+    assert scan.kind == "cloud" and scan.voxel_m == 0.01
+    on_scan = plan_stops(paper_arm_robot(), scan, preset, cables=[c for c in scan.cables if c.id == CABLE],
+                         params=preset.stops, capability=preset.capability, cache_dir=maps_dir)
+    assert plan.coverage.total > 0.1
+    assert abs(on_scan.coverage.total - plan.coverage.total) <= 0.02
 
 
 def test_every_viewpoint_has_one_outcome_and_every_unreached_one_a_reason(small_plan) -> None:

@@ -173,8 +173,10 @@ def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir:
     scene, preset, plan = small_plan
     scan = load_scene(write_scan_scene(scene, tmp_path / "scan", voxel_m=0.01))
     assert scan.kind == "cloud" and scan.voxel_m == 0.01
+    # no diagnoses: they name the reasons, and leave the coverage as it is (12.05 % either way)
+    params = dataclasses.replace(preset.stops, max_diagnoses=0)
     on_scan = plan_stops(paper_arm_robot(), scan, preset, cables=[c for c in scan.cables if c.id == CABLE],
-                         params=preset.stops, capability=preset.capability, cache_dir=maps_dir)
+                         params=params, capability=preset.capability, cache_dir=maps_dir)
     assert plan.coverage.total > 0.1
     assert abs(on_scan.coverage.total - plan.coverage.total) <= 0.02
 

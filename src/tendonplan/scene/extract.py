@@ -27,7 +27,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -223,8 +223,10 @@ def extract_cables(points: np.ndarray, params: ExtractParams | None = None,
     finite = np.isfinite(pts[:, :3]).all(axis=1)
     if not finite.all():  # a copy only when something is dropped
         pts = pts[finite]
-    xyz = pts[:, :3] if pts.shape[1] == 3 else np.ascontiguousarray(pts[:, :3])
-    origin = np.ascontiguousarray(pts[:, 3:]) if pts.shape[1] == 6 else None
+    # views, not copies: the sorted scan below copies them once (a 21 M-point scan's origins
+    # and points are 0.5 GB together)
+    xyz = pts[:, :3]
+    origin = pts[:, 3:] if pts.shape[1] == 6 else None
     spacing = check_density(xyz, params, where)
     rng = np.random.default_rng(params.seed)
     frame = estimate_frame(xyz, rng)
@@ -543,7 +545,10 @@ def _screened(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], fram
     """The jobs worth a full first pass: those with two good fits among every SCREEN_EVERY-th
     section. Most candidate tracks are structure (a rack's edge makes circles in slab after
     slab) and none of their sections is good; a cable's are 85-100 % good."""
-    sample = [(near, s[::SCREEN_EVERY], c[::SCREEN_EVERY], r[::SCREEN_EVERY]) for near, s, c, r in jobs]
+    # by distance to the circle, the scanner origins left out: the screen only tells cable from
+    # structure, and the range residuals cost a third more
+    sample = [(replace(near, origin=None), s[::SCREEN_EVERY], c[::SCREEN_EVERY], r[::SCREEN_EVERY])
+              for near, s, c, r in jobs]
     screen = _fit_pass(sample, frame, p, held=False)
     return [job for job, f in zip(jobs, screen, strict=True) if f.good.sum() >= 2]
 

@@ -29,7 +29,7 @@ from tendonplan.scene.extract import (
 from tendonplan.scene.extract_fit import MIN_INCIDENCE_COS, _FitPoints, _model, fit_circles, kasa_fit
 from tendonplan.scene.extract_score import MATCH_M, compare_cables
 from tendonplan.scene.scan import LidarParams, save_cloud_ply
-from tendonplan.scene.scene import Scene, load_cables, load_scene, simulate_scene_scan
+from tendonplan.scene.scene import Scene, cables_toml, load_cables, load_scene, simulate_scene_scan
 from tendonplan.scene.tunnel import build_scene
 
 HEAVY = LidarParams(azimuth_step_deg=0.5, elevation_step_deg=0.5, range_noise_m=0.01, dropout=0.2,
@@ -527,3 +527,14 @@ def test_a_track_does_not_coast_on_its_slope_onto_the_next_cable() -> None:
     coasting = _link(slabs, ExtractParams(slab_step_m=1.0, min_length_m=0.5))
     strayed = next(t for t in coasting if abs(t.lzr[0][0] + 0.85) < 1e-9)
     assert strayed.lzr[-1][0] == pytest.approx(-0.66)
+
+
+def test_the_threads_change_nothing(rect, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The slab votes and the fit batches run on two threads (on two cores): one thread gives
+    the same cables, to the last digit."""
+    import tendonplan.scene.extract as extract
+
+    points, _, found, _ = rect
+    monkeypatch.setattr(extract, "THREADS", 1)
+    alone = extract_cables(points)
+    assert cables_toml(alone.cables) == cables_toml(found.cables)

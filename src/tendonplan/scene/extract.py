@@ -26,10 +26,13 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -53,6 +56,8 @@ OCCUPANCY_BITMAP_MAX = 400_000_000  # voxels (bytes) a spacing estimate may flag
 CHUNK_ROWS = 1 << 20
 FIT_BATCH_POINTS = 1 << 19  # cross-section points fitted at once: temporaries of 4 MB each
 _FRACTION = (ge(0.0), le(1.0))
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 class NoCablesFound(UserInputError):
@@ -289,12 +294,25 @@ def _detect(scan: _SortedScan, p: ExtractParams) -> list[tuple[float, np.ndarray
     z = scan.xyz[:, 2]
     vote = CircleVote(np.array([scan.l.min(), z.min()], dtype=float),
                       np.array([scan.l.max(), z.max()], dtype=float), hp)
-    out = []
-    for s in np.arange(scan.s[0] + p.slab_step_m / 2, scan.s[-1], p.slab_step_m):
+
+    def slab(s: float) -> tuple[float, np.ndarray]:
         part = scan.between(s - p.slab_thickness_m / 2, s + p.slab_thickness_m / 2)
         lz = np.column_stack([scan.l[part], scan.xyz[part, 2]]).astype(float)
-        out.append((float(s), vote.find(lz)))
-    return out
+        return float(s), vote.find(lz)
+
+    return _in_threads(slab, list(np.arange(scan.s[0] + p.slab_step_m / 2, scan.s[-1], p.slab_step_m)))
+
+
+THREADS = max(1, min(2, os.cpu_count() or 1))  # the issue's machine: 2 cores
+
+
+def _in_threads(fn: Callable[[T], R], items: list[T]) -> list[R]:
+    """fn over items in order, on THREADS threads. The slab votes and the fit batches are
+    independent, and their numpy and scipy.ndimage loops release the GIL."""
+    if THREADS == 1 or len(items) < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(THREADS) as pool:
+        return list(pool.map(fn, items))
 
 
 @dataclass
@@ -570,16 +588,18 @@ def _fit_pass(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]], fram
     for near, s, centre, radius in jobs:
         tangent = _tangents(centre)
         gathered.append((_gather(near, s, centre, tangent, radius, frame, p), tangent))
-    out: list[_Pass] = []
+    batches: list[list[int]] = []
     batch: list[int] = []
     points = 0
     for i, (g, _) in enumerate(gathered):
         batch.append(i)
         points += len(g.q)
         if points >= FIT_BATCH_POINTS or i == len(jobs) - 1:
-            out += _fit_batch([jobs[j] for j in batch], [gathered[j] for j in batch], frame, p, held)
+            batches.append(batch)
             batch, points = [], 0
-    return out
+    fitted = _in_threads(lambda b: _fit_batch([jobs[j] for j in b], [gathered[j] for j in b], frame, p, held),
+                         batches)
+    return [f for part in fitted for f in part]
 
 
 def _fit_batch(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]],

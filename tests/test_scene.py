@@ -163,6 +163,12 @@ def test_scanner_origins_round_trip_through_ply_and_pcd(tmp_path: Path) -> None:
     assert np.vstack(list(read_cloud_chunks(tmp_path / "plain.ply", with_origins=True))).shape == (300, 3)
     with pytest.raises(ValueError, match=r"\(n, 3\) or \(n, 6\)"):
         save_cloud_ply(pts[:, :4], tmp_path / "bad.ply")
+    (tmp_path / "half.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\n" + "".join(
+            f"property float {n}\n" for n in ("x", "y", "z", "origin_x", "origin_y"))
+        + "end_header\n1 2 3 4 5\n")
+    with pytest.raises(UserInputError, match=r"half\.ply: the scanner origins need .*origin_z missing"):
+        list(read_cloud_chunks(tmp_path / "half.ply", with_origins=True))
 
 
 def test_simulated_lidar_records_each_point_s_station() -> None:

@@ -15,7 +15,10 @@ Three tools, each for one job:
   tests hold them equal); batched in numpy because a
   scan has tens of thousands of cross-sections and one least_squares call each costs a
   millisecond of overhead. A fixed radius turns it into a centre-only fit, which a half-seen
-  jacket determines far better than centre and radius together.
+  jacket determines far better than centre and radius together. Where the scan records where
+  the scanner stood for each point, the residual is taken along the point's ray instead (the
+  range residual, `_model`): range noise along the rays biases the distance fit of a one-sided
+  arc small.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def fit_circles(q: np.ndarray, group: np.ndarray, centre0: np.ndarray, radius0: 
         fixed_radius: (K,) radii to hold, or None to fit them.
         origin: (n, 2) where the scanner stood for each point, in the same plane (NaN rows:
             not known), or None. A point with an origin is fitted by its range residual, along
-            its ray (see `_ray_model`); the others by their distance to the circle.
+            its ray (see `_model`); the others by their distance to the circle.
     """
     k = len(centre0)
     centre = np.array(centre0, dtype=float)

@@ -159,10 +159,14 @@ def read_cloud_chunks(path: Path, with_origins: bool = False) -> Iterator[np.nda
         yield from _text_chunks(path)
 
 
-def _fields(names: list[str], with_origins: bool) -> tuple[str, ...]:
-    """x, y, z, and the origin's fields when asked for and all present."""
+def _fields(path: Path, names: list[str], with_origins: bool) -> tuple[str, ...]:
+    """x, y, z, and the origin's fields when asked for and present; some of them only is an error."""
     xyz = ("x", "y", "z")
-    return xyz + ORIGIN_FIELDS if with_origins and set(ORIGIN_FIELDS) <= set(names) else xyz
+    have = [f for f in ORIGIN_FIELDS if f in names]
+    if with_origins and have and len(have) < len(ORIGIN_FIELDS):
+        missing = ", ".join(f for f in ORIGIN_FIELDS if f not in names)
+        raise ScanError(f"{path}: the scanner origins need {', '.join(ORIGIN_FIELDS)}; {missing} missing")
+    return xyz + ORIGIN_FIELDS if with_origins and have else xyz
 
 
 def _npy_chunks(path: Path) -> Iterator[np.ndarray]:
@@ -274,7 +278,7 @@ def _ply_chunks(path: Path, with_origins: bool = False) -> Iterator[np.ndarray]:
     if head.before_vertex:
         raise ScanError(f"{path}: the vertex element must come first in the PLY file")
     names = list(head.vertex_dtype.names or ())
-    fields = _fields(names, with_origins)
+    fields = _fields(path, names, with_origins)
     if head.fmt == "ascii":
         cols = tuple(names.index(f) for f in fields)
         yield from _text_chunks(path, head.header_bytes, cols, head.vertex_count)
@@ -319,7 +323,7 @@ def _pcd_chunks(path: Path, with_origins: bool = False) -> Iterator[np.ndarray]:
         raise ScanError(f"{path}: malformed PCD header ({exc})") from None
     if not {"x", "y", "z"} <= set(fields):
         raise ScanError(f"{path}: PCD fields lack x, y, z (have {', '.join(fields)})")
-    wanted = _fields(fields, with_origins)
+    wanted = _fields(path, fields, with_origins)
     if mode == "ascii":
         # Columns count fields with COUNT > 1 several times.
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])

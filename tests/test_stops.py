@@ -128,7 +128,7 @@ def small_plan(scene_toml: Path, small_preset: Path, maps_dir: Path):
 
 
 def test_the_sample_gap_reaches_the_pairs_the_stage_tries(scene_toml: Path, small_preset: Path,
-                                                          tmp_path: Path) -> None:
+                                                          maps_dir: Path) -> None:
     """[stops] max_sample_gap_m is what the stage passes to the maps: with it the likely pairs
     are fewer than without (no IK is run either way: a budget of 0)."""
     scene = load_scene(scene_toml)
@@ -138,7 +138,7 @@ def test_the_sample_gap_reaches_the_pairs_the_stage_tries(scene_toml: Path, smal
     for gap in (0.0, preset.stops.max_sample_gap_m):
         params = dataclasses.replace(preset.stops, max_ik_calls=0, max_diagnoses=0, max_sample_gap_m=gap)
         plan = plan_stops(paper_arm_robot(), scene, preset, cables=cables, params=params,
-                          capability=preset.capability, cache_dir=tmp_path / "maps")
+                          capability=preset.capability, cache_dir=maps_dir)
         likely.append(plan.counts["pairs_likely"])
     assert 0 < likely[1] < likely[0]
 
@@ -296,7 +296,7 @@ def test_a_round_shares_the_ik_budget_left_over_its_confirmations() -> None:
 
 
 def test_a_round_confirms_confirm_batch_candidates_from_the_cover_at_its_start(
-        scene_toml: Path, small_preset: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+        scene_toml: Path, small_preset: Path, maps_dir: Path) -> None:
     """With confirm_batch = 2 the rounds hand two candidates at once to `confirm_many`, all with
     the cover packed when the round began; computing them there (in this process, as the Dask
     tasks do) gives the plan of the selector's own loop."""
@@ -306,7 +306,6 @@ def test_a_round_confirms_confirm_batch_candidates_from_the_cover_at_its_start(
     cables = [c for c in scene.cables if c.id == CABLE]
     preset = load_preset(small_preset)
     params = dataclasses.replace(preset.stops, confirm_batch=2)
-    maps = tmp_path_factory.mktemp("maps_batch")
     rounds: list[int] = []
 
     def elsewhere(sel, tasks):
@@ -316,7 +315,7 @@ def test_a_round_confirms_confirm_batch_candidates_from_the_cover_at_its_start(
                 for t in tasks]
 
     plans = [plan_stops(paper_arm_robot(), scene, preset, cables=cables, params=params,
-                        capability=preset.capability, cache_dir=maps, confirm_many=many)
+                        capability=preset.capability, cache_dir=maps_dir, confirm_many=many)
              for many in (None, elsewhere)]
     assert max(rounds) == 2
     here, there = (dict(p.to_json(), timings=None) for p in plans)

@@ -538,3 +538,27 @@ def test_the_threads_change_nothing(rect, monkeypatch: pytest.MonkeyPatch) -> No
     monkeypatch.setattr(extract, "THREADS", 1)
     alone = extract_cables(points)
     assert cables_toml(alone.cables) == cables_toml(found.cables)
+
+
+def test_an_interrupt_in_the_threads_drops_the_items_not_started(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Leaving a thread pool runs every queued item first, unless they are cancelled: an
+    exception (Ctrl-C included) must drop the items not started, so that `scene cables` stops at
+    once (0.4-0.8 s to exit 130 on a 21 M-point scan, wherever the interrupt falls)."""
+    import time
+
+    import tendonplan.scene.extract as extract
+
+    monkeypatch.setattr(extract, "THREADS", 2)
+    ran: list[int] = []
+
+    def item(k: int) -> int:
+        ran.append(k)
+        time.sleep(0.02)
+        if k == 1:
+            raise KeyboardInterrupt
+        return k
+
+    with pytest.raises(KeyboardInterrupt):
+        extract._in_threads(item, list(range(200)))
+    assert len(ran) < 20  # the few started while item 1 ran; all 200 without the cancel
+    assert extract._in_threads(lambda k: 2 * k, list(range(50))) == [2 * k for k in range(50)]

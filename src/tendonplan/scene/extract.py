@@ -179,6 +179,7 @@ def point_spacing_m(points: np.ndarray, voxel_m: float = 0.05) -> float:
     """
     if len(points) < 2:
         return math.inf
+    points = points[:, :3]  # a scan's origins, if it has them, are not surfaces
     lo = np.floor(points.min(axis=0) / voxel_m).astype(np.int64)
     span = np.floor(points.max(axis=0) / voxel_m).astype(np.int64) - lo + 1
     cells = int(np.prod(span))
@@ -308,7 +309,8 @@ THREADS = max(1, min(2, os.cpu_count() or 1))  # the issue's machine: 2 cores
 
 def _in_threads(fn: Callable[[T], R], items: list[T]) -> list[R]:
     """fn over items in order, on THREADS threads. The slab votes and the fit batches are
-    independent, and their numpy and scipy.ndimage loops release the GIL."""
+    independent, and their numpy and scipy.ndimage loops release the GIL. On an exception
+    (Ctrl-C included) `Executor.map` cancels the items not started, so the pool is left at once."""
     if THREADS == 1 or len(items) < 2:
         return [fn(x) for x in items]
     with ThreadPoolExecutor(THREADS) as pool:
@@ -438,9 +440,8 @@ class _Gathered:
     origin: np.ndarray | None  # (n, 2): the scanner origins, projected the same way
 
     @staticmethod
-    def joined(parts: list[_Gathered], sections: list[int]) -> _Gathered:
-        """The parts as one, their cross-sections numbered on (part i has sections[i])."""
-        offsets = np.cumsum([0, *sections[:-1]])
+    def joined(parts: list[_Gathered], offsets: np.ndarray) -> _Gathered:
+        """The parts as one, part i's cross-sections numbered on from offsets[i]."""
         origins = [g.origin for g in parts]
         return _Gathered(np.concatenate([g.q for g in parts]),
                          np.concatenate([g.group + o for g, o in zip(parts, offsets, strict=True)]),
@@ -477,7 +478,7 @@ def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
         qs.append(q[keep])
         groups.append(np.full(len(keep), k))
         if near.origin is not None:
-            o = near.origin[part][cut][keep] - centre[k]
+            o = near.origin[lo[k] + cut[keep]] - centre[k]
             origins.append(np.column_stack([o @ e1[k], o @ e2[k]]))
     return _Gathered(np.concatenate(qs), np.concatenate(groups),
                      np.concatenate(origins) if near.origin is not None else None)
@@ -607,7 +608,7 @@ def _fit_batch(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]],
                p: ExtractParams, held: bool) -> list[_Pass]:
     """The fits of some jobs' gathered sections at once."""
     offsets = np.cumsum([0] + [len(j[1]) for j in jobs])
-    pts = _Gathered.joined([g for g, _ in gathered], [len(j[1]) for j in jobs])
+    pts = _Gathered.joined([g for g, _ in gathered], offsets[:-1])
     s_all = np.concatenate([j[1] for j in jobs])
     centre = np.concatenate([j[2] for j in jobs])
     radius = np.concatenate([j[3] for j in jobs])

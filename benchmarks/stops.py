@@ -272,8 +272,9 @@ def scans(robot: Robot, case: Case, voxels_m: Sequence[float], directory: Path) 
         scan = write_scan_scene(case.scene, directory / f"scan_{voxel:g}", voxel_m=voxel)
         rows.append(("scan", voxel, load_scene(scan)))
     mesh_cov = None
+    wanted = {c.id for c in case.cables}
     for name, voxel, scene in rows:
-        cables = [c for c in scene.cables if c.id in {k.id for k in case.cables}]
+        cables = [c for c in scene.cables if c.id in wanted]
         t0 = time.perf_counter()
         plan = plan_stops(robot, scene, case.preset, cables=cables, params=case.params,
                           capability=case.preset.capability)
@@ -298,6 +299,17 @@ def carrier_overrides(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
+def _voxel_sizes(text: str) -> list[float]:
+    """--scan's comma-separated voxel sizes (m), each positive."""
+    try:
+        sizes = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of sizes in metres: {text!r}") from None
+    if not all(0.0 < v < 1.0 for v in sizes):
+        raise argparse.ArgumentTypeError(f"voxel sizes must lie in (0, 1) m: {text!r}")
+    return sizes
+
+
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--length", type=float, default=4.0, help="tunnel length of the comparison (m)")
@@ -312,7 +324,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--stop-step", type=float, default=None, help="override [carrier] stop_step_m (m)")
     p.add_argument("--tilts", default=None, help="override [carrier] tilts_deg, e.g. 0,90,-90")
     p.add_argument("--no-brute", action="store_true", help="skip the comparison (scaling only)")
-    p.add_argument("--scan", default="", metavar="VOXELS",
+    p.add_argument("--scan", type=_voxel_sizes, default=[], metavar="VOXELS",
                    help="voxel sizes (m) of the same job on the tunnel's simulated scan: 0.02,0.01")
     p.add_argument("--full", action="store_true",
                    help="the issue's sizes: 10 m, all cables, scaling at 10,20,40 m (hours)")
@@ -340,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             brute = brute_force(robot, case)
             print(table([full, lean, brute]) + "\n")
             print("\n".join(ratio_lines(full, lean, brute)), flush=True)
-        voxels = [float(x) for x in args.scan.split(",") if x.strip()]
+        voxels = args.scan
         if voxels:
             case = make_case(args.length, args.cables, args.preset, args.grid, args.max_ik_calls, directory,
                              carrier_overrides(args))

@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
+# The suite runs on two processes, whole files to each (their module fixtures are built once).
+TEST_WORKERS ?= 2
 
 .PHONY: install demo test lint clean
 
@@ -28,7 +30,7 @@ demo: $(VENV)/.installed
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -237,3 +237,41 @@ def test_bad_build_and_score_input(arm: Robot, cmap: CapabilityMap) -> None:
         cmap.score(np.zeros((2, 3)), np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]), 15.0)
     with pytest.raises(UserInputError, match="acceptance_deg"):
         cmap.score(np.zeros(3), np.ones(3), -1.0)
+
+
+def test_a_valid_sample_drawn_again_is_valid_where_the_map_keeps_it(arm: Robot, cmap: CapabilityMap,
+                                                                      tmp_path) -> None:
+    """The map keeps each valid sample's index in the draw: its configuration, drawn again (also
+    after a save and a load), puts the probe at the stored tip and axis (base frame), and the IK's
+    independent re-check (FK, σmin, the exact statics under the tilt's gravity) calls it valid."""
+    loaded = CapabilityMap.load(cmap.save(tmp_path / "map.npz"))
+    assert loaded is not None and np.array_equal(loaded.samples.index, cmap.samples.index)
+    rows = np.random.default_rng(3).choice(len(cmap.samples), 40, replace=False)
+    mounted = _mounted(arm, TILT_RAD)
+    R = mounted.mount.rotation
+    for q, pose in zip(loaded.samples.configurations(rows), cmap.valid_poses[rows].astype(float),
+                       strict=True):
+        state = mounted.state(q)
+        np.testing.assert_allclose(R.T @ state.tip_position, pose[:3], atol=2e-6)  # float32 storage
+        np.testing.assert_allclose(R.T @ state.probe_axis, pose[3:], atol=2e-6)
+        world_p, world_d = R @ pose[:3], R @ pose[3:]
+        assert pose_verdict(mounted, q, None, world_p, world_d, params=IK)[0] == "solved"
+
+
+def test_near_lists_the_samples_within_the_gap_and_the_cone_nearest_first(cmap: CapabilityMap) -> None:
+    """ValidSamples.near against a brute-force search over every valid sample."""
+    gap, cone = 0.06, 15.0
+    rng = np.random.default_rng(5)
+    poses = cmap.valid_poses.astype(float)
+    found = 0
+    for base in poses[rng.choice(len(poses), 25)]:
+        p = base[:3] + rng.normal(scale=0.03, size=3)
+        d = base[3:] + rng.normal(scale=0.2, size=3)
+        d /= np.linalg.norm(d)
+        rows = cmap.samples.near(p, d, cone, gap)
+        dist = np.linalg.norm(poses[:, :3] - p, axis=1)
+        brute = np.flatnonzero((dist <= gap) & (poses[:, 3:] @ d >= math.cos(math.radians(cone))))
+        assert np.array_equal(np.sort(rows), brute)
+        assert np.all(np.diff(dist[rows]) >= 0.0)
+        found += len(rows)
+    assert found > 25  # the search is not vacuous

@@ -165,11 +165,11 @@ def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) ->
 def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir: Path,
                                                            tmp_path: Path) -> None:
     """Issue 10, item 6: the same job on a simulated scan of the tunnel (`scene scan`'s LiDAR, its
-    structure an OcTree of 1 cm voxels) covers within 2 points of the mesh: 10.43 % against
-    12.05 % measured. With the OcTree's witness points taken in coal's order (fcl issue #504)
-    the IK's clearance planes faced the wrong way and it covered 1.6 %. At the default 2 cm
-    voxels, which stand up to 2 cm proud of the surfaces, this job loses 1.6-3.5 points over
-    four seeds; benchmarks/stops.py --scan measures a larger job (0.5 points at 2 cm)."""
+    structure an OcTree of 1 cm voxels) covers within 2 points of the mesh: 21.46 % against
+    22.00 % measured (20.94 % at the default 2 cm voxels, which stand up to 2 cm proud of the
+    surfaces; before the scene screen this job lost 1.6-3.5 points at 2 cm over four seeds). With
+    the OcTree's witness points taken in coal's order (fcl issue #504) the IK's clearance planes
+    faced the wrong way and it covered 1.6 %. benchmarks/stops.py --scan measures a larger job."""
     scene, preset, plan = small_plan
     scan = load_scene(write_scan_scene(scene, tmp_path / "scan", voxel_m=0.01))
     assert scan.kind == "cloud" and scan.voxel_m == 0.01
@@ -179,6 +179,22 @@ def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir:
                          params=params, capability=preset.capability, cache_dir=maps_dir)
     assert plan.coverage.total > 0.1
     assert abs(on_scan.coverage.total - plan.coverage.total) <= 0.02
+
+
+def test_the_scene_screen_spends_the_ik_on_pairs_it_solves(small_plan, maps_dir: Path) -> None:
+    """The small job (80 IK calls) with the scene screen and without: the pairs with a free
+    sample are solved far more often than those left for the second pass (53 of 59 against 2 of
+    21 measured), and the screen's plan covers more (22.0 % against 12.05 %)."""
+    scene, preset, plan = small_plan
+    params = dataclasses.replace(preset.stops, screen_samples=0)
+    plain = plan_stops(paper_arm_robot(), scene, preset, cables=[c for c in scene.cables if c.id == CABLE],
+                       params=params, capability=preset.capability, cache_dir=maps_dir)
+    counts = plan.counts
+    screened = counts["ik_screened_solved"] / counts["ik_screened_tried"]
+    rest = counts["ik_rest_solved"] / max(1, counts["ik_rest_tried"])
+    assert counts["ik_screened_tried"] >= 20 and screened > 0.75 and screened > 3 * rest
+    assert "ik_screened_tried" not in plain.counts and plain.counts["ik_rest_tried"] == 80
+    assert plan.coverage.total > plain.coverage.total + 0.05
 
 
 def test_every_viewpoint_has_one_outcome_and_every_unreached_one_a_reason(small_plan) -> None:

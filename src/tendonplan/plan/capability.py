@@ -19,14 +19,10 @@ within θ + r of d (r the bins' covering radius). Those cells hold every sample 
 voxel_m of p on each axis and whose axis is within θ of d, so a score of 0 means that no valid
 sample lies within that resolution: the IK need not be tried.
 
-Sample gap. That resolution is coarse: the score is the best share over a 15 cm cube and a cone
-widened by the bins' radius, and on the demo job two thirds of the stops stage's IK calls (pairs
-scored ≥ 0.4) ended with the pose missed, at ~0.1 s each. `score(..., max_gap_m=g)` therefore
-also asks for a valid sample near the pose itself: some valid sample's (tip, λ·axis) within √2 g
-of (p, λ·d) with λ = g / chord(θ), which holds for every valid sample whose tip is within g of p
-and whose axis is within θ of d (|Δp|² + λ²|Δz|² ≤ g² + g²). The map keeps every valid sample's
-tip and axis for it (float32, 24 bytes a valid sample). Like the score, the test is only as
-conservative as the samples are dense; `StopsParams.max_sample_gap_m` holds what was measured.
+Sample gap. That resolution is coarse, so `score(..., max_gap_m=g)` also asks for a valid sample
+near the pose itself (plan/capability_samples.py): the map keeps every valid sample's tip and axis
+(float32, 24 bytes a valid sample) and its index in the draw (8 bytes), from which its
+configuration is drawn again on demand.
 
 Storage is sparse: sorted flat cell indices c = voxel · D + bin with per-cell counts, valid counts
 and one witness (the index of a valid sample, regenerated on demand from the seed). Scoring uses a
@@ -50,7 +46,6 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from scipy.spatial import cKDTree
 
 from tendonplan.config import (
     Checked,
@@ -65,12 +60,13 @@ from tendonplan.config import (
 )
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability_bins import DirectionBins, VoxelGrid
+from tendonplan.plan.capability_samples import ValidSamples
 from tendonplan.plan.ik import _batch_verdict
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.model import STANDARD_GRAVITY, Robot
 
-FORMAT_VERSION = 2  # of the cache file: bump when the arrays or their meaning change
+FORMAT_VERSION = 3  # of the cache file: bump when the arrays or their meaning change
 SAMPLE_CHUNK = 8192  # configurations per block: build and witness regeneration use the same draws
 QUERY_CHUNK = 1 << 14  # poses per block of `score`: bounds its (N, D) arrays
 SHARE_SCALE = 65535  # dense scores are uint16, rounded up so that a positive share stays positive
@@ -78,9 +74,9 @@ MAX_CONTACT_FORCE_N = 1e6  # as the IK's bound on a tip force
 # Peak bytes per sample held while building: the block's batch kinematics and statics (3.5 KiB
 # measured for 7 joints, see plan/ik.py) are per block; per sample only its cell entry stays
 # (int64 cell, two int32 counts, int64 witness), twice while blocks are merged, and its tip and
-# axis (six float32) if it is valid, twice while they are joined.
+# axis (six float32) and its index (int64) if it is valid, twice while they are joined.
 BLOCK_BYTES = SAMPLE_CHUNK * 4096
-CELL_BYTES = 2 * 24 + 2 * 24
+CELL_BYTES = 2 * 24 + 2 * (24 + 8)
 ProgressFn = Callable[[int, int], None]
 
 
@@ -168,7 +164,8 @@ class CapabilityMap:
 
     def __init__(self, *, key: str, params: CapabilityParams, settings: ValiditySettings,
                  reach_m: float, lower: np.ndarray, upper: np.ndarray, cells: _Cells,
-                 totals: dict[str, int], build_s: float, valid_poses: np.ndarray) -> None:
+                 totals: dict[str, int], build_s: float, valid_poses: np.ndarray,
+                 valid_index: np.ndarray) -> None:
         self.key = key
         self.params = params
         self.settings = settings
@@ -182,8 +179,8 @@ class CapabilityMap:
         self._dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._centres32 = self.bins.centres.astype(np.float32)
         self._witness_q: np.ndarray | None = None  # (C, n) the witnesses' q, drawn on first use
-        self.valid_poses = valid_poses  # (V, 6) float32: each valid sample's tip and axis, base frame
-        self._gap_trees: dict[float, cKDTree] = {}  # per λ, over (tip, λ·axis)
+        # Each valid sample's tip and axis (base frame) and index in the draw.
+        self.samples = ValidSamples(valid_poses, valid_index, self.configurations, self.bins.radius_rad)
 
     # --- building ---------------------------------------------------------------------------
 
@@ -209,10 +206,11 @@ class CapabilityMap:
         t0 = time.perf_counter()
         mounted = robot.with_mount(pin.SE3(rx(settings.tilt_rad), np.zeros(3)))
         sampler = _Sampler(mounted, settings, params)
-        cells, totals, valid_poses = sampler.run(progress)
+        cells, totals, valid_poses, valid_index = sampler.run(progress)
         return cls(key=cache_key(robot, settings, params), params=params, settings=settings,
                    reach_m=float(robot.reach_m), lower=robot.lower.copy(), upper=robot.upper.copy(),
-                   cells=cells, totals=totals, build_s=time.perf_counter() - t0, valid_poses=valid_poses)
+                   cells=cells, totals=totals, build_s=time.perf_counter() - t0, valid_poses=valid_poses,
+                   valid_index=valid_index)
 
     @classmethod
     def load_or_build(cls, robot: Robot, *, tilt_rad: float, sigma_required: float,
@@ -244,7 +242,7 @@ class CapabilityMap:
         with atomic_path(path) as tmp, open(tmp, "wb") as out:
             np.savez(out, meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
                      cells=c.cells, count=c.count, valid=c.valid, witness=c.witness,
-                     valid_poses=self.valid_poses)
+                     valid_poses=self.samples.poses, valid_index=self.samples.index)
         return Path(path)
 
     @classmethod
@@ -256,7 +254,7 @@ class CapabilityMap:
                 if meta.get("format") != FORMAT_VERSION:
                     return None
                 arrays = {k: data[k] for k in ("lower", "upper", "cells", "count", "valid", "witness",
-                                               "valid_poses")}
+                                               "valid_poses", "valid_index")}
         except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
             return None  # a missing, partial or foreign file: rebuild
         cells = _Cells(arrays["cells"], arrays["count"], arrays["valid"], arrays["witness"])
@@ -264,7 +262,7 @@ class CapabilityMap:
                    settings=ValiditySettings(**meta["settings"]), reach_m=float(meta["reach_m"]),
                    lower=arrays["lower"], upper=arrays["upper"], cells=cells,
                    totals={k: int(v) for k, v in meta["totals"].items()}, build_s=float(meta["build_s"]),
-                   valid_poses=arrays["valid_poses"])
+                   valid_poses=arrays["valid_poses"], valid_index=arrays["valid_index"])
 
     # --- queries ----------------------------------------------------------------------------
 
@@ -285,6 +283,11 @@ class CapabilityMap:
     def witness(self) -> np.ndarray:
         """Per cell the index of its first valid sample (-1 if none); see `configurations`."""
         return self._cells.witness
+
+    @property
+    def valid_poses(self) -> np.ndarray:
+        """Every valid sample's tip and axis (V, 6) float32, base frame."""
+        return self.samples.poses
 
     def cell_pose(self, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Voxel centres (N, 3) m and bin centres (N, 3) of flat cell indices, base frame."""
@@ -369,24 +372,8 @@ class CapabilityMap:
             out[block] = self._score_block(p[block], d[block], cos_cone)
         if max_gap_m > 0.0:
             scored = np.flatnonzero(out > 0.0)
-            out[scored[~self._sample_near(p[scored], d[scored], acceptance_deg, max_gap_m)]] = 0.0
+            out[scored[~self.samples.near_any(p[scored], d[scored], acceptance_deg, max_gap_m)]] = 0.0
         return out
-
-    def _sample_near(self, p: np.ndarray, d: np.ndarray, acceptance_deg: float, gap_m: float) -> np.ndarray:
-        """(N,) whether some valid sample's (tip, λ·axis) lies within √2 gap of (p, λ·d), with
-        λ = gap / chord(θ) (θ at least the bins' radius, so a 0° cone keeps a finite λ)."""
-        if not len(p) or not len(self.valid_poses):
-            return np.zeros(len(p), bool)
-        theta = max(math.radians(acceptance_deg), self.bins.radius_rad)
-        lam = gap_m / (2.0 * math.sin(min(theta, math.pi) / 2.0))
-        tree = self._gap_trees.get(lam)
-        if tree is None:
-            poses = self.valid_poses.astype(float)
-            tree = self._gap_trees[lam] = cKDTree(np.hstack([poses[:, :3], lam * poses[:, 3:]]))
-        # float32 storage moves a sample by ~1e-7 m: the bound is widened by far more than that.
-        bound = math.sqrt(2.0) * gap_m * (1.0 + 1e-6) + 1e-6
-        dist, _ = tree.query(np.hstack([p, lam * d]), distance_upper_bound=bound)
-        return np.isfinite(dist)
 
     def _score_block(self, p: np.ndarray, d: np.ndarray, cos_cone: float) -> np.ndarray:
         """Scores of a block: the dilated shares of p's voxel row, masked to the bins whose
@@ -456,12 +443,14 @@ class _Sampler:
         self.grid = VoxelGrid.around(mounted.reach_m, params.voxel_m)
         self.bins = DirectionBins(params.direction_bins)
 
-    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int], np.ndarray]:
-        """(cells, counts by test, every valid sample's tip and axis (V, 6) float32)."""
+    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int], np.ndarray, np.ndarray]:
+        """(cells, counts by test, every valid sample's tip and axis (V, 6) float32 and its
+        index in the draw (V,) int64)."""
         rng = np.random.default_rng(self.params.seed)
         total = self.params.samples
         parts: list[_Cells] = []
         poses: list[np.ndarray] = []
+        index: list[np.ndarray] = []
         pending = 0
         totals = dict.fromkeys(("samples", "non_singular", "tension_feasible", "valid"), 0)
         for start in range(0, total, SAMPLE_CHUNK):
@@ -470,6 +459,7 @@ class _Sampler:
             valid = non_singular & feasible
             parts.append(_Cells.of_samples(cells, valid, start))
             poses.append(tip_axis[valid].astype(np.float32))
+            index.append(start + np.flatnonzero(valid))
             pending += len(parts[-1].cells)
             if pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
                 parts, pending = [_Cells.merged(parts)], len(parts[0].cells)
@@ -479,7 +469,8 @@ class _Sampler:
             totals["samples"] += len(Q)
             if progress is not None:
                 progress(start + len(Q), total)
-        return _Cells.merged(parts), totals, np.concatenate(poses or [np.zeros((0, 6), np.float32)])
+        return (_Cells.merged(parts), totals, np.concatenate(poses or [np.zeros((0, 6), np.float32)]),
+                np.concatenate(index or [np.zeros(0, np.int64)]).astype(np.int64))
 
     def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Flat cells (N,), non-singular (N,), tension-feasible (N,) and tip and axis (N, 6),

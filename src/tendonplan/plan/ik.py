@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -308,11 +309,14 @@ class IKSolver:
         seed: np.ndarray | None = None,
         acceptance_deg: float = 0.0,
         diagnose: bool = True,
+        more_seeds: Sequence[np.ndarray] = (),
     ) -> IKResult:
         """IK for a probe tip `target` (world, m) pointing along `approach` (world, any length).
 
         `force` is the external force on the tip (world, N); `seed` a posture to start from and
-        stay close to (e.g. the previous viewpoint's answer). `acceptance_deg` > 0 is the
+        stay close to (e.g. the previous viewpoint's answer); `more_seeds` are tried after it and
+        before the closed form and the seed library (e.g. valid, collision-free configurations
+        sampled near the pose). `acceptance_deg` > 0 is the
         sensor's acceptance cone: the probe axis z need only satisfy dᵀz ≥ cos θ, one inequality
         in place of the two equalities of the exact approach. `diagnose=False` skips the
         diagnosis of a failure (the relaxed solves, most of a failure's cost): the status is then
@@ -327,17 +331,18 @@ class IKSolver:
             return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
                                 f"point of the arm gets farther than {self.robot.reach_m:.4g} m",
                                 None, t0, 0, 0)
-        seeds = self._seeds(tgt, seed)
+        seeds = self._seeds(tgt, seed, more_seeds)
+        given = (seed is not None) + len(more_seeds)
         best: _Check | None = None
         colliding: _Check | None = None
         starts = iterations = 0
         blocked = False
         tried = 0
         while tried < min(len(seeds), self.params.max_starts):
-            if tried == 1 and self.robot.analytic_seeds is not None:
-                # The nearest sample did not lead to a solution: the closed form goes next. (The
-                # list grows in place, so the loop runs over it by index, not over a copy.)
-                seeds[1:1] = self._analytic_seeds(tgt)
+            if tried == max(1, given) and self.robot.analytic_seeds is not None:
+                # The given seeds (or the nearest sample) did not lead to a solution: the closed
+                # form goes next. (The list grows in place, so the loop runs over it by index.)
+                seeds[tried:tried] = self._analytic_seeds(tgt)
             q0 = seeds[tried]
             tried += 1
             planes, blocked = self._start_planes(tgt, q0)
@@ -396,12 +401,10 @@ class IKSolver:
         return replace(tgt, position=R.T @ (tgt.position - M.translation), approach=R.T @ tgt.approach,
                        force=R.T @ tgt.force)
 
-    def _seeds(self, tgt: _Target, seed: np.ndarray | None) -> list[np.ndarray]:
-        seeds = (
-            []
-            if seed is None
-            else [np.clip(self.robot.check_q(seed, "seed"), self.robot.lower, self.robot.upper)]
-        )
+    def _seeds(self, tgt: _Target, seed: np.ndarray | None,
+               more: Sequence[np.ndarray] = ()) -> list[np.ndarray]:
+        given = ([] if seed is None else [seed]) + list(more)
+        seeds = [np.clip(self.robot.check_q(q, "seed"), self.robot.lower, self.robot.upper) for q in given]
         k = self.params.max_starts + self.params.diagnose_starts
         # In a scene, look further and start from the collision-free samples first.
         base = self._in_base(tgt)

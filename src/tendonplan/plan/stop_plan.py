@@ -37,6 +37,7 @@ from tendonplan.plan.stops import (
 )
 from tendonplan.plan.stops_confirm import ConfirmMany
 from tendonplan.plan.stops_reasons import REDUNDANT_LABEL, SolveMany, diagnose
+from tendonplan.plan.stops_screen import DEFAULT_GAP_M, SampleScreen
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.plan.wrist_clearance import check_viewpoints
 from tendonplan.presets import Preset
@@ -137,10 +138,12 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance)
     ik = IKSolver(arm, preset.ik, collision=world)
     lap("ik_build")
+    screen = (SampleScreen(maps, params.max_sample_gap_m or DEFAULT_GAP_M, preset.probe.acceptance_deg,
+                           params.screen_samples) if params.screen_samples > 0 else None)
     selector = StopSelector(viewpoints, candidates, pairs, cover, ik,
                             acceptance_deg=preset.probe.acceptance_deg,
                             contact_force_n=preset.probe.contact_force_n, params=params, progress=progress,
-                            confirm_many=confirm_many)
+                            confirm_many=confirm_many, screen=screen)
     chosen = selector.run()
     greedy_calls = selector.ik_calls
     kept = prune_stops(chosen, selector, params.ilp_max_stops) if chosen else []
@@ -158,8 +161,13 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     counts = {"candidate_stops": len(candidates), "pairs_scored": pairs.scored,
               "pairs_likely": int(sum(len(v) for v in pairs.vps)), "ik_calls": selector.ik_calls,
               "ik_calls_selection": greedy_calls, "greedy_stops": len(chosen), "stops": len(stops),
-              **wrist}
+              "screened_candidates": len(selector.screened), "screened_pairs_free": len(selector.starts),
+              "screened_pairs_deferred": int(selector._deferred.sum()),
+              "screen_configurations": screen.checked if screen is not None else 0,
+              **{f"ik_{name}_{what}": n for name, (tried, solved) in selector.passes.items()
+                 for what, n in (("tried", tried), ("solved", solved))}, **wrist}
     timings["ik_solving"] = selector.ik_s
+    timings["scene_screen"] = selector.screen_s
     return StopPlan(status, reason, stops, outcomes, cov, timings, counts)
 
 

@@ -20,6 +20,11 @@ per round:
   min_gain_m2, and never looked at again otherwise. The confirmations of one round see the cover
   as it stood when the round began, so they can run at once (Dask) with the same result.
 
+The scene screen (plan/stops_screen.py, `screen_samples`): before a candidate is confirmed, the
+valid samples of its map near each of its pairs are checked against the scene at the stop, and
+its gain is ranked again. A first pass of the greedy tries only the pairs with a free sample
+(those samples the IK's first starts); a second pass, calibrated afresh, tries the rest.
+
 The IK budget (max_ik_calls) bounds the run: the map only says where to look, the IK decides.
 Then stops whose covered area the others cover too are dropped, by an exact cover ILP (HiGHS via
 scipy.optimize.milp) over the chosen stops when there are few enough, else one by one; the stops
@@ -48,6 +53,7 @@ from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.coverage import GridParams, JacketGrid, footprint_cells, footprint_centre, jacket_grid
 from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
 from tendonplan.plan.stops_confirm import ConfirmMany, ConfirmTask, budget_shares, confirm_candidate
+from tendonplan.plan.stops_screen import SampleScreen
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.collision import CarrierPose
@@ -94,6 +100,10 @@ class StopsParams(Checked):
     # candidates confirmed per greedy round, together (as Dask tasks with workers); the stops do
     # not depend on the worker count, but do on this (1: one at a time, the pure lazy greedy)
     confirm_batch: int = checked(1, integer, ge(1), le(64))
+    # the scene screen (plan/stops_screen.py): up to this many of the map's valid samples near a
+    # pair are checked against the scene at its stop before the IK is; a pair with no free one is
+    # left until the greedy cover ends (0: no screen, every likely pair in score order)
+    screen_samples: int = checked(32, integer, ge(0), le(10000))
 
 
 @dataclass
@@ -200,11 +210,12 @@ class CoverGrid:
 
 
 def solve_viewpoint(ik: IKSolver, vp: Viewpoint, force_n: float, acceptance_deg: float,
-                    seed: np.ndarray | None = None, diagnose: bool = False) -> IKResult:
+                    seed: np.ndarray | None = None, diagnose: bool = False,
+                    more_seeds: Sequence[np.ndarray] = ()) -> IKResult:
     """The stops stage's IK call for one viewpoint from the solver's current carrier pose: the
     probe pushes with force_n along the approach, within the acceptance cone."""
     return ik.solve(vp.position, vp.approach, -force_n * vp.approach, seed=seed,
-                    acceptance_deg=acceptance_deg, diagnose=diagnose)
+                    acceptance_deg=acceptance_deg, diagnose=diagnose, more_seeds=more_seeds)
 
 
 def _rotation(pose: CarrierPose) -> np.ndarray:
@@ -260,11 +271,16 @@ class StopSelector:
     def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: _Pairs,
                  cover: CoverGrid, ik: IKSolver, *, acceptance_deg: float, contact_force_n: float,
                  params: StopsParams, progress: Progress | None = None,
-                 confirm_many: ConfirmMany | None = None) -> None:
+                 confirm_many: ConfirmMany | None = None, screen: SampleScreen | None = None) -> None:
         self.vps, self.candidates, self.pairs, self.cover, self.ik = viewpoints, candidates, pairs, cover, ik
         self.acceptance_deg, self.force_n, self.params, self.progress = (
             acceptance_deg, contact_force_n, params, progress)
         self.confirm_many = confirm_many
+        self.screen = screen
+        self.screened: set[int] = set()  # candidates whose remaining pairs the screen has seen
+        self.starts: dict[tuple[int, int], np.ndarray] = {}  # (stop, viewpoint) -> free samples (k, n)
+        self.screen_s = 0.0
+        self.passes: dict[str, list[int]] = {}  # pass -> [IK calls, solved] of its confirmations
         self.covered = np.zeros(cover.area.size, dtype=bool)
         self.reached: dict[int, int] = {}  # viewpoint -> chosen candidate that reached it first
         self.confirmed: dict[int, dict[int, IKResult]] = {}  # stop -> viewpoint -> the IK's answer
@@ -314,15 +330,20 @@ class StopSelector:
                 if int(v) not in tried and int(v) not in self.reached
                 and not self.covered[self.cover.nominal[int(v)]].all()]
 
-    def _confirm(self, cs: list[int]) -> None:
-        """Confirm the candidates `cs` together (plan/stops_confirm.py), sharing the budget left."""
+    def _confirm(self, cs: list[int], screened_only: bool = False) -> None:
+        """Confirm the candidates `cs` together (plan/stops_confirm.py), sharing the budget left:
+        their remaining pairs, or only those the scene screen passed."""
         covered = np.packbits(self.covered)
         shares = budget_shares(self.params.max_ik_calls - self.ik_calls, len(cs))
         tasks = []
         for c, share in zip(cs, shares, strict=True):
             solved = [r for r in self.confirmed.get(c, {}).values() if r.solved]
-            tasks.append(ConfirmTask(c, self.candidates[c], self._remaining(c),
-                                     solved[-1].q if solved else None, covered, self.covered.size, share))
+            todo = [v for v in self._remaining(c)
+                    if not (screened_only and self._deferred[self._pair_index[c, v]])]
+            empty = np.zeros((0, len(self.ik.robot.lower)))
+            starts = tuple(self.starts.get((c, v), empty) for v in todo)
+            tasks.append(ConfirmTask(c, self.candidates[c], todo, solved[-1].q if solved else None,
+                                     covered, self.covered.size, share, starts))
         t0 = time.perf_counter()
         if self.confirm_many is None:
             answers = [confirm_candidate(self.ik, self.vps, self.cover, task, self.force_n,
@@ -339,11 +360,30 @@ class StopSelector:
         if self.progress is not None:
             self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
 
+    def _screen(self, c: int) -> None:
+        """Check the map's samples near c's remaining pairs at c (plan/stops_screen.py): a pair
+        with free ones keeps them as IK starts, one without is deferred."""
+        assert self.screen is not None
+        t0 = time.perf_counter()
+        pose, todo = self.candidates[c], self._remaining(c)
+        if todo:
+            if self.ik.collision is None or self.ik.collision.base != pose:
+                self.ik.set_base(pose)
+            assert self.ik.collision is not None
+            free = self.screen.free_samples(self.ik.collision, pose, [self.vps[v] for v in todo])
+            for v, Q in zip(todo, free, strict=True):
+                if len(Q):
+                    self.starts[c, v] = Q
+                else:
+                    self._deferred[self._pair_index[c, v]] = True
+        self.screened.add(c)
+        self.screen_s += time.perf_counter() - t0
+
     def _score(self, c: int, v: int) -> float:
         k = np.searchsorted(self._sorted_vps[c], v)
         return float(self._sorted_scores[c][k])
 
-    def _expected_gains(self) -> np.ndarray:
+    def _expected_gains(self, screened_only: bool = False) -> np.ndarray:
         """Per candidate, the jacket area its confirmation is expected to add: Σ w_v p(v, c) over
         its likely viewpoints still needed, p = 1 (answered), 0 (failed) or the map score times
         the calibration κ = IK successes / Σ score of the pairs tried."""
@@ -351,6 +391,8 @@ class StopSelector:
         need = np.array([v not in self.reached and not self.covered[cells].all()
                          for v, cells in enumerate(self.cover.nominal)], dtype=float)
         p = np.minimum(1.0, kappa * self._flat_s)
+        if screened_only:
+            p[self._deferred] = 0.0  # left for the second pass
         for (c, v), ok in self._tried_pairs().items():
             p[self._pair_index[c, v]] = 1.0 if ok else 0.0
         return np.bincount(self._flat_c, self.cover.weight[self._flat_v] * need[self._flat_v] * p,
@@ -365,6 +407,7 @@ class StopSelector:
         self._flat_c = np.repeat(np.arange(len(sizes)), sizes)
         self._flat_v = np.concatenate(self.pairs.vps).astype(int) if sizes else np.zeros(0, dtype=int)
         self._flat_s = np.concatenate(self.pairs.scores) if sizes else np.zeros(0)
+        self._deferred = np.zeros(len(self._flat_s), dtype=bool)  # pairs the screen left for last
         self._pair_index = {(int(c), int(v)): k for k, (c, v) in enumerate(zip(self._flat_c, self._flat_v,
                                                                                  strict=True))}
         order = [np.argsort(v) for v in self.pairs.vps]
@@ -398,35 +441,68 @@ class StopSelector:
         """Chosen candidates in the order taken, each with its gain (m²) and new viewpoints.
 
         Each round confirms the candidate with the largest expected gain (`_expected_gains`) and
-        takes it if its true gain reaches min_gain_m2; it ends when no candidate is expected to
-        add that much, at max_stops, or when the IK budget is spent."""
+        takes it if its true gain reaches min_gain_m2; a pass ends when no candidate is expected
+        to add that much, at max_stops, or when the IK budget is spent. With the scene screen the
+        first pass tries only the pairs the screen passed; a second pass, calibrated afresh, then
+        tries what is left (every pair without a screen), at chosen stops and new ones alike."""
         self._index_pairs()
         chosen: list[tuple[int, float, list[int]]] = []
+        if self.screen is not None:
+            self._greedy(chosen, screened_only=True)
+            self.passes["screened"] = [self.tries, self.successes]
+            self.tries = self.successes = 0  # the pairs left over succeed far less often
+            self.tried_score = 0.0
+        self._greedy(chosen, screened_only=False)
+        self.passes["rest"] = [self.tries, self.successes]
+        self.budget_spent = self.ik_calls >= self.params.max_ik_calls
+        return chosen
+
+    def _greedy(self, chosen: list[tuple[int, float, list[int]]], screened_only: bool) -> None:
+        """One pass of the lazy greedy cover (run), appending to `chosen`."""
         total_area = float(self.cover.area.sum())
         looked: set[int] = set()
-        while len(chosen) < self.params.max_stops and self.ik_calls < self.params.max_ik_calls:
-            expected = self._expected_gains()
-            expected[list(looked)] = 0.0  # a stop confirmed and left out stays out
+        while self.ik_calls < self.params.max_ik_calls:
+            expected = self._expected_gains(screened_only)
+            expected[list(looked)] = 0.0  # a stop confirmed and left out stays out of this pass
+            if len(chosen) >= self.params.max_stops:  # only the chosen ones may still add
+                keep = np.zeros(len(expected), dtype=bool)
+                keep[[c for c, _, _ in chosen]] = True
+                expected[~keep] = 0.0
             best = np.argsort(-expected, kind="stable")[: self.params.confirm_batch]
             cs = [int(c) for c in best if expected[c] >= self.params.min_gain_m2]
             if not cs:
-                break
+                return
+            fresh = [c for c in cs if c not in self.screened] if screened_only else []
+            if fresh:  # their gains may fall once screened: rank again (a lazy greedy step)
+                for c in fresh:
+                    self._screen(c)
+                continue
             looked.update(cs)
-            self._confirm(cs)
+            self._confirm(cs, screened_only)
             for c in cs:  # in order of expected gain, each against the cover the earlier ones left
-                gain, used = self._true_gain(c)
-                if gain < self.params.min_gain_m2 or len(chosen) >= self.params.max_stops:
-                    continue
-                for v in used:
-                    self.reached[v] = c
-                    self.covered[self._actual_cells(c, v)] = True
-                chosen.append((c, gain, used))
-                if self.progress is not None:
-                    self.progress(f"stops chosen {len(chosen)}, jacket covered "
-                                  f"{100 * self.cover.area[self.covered].sum() / total_area:.1f}%",
-                                  self.ik_calls, self.params.max_ik_calls)
-        self.budget_spent = self.ik_calls >= self.params.max_ik_calls
-        return chosen
+                self._take(c, chosen)
+            self._report(chosen, total_area)
+
+    def _take(self, c: int, chosen: list[tuple[int, float, list[int]]]) -> None:
+        """Choose c (or add to its entry if it is chosen) if the area its answers add reaches
+        min_gain_m2 (any area, for a stop already chosen)."""
+        gain, used = self._true_gain(c)
+        k = next((k for k, entry in enumerate(chosen) if entry[0] == c), None)
+        if k is not None and gain > 0.0:
+            chosen[k] = (c, chosen[k][1] + gain, chosen[k][2] + used)
+        elif k is None and gain >= self.params.min_gain_m2 and len(chosen) < self.params.max_stops:
+            chosen.append((c, gain, used))
+        else:
+            return
+        for v in used:
+            self.reached[v] = c
+            self.covered[self._actual_cells(c, v)] = True
+
+    def _report(self, chosen: list[tuple[int, float, list[int]]], total_area: float) -> None:
+        if self.progress is not None:
+            self.progress(f"stops chosen {len(chosen)}, jacket covered "
+                          f"{100 * self.cover.area[self.covered].sum() / total_area:.1f}%",
+                          self.ik_calls, self.params.max_ik_calls)
 
 
 def prune_stops(chosen: list[tuple[int, float, list[int]]], sel: StopSelector,

@@ -3,7 +3,8 @@
 A greedy round of the stop selection (plan/stops.py) confirms the `confirm_batch` candidates with
 the largest expected gains. Each confirmation runs the IK at its stop for the stop's remaining
 likely viewpoints, best score first, each seeded from the last answer at that stop, skipping a
-viewpoint whose footprint that stop's answers already cover, within its share of the IK budget.
+viewpoint whose footprint that stop's answers already cover, within its share of the IK budget;
+a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts.
 A confirmation sees only the cover as it stood when the round began, so the candidates of one
 round are independent: `confirm_candidate` gives the same answers wherever it runs, and the
 stops chosen do not depend on how many workers confirm them.
@@ -35,6 +36,7 @@ class ConfirmTask:
     covered: np.ndarray  # the cover when the round began, np.packbits of the selection grid
     cells: int  # cells of the selection grid (unpacking needs the count)
     budget: int  # IK calls this confirmation may spend
+    starts: tuple[np.ndarray, ...] = ()  # per todo entry, more IK starts (k, n) (k may be 0)
 
 
 Answer = tuple[int, "IKResult", "np.ndarray | None"]  # viewpoint, the IK's answer, probe axis (world)
@@ -50,12 +52,13 @@ def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: Cove
         ik.set_base(task.pose)
     covered = np.unpackbits(task.covered, count=task.cells).astype(bool)
     seed, answers = task.seed, []
-    for v in task.todo:
+    for k, v in enumerate(task.todo):
         if len(answers) >= task.budget:
             break
         if covered[cover.nominal[v]].all():
             continue
-        res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed)
+        more = list(task.starts[k]) if task.starts else []
+        res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed, more_seeds=more)
         axis = None
         if res.solved:
             assert res.q is not None

@@ -416,3 +416,62 @@ def test_cli_base_override_moves_the_arm(safe: Trajectory, tmp_path: Path,
     code, out, _ = _run(["check", str(good), "--base", "5,0.2,0", "--json"], capsys)
     terms = {v["term"] for v in json.loads(out)["violations"]}
     assert code == 1 and "clearance" in terms
+
+
+# --- the clearance term's culls are proofs ------------------------------------------------------
+
+
+def _every_pair(world) -> dict[str, tuple[float, float]]:
+    """The clearance failures by coal on every pair (no cull), as `_Clearance.failures` words them."""
+    import coal
+
+    from tendonplan.plan.check import _tf
+
+    geoms = world.gmodel.geometryObjects
+    placed = [(g.geometry, _tf(M)) for g, M in zip(geoms, world.gdata.oMg, strict=True)]
+    worst: dict[str, tuple[float, float]] = {}
+
+    def note(subject: str, o1, o2, required: float) -> None:
+        request = coal.CollisionRequest()
+        request.security_margin = required
+        if coal.collide(*o1, *o2, request, coal.CollisionResult()):
+            d = coal.distance(*o1, *o2, coal.DistanceRequest(), coal.DistanceResult())
+            if subject not in worst or d - required < worst[subject][0] - worst[subject][1]:
+                worst[subject] = (float(d), required)
+
+    for i, obj in enumerate(placed):
+        link = world.links[i]
+        if world.structure is not None:
+            note(f"{link} to structure", obj, (world.structure, world.scene_tf), world.params.clearance_m)
+        for k, tube in enumerate(world.tubes):
+            note(f"{link} to cable {world.tube_owner[k]}", obj, tube, world.cable_margin[i])
+    for i, k in world.self_pairs:
+        note(f"{world.links[i]} to {world.links[k]}", placed[i], placed[k], world.params.self_clearance_m)
+    return worst
+
+
+@pytest.mark.parametrize("which", ["paper", "panda"])
+def test_the_clearance_culls_keep_every_pair_within_its_gap(which: str, paper: Robot, panda: Robot, rect,
+                                                            rng: np.random.Generator) -> None:
+    """The checker sends coal only the pairs whose bounding spheres come within the pair's gap.
+    On random configurations at a stop beside the left rack (the paper arm) and in the middle of
+    the tunnel (the Panda, which folds onto itself), its failures are coal's on every pair."""
+    from tendonplan.plan.check import _Arm, _Clearance
+
+    robot = paper if which == "paper" else panda
+    _, scene, _, _ = rect
+    mount = CarrierPose(5.0, 0.15, 0.0).se3() if which == "paper" else POSE.se3()
+    arm = _Arm(robot, mount, None)
+    params = ClearanceParams(self_clearance_m=0.005)
+    world = _Clearance(arm, robot, scene, mount, params)
+    kinds = set()
+    for q in robot.random_q(120, rng):
+        arm.kinematics(q)
+        got = {s: (d, r) for s, d, r in world.failures()}
+        expected = _every_pair(world)
+        assert got.keys() == expected.keys()
+        for subject, (d, r) in expected.items():
+            assert got[subject] == pytest.approx((d, r), abs=1e-12)
+            kinds.add("self" if " to cable " not in subject and "structure" not in subject
+                      else subject.split(" to ")[1].split()[0])
+    assert {"cable", "structure"} <= kinds and (which == "paper" or "self" in kinds)

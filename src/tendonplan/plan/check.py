@@ -502,10 +502,12 @@ def _tf(M: pin.SE3) -> coal.Transform3s:
     return coal.Transform3s(M.rotation, M.translation)
 
 
-def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
+def _segment_point_distances(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(P, S) distances from each point p (P, 3) to each segment a-b (S, 3)."""
     ab = b - a
-    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(a + t[:, None] * ab - p, axis=1)
+    ap = p[:, None, :] - a[None]
+    t = np.clip((ap * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=2)
 
 
 def _aligned_z(direction: np.ndarray) -> np.ndarray:
@@ -593,17 +595,23 @@ class _Clearance:
                 if subject not in worst or d - required < worst[subject][0] - worst[subject][1]:
                     worst[subject] = (float(d), required)
 
+        # Bounding spheres cull the pairs that cannot be within their gap (a proof, not a guess):
+        # coal sees only the rest.
+        centres = np.array([M.act(c) for M, (c, _) in zip(self.gdata.oMg, self.sphere, strict=True)])
+        radii = np.array([r for _, r in self.sphere])
+        to_tubes = (_segment_point_distances(self.tube_a, self.tube_b, centres)
+                    - self.tube_r[None] - radii[:, None])
         for i, obj in enumerate(placed):
             link = self.links[i]
             if self.structure is not None:
                 note(f"{link} to structure", obj, (self.structure, self.scene_tf), self.params.clearance_m)
             margin = self.cable_margin[i]
-            centre = self.gdata.oMg[i].act(self.sphere[i][0])
-            gap = _segment_point_distance(self.tube_a, self.tube_b, centre) - self.tube_r - self.sphere[i][1]
-            for k in np.flatnonzero(gap <= margin + 1e-9):
+            for k in np.flatnonzero(to_tubes[i] <= margin + 1e-9):
                 note(f"{link} to cable {self.tube_owner[k]}", obj, self.tubes[k], margin)
+        gap = self.params.self_clearance_m
         for i, k in self.self_pairs:
-            note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], self.params.self_clearance_m)
+            if float(np.linalg.norm(centres[i] - centres[k])) - radii[i] - radii[k] <= gap + 1e-9:
+                note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
         return [(s, d, r) for s, (d, r) in worst.items()]
 
 

@@ -1,7 +1,8 @@
 """The stops stage against a brute-force reference: wall time, IK calls, coverage; time vs length.
 
     .venv/bin/python benchmarks/stops.py [--length 4] [--cables L1-C,L2-A,R3-B] [--grid coarse]
-        [--preset default] [--max-ik-calls N] [--scaling 4,8] [--no-brute] [--scan 0.02,0.01] [--full]
+        [--preset default] [--max-ik-calls N] [--scaling 4,8] [--ik-calls-per-m R] [--no-brute]
+        [--scan 0.02,0.01] [--full]
 
 What is measured, on the built-in `rect` tunnel (issue 10, "Performance"):
 
@@ -19,7 +20,9 @@ What is measured, on the built-in `rect` tunnel (issue 10, "Performance"):
    The coverage of the brute force is the best this grid, IK and selection can give; the map may
    lose at most 1 point of it and must be ≥ 10× faster.
 3. Scaling (`--scaling`): the map-driven run alone at several tunnel lengths (all cables), wall
-   time per metre: about constant if the stage is linear in length.
+   time per metre: about constant if the stage is linear in length. A fixed IK budget caps the
+   longer tunnels' work, so `--ik-calls-per-m R` gives each length R calls a metre; the time
+   outside the IK calls is printed apart.
 4. Scans (`--scan 0.02,0.01`): the map-driven run on the comparison's mesh and on its simulated
    scan (`scene scan`'s LiDAR defaults, the cloud voxelised at each size given): the coverage on
    the scan must be within 2 points of the mesh's (issue 10, item 6).
@@ -241,10 +244,11 @@ def scaling(robot: Robot, lengths: Sequence[float], args: argparse.Namespace, gr
     """The map-driven stage alone at each length, all cables unless --cables says otherwise."""
     print(f"\n### Map-driven wall time vs tunnel length ({grid} grid)\n")
     print("| length m | candidates | viewpoints | IK calls | wall s | s / m | wall without reasons s "
-          "| coverage % |\n|---:|---:|---:|---:|---:|---:|---:|---:|")
-    per_m = []
+          "| IK s | rest s / m | coverage % |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    per_m, rest_per_m = [], []
     for length in lengths:
-        case = make_case(length, args.scaling_cables, args.preset, grid, args.max_ik_calls, directory)
+        budget = args.max_ik_calls if args.ik_calls_per_m is None else round(args.ik_calls_per_m * length)
+        case = make_case(length, args.scaling_cables, args.preset, grid, budget, directory)
         warm_maps(robot, case.preset)
         t0 = time.perf_counter()
         plan = plan_stops(robot, case.scene, case.preset, cables=case.cables, params=case.params,
@@ -252,11 +256,14 @@ def scaling(robot: Robot, lengths: Sequence[float], args: argparse.Namespace, gr
         wall = time.perf_counter() - t0
         per_m.append(wall / length)
         lean = wall - plan.timings_s.get("reasons", 0.0)
+        ik_s = plan.timings_s.get("ik_solving", 0.0)
+        rest_per_m.append((wall - ik_s) / length)
         print(f"| {length:g} | {plan.counts['candidate_stops']} | {len(plan.outcomes)} | "
-              f"{plan.counts['ik_calls']} | {wall:.1f} | {wall / length:.2f} | {lean:.1f} | "
-              f"{100 * plan.coverage.total:.2f} |", flush=True)
+              f"{plan.counts['ik_calls']} | {wall:.1f} | {wall / length:.2f} | {lean:.1f} | {ik_s:.1f} | "
+              f"{rest_per_m[-1]:.2f} | {100 * plan.coverage.total:.2f} |", flush=True)
     if len(per_m) > 1:
-        print(f"\n- seconds per metre, longest / shortest: {per_m[-1] / per_m[0]:.2f} (1.0 = linear)")
+        print(f"\n- seconds per metre, longest / shortest: {per_m[-1] / per_m[0]:.2f} (1.0 = linear); "
+              f"without the IK's own time: {rest_per_m[-1] / rest_per_m[0]:.2f}")
 
 
 MAX_SCAN_LOSS_POINTS = 2.0
@@ -321,6 +328,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--scaling", default="", help="lengths (m) of the map-driven time vs length: 10,20,40")
     p.add_argument("--scaling-grid", choices=("coarse", "preset"), default="preset")
     p.add_argument("--scaling-cables", default="all")
+    p.add_argument("--ik-calls-per-m", type=float, default=None,
+                   help="the scaling runs' IK budget per metre (default: the preset's fixed budget)")
     p.add_argument("--stop-step", type=float, default=None, help="override [carrier] stop_step_m (m)")
     p.add_argument("--tilts", default=None, help="override [carrier] tilts_deg, e.g. 0,90,-90")
     p.add_argument("--no-brute", action="store_true", help="skip the comparison (scaling only)")

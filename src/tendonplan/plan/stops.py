@@ -177,6 +177,15 @@ class CoverGrid:
         hits = np.bincount(np.concatenate(self.nominal), minlength=total) if self.nominal else np.zeros(0)
         share = np.divide(self.area, hits, out=np.zeros_like(self.area), where=hits > 0)
         self.weight = np.array([share[c].sum() for c in self.nominal])
+        sizes = [len(c) for c in self.nominal]
+        self._flat_nominal = np.concatenate(self.nominal) if self.nominal else np.zeros(0, dtype=int)
+        self._nominal_owner = np.repeat(np.arange(len(sizes)), sizes)
+
+    def needed(self, covered: np.ndarray) -> np.ndarray:
+        """(V,) whether each viewpoint's nominal footprint has a cell `covered` lacks."""
+        open_cells = np.bincount(self._nominal_owner, weights=~covered[self._flat_nominal],
+                                 minlength=len(self.nominal))
+        return open_cells > 0
 
     def _nominal_cells(self, viewpoints: Sequence[Viewpoint]) -> list[np.ndarray]:
         """Each viewpoint's nominal footprint cells, one batched query per cable."""
@@ -388,8 +397,8 @@ class StopSelector:
         its likely viewpoints still needed, p = 1 (answered), 0 (failed) or the map score times
         the calibration κ = IK successes / Σ score of the pairs tried."""
         kappa = (self.successes + 1.0) / (self.tried_score + 2.0)
-        need = np.array([v not in self.reached and not self.covered[cells].all()
-                         for v, cells in enumerate(self.cover.nominal)], dtype=float)
+        need = self.cover.needed(self.covered)
+        need[list(self.reached)] = False
         p = np.minimum(1.0, kappa * self._flat_s)
         if screened_only:
             p[self._deferred] = 0.0  # left for the second pass

@@ -27,7 +27,8 @@ from test_robot_derivatives import _central  # central differences, step 1e-6
 from tendonplan.cli import main
 from tendonplan.config import from_mapping
 from tendonplan.errors import RobotModelError
-from tendonplan.plan.check import TrajectoryLimits, _Arm, _lp_margin, check_trajectory
+from tendonplan.plan.check import TrajectoryLimits, check_trajectory
+from tendonplan.plan.check_arm import Arm, lp_margin
 from tendonplan.plan.ik import IKParams, IKSolver
 from tendonplan.report.trajectory import Trajectory
 from tendonplan.robot import Robot, paper_arm_robot
@@ -124,7 +125,7 @@ def test_jacobian_matches_finite_differences_on_every_back_end(sheave, rng) -> N
 
 
 def test_the_checker_measures_the_same_lengths(sheave, rng) -> None:
-    arm = _Arm(sheave, sheave.mount, None)
+    arm = Arm(sheave, sheave.mount, None)
     for q in sheave.random_q(20, rng):
         np.testing.assert_allclose(arm.lengths(q), sheave.cables.lengths(sheave.state(q)),
                                    atol=1e-14)
@@ -241,13 +242,13 @@ def _check(robot: Robot, traj: Trajectory):
 def test_the_checker_gives_the_planners_verdict(sheave, straight, alpha_deg: float) -> None:
     """With its own arc and couples the checker accepts the planner's tensions on the sheave arm,
     finds the same best margin with HiGHS, and finds no tensions for the straight arm."""
-    arm = _Arm(sheave, sheave.mount, None)
+    arm = Arm(sheave, sheave.mount, None)
     mid = np.full(10, (LIMITS["tension_min_n"] + LIMITS["tension_max_n"]) / 2)
     for q in _at_ninety(alpha_deg):
         planner = solve_tensions(sheave, q)
         assert _check(sheave, _at_rest(sheave, q, planner.tensions)).ok
         A, tip, (required,) = arm.balance.at(q, np.zeros(7), [np.zeros(7)])
-        margin, _ = _lp_margin(A, required - tip, np.zeros(len(required)), 5.0, 600.0)
+        margin, _ = lp_margin(A, required - tip, np.zeros(len(required)), 5.0, 600.0)
         assert margin == pytest.approx(planner.margin_n, abs=1e-6)
         # mid-range tensions do not balance, but some tensions do: equilibrium only
         assert _check(sheave, _at_rest(sheave, q, mid)).terms() == {"equilibrium"}

@@ -422,13 +422,13 @@ def test_cli_base_override_moves_the_arm(safe: Trajectory, tmp_path: Path,
 
 
 def _every_pair(world) -> dict[str, tuple[float, float]]:
-    """The clearance failures by coal on every pair (no cull), as `_Clearance.failures` words them."""
+    """The clearance failures by coal on every pair (no cull), as `Clearance.failures` words them."""
     import coal
 
-    from tendonplan.plan.check import _tf
+    from tendonplan.plan.check_clearance import coal_transform
 
     geoms = world.gmodel.geometryObjects
-    placed = [(g.geometry, _tf(M)) for g, M in zip(geoms, world.gdata.oMg, strict=True)]
+    placed = [(g.geometry, coal_transform(M)) for g, M in zip(geoms, world.gdata.oMg, strict=True)]
     worst: dict[str, tuple[float, float]] = {}
 
     def note(subject: str, o1, o2, required: float) -> None:
@@ -456,14 +456,15 @@ def test_the_clearance_culls_keep_every_pair_within_its_gap(which: str, paper: R
     """The checker sends coal only the pairs whose bounding spheres come within the pair's gap.
     On random configurations at a stop beside the left rack (the paper arm) and in the middle of
     the tunnel (the Panda, which folds onto itself), its failures are coal's on every pair."""
-    from tendonplan.plan.check import _Arm, _Clearance
+    from tendonplan.plan.check_arm import Arm
+    from tendonplan.plan.check_clearance import Clearance
 
     robot = paper if which == "paper" else panda
     _, scene, _, _ = rect
     mount = CarrierPose(5.0, 0.15, 0.0).se3() if which == "paper" else POSE.se3()
-    arm = _Arm(robot, mount, None)
+    arm = Arm(robot, mount, None)
     params = ClearanceParams(self_clearance_m=0.005)
-    world = _Clearance(arm, robot, scene, mount, params)
+    world = Clearance(arm, robot, scene, mount, params)
     kinds = set()
     for q in robot.random_q(120, rng):
         arm.kinematics(q)

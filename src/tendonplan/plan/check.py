@@ -6,7 +6,8 @@ objects built here (the structure mesh as a BVH or its voxels as an OcTree; ever
 sleeve as cylinders with balls at the inner vertices, the exact round tube rather than the
 planner's polygonal ones, which hold it), and the statics
 are written here as torques and solved with HiGHS. It never calls BatchKinematics, CableSet,
-the tension solver, CollisionWorld, CasADi, OMPL or toppra.
+the tension solver, CollisionWorld, CasADi, OMPL or toppra. Its arm (kinematics, anchors,
+statics) is in plan/check_arm.py, its clearance term in plan/check_clearance.py.
 
 Terms (name: what is checked, unit):
 
@@ -53,23 +54,17 @@ in its detail. None is dropped.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import coal
 import numpy as np
-import pinocchio as pin
-from scipy.optimize import linprog
 
-from tendonplan.config import MAX_LENGTH_M
 from tendonplan.errors import ConfigError, UserInputError
-from tendonplan.robot.joints import joint_kind
-from tendonplan.robot.model import STANDARD_GRAVITY
-from tendonplan.robot.selfcollision import geometry_link, self_pair_rule
+from tendonplan.plan.check_arm import Arm, lp_margin, min_residual
+from tendonplan.plan.check_clearance import Clearance, motion_levers
 from tendonplan.scene.collision import CarrierPose, ClearanceParams, check_carrier_pose
 
 if TYPE_CHECKING:
@@ -77,7 +72,6 @@ if TYPE_CHECKING:
     from tendonplan.robot import Robot
     from tendonplan.scene.scene import Scene
 
-LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class Term(StrEnum):
@@ -277,423 +271,6 @@ class _Collector:
             self.add(index, t, term, subject, value, limit, unit, limit - value)
 
 
-# --- kinematics and statics of our own ---------------------------------------------------------
-
-
-class _Arm:
-    """Pinocchio on a copy of the robot's model, gravity of the mount; anchors from the robot file."""
-
-    def __init__(self, robot: Robot, mount: pin.SE3, tip_force_world: np.ndarray | None) -> None:
-        self.model = pin.Model(robot.model)
-        # Gravity acts along world -Z; the model computes in its base frame.
-        self.model.gravity = pin.Motion(mount.rotation.T @ np.array([0.0, 0.0, -STANDARD_GRAVITY]),
-                                        np.zeros(3))
-        self.data = self.model.createData()
-        self.E = robot.E
-        self.names = list(robot.coordinate_names)
-        self.tip = self.model.getFrameId(robot.tip_frame)
-        self.tip_joint = int(self.model.frames[self.tip].parentJoint)
-        self.force = None if tip_force_world is None else mount.rotation.T @ tip_force_world
-        cables = robot.routing.cables if robot.routing is not None and robot.cables is not None else []
-        self.cable_names = [c.name for c in cables]
-        self.m = len(cables)
-        anchors = [(self.model.getFrameId(a.frame), np.array(a.xyz, float), c)
-                   for c, cable in enumerate(cables) for a in cable.anchors]
-        self.anchor_frame = np.array([f for f, _, _ in anchors], int)
-        self.anchor_xyz = np.array([x for _, x, _ in anchors], float).reshape(-1, 3)
-        self.anchor_cable = np.array([c for _, _, c in anchors], int)
-        self.anchor_joint = [int(self.model.frames[int(f)].parentJoint) for f in self.anchor_frame]
-        # Each frame is read once per state; anchors index into the frames they are fixed to.
-        self._frames = sorted({int(f) for f in self.anchor_frame})
-        self._slot = np.array([self._frames.index(int(f)) for f in self.anchor_frame], int)
-        self._has_next = np.append(self.anchor_cable[1:] == self.anchor_cable[:-1], False)
-        self._has_prev = np.insert(self.anchor_cable[1:] == self.anchor_cable[:-1], 0, False)
-        self.one_hot = np.eye(max(self.m, 1))[self.anchor_cable][:, : self.m]  # (A, m)
-        self.sheaves = [_sheave(self.model, self.E, self.names, c, w)
-                        for c, cable in enumerate(cables) for w in cable.wraps]
-        self.balance = _Balance(self, robot) if self.m else None
-
-    def qu(self, q: np.ndarray) -> np.ndarray:
-        return self.E @ q
-
-    def kinematics(self, q: np.ndarray) -> None:
-        """Joint placements, world-frame joint Jacobians and frame placements at q."""
-        pin.computeJointJacobians(self.model, self.data, self.qu(q))
-        pin.updateFramePlacements(self.model, self.data)
-
-    def sigma_min(self) -> float:
-        """σmin of the tip's 3×n position Jacobian in q (after `kinematics`)."""
-        J = pin.getFrameJacobian(self.model, self.data, self.tip, LWA).reshape(6, -1)[:3] @ self.E
-        return float(np.linalg.svd(J, compute_uv=False)[-1])
-
-    def anchors(self) -> np.ndarray:
-        """Anchor positions (A, 3) in the base frame from the current frame placements."""
-        oMf = self.data.oMf
-        R = np.array([oMf[f].rotation for f in self._frames]).reshape(-1, 3, 3)
-        p = np.array([oMf[f].translation for f in self._frames]).reshape(-1, 3)
-        s = self._slot
-        return np.einsum("aij,aj->ai", R[s], self.anchor_xyz) + p[s]
-
-    def lengths_from(self, x: np.ndarray) -> np.ndarray:
-        seg = np.linalg.norm(x[1:] - x[:-1], axis=1)[self._has_next[:-1]]
-        return np.bincount(self.anchor_cable[:-1][self._has_next[:-1]], seg, minlength=self.m)
-
-    def lengths(self, q: np.ndarray) -> np.ndarray:
-        qu = self.qu(q)
-        pin.framesForwardKinematics(self.model, self.data, qu)
-        L = self.lengths_from(self.anchors())
-        for sh in self.sheaves:
-            L[sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[sh.idx_q])
-        return L
-
-    def pulls(self, x: np.ndarray) -> np.ndarray:
-        """(A, 3): the force on each anchor per newton of its cable's tension, u_next − u_prev."""
-        d = x[1:] - x[:-1]
-        u = d / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
-        f = np.zeros_like(x)
-        f[self._has_next] += u[self._has_next[:-1]]
-        f[self._has_prev] -= u[self._has_prev[1:]]
-        return f
-
-
-@dataclass(frozen=True)
-class _Sheave:
-    """A cable's arc on a sheave that turns with one URDF joint (its value is `factor`·q_k)."""
-
-    cable: int
-    joint: int
-    idx_q: int
-    idx_v: int
-    factor: float  # ±1: q_k = factor · q_urdf[idx_q]
-    sign: float
-    radius_m: float
-    angle_at_zero_rad: float
-
-    def torque_per_n(self) -> float:
-        """N·m per newton on the joint's child (the parent gets the opposite): −∂arc/∂q_urdf."""
-        return -self.sign * self.factor * self.radius_m
-
-
-def _sheave(model: pin.Model, E: np.ndarray, names: list[str], cable: int, wrap: Any) -> _Sheave:
-    """The sheave of one routing wrap: the URDF joint that coordinate alone drives."""
-    k = names.index(wrap.coordinate)
-    [row] = np.flatnonzero(E[:, k])  # the Robot refused a coordinate driving more than one joint
-    joint = next(j for j in range(1, model.njoints) if model.joints[j].idx_q == row)
-    return _Sheave(cable, joint, int(row), int(model.joints[joint].idx_v), float(E[row, k]),
-                   float(wrap.sign), float(wrap.radius_m), float(wrap.angle_at_zero_rad))
-
-
-class _Balance:
-    """The rows of the dynamics' balance: A T + tip = required(q̈), ball rows about their centres."""
-
-    def __init__(self, arm: _Arm, robot: Robot) -> None:
-        model = arm.model
-        self.arm = arm
-        self.balls = []
-        for ball in robot.ball_joints:
-            moved = np.isin(arm.anchor_joint, list(ball.moved))
-            self.balls.append((ball.joints[0], list(ball.coords), moved, arm.tip_joint in ball.moved))
-        self.ball_joints = [ball.moved for ball in robot.ball_joints]
-        in_ball = {c for _, coords, _, _ in self.balls for c in coords}
-        self.free = [i for i in range(len(arm.names)) if i not in in_ball]
-        # Which anchors (and the tip) each URDF joint moves: its subtree.
-        nv = model.nv
-        self.v_of_joint = {j: model.joints[j].idx_v for j in range(1, model.njoints)}
-        self.moves = np.zeros((nv, len(arm.anchor_joint)))
-        self.moves_tip = np.zeros(nv)
-        for j, v in self.v_of_joint.items():
-            self.moves[v] = [j in model.supports[a] for a in arm.anchor_joint]
-            self.moves_tip[v] = j in model.supports[arm.tip_joint]
-        self.rows_names = ([f"{model.names[j1]} ball {axis}" for j1, _, _, _ in self.balls
-                            for axis in "xyz"] + [arm.names[i] for i in self.free])
-
-    def at(self, q: np.ndarray, dq: np.ndarray, accelerations: list[np.ndarray]
-           ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
-        """(A, tip, [required at each q̈]) at one state: A T + tip = required is the balance."""
-        self.arm.kinematics(q)
-        A, tip = self._supplied()
-        # RNEA's wrenches are local; Pinocchio's rnea does not update oMi, so turn them by these.
-        rotations = [self.arm.data.oMi[j1].rotation.copy() for j1, _, _, _ in self.balls]
-        return A, tip, [self._required(q, dq, ddq, rotations) for ddq in accelerations]
-
-    def _required(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rotations: list[np.ndarray]
-                  ) -> np.ndarray:
-        """What the joints must transmit for the motion (RNEA): ball moments, then Eᵀ τ rows."""
-        arm = self.arm
-        tau = pin.rnea(arm.model, arm.data, arm.qu(q), arm.E @ dq, arm.E @ ddq).copy()
-        out = [R @ arm.data.f[j1].angular for R, (j1, _, _, _) in zip(rotations, self.balls, strict=True)]
-        return np.concatenate([*out, arm.E[:, self.free].T @ tau])
-
-    def _supplied(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A (rows, m), tip (rows,)) after `_Arm.kinematics`: what unit tensions and the tip give."""
-        arm, data = self.arm, self.arm.data
-        x = arm.anchors()
-        f = arm.pulls(x)
-        tip_x = data.oMf[arm.tip].translation
-        force = arm.force if arm.force is not None else np.zeros(3)
-        couples = self._sheave_couples()  # per sheave, world torque (3,) on its joint's child
-        blocks, tips = [], []
-        for (j1, _, moved, tip_moved), joints in zip(self.balls, self.ball_joints, strict=True):
-            c = data.oMi[j1].translation
-            arms = np.cross(x - c, f) * moved[:, None]
-            block = arms.T @ arm.one_hot
-            for sh, couple in zip(arm.sheaves, couples, strict=True):
-                # the child's torque counts if the subtree holds the child, the parent's if the parent
-                held = (sh.joint in joints) - (int(arm.model.parents[sh.joint]) in joints)
-                block[:, sh.cable] += held * couple
-            blocks.append(block)
-            tips.append(np.cross(tip_x - c, force) if tip_moved else np.zeros(3))
-        # A joint's power under a force F at x: v₀·F + ω·(x × F), (v₀; ω) its world Jacobian column.
-        S = data.J  # (6, nv)
-        wrench = np.hstack([f, np.cross(x, f)])  # (A, 6)
-        per_joint = (S.T @ wrench.T) * self.moves @ arm.one_hot  # (nv, m)
-        for sh in arm.sheaves:  # a couple between parent and child powers its own joint only
-            per_joint[sh.idx_v, sh.cable] += sh.torque_per_n()
-        tip_power = (S.T @ np.concatenate([force, np.cross(tip_x, force)])) * self.moves_tip
-        E_free = arm.E[:, self.free]
-        A = np.vstack([*blocks, E_free.T @ per_joint])
-        tip = np.concatenate([*tips, E_free.T @ tip_power])
-        return A, tip
-
-
-    def _sheave_couples(self) -> list[np.ndarray]:
-        """Per sheave, the world torque (3,) per newton on its joint's child, about its axis."""
-        arm, out = self.arm, []
-        for sh in arm.sheaves:
-            axis = arm.data.oMi[sh.joint].rotation @ joint_kind(arm.model.joints[sh.joint])[1]
-            out.append(sh.torque_per_n() * axis)
-        return out
-
-
-def _min_residual(e: np.ndarray, d: np.ndarray) -> tuple[float, float]:
-    """min over λ in [0, 1] of max_i |e_i − λ d_i| and its λ (exact: a convex piecewise-linear
-    function of λ is least at a breakpoint or an end)."""
-    i, j = np.triu_indices(len(e), 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cand = np.concatenate([[0.0, 1.0], e / d, (e[i] - e[j]) / (d[i] - d[j]),
-                               (e[i] + e[j]) / (d[i] + d[j])])
-    cand = cand[np.isfinite(cand) & (cand >= 0.0) & (cand <= 1.0)]
-    values = np.abs(e[None, :] - cand[:, None] * d[None, :]).max(axis=1)
-    k = int(np.argmin(values))
-    return float(values[k]), float(cand[k])
-
-
-def _lp_margin(A: np.ndarray, b_lo: np.ndarray, d: np.ndarray, tmin: float, tmax: float
-               ) -> tuple[float | None, str]:
-    """HiGHS: the largest common margin t of T_min + t ≤ T ≤ T_max − t with A T = b_lo + λ d for
-    some λ in [0, 1], or None and HiGHS's word when it finds none (the balance has no solution)."""
-    m = A.shape[1]
-    # x = [T (m), λ, t]; maximise t.
-    c = np.zeros(m + 2)
-    c[-1] = -1.0
-    eye = np.eye(m)
-    A_ub = np.block([[-eye, np.zeros((m, 1)), np.ones((m, 1))], [eye, np.zeros((m, 1)), np.ones((m, 1))]])
-    b_ub = np.concatenate([np.full(m, -tmin), np.full(m, tmax)])
-    A_eq = np.hstack([A, -d[:, None], np.zeros((len(d), 1))])
-    bounds = [(None, None)] * m + [(0.0, 1.0), (None, (tmax - tmin) / 2)]
-    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_lo, bounds=bounds, method="highs")
-    return (float(res.x[-1]), "") if res.status == 0 else (None, str(res.message))
-
-
-# --- clearance of our own ----------------------------------------------------------------------
-
-
-def _tf(M: pin.SE3) -> coal.Transform3s:
-    return coal.Transform3s(M.rotation, M.translation)
-
-
-def _segment_point_distances(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(P, S) distances from each point p (P, 3) to each segment a-b (S, 3)."""
-    ab = b - a
-    ap = p[:, None, :] - a[None]
-    t = np.clip((ap * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(ap - t[..., None] * ab, axis=2)
-
-
-def _aligned_z(direction: np.ndarray) -> np.ndarray:
-    """A rotation taking +Z to the unit vector `direction` (a cylinder's axis)."""
-    z = direction
-    helper = np.eye(3)[int(np.argmin(np.abs(z)))]
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
-class _Clearance:
-    """The robot's collision geometry against the scene and itself, with coal objects of our own."""
-
-    def __init__(self, arm: _Arm, robot: Robot, scene: Scene, mount: pin.SE3,
-                 params: ClearanceParams) -> None:
-        self.arm = arm
-        self.params = params
-        self.gmodel = robot.collision_model
-        self.gdata = pin.GeometryData(self.gmodel)
-        geoms = list(self.gmodel.geometryObjects)
-        self.links = [geometry_link(arm.model, g) for g in geoms]
-        probe = _probe_link(arm.model, arm.tip, set(self.links))
-        self.cable_margin = [params.probe_standoff_m - params.probe_tolerance_m if link == probe
-                             else params.clearance_m for link in self.links]
-        self.sphere = []  # per geometry: centre in its placement frame, radius (for culling)
-        for g in geoms:
-            g.geometry.computeLocalAABB()
-            self.sphere.append((np.array(g.geometry.aabb_center), float(g.geometry.aabb_radius)))
-        base_T_scene = mount.inverse()
-        self.scene_tf = _tf(base_T_scene)
-        reach = _reach(arm.model, geoms) + max(params.clearance_m, params.probe_standoff_m)
-        self.structure = _structure(scene, mount.translation, reach)
-        self._tubes(scene, base_T_scene)
-        reference = arm.E @ np.clip(np.zeros(arm.E.shape[1]), robot.lower, robot.upper)
-        pairs, _ = self_pair_rule(arm.model, self.gmodel, reference, params.self_clearance_m)
-        self.self_pairs = [(p.first, p.second) for p in pairs]
-        self._requests: dict[float, coal.CollisionRequest] = {}
-
-    def _tubes(self, scene: Scene, base_T_scene: pin.SE3) -> None:
-        """Every jacket and joint sleeve as the round tube it is, in the base frame: a cylinder
-        per segment of its centre line and a ball at each inner vertex (which holds the round
-        bend). The ends are flat: a capsule per segment, as before, reached a sleeve's radius
-        beyond each end of the sleeve (12.5 cm on rect's L2-C), stricter than the scene's
-        sleeve and than the planner's world, so the checker refused a dwell there that both
-        call clear. (Each primitive is also kept as a segment with a radius for the cull.)"""
-        ends, parts, owner = [], [], []
-        R, p = base_T_scene.rotation, base_T_scene.translation
-        for cable in scene.cables:
-            for xyz, radius in cable.tubes():
-                pts = xyz @ R.T + p
-                for a, b in itertools.pairwise(pts):
-                    length = float(np.linalg.norm(b - a))
-                    parts.append((coal.Cylinder(radius, length),
-                                 coal.Transform3s(_aligned_z((b - a) / length), (a + b) / 2)))
-                    ends.append((a, b, radius))
-                    owner.append(cable.id)
-                for v in pts[1:-1]:
-                    parts.append((coal.Sphere(radius), coal.Transform3s(np.eye(3), v)))
-                    ends.append((v, v, radius))
-                    owner.append(cable.id)
-        self.tube_a = np.array([e[0] for e in ends]).reshape(-1, 3)
-        self.tube_b = np.array([e[1] for e in ends]).reshape(-1, 3)
-        self.tube_r = np.array([e[2] for e in ends])
-        self.tubes, self.tube_owner = parts, owner
-
-    def _request(self, margin: float) -> coal.CollisionRequest:
-        req = self._requests.get(margin)
-        if req is None:
-            req = self._requests[margin] = coal.CollisionRequest()
-            req.security_margin = margin
-        return req
-
-    def failures(self) -> list[tuple[str, float, float]]:
-        """(subject, distance m, required m) of every pair closer than its gap, after kinematics."""
-        arm = self.arm
-        pin.updateGeometryPlacements(arm.model, arm.data, self.gmodel, self.gdata)
-        placed = [(g.geometry, _tf(M)) for g, M in zip(self.gmodel.geometryObjects, self.gdata.oMg,
-                                                       strict=True)]
-        worst: dict[str, tuple[float, float]] = {}
-
-        def note(subject: str, o1: Any, o2: Any, required: float) -> None:
-            if coal.collide(*o1, *o2, self._request(required), coal.CollisionResult()):
-                d = coal.distance(*o1, *o2, coal.DistanceRequest(), coal.DistanceResult())
-                if subject not in worst or d - required < worst[subject][0] - worst[subject][1]:
-                    worst[subject] = (float(d), required)
-
-        # Bounding spheres cull the pairs that cannot be within their gap (a proof, not a guess):
-        # coal sees only the rest.
-        centres = np.array([M.act(c) for M, (c, _) in zip(self.gdata.oMg, self.sphere, strict=True)])
-        radii = np.array([r for _, r in self.sphere])
-        to_tubes = (_segment_point_distances(self.tube_a, self.tube_b, centres)
-                    - self.tube_r[None] - radii[:, None])
-        for i, obj in enumerate(placed):
-            link = self.links[i]
-            if self.structure is not None:
-                note(f"{link} to structure", obj, (self.structure, self.scene_tf), self.params.clearance_m)
-            margin = self.cable_margin[i]
-            for k in np.flatnonzero(to_tubes[i] <= margin + 1e-9):
-                note(f"{link} to cable {self.tube_owner[k]}", obj, self.tubes[k], margin)
-        gap = self.params.self_clearance_m
-        for i, k in self.self_pairs:
-            if float(np.linalg.norm(centres[i] - centres[k])) - radii[i] - radii[k] <= gap + 1e-9:
-                note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
-        return [(s, d, r) for s, (d, r) in worst.items()]
-
-
-def _probe_link(model: pin.Model, tip: int, links: set[str]) -> str | None:
-    """The link carrying the tip frame: the first BODY frame with geometry up from it."""
-    frame = tip
-    while True:
-        f = model.frames[frame]
-        if f.type == pin.FrameType.BODY and f.name in links:
-            return f.name
-        if frame == 0:
-            return None
-        frame = f.parentFrame
-
-
-def _levers(model: pin.Model, geoms: list[pin.GeometryObject]) -> np.ndarray:
-    """Per URDF coordinate, an upper bound on how far any geometry point moves per unit of it.
-
-    A revolute joint moves a point by at most its distance from the joint origin, bounded by the
-    chain's joint offsets to the geometry plus the geometry's bounding sphere; a prismatic joint
-    moves it by one metre per metre.
-    """
-    out = np.zeros(model.nv)
-    for j in range(1, model.njoints):
-        kind = joint_kind(model.joints[j])[0]
-        v = model.joints[j].idx_v
-        if kind == "prismatic":
-            out[v] = 1.0
-            continue
-        for g in geoms:
-            if j not in model.supports[g.parentJoint]:
-                continue
-            chain = list(model.supports[g.parentJoint])
-            out[v] = max(out[v], _chain_bound(model, chain[chain.index(j) + 1 :], g))
-    return out
-
-
-def _chain_bound(model: pin.Model, joints: list[int], g: pin.GeometryObject) -> float:
-    """An upper bound on the distance from the origin of the joint before `joints` to any point
-    of `g`, at any q: the joints' offsets (and prismatic travels) plus g's bounding sphere."""
-    total = 0.0
-    for k in joints:
-        total += float(np.linalg.norm(model.jointPlacements[k].translation))
-        if joint_kind(model.joints[k])[0] == "prismatic":
-            i = model.joints[k].idx_q
-            travel = max(abs(model.lowerPositionLimit[i]), abs(model.upperPositionLimit[i]))
-            total += travel if math.isfinite(travel) else MAX_LENGTH_M  # unlimited: no arm is longer
-    g.geometry.computeLocalAABB()
-    sphere = np.linalg.norm(g.placement.act(np.array(g.geometry.aabb_center)))
-    return total + float(sphere) + float(g.geometry.aabb_radius)
-
-
-def _reach(model: pin.Model, geoms: list[pin.GeometryObject]) -> float:
-    """An upper bound on the distance from the base origin to any geometry point, any q."""
-    return max((_chain_bound(model, list(model.supports[g.parentJoint])[1:], g) for g in geoms),
-               default=0.0)
-
-
-def _structure(scene: Scene, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
-    """The scene's structure near the base as one coal object in the scene frame (None if none)."""
-    if scene.mesh is not None:
-        v = np.asarray(scene.mesh.vertices, float)
-        faces = np.asarray(scene.mesh.faces)
-        tri = v[faces]
-        lo, hi = tri.min(axis=1), tri.max(axis=1)
-        near = np.linalg.norm(np.clip(centre, lo, hi) - centre, axis=1) <= radius
-        if not near.any():
-            return None
-        used, inverse = np.unique(faces[near], return_inverse=True)
-        bvh = coal.BVHModelOBBRSS()
-        bvh.beginModel(int(near.sum()), len(used))
-        bvh.addVertices(np.ascontiguousarray(v[used]))
-        bvh.addTriangles(np.ascontiguousarray(inverse.reshape(-1, 3), dtype=np.int64))
-        bvh.endModel()
-        return bvh
-    points = np.asarray(scene.voxels, float)
-    near = np.linalg.norm(points - centre, axis=1) <= radius + scene.voxel_m
-    if not near.any():
-        return None
-    return coal.makeOctree(np.ascontiguousarray(points[near]), scene.voxel_m)
-
-
 # --- the check ---------------------------------------------------------------------------------
 
 
@@ -717,8 +294,8 @@ def check_trajectory(robot: Robot, scene: Scene | None, base: CarrierPose | None
         check_carrier_pose(scene, base)
     mount = base.se3() if base is not None else robot.mount
     force = None if limits.tip_force_n is None else np.array(limits.tip_force_n, float)
-    arm = _Arm(robot, mount, force)
-    world = None if scene is None else _Clearance(arm, robot, scene, mount, clearance or ClearanceParams())
+    arm = Arm(robot, mount, force)
+    world = None if scene is None else Clearance(arm, robot, scene, mount, clearance or ClearanceParams())
     out = _Collector()
     _check_coordinates(robot, traj, limits, params, out)
     states = _check_states(arm, world, robot, traj, limits, params, out)
@@ -763,10 +340,10 @@ def _check_coordinates(robot: Robot, traj: Trajectory, limits: TrajectoryLimits,
                       allowed[k], "rad", tol)
 
 
-def _check_states(arm: _Arm, world: _Clearance | None, robot: Robot, traj: Trajectory,
+def _check_states(arm: Arm, world: Clearance | None, robot: Robot, traj: Trajectory,
                   limits: TrajectoryLimits, params: CheckParams, out: _Collector) -> int:
     """Clearance and σmin at every sample and between samples every `step_m` of travel."""
-    levers = _levers(arm.model, list(robot.collision_model.geometryObjects))
+    levers = motion_levers(arm.model, list(robot.collision_model.geometryObjects))
     t, q = traj.t_s, traj.q
     index = 0
     for k in range(len(t)):
@@ -795,7 +372,7 @@ def _accel_bounds(t: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return lo, hi
 
 
-def _check_cables(arm: _Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
+def _check_cables(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
                   out: _Collector, robot: Robot) -> None:
     """Lengths, speeds, accelerations, motor commands, tension box and equilibrium."""
     t, q = traj.t_s, traj.q
@@ -827,13 +404,13 @@ def _check_cables(arm: _Arm, traj: Trajectory, limits: TrajectoryLimits, params:
     _check_equilibrium(arm, traj, limits, params, out)
 
 
-def _cable_speeds(arm: _Arm, traj: Trajectory, eps: float) -> np.ndarray:
+def _cable_speeds(arm: Arm, traj: Trajectory, eps: float) -> np.ndarray:
     """L̇ (N, m) by central differences of our L(q) along q̇: (L(q + ε q̇) − L(q − ε q̇)) / 2ε."""
     return np.array([(arm.lengths(q + eps * dq) - arm.lengths(q - eps * dq)) / (2 * eps)
                      for q, dq in zip(traj.q, traj.dq, strict=True)])
 
 
-def _check_equilibrium(arm: _Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
+def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
                        out: _Collector) -> None:
     """The exported tensions against the dynamics; the LP only where they fail (else they are the
     witness that some tensions hold the arm)."""
@@ -847,7 +424,7 @@ def _check_equilibrium(arm: _Arm, traj: Trajectory, limits: TrajectoryLimits, pa
         A, tip, (b_lo, b_hi) = balance.at(q[k], dq[k], [lo[k], hi[k]])
         d = b_hi - b_lo
         e = A @ T[k] + tip - b_lo
-        residual, lam = _min_residual(e, d)
+        residual, lam = min_residual(e, d)
         row = int(np.argmax(np.abs(e - lam * d)))
         if residual > tol:
             out.add(k, t[k], Term.EQUILIBRIUM, "the exported tensions do not hold the arm", residual,
@@ -855,7 +432,7 @@ def _check_equilibrium(arm: _Arm, traj: Trajectory, limits: TrajectoryLimits, pa
         in_box = np.all((T[k] >= tmin - params.limit_tol) & (T[k] <= tmax + params.limit_tol))
         if residual <= tol and in_box:
             continue
-        margin, why = _lp_margin(A, b_lo - tip, d, tmin, tmax)
+        margin, why = lp_margin(A, b_lo - tip, d, tmin, tmax)
         if margin is None:
             lsq = float(np.abs(A @ np.linalg.lstsq(A, b_lo - tip, rcond=None)[0] - (b_lo - tip)).max())
             out.add(k, t[k], Term.TENSION_INFEASIBLE, "no tensions hold the arm: the balance has no "

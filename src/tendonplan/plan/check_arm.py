@@ -1,0 +1,238 @@
+"""The independent checker's arm: kinematics, cable anchors and statics of its own.
+
+Pinocchio on a copy of the robot's model (FK, Jacobians, RNEA) and the statics written as torques
+about each ball joint's centre and solved with HiGHS (plan/check.py, module docstring, for the
+equations). Nothing here calls the planner's BatchKinematics, CableSet or tension solver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import linprog
+
+from tendonplan.robot.joints import joint_kind
+from tendonplan.robot.model import STANDARD_GRAVITY
+
+if TYPE_CHECKING:
+    from tendonplan.robot import Robot
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Arm:
+    """Pinocchio on a copy of the robot's model, gravity of the mount; anchors from the robot file."""
+
+    def __init__(self, robot: Robot, mount: pin.SE3, tip_force_world: np.ndarray | None) -> None:
+        self.model = pin.Model(robot.model)
+        # Gravity acts along world -Z; the model computes in its base frame.
+        self.model.gravity = pin.Motion(mount.rotation.T @ np.array([0.0, 0.0, -STANDARD_GRAVITY]),
+                                        np.zeros(3))
+        self.data = self.model.createData()
+        self.E = robot.E
+        self.names = list(robot.coordinate_names)
+        self.tip = self.model.getFrameId(robot.tip_frame)
+        self.tip_joint = int(self.model.frames[self.tip].parentJoint)
+        self.force = None if tip_force_world is None else mount.rotation.T @ tip_force_world
+        cables = robot.routing.cables if robot.routing is not None and robot.cables is not None else []
+        self.cable_names = [c.name for c in cables]
+        self.m = len(cables)
+        anchors = [(self.model.getFrameId(a.frame), np.array(a.xyz, float), c)
+                   for c, cable in enumerate(cables) for a in cable.anchors]
+        self.anchor_frame = np.array([f for f, _, _ in anchors], int)
+        self.anchor_xyz = np.array([x for _, x, _ in anchors], float).reshape(-1, 3)
+        self.anchor_cable = np.array([c for _, _, c in anchors], int)
+        self.anchor_joint = [int(self.model.frames[int(f)].parentJoint) for f in self.anchor_frame]
+        # Each frame is read once per state; anchors index into the frames they are fixed to.
+        self._frames = sorted({int(f) for f in self.anchor_frame})
+        self._slot = np.array([self._frames.index(int(f)) for f in self.anchor_frame], int)
+        self._has_next = np.append(self.anchor_cable[1:] == self.anchor_cable[:-1], False)
+        self._has_prev = np.insert(self.anchor_cable[1:] == self.anchor_cable[:-1], 0, False)
+        self.one_hot = np.eye(max(self.m, 1))[self.anchor_cable][:, : self.m]  # (A, m)
+        self.sheaves = [sheave_of(self.model, self.E, self.names, c, w)
+                        for c, cable in enumerate(cables) for w in cable.wraps]
+        self.balance = Balance(self, robot) if self.m else None
+
+    def qu(self, q: np.ndarray) -> np.ndarray:
+        return self.E @ q
+
+    def kinematics(self, q: np.ndarray) -> None:
+        """Joint placements, world-frame joint Jacobians and frame placements at q."""
+        pin.computeJointJacobians(self.model, self.data, self.qu(q))
+        pin.updateFramePlacements(self.model, self.data)
+
+    def sigma_min(self) -> float:
+        """σmin of the tip's 3×n position Jacobian in q (after `kinematics`)."""
+        J = pin.getFrameJacobian(self.model, self.data, self.tip, LWA).reshape(6, -1)[:3] @ self.E
+        return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+    def anchors(self) -> np.ndarray:
+        """Anchor positions (A, 3) in the base frame from the current frame placements."""
+        oMf = self.data.oMf
+        R = np.array([oMf[f].rotation for f in self._frames]).reshape(-1, 3, 3)
+        p = np.array([oMf[f].translation for f in self._frames]).reshape(-1, 3)
+        s = self._slot
+        return np.einsum("aij,aj->ai", R[s], self.anchor_xyz) + p[s]
+
+    def lengths_from(self, x: np.ndarray) -> np.ndarray:
+        seg = np.linalg.norm(x[1:] - x[:-1], axis=1)[self._has_next[:-1]]
+        return np.bincount(self.anchor_cable[:-1][self._has_next[:-1]], seg, minlength=self.m)
+
+    def lengths(self, q: np.ndarray) -> np.ndarray:
+        qu = self.qu(q)
+        pin.framesForwardKinematics(self.model, self.data, qu)
+        L = self.lengths_from(self.anchors())
+        for sh in self.sheaves:
+            L[sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[sh.idx_q])
+        return L
+
+    def pulls(self, x: np.ndarray) -> np.ndarray:
+        """(A, 3): the force on each anchor per newton of its cable's tension, u_next − u_prev."""
+        d = x[1:] - x[:-1]
+        u = d / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+        f = np.zeros_like(x)
+        f[self._has_next] += u[self._has_next[:-1]]
+        f[self._has_prev] -= u[self._has_prev[1:]]
+        return f
+
+
+@dataclass(frozen=True)
+class Sheave:
+    """A cable's arc on a sheave that turns with one URDF joint (its value is `factor`·q_k)."""
+
+    cable: int
+    joint: int
+    idx_q: int
+    idx_v: int
+    factor: float  # ±1: q_k = factor · q_urdf[idx_q]
+    sign: float
+    radius_m: float
+    angle_at_zero_rad: float
+
+    def torque_per_n(self) -> float:
+        """N·m per newton on the joint's child (the parent gets the opposite): −∂arc/∂q_urdf."""
+        return -self.sign * self.factor * self.radius_m
+
+
+def sheave_of(model: pin.Model, E: np.ndarray, names: list[str], cable: int, wrap: Any) -> Sheave:
+    """The sheave of one routing wrap: the URDF joint that coordinate alone drives."""
+    k = names.index(wrap.coordinate)
+    [row] = np.flatnonzero(E[:, k])  # the Robot refused a coordinate driving more than one joint
+    joint = next(j for j in range(1, model.njoints) if model.joints[j].idx_q == row)
+    return Sheave(cable, joint, int(row), int(model.joints[joint].idx_v), float(E[row, k]),
+                   float(wrap.sign), float(wrap.radius_m), float(wrap.angle_at_zero_rad))
+
+
+class Balance:
+    """The rows of the dynamics' balance: A T + tip = required(q̈), ball rows about their centres."""
+
+    def __init__(self, arm: Arm, robot: Robot) -> None:
+        model = arm.model
+        self.arm = arm
+        self.balls = []
+        for ball in robot.ball_joints:
+            moved = np.isin(arm.anchor_joint, list(ball.moved))
+            self.balls.append((ball.joints[0], list(ball.coords), moved, arm.tip_joint in ball.moved))
+        self.ball_joints = [ball.moved for ball in robot.ball_joints]
+        in_ball = {c for _, coords, _, _ in self.balls for c in coords}
+        self.free = [i for i in range(len(arm.names)) if i not in in_ball]
+        # Which anchors (and the tip) each URDF joint moves: its subtree.
+        nv = model.nv
+        self.v_of_joint = {j: model.joints[j].idx_v for j in range(1, model.njoints)}
+        self.moves = np.zeros((nv, len(arm.anchor_joint)))
+        self.moves_tip = np.zeros(nv)
+        for j, v in self.v_of_joint.items():
+            self.moves[v] = [j in model.supports[a] for a in arm.anchor_joint]
+            self.moves_tip[v] = j in model.supports[arm.tip_joint]
+        self.rows_names = ([f"{model.names[j1]} ball {axis}" for j1, _, _, _ in self.balls
+                            for axis in "xyz"] + [arm.names[i] for i in self.free])
+
+    def at(self, q: np.ndarray, dq: np.ndarray, accelerations: list[np.ndarray]
+           ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """(A, tip, [required at each q̈]) at one state: A T + tip = required is the balance."""
+        self.arm.kinematics(q)
+        A, tip = self._supplied()
+        # RNEA's wrenches are local; Pinocchio's rnea does not update oMi, so turn them by these.
+        rotations = [self.arm.data.oMi[j1].rotation.copy() for j1, _, _, _ in self.balls]
+        return A, tip, [self._required(q, dq, ddq, rotations) for ddq in accelerations]
+
+    def _required(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rotations: list[np.ndarray]
+                  ) -> np.ndarray:
+        """What the joints must transmit for the motion (RNEA): ball moments, then Eᵀ τ rows."""
+        arm = self.arm
+        tau = pin.rnea(arm.model, arm.data, arm.qu(q), arm.E @ dq, arm.E @ ddq).copy()
+        out = [R @ arm.data.f[j1].angular for R, (j1, _, _, _) in zip(rotations, self.balls, strict=True)]
+        return np.concatenate([*out, arm.E[:, self.free].T @ tau])
+
+    def _supplied(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A (rows, m), tip (rows,)) after `Arm.kinematics`: what unit tensions and the tip give."""
+        arm, data = self.arm, self.arm.data
+        x = arm.anchors()
+        f = arm.pulls(x)
+        tip_x = data.oMf[arm.tip].translation
+        force = arm.force if arm.force is not None else np.zeros(3)
+        couples = self._sheave_couples()  # per sheave, world torque (3,) on its joint's child
+        blocks, tips = [], []
+        for (j1, _, moved, tip_moved), joints in zip(self.balls, self.ball_joints, strict=True):
+            c = data.oMi[j1].translation
+            arms = np.cross(x - c, f) * moved[:, None]
+            block = arms.T @ arm.one_hot
+            for sh, couple in zip(arm.sheaves, couples, strict=True):
+                # the child's torque counts if the subtree holds the child, the parent's if the parent
+                held = (sh.joint in joints) - (int(arm.model.parents[sh.joint]) in joints)
+                block[:, sh.cable] += held * couple
+            blocks.append(block)
+            tips.append(np.cross(tip_x - c, force) if tip_moved else np.zeros(3))
+        # A joint's power under a force F at x: v₀·F + ω·(x × F), (v₀; ω) its world Jacobian column.
+        S = data.J  # (6, nv)
+        wrench = np.hstack([f, np.cross(x, f)])  # (A, 6)
+        per_joint = (S.T @ wrench.T) * self.moves @ arm.one_hot  # (nv, m)
+        for sh in arm.sheaves:  # a couple between parent and child powers its own joint only
+            per_joint[sh.idx_v, sh.cable] += sh.torque_per_n()
+        tip_power = (S.T @ np.concatenate([force, np.cross(tip_x, force)])) * self.moves_tip
+        E_free = arm.E[:, self.free]
+        A = np.vstack([*blocks, E_free.T @ per_joint])
+        tip = np.concatenate([*tips, E_free.T @ tip_power])
+        return A, tip
+
+
+    def _sheave_couples(self) -> list[np.ndarray]:
+        """Per sheave, the world torque (3,) per newton on its joint's child, about its axis."""
+        arm, out = self.arm, []
+        for sh in arm.sheaves:
+            axis = arm.data.oMi[sh.joint].rotation @ joint_kind(arm.model.joints[sh.joint])[1]
+            out.append(sh.torque_per_n() * axis)
+        return out
+
+
+def min_residual(e: np.ndarray, d: np.ndarray) -> tuple[float, float]:
+    """min over λ in [0, 1] of max_i |e_i − λ d_i| and its λ (exact: a convex piecewise-linear
+    function of λ is least at a breakpoint or an end)."""
+    i, j = np.triu_indices(len(e), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cand = np.concatenate([[0.0, 1.0], e / d, (e[i] - e[j]) / (d[i] - d[j]),
+                               (e[i] + e[j]) / (d[i] + d[j])])
+    cand = cand[np.isfinite(cand) & (cand >= 0.0) & (cand <= 1.0)]
+    values = np.abs(e[None, :] - cand[:, None] * d[None, :]).max(axis=1)
+    k = int(np.argmin(values))
+    return float(values[k]), float(cand[k])
+
+
+def lp_margin(A: np.ndarray, b_lo: np.ndarray, d: np.ndarray, tmin: float, tmax: float
+               ) -> tuple[float | None, str]:
+    """HiGHS: the largest common margin t of T_min + t ≤ T ≤ T_max − t with A T = b_lo + λ d for
+    some λ in [0, 1], or None and HiGHS's word when it finds none (the balance has no solution)."""
+    m = A.shape[1]
+    # x = [T (m), λ, t]; maximise t.
+    c = np.zeros(m + 2)
+    c[-1] = -1.0
+    eye = np.eye(m)
+    A_ub = np.block([[-eye, np.zeros((m, 1)), np.ones((m, 1))], [eye, np.zeros((m, 1)), np.ones((m, 1))]])
+    b_ub = np.concatenate([np.full(m, -tmin), np.full(m, tmax)])
+    A_eq = np.hstack([A, -d[:, None], np.zeros((len(d), 1))])
+    bounds = [(None, None)] * m + [(0.0, 1.0), (None, (tmax - tmin) / 2)]
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_lo, bounds=bounds, method="highs")
+    return (float(res.x[-1]), "") if res.status == 0 else (None, str(res.message))

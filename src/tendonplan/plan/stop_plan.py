@@ -162,7 +162,7 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
               "pairs_likely": int(sum(len(v) for v in pairs.vps)), "ik_calls": selector.ik_calls,
               "ik_calls_selection": greedy_calls, "greedy_stops": len(chosen), "stops": len(stops),
               "screened_candidates": len(selector.screened), "screened_pairs_free": len(selector.starts),
-              "screened_pairs_deferred": int(selector._deferred.sum()),
+              "screened_pairs_deferred": selector.deferred_pairs,
               "screen_configurations": screen.checked if screen is not None else 0,
               **{f"ik_{name}_{what}": n for name, (tried, solved) in selector.passes.items()
                  for what, n in (("tried", tried), ("solved", solved))}, **wrist}

@@ -102,7 +102,7 @@ class StopsParams(Checked):
     confirm_batch: int = checked(1, integer, ge(1), le(64))
     # the scene screen (plan/stops_screen.py): up to this many of the map's valid samples near a
     # pair are checked against the scene at its stop before the IK is; a pair with no free one is
-    # left until the greedy cover ends (0: no screen, every likely pair in score order)
+    # left for a second greedy pass (0: no screen, one pass over every likely pair)
     screen_samples: int = checked(32, integer, ge(0), le(10000))
 
 
@@ -368,6 +368,11 @@ class StopSelector:
                 self.tried_score += float(self._score(task.candidate, v))
         if self.progress is not None:
             self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
+
+    @property
+    def deferred_pairs(self) -> int:
+        """Pairs the screen found no free sample for."""
+        return int(self._deferred.sum())
 
     def _screen(self, c: int) -> None:
         """Check the map's samples near c's remaining pairs at c (plan/stops_screen.py): a pair

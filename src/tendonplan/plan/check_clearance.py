@@ -19,7 +19,7 @@ import pinocchio as pin
 
 from tendonplan.config import MAX_LENGTH_M
 from tendonplan.robot.joints import joint_kind
-from tendonplan.robot.selfcollision import geometry_link, self_pair_rule
+from tendonplan.robot.selfcollision import geometry_link, self_pair_rule, tip_link
 from tendonplan.scene.collision import ClearanceParams
 
 if TYPE_CHECKING:
@@ -60,7 +60,7 @@ class Clearance:
         self.gdata = pin.GeometryData(self.gmodel)
         geoms = list(self.gmodel.geometryObjects)
         self.links = [geometry_link(arm.model, g) for g in geoms]
-        probe = _probe_link(arm.model, arm.tip, set(self.links))
+        probe = tip_link(arm.model, set(self.links), arm.tip)
         self.cable_margin = [params.probe_standoff_m - params.probe_tolerance_m if link == probe
                              else params.clearance_m for link in self.links]
         self.sphere = []  # per geometry: centre in its placement frame, radius (for culling)
@@ -143,18 +143,6 @@ class Clearance:
             if float(np.linalg.norm(centres[i] - centres[k])) - radii[i] - radii[k] <= gap + 1e-9:
                 note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
         return [(s, d, r) for s, (d, r) in worst.items()]
-
-
-def _probe_link(model: pin.Model, tip: int, links: set[str]) -> str | None:
-    """The link carrying the tip frame: the first BODY frame with geometry up from it."""
-    frame = tip
-    while True:
-        f = model.frames[frame]
-        if f.type == pin.FrameType.BODY and f.name in links:
-            return f.name
-        if frame == 0:
-            return None
-        frame = f.parentFrame
 
 
 def motion_levers(model: pin.Model, geoms: list[pin.GeometryObject]) -> np.ndarray:

@@ -154,3 +154,24 @@ def test_an_acceptance_outside_0_90_is_refused(bad: float) -> None:
     ik = IKSolver(paper_arm_robot(), PARAMS)
     with pytest.raises(Exception, match="acceptance_deg must be in"):
         ik.solve([0.3, 0.0, 0.5], [1.0, 0.0, 0.0], acceptance_deg=bad)
+
+
+def test_more_seeds_start_before_the_library() -> None:
+    """`solve(more_seeds=...)`: a valid configuration at its own probe pose, given as a further
+    seed, is the first start: the answer comes from one start and stays by it (within what the
+    tension-margin term moves it), where the library's seeds lead elsewhere. The stops stage hands
+    its scene-screened samples over this way."""
+    arm = paper_arm_robot()
+    ik = IKSolver(arm, PARAMS)
+    others = IKSolver(arm, IKParams(compile=False, library_size=4000, library_seed=1)).library.q
+    rng = np.random.default_rng(11)
+    closer = 0
+    for q_star in others[rng.choice(len(others), 6, replace=False)]:
+        state = arm.state(q_star)
+        target, approach = state.tip_position, state.probe_axis
+        given = ik.solve(target, approach, more_seeds=[q_star])
+        plain = ik.solve(target, approach)
+        assert given.solved and given.starts == 1 and plain.solved
+        assert np.abs(given.q - q_star).max() < 0.1
+        closer += np.linalg.norm(given.q - q_star) < np.linalg.norm(plain.q - q_star)
+    assert closer >= 5

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tendonplan.errors import UserInputError
 from tendonplan.plan.ik import IKParams, IKSolver, pose_verdict
 from tendonplan.plan.targets import ring
 from tendonplan.robot import Robot, paper_arm_robot
@@ -175,3 +176,34 @@ def test_more_seeds_start_before_the_library() -> None:
         assert np.abs(given.q - q_star).max() < 0.1
         closer += np.linalg.norm(given.q - q_star) < np.linalg.norm(plain.q - q_star)
     assert closer >= 5
+
+
+def test_a_joint_box_holds_the_answer_and_its_starts() -> None:
+    """`solve(joint_box=...)`: a library configuration's own probe pose, solved in a box of
+    ±0.05 rad around it, is solved inside that box; in boxes that leave out its side of the
+    first coordinate (by 0.1 and 0.2 rad) every answer, solved or not, lies in the box and is
+    measured where it lies, and one pose is still solved there, by another arm posture (the arm
+    is redundant for a probe pose). A box outside the limits is refused."""
+    arm = paper_arm_robot()
+    ik = IKSolver(arm, PARAMS)
+    rng = np.random.default_rng(3)
+    elsewhere = 0
+    for q_star in ik.library.q[rng.choice(len(ik.library.q), 4, replace=False)]:
+        state = arm.state(q_star)
+        target, approach = state.tip_position, state.probe_axis
+        lower, upper = np.maximum(q_star - 0.05, arm.lower), np.minimum(q_star + 0.05, arm.upper)
+        near = ik.solve(target, approach, joint_box=(lower, upper))
+        assert near.solved and np.all((near.q >= lower) & (near.q <= upper))
+        for shift in (0.1, 0.2):
+            box_lower = arm.lower.copy()
+            box_lower[0] = min(q_star[0] + shift, arm.upper[0])
+            away = ik.solve(target, approach, joint_box=(box_lower, arm.upper), diagnose=False)
+            assert away.q is not None and np.all(away.q >= box_lower)
+            reached = arm.state(away.q).tip_position
+            assert away.position_error == pytest.approx(np.linalg.norm(reached - target), abs=1e-9)
+            elsewhere += away.solved
+    assert elsewhere >= 1
+    with pytest.raises(UserInputError, match="joint_box"):
+        ik.solve(target, approach, joint_box=(arm.lower - 0.1, arm.upper))
+    with pytest.raises(UserInputError, match="joint_box"):
+        ik.solve(target, approach, joint_box=(arm.upper, arm.lower))

@@ -164,6 +164,43 @@ def test_a_trajectory_the_checker_rejects_is_not_exported(job, first_run: Path) 
     assert cov.total < plan["coverage"]["total"]
 
 
+def test_a_dropped_viewpoint_aimed_again_is_reached_on_the_routes_side(job, first_run: Path) -> None:
+    """Route step 2b on the first run: some stops reach a viewpoint they first dropped across the
+    elbow barrier by a configuration of their own. Each such configuration, measured by FK at
+    the stop, puts the tip on the viewpoint (1 mm) with the axis in the acceptance cone, lies on
+    the same side of every barrier as the stop's other viewpoints, is held by the exported
+    trajectory (the checked one), and is what the plan records for the viewpoint, with its axis."""
+    from tendonplan.plan.motion import MotionPlanner
+    from tendonplan.plan.targets import scene_viewpoints
+    from tendonplan.presets import load_preset
+    from tendonplan.scene import CarrierPose, CollisionWorld, load_scene
+
+    _, scene_path, preset_path = job
+    plan = json.loads((first_run / "plan.json").read_text())
+    scene, preset = load_scene(scene_path), load_preset(preset_path)
+    geometry = {vp.id: vp for vp in scene_viewpoints([c for c in scene.cables if c.id == CABLE])}
+    records = {v["id"]: v for v in plan["viewpoints"]}
+    stops = [s for s in plan["stops"] if s["reaimed"]]
+    assert stops
+    for stop in stops:
+        pose = CarrierPose(*stop["pose"])
+        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, pose, params=preset.clearance)
+        barriers = MotionPlanner(arm, world, preset.plan).barriers
+        traj = read_trajectory(first_run / stop["trajectory"])
+        sides = {tuple(np.sign(records[vid]["q"][b.index] - b.middle) for b in barriers)
+                 for vid in stop["viewpoints"]}
+        assert len(sides) == 1
+        for vid in stop["reaimed"]:
+            assert vid in stop["viewpoints"] and records[vid]["status"] == "reached"
+            q = np.array(records[vid]["q"])
+            state = arm.state(q)
+            assert np.linalg.norm(state.tip_position - geometry[vid].position) < 1e-3
+            angle = np.degrees(np.arccos(np.clip(state.probe_axis @ geometry[vid].approach, -1, 1)))
+            assert angle <= preset.probe.acceptance_deg + 1e-6
+            np.testing.assert_allclose(records[vid]["probe_axis"], state.probe_axis, atol=1e-12)
+            assert np.min(np.abs(traj.q - q).max(axis=1)) < 1e-9
+
+
 def test_a_retreat_backs_the_probe_out_along_its_axis(job, first_run: Path) -> None:
     """From each reached viewpoint of the first run, and from valid random states at its first
     stop: every retreat waypoint is a tip moved straight back along the probe axis (within

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tendonplan.cli import main
+from tendonplan.plan.barriers import side_box
 from tendonplan.plan.motion import MotionParams, MotionPlanner, MotionStatus
 from tendonplan.plan.validity import LimitsTerm, ValidityChecker, joint_levers
 from tendonplan.robot import Robot
@@ -180,6 +181,25 @@ def test_the_elbow_barrier_is_reported_at_once(free_planner: MotionPlanner) -> N
     # the barrier is real: along the straight segment the tension check fails near 90°
     verdict = free_planner.checker.check_segment(a, b)
     assert verdict.term == "tension" and abs(math.degrees(verdict.q[3]) - 90) < 10
+
+
+def test_the_side_box_is_the_part_of_the_limits_a_motion_from_q_reaches(free_planner: MotionPlanner) -> None:
+    """`side_box`: from α = 1.2 rad (between the barriers at ±90°) the box is the band between
+    them, from α = 1.8 rad the band above +90°; the other coordinates keep their limits, and
+    every valid state a valid straight segment joins q to lies in q's box."""
+    arm = free_planner.robot
+    low, high = sorted(free_planner.barriers, key=lambda b: b.middle)
+    for alpha, (lo, hi) in ((1.2, (low.high, high.low)), (1.8, (high.high, arm.upper[3]))):
+        q = np.array([0.3, 0.4, -0.5, alpha, 0.2, 0.1, 0.3])
+        lower, upper = side_box(free_planner.barriers, q, arm.lower, arm.upper)
+        assert (lower[3], upper[3]) == (lo, hi) and lower[3] < q[3] < upper[3]
+        others = np.arange(7) != 3
+        np.testing.assert_array_equal(lower[others], arm.lower[others])
+        np.testing.assert_array_equal(upper[others], arm.upper[others])
+        Q = arm.random_q(400, np.random.default_rng(int(10 * alpha)))
+        Q = Q[free_planner.checker.valid_mask(Q)]
+        joined = [g for g in Q[:40] if free_planner.checker.segment_valid(q, g)]
+        assert joined and all(np.all((g >= lower) & (g <= upper)) for g in joined)
 
 
 def test_same_seed_same_path_and_a_timeout_says_what_it_did(paper) -> None:

@@ -22,7 +22,7 @@ import hashlib
 import json
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, astuple, dataclass
 from pathlib import Path
 from typing import Any
@@ -110,9 +110,21 @@ def solve_stop(job: JobSpec, stop: dict[str, Any], targets: list[tuple[str, list
     meta = trajectory_metadata(job.robot, job.scene_record or job.scene, None, f"inspect {stop['id']}",
                                job.preset, preset, robot)
     route = plan_route(robot, scene, pose, preset, [(vid, np.array(q)) for vid, q in targets], meta,
-                       seed=max(1, job.seed))
+                       seed=max(1, job.seed), reaim=functools.partial(_reaim, job, pose))
     traj = route.trajectory if route.status is RouteStatus.DONE else None
     return route.to_json(), traj
+
+
+def _reaim(job: JobSpec, pose: CarrierPose, vid: str, box: tuple[np.ndarray, np.ndarray],
+           starts: Sequence[np.ndarray]) -> tuple[np.ndarray | None, str]:
+    """plan/route.py's second aim at a dropped viewpoint: the stops stage's IK (the worker's
+    solver at the stop) within the joint box, from the given starts first."""
+    from tendonplan.plan.stops import solve_viewpoint
+
+    _, _, preset = _context(job)
+    found = solve_viewpoint(_worker_ik(job, pose), _job_viewpoints(job)[vid], preset.probe.contact_force_n,
+                            preset.probe.acceptance_deg, more_seeds=starts, joint_box=box)
+    return (found.q, "") if found.solved else (None, f"{found.status}: {found.reason}")
 
 
 class Checkpoint:
@@ -222,6 +234,21 @@ def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any
             for vp in viewpoints]
 
 
+_WORKER_VIEWPOINTS: dict[str, dict[str, Any]] = {}
+
+
+def _job_viewpoints(job: JobSpec) -> dict[str, Any]:
+    """The job's viewpoints by id (plan/targets.py), built once per process."""
+    found = _WORKER_VIEWPOINTS.get(job.key())
+    if found is None:
+        _WORKER_VIEWPOINTS.clear()
+        _, scene, _ = _context(job)
+        cables = _job_cables(job, scene)
+        viewpoints = scene_viewpoints(list(scene.cables if cables is None else cables))
+        found = _WORKER_VIEWPOINTS[job.key()] = {vp.id: vp for vp in viewpoints}
+    return found
+
+
 _WORKER_COVER: dict[str, Any] = {}
 
 
@@ -231,7 +258,6 @@ def confirm_at_stop(job: JobSpec, task: Any) -> list[Any]:
     from tendonplan.plan.coverage import GridParams
     from tendonplan.plan.stops import CoverGrid
     from tendonplan.plan.stops_confirm import confirm_candidate
-    from tendonplan.plan.targets import scene_viewpoints
 
     _, scene, preset = _context(job)
     found = _WORKER_COVER.get(job.key())
@@ -239,7 +265,7 @@ def confirm_at_stop(job: JobSpec, task: Any) -> list[Any]:
         _WORKER_COVER.clear()
         cables = _job_cables(job, scene)
         cables = list(scene.cables if cables is None else cables)
-        viewpoints = scene_viewpoints(cables)
+        viewpoints = list(_job_viewpoints(job).values())
         grid = GridParams(preset.stops.selection_axial_m, preset.stops.selection_angle_deg)
         found = _WORKER_COVER[job.key()] = (viewpoints, CoverGrid(cables, viewpoints, grid))
     viewpoints, cover = found
@@ -297,6 +323,8 @@ def final_coverage(job: JobSpec, stops: dict[str, Any], routes: Routes) -> tuple
     vps = scene_viewpoints(cables)
     records = {v["id"]: dict(v) for v in stops["viewpoints"]}
     for stop_id, (route, _) in routes.items():
+        for vid, aim in route.get("reaimed", {}).items():
+            records[vid] |= aim
         for vid, why in route["dropped"].items():
             records[vid] |= {"status": "route-dropped", "reason": why, "category": ROUTE_DROPPED,
                              "stop": None}

@@ -149,6 +149,7 @@ def _plan_json(job: Any, stops: dict[str, Any], routes: dict[str, Any], cov: Any
             "id": stop["id"], "pose": stop["pose"], "status": "done" if ok else "failed",
             "reason": route.get("reason", ""), "viewpoints": route.get("visited", stop["viewpoints"]),
             "dropped": route.get("dropped", {}), "transitions": route.get("transitions", {}),
+            "reaimed": sorted(route.get("reaimed", {})),
             "trajectory": f"{stop['id']}/trajectory.csv" if ok and traj is not None else None,
             "duration_s": route.get("duration_s") if ok else None, "timing": route.get("timings", {}),
         })

@@ -104,3 +104,16 @@ def _blocked_runs(held: np.ndarray) -> list[tuple[int, int]]:
                 runs.append((start, k - 1))
             start = None
     return runs
+
+
+def side_box(barriers: list[Barrier], q: np.ndarray, lower: np.ndarray, upper: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The sub-box of [lower, upper] on q's side of every barrier: the part of the joint space a
+    motion from q could reach at all (a coordinate inside a barrier's band keeps its limits)."""
+    lower, upper = np.array(lower, float), np.array(upper, float)
+    for b in barriers:
+        if q[b.index] > b.high:
+            lower[b.index] = max(lower[b.index], b.high)
+        elif q[b.index] < b.low:
+            upper[b.index] = min(upper[b.index], b.low)
+    return lower, upper

@@ -44,6 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from tendonplan.compiled import c_compiler, compiled_library, generated_source
+from tendonplan.errors import UserInputError
 from tendonplan.interrupts import raise_if_interrupted
 from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
 from tendonplan.plan.ik_params import IPOPT_OPTIONS, IKParams
@@ -310,6 +311,7 @@ class IKSolver:
         acceptance_deg: float = 0.0,
         diagnose: bool = True,
         more_seeds: Sequence[np.ndarray] = (),
+        joint_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> IKResult:
         """IK for a probe tip `target` (world, m) pointing along `approach` (world, any length).
 
@@ -321,11 +323,16 @@ class IKSolver:
         in place of the two equalities of the exact approach. `diagnose=False` skips the
         diagnosis of a failure (the relaxed solves, most of a failure's cost): the status is then
         the verdict on the best pose the starts found, for callers that only need to know
-        whether it is reachable. Malformed input (wrong size, non-finite, zero approach) raises
-        UserInputError; every solver outcome is an IKResult.
+        whether it is reachable. `joint_box` = (lower, upper) narrows the joint limits for this
+        call (rad, within the robot's): the answer lies in it, e.g. on one side of a barrier that
+        no motion crosses (plan/barriers.py), and so do the starts. Malformed input (wrong size,
+        non-finite, zero approach, a box outside the limits) raises UserInputError; every solver
+        outcome is an IKResult.
         """
         t0 = time.perf_counter()
         tgt = self._validated(target, approach, force, acceptance_deg)
+        if joint_box is not None:
+            tgt = replace(tgt, joint_box=self._checked_box(joint_box))
         distance = math.hypot(*(tgt.position - self.robot.mount.translation))  # no overflow at 1e300
         if not distance <= self.robot.reach_m:  # no seed, no NLP: nothing near can get there
             return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
@@ -394,6 +401,18 @@ class IKSolver:
             )
         return _target_of(target, approach, force, acceptance_deg)
 
+    def _checked_box(self, box: tuple[Any, Any]) -> tuple[np.ndarray, np.ndarray]:
+        lower = self.robot.check_q(box[0], "joint_box lower")
+        upper = self.robot.check_q(box[1], "joint_box upper")
+        if not (np.all(lower <= upper) and np.all(lower >= self.robot.lower - 1e-12)
+                and np.all(upper <= self.robot.upper + 1e-12)):
+            raise UserInputError("joint_box must lie within the robot's joint limits, lower <= upper")
+        return np.maximum(lower, self.robot.lower), np.minimum(upper, self.robot.upper)
+
+    def _limits(self, tgt: _Target) -> tuple[np.ndarray, np.ndarray]:
+        """The joint limits of one call: the robot's, or the target's narrower box."""
+        return tgt.joint_box if tgt.joint_box is not None else (self.robot.lower, self.robot.upper)
+
     def _in_base(self, tgt: _Target) -> _Target:
         """The target, approach and force in the arm's base frame (the NLP's frame)."""
         M = self.robot.mount
@@ -403,21 +422,27 @@ class IKSolver:
 
     def _seeds(self, tgt: _Target, seed: np.ndarray | None,
                more: Sequence[np.ndarray] = ()) -> list[np.ndarray]:
+        lower, upper = self._limits(tgt)
         given = ([] if seed is None else [seed]) + list(more)
-        seeds = [np.clip(self.robot.check_q(q, "seed"), self.robot.lower, self.robot.upper) for q in given]
+        seeds = [np.clip(self.robot.check_q(q, "seed"), lower, upper) for q in given]
         k = self.params.max_starts + self.params.diagnose_starts
-        # In a scene, look further and start from the collision-free samples first.
+        # In a scene, look further and start from the collision-free samples first; in a box,
+        # from the samples inside it first (clipped, the others start on its faces).
         base = self._in_base(tgt)
         near = self.library.nearest(base.position, base.approach, 3 * k if self.collision else k)
-        seeds += self._free_first([self.library.q[i] for i in near])[:k]
+        library = self._free_first([self.library.q[i] for i in near])
+        if tgt.joint_box is not None:
+            outside = [not np.all((q >= lower) & (q <= upper)) for q in library]
+            library = [np.clip(library[i], lower, upper) for i in np.argsort(outside, kind="stable")]
+        seeds += library[:k]
         if not seeds:
-            seeds.append((self.robot.lower + self.robot.upper) / 2.0)
+            seeds.append((lower + upper) / 2.0)
         return seeds
 
     def _analytic_seeds(self, tgt: _Target) -> list[np.ndarray]:
         """Closed-form candidates, the valid ones first, by tension margin then σmin."""
         robot, base = self.robot, self._in_base(tgt)
-        lower, upper = robot.lower, robot.upper
+        lower, upper = self._limits(tgt)
         Q = robot.analytic_seeds(
             base.position,
             base.approach,
@@ -503,6 +528,8 @@ class IKSolver:
             lbg[self._rows["axis"]], ubg[self._rows["axis"]] = -math.inf, math.inf
             lbg[self._rows["axis_sign"]] = math.cos(math.radians(tgt.acceptance_deg))
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lower, upper = self._limits(tgt)
+        lbx[: self.n], ubx[: self.n] = lower, upper
         for name in relax:
             if name == "tension":
                 # Free tensions and margin: the margin then says how far outside
@@ -525,7 +552,7 @@ class IKSolver:
         if not np.all(np.isfinite(x)):
             return None, iters
         # A local solver's "failure" can still end on a valid pose; the re-check decides.
-        return np.clip(x[: self.n], self.robot.lower, self.robot.upper), iters
+        return np.clip(x[: self.n], lower, upper), iters
 
     def _tension_guess(self, q: np.ndarray, force: np.ndarray) -> np.ndarray:
         state = self.robot.state(q)

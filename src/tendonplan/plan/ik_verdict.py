@@ -47,6 +47,8 @@ class _Target:
     # The sensor's acceptance cone: the probe axis within this angle of the approach reaches the
     # viewpoint (0: the axis on the approach, within the IK's angle tolerance).
     acceptance_deg: float = 0.0
+    # A sub-box of the joint limits (lower, upper; rad) the answer must lie in, or None.
+    joint_box: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _target_of(target: Any, approach: Any, force: Any, acceptance_deg: float = 0.0) -> _Target:

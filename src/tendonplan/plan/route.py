@@ -9,6 +9,10 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), otherwise by an
    OMPL plan between the two backed out along their probe axes (`retreat`); a viewpoint that
    cannot be joined to the route so far is dropped with the reason;
+2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
+   within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
+   route's side of every barrier), started from the route's configurations nearest to it, and
+   chains the route again with those that the IK reaches there;
 3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
    dwell_s at each viewpoint;
 4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
@@ -18,6 +22,7 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from itertools import pairwise
@@ -26,6 +31,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from tendonplan.plan.barriers import side_box
 from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
 from tendonplan.plan.motion import MotionPlanner
 from tendonplan.plan.timing import PathTimer
@@ -50,6 +56,11 @@ RETREAT_DAMPING = 1e-8  # λ² of the position task's damped least squares (m²)
 RETREAT_ORIENTATION_DAMPING = 1e-3  # λ² of the orientation task's, in the position's null space (rad²)
 RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
+REAIM_SEEDS = 3  # the route's configurations, nearest the dropped viewpoint's tip, a re-aim starts from
+
+# A second IK for a dropped viewpoint: (viewpoint id, (lower, upper) joint box, starts) ->
+# (the configuration that reaches it within the box, or None; why not).
+Reaim = Callable[[str, tuple[np.ndarray, np.ndarray], Sequence[np.ndarray]], tuple[np.ndarray | None, str]]
 
 
 def path_length(Q: np.ndarray, order: list[int]) -> float:
@@ -116,10 +127,12 @@ class RouteResult:
     check: CheckReport | None = None
     transitions: dict[str, int] = field(default_factory=dict)  # direct / planned
     timings_s: dict[str, float] = field(default_factory=dict)
+    # Viewpoints the route reaches with a configuration of its own (`Reaim`): q and probe axis.
+    reaimed: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {"status": str(self.status), "reason": self.reason, "visited": self.visited,
-                "dropped": self.dropped, "transitions": self.transitions,
+                "dropped": self.dropped, "transitions": self.transitions, "reaimed": self.reaimed,
                 "duration_s": None if self.trajectory is None else self.trajectory.duration_s,
                 "waypoints": None if self.waypoints is None else len(self.waypoints),
                 "check": None if self.check is None else self.check.to_json(),
@@ -227,15 +240,24 @@ Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, 
 
 
 def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int,
-           retreats: Retreats) -> Chain:
+           retreats: Retreats, after: Chain | None = None) -> Chain:
     """Visit the targets in `visiting_order`, each joined to the last one visited; a target that
-    cannot be joined is dropped with the reason. (waypoints, hold indices, visited, dropped, counts)"""
+    cannot be joined is dropped with the reason. (waypoints, hold indices, visited, dropped, counts)
+    With `after`, the targets continue that chain from its last viewpoint instead (nearest
+    neighbour from there, then 2-opt with that end held)."""
     Q = np.array([q for _, q in targets])
-    order = visiting_order(Q)
-    points, holds, visited = [Q[order[0]]], [0], [targets[order[0]][0]]
-    dropped: dict[str, str] = {}
-    counts = {"direct": 0, "planned": 0}
-    for k in order[1:]:
+    if after is None:
+        order = visiting_order(Q)
+        points, holds, visited = [Q[order[0]]], [0], [targets[order[0]][0]]
+        dropped: dict[str, str] = {}
+        counts = {"direct": 0, "planned": 0}
+        order = order[1:]
+    else:
+        points, holds, visited = list(after[0]), list(after[1]), list(after[2])
+        dropped, counts = dict(after[3]), dict(after[4])
+        ends = np.vstack([points[-1], Q])
+        order = [k - 1 for k in two_opt(ends, nearest_neighbour(ends, 0))[1:]]
+    for k in order:
         path, how, why = _join(planner, points[-1], Q[k], seed, retreats)
         if path is None:
             dropped[targets[k][0]] = why
@@ -247,13 +269,13 @@ def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: 
     return points, holds, visited, dropped, counts
 
 
-def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int) -> Chain:
+def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int,
+                retreats: Retreats) -> Chain:
     """The chain that visits the most targets: when a chain drops more than it visits (the
     targets lie in parts of the space no valid motion joins, e.g. across an elbow barrier), the
     dropped ones are chained on their own, up to CHAIN_TRIES times. A target the best chain
     leaves out is dropped as lying elsewhere if another chain visited it, else with the reason
     its first chain gave."""
-    retreats = Retreats(planner)
     chains = [_chain(planner, targets, seed, retreats)]
     rest = [t for t in targets if t[0] in chains[0][3]]
     while len(chains) < CHAIN_TRIES and len(rest) > max(len(c[2]) for c in chains):
@@ -268,9 +290,39 @@ def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], s
     return (*best[:3], dropped, best[4])
 
 
+def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], chain: Chain, seed: int,
+                   retreats: Retreats, reaim: Reaim) -> tuple[Chain, dict[str, np.ndarray]]:
+    """The chain continued through its dropped targets aimed a second time (module docstring,
+    2b); and the new configurations it visits."""
+    arm = planner.robot
+    given = dict(targets)
+    route_q = [given[vid] for vid in chain[2]]
+    box = side_box(planner.barriers, route_q[0], arm.lower, arm.upper)
+    tips = np.array([arm.tip_position(q) for q in route_q])
+    points, holds, visited, _, counts = chain
+    dropped = dict(chain[3])
+    new: list[tuple[str, np.ndarray]] = []
+    for vid, why in chain[3].items():
+        near = np.argsort(np.linalg.norm(tips - arm.tip_position(given[vid]), axis=1), kind="stable")
+        q, failure = reaim(vid, box, [route_q[i] for i in near[:REAIM_SEEDS]])
+        if q is None:
+            dropped[vid] = f"{why}; aimed again on the route's side: {failure}"
+        elif not np.allclose(q, given[vid]):
+            new.append((vid, np.asarray(q, float)))
+    if not new:
+        return (points, holds, visited, dropped, counts), {}
+    first = {vid: dropped.pop(vid) for vid, _ in new}
+    points, holds, visited, dropped, counts = _chain(planner, new, seed, retreats,
+                                                     (points, holds, visited, dropped, counts))
+    for vid, why in first.items():
+        if vid in dropped:
+            dropped[vid] = f"{why}; aimed again on the route's side, still: {dropped[vid]}"
+    return (points, holds, visited, dropped, counts), {vid: q for vid, q in new if vid in visited}
+
+
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
                targets: list[tuple[str, np.ndarray]], metadata: dict[str, Any],
-               seed: int = 1) -> RouteResult:
+               seed: int = 1, reaim: Reaim | None = None) -> RouteResult:
     """The route through `targets` (viewpoint id, q) at one stop (module docstring).
 
     Args:
@@ -280,6 +332,7 @@ def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
         targets: each viewpoint's id and the configuration that reaches it from this stop.
         metadata: what made the trajectory (robot record, scene, preset), for its JSON.
         seed: OMPL's seed for the planned transitions (the same seed, the same route).
+        reaim: a second IK for the viewpoints the route drops (module docstring, 2b), or None.
     """
     clock = time.perf_counter()
     timings: dict[str, float] = {}
@@ -287,12 +340,20 @@ def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
         return RouteResult(RouteStatus.EMPTY, "no viewpoint assigned to this stop")
     arm, world = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
     planner = MotionPlanner(arm, world, preset.plan)
-    points, holds, visited, dropped, counts = _best_chain(planner, targets, seed)
+    retreats = Retreats(planner)
+    chain = _best_chain(planner, targets, seed, retreats)
     timings["transitions"] = time.perf_counter() - clock
+    reaimed: dict[str, np.ndarray] = {}
+    if reaim is not None and chain[3] and chain[2]:
+        chain, reaimed = _reaimed_chain(planner, targets, chain, seed, retreats, reaim)
+        timings["reaim"] = time.perf_counter() - clock - sum(timings.values())
+    points, holds, visited, dropped, counts = chain
     W = np.array(points)
     timed = PathTimer(arm, preset.timing).time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)
     timings["timing"] = time.perf_counter() - clock - sum(timings.values())
-    route = RouteResult(RouteStatus.DONE, "", visited, dropped, W, None, None, counts, timings)
+    route = RouteResult(RouteStatus.DONE, "", visited, dropped, W, None, None, counts, timings,
+                        {vid: {"q": q.tolist(), "probe_axis": arm.state(q).probe_axis.tolist()}
+                         for vid, q in reaimed.items()})
     if not timed.timed or timed.trajectory is None:
         route.status, route.reason = RouteStatus.UNTIMEABLE, timed.reason
         return route

@@ -220,11 +220,13 @@ class CoverGrid:
 
 def solve_viewpoint(ik: IKSolver, vp: Viewpoint, force_n: float, acceptance_deg: float,
                     seed: np.ndarray | None = None, diagnose: bool = False,
-                    more_seeds: Sequence[np.ndarray] = ()) -> IKResult:
+                    more_seeds: Sequence[np.ndarray] = (),
+                    joint_box: tuple[np.ndarray, np.ndarray] | None = None) -> IKResult:
     """The stops stage's IK call for one viewpoint from the solver's current carrier pose: the
-    probe pushes with force_n along the approach, within the acceptance cone."""
+    probe pushes with force_n along the approach, within the acceptance cone (and `joint_box`)."""
     return ik.solve(vp.position, vp.approach, -force_n * vp.approach, seed=seed,
-                    acceptance_deg=acceptance_deg, diagnose=diagnose, more_seeds=more_seeds)
+                    acceptance_deg=acceptance_deg, diagnose=diagnose, more_seeds=more_seeds,
+                    joint_box=joint_box)
 
 
 def _rotation(pose: CarrierPose) -> np.ndarray:

@@ -395,7 +395,7 @@ def test_an_end_grows_along_its_last_half_metre_not_its_last_two_sections() -> N
     """The growth direction of an end is the line through its last 0.5 m of good sections: the
     last two sections shifted 4 cm across and 2 cm down (an occluder) turn it by under 6°,
     where the last four sections' end points turned it by 17°."""
-    from tendonplan.scene.extract import _end_sections, _line_direction
+    from tendonplan.scene.extract_grow import _end_sections, _line_direction
 
     sec = _straight(0.0, 3.0, 0.85)
     sec.centre_m[-2:, 1] -= 0.04

@@ -4,7 +4,7 @@ The stage that lets a scan alone be a scene. Cables run roughly along the tunnel
 
 1. *Frame.* The tunnel's centre line from the scan (`extract_frame`): s along, l across, z up.
 2. *Detect.* Slabs across the axis every `slab_step_m`; in each, a Hough vote for circles
-   (`extract_fit.hough_circles`) finds jackets, half-seen ones included.
+   (`extract_fit.CircleVote`) finds jackets, half-seen ones included.
 3. *Link.* Circles of neighbouring slabs are joined into tracks along the tunnel through a
    KD-tree on the predicted centres (position plus the track's slope, so drops and bends follow).
 4. *Fit.* Every `fit_step_m` along a track, the scan points near its axis are projected on the
@@ -15,13 +15,20 @@ The stage that lets a scan alone be a scene. Cables run roughly along the tunnel
    the noise, leave the inside empty (a solid jacket hides it) and the band just outside
    nearly so (a corner or a bracket edge fills it), and its radius is plausible. Runs of such
    sections shorter than `min_length_m` are structure, not cables, and are dropped.
-6. *Name.* Side (L/R of the tunnel's axis, looking along +s), tier counted from the floor
+6. *Grow.* Each run is followed past its ends, a cross-section at a time across its own
+   tangent, through the drops and bends the slabs lose (`extract_grow`).
+7. *Name.* Side (L/R of the tunnel's axis, looking along +s), tier counted from the floor
    (tiers are the rest heights of all cables, found together), position on the tier from the
-   wall (A nearest): `L2-C`, like the built-in scenes.
+   wall (A nearest): `L2-C`, like the built-in scenes (`extract_assemble`).
 
 Everything the stage is unsure of goes into `Extraction.unsure` with a place and a reason.
-"""
 
+This module holds the parameters, the result, the input checks and the stage itself with its
+passes over the tracks (detection, linking, the batched fits on threads). The cross-sections
+(the points near each track, gathered, fitted and judged; the runs they make) are in
+`extract_section`, the circle geometry under them in `extract_fit`, the following of the ends
+in `extract_grow`, and the assembly into `Cable` records with their ids in `extract_assemble`.
+"""
 from __future__ import annotations
 
 import itertools
@@ -41,14 +48,25 @@ from tendonplan.config import LENGTH, Checked, above, checked, ge, gt, le, lt
 from tendonplan.errors import UserInputError
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.extract_assemble import AssembleParams, Section, assemble
-from tendonplan.scene.extract_fit import CircleVote, HoughParams, fit_circles
+from tendonplan.scene.extract_fit import CircleVote, HoughParams
 from tendonplan.scene.extract_frame import TunnelFrame, estimate_frame
+from tendonplan.scene.extract_grow import _grow
+from tendonplan.scene.extract_section import (
+    _assign,
+    _fit_and_judge,
+    _gather,
+    _Gathered,
+    _held_radius,
+    _Near,
+    _plane_basis,
+    _runs,
+    _smooth_line,
+    _tangents,
+)
 from tendonplan.scene.scan import ScanError, is_mesh_file, load_mesh, read_cloud_chunks
 
 DEFAULT_VOLTAGE_KV = 220.0  # single-core XLPE in the built-in scenes; not measurable from a scan
 MAX_SLOPE = 1.5  # of a track across or up the tunnel per metre along it (a drop at 56°)
-MAX_SECTION_POINTS = 250  # per cross-section fit; a denser scan is thinned evenly
-ARC_BINS = 36  # 10° sectors counted for the arc a cross-section's inliers cover
 OCCUPANCY_BITMAP_MAX = 400_000_000  # voxels (bytes) a spacing estimate may flag in one array
 # Rows per chunk where a pass over the scan would otherwise make scan-sized temporaries: each
 # new one of those is fresh memory from the kernel, and a page fault costs ~100 µs on these VMs
@@ -372,165 +390,6 @@ def _link(slabs: list[tuple[float, np.ndarray]], p: ExtractParams) -> list[_Trac
 # --- fit and judge ----------------------------------------------------------------------------
 
 
-def _plane_basis(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vectors e1 (across, horizontal) and e2 (up-ish) of the planes normal to tangents (k, 3)."""
-    up = np.array([0.0, 0.0, 1.0])
-    e2 = up - tangent * (tangent @ up)[:, None]
-    flat = np.linalg.norm(e2, axis=1) < 1e-6  # a vertical cable: any horizontal pair will do
-    e2[flat] = [1.0, 0.0, 0.0]
-    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
-    return np.cross(e2, tangent), e2
-
-
-@dataclass(frozen=True)
-class _Near:
-    """The scan points near one track (those its cross-sections may use), sorted along s."""
-
-    xyz: np.ndarray  # (n, 3)
-    s: np.ndarray
-    l: np.ndarray  # across the tunnel: a cheap first cut around a cross-section
-    origin: np.ndarray | None = None  # (n, 3), or None when the scan records none
-
-
-def _assign(scan: _SortedScan, tracks: list[_Track], p: ExtractParams) -> list[_Near]:
-    """Per track, the points of each slab it spans within its circle's reach there (its centre
-    and radius interpolated over slabs where it was not seen, so occluded stretches get points)."""
-    step = p.slab_step_m
-    edges = np.arange(scan.s[0], scan.s[-1] + step, step)
-    bounds = np.searchsorted(scan.s, edges)
-    per: list[list[np.ndarray]] = [[] for _ in tracks]
-    spans = []
-    for t in tracks:
-        ts, lzr = np.asarray(t.s), np.asarray(t.lzr)
-        k = np.arange(int((ts[0] - scan.s[0]) // step), int((ts[-1] - scan.s[0]) // step) + 1)
-        mid = edges[k] + step / 2
-        circle = np.column_stack([np.interp(mid, ts, lzr[:, i]) for i in range(3)])
-        slope = np.hypot(*np.gradient(circle[:, :2], step, axis=0).T) if len(k) > 1 else np.zeros(1)
-        spans.append((k, circle, slope))
-    by_slab: dict[int, list[tuple[int, np.ndarray, float]]] = {}
-    for ti, (k, circle, slope) in enumerate(spans):
-        for kk, c, sl in zip(k, circle, slope, strict=True):
-            by_slab.setdefault(int(kk), []).append((ti, c, float(sl)))
-    for kk, items in sorted(by_slab.items()):
-        if kk + 1 >= len(bounds) or bounds[kk + 1] <= bounds[kk]:
-            continue
-        part = slice(bounds[kk], bounds[kk + 1])
-        # one k-d tree per slab, asked about every track there at once (a distance test per
-        # track and slab cost 17 s for the thousand candidate tracks of a low threshold)
-        tree = cKDTree(np.column_stack([scan.l[part], scan.xyz[part, 2]]).astype(float))
-        centres = np.array([c[:2] for _, c, _ in items], dtype=float)
-        reach = np.array([c[2] + 2 * p.gather_m + sl * step / 2 + p.fit_half_length_m
-                          for _, c, sl in items])
-        for (ti, _, _), near in zip(items, tree.query_ball_point(centres, reach), strict=True):
-            per[ti].append(np.sort(np.asarray(near, dtype=np.intp)) + part.start)
-    out = []
-    for idx in per:
-        i = np.concatenate(idx) if idx else np.empty(0, dtype=np.intp)
-        out.append(_Near(scan.xyz[i].astype(float), scan.s[i], scan.l[i],
-                         None if scan.origin is None else scan.origin[i].astype(float)))
-    return out
-
-
-@dataclass(frozen=True)
-class _Gathered:
-    """Cross-section points in their planes, about the guessed centres (m)."""
-
-    q: np.ndarray  # (n, 2)
-    group: np.ndarray  # (n,) the cross-section of each
-    origin: np.ndarray | None  # (n, 2): the scanner origins, projected the same way
-
-    @staticmethod
-    def joined(parts: list[_Gathered], offsets: np.ndarray) -> _Gathered:
-        """The parts as one, part i's cross-sections numbered on from offsets[i]."""
-        origins = [g.origin for g in parts]
-        return _Gathered(np.concatenate([g.q for g in parts]),
-                         np.concatenate([g.group + o for g, o in zip(parts, offsets, strict=True)]),
-                         None if any(o is None for o in origins) else np.concatenate(origins))
-
-
-def _gather(near: _Near, s: np.ndarray, centre: np.ndarray, tangent: np.ndarray,
-            radius: np.ndarray, frame: TunnelFrame, p: ExtractParams) -> _Gathered:
-    """Points of each cross-section, in its plane (q about the guessed centre), and the
-    cross-section each belongs to; out to twice `gather_m` past the guessed jacket. A ray
-    from an origin projects on the plane as the line from the origin's projection, and the
-    range noise along it with it."""
-    e1, e2 = _plane_basis(tangent)
-    # A sloping cable's cross-section spans more of the tunnel axis than a level one's.
-    axis = np.column_stack([-frame.left(s)[:, 1], frame.left(s)[:, 0], np.zeros(len(s))])
-    tilt = np.sqrt(np.clip(1 - (tangent * axis).sum(axis=1) ** 2, 0.0, 1.0))
-    reach = p.fit_half_length_m + (radius + 2 * p.gather_m) * tilt + 0.01
-    lo = np.searchsorted(near.s, s - reach)
-    hi = np.searchsorted(near.s, s + reach)
-    _, l_c = frame.to_tunnel(centre[:, :2])
-    box = radius + 2 * p.gather_m + p.fit_half_length_m
-    qs, groups, origins = [], [], []
-    for k in range(len(s)):
-        part = slice(lo[k], hi[k])
-        z = near.xyz[part, 2]
-        cut = np.flatnonzero((np.abs(near.l[part] - l_c[k]) <= box[k]) & (np.abs(z - centre[k, 2]) <= box[k]))
-        d = near.xyz[part][cut].astype(float) - centre[k]
-        along = d @ tangent[k]
-        q = np.column_stack([d @ e1[k], d @ e2[k]])
-        keep = np.flatnonzero((np.abs(along) <= p.fit_half_length_m)
-                              & (np.hypot(*q.T) <= radius[k] + 2 * p.gather_m))
-        if len(keep) > MAX_SECTION_POINTS:  # more points fit no better, only slower: every n-th
-            keep = keep[np.linspace(0, len(keep) - 1, MAX_SECTION_POINTS).astype(int)]
-        qs.append(q[keep])
-        groups.append(np.full(len(keep), k))
-        if near.origin is not None:
-            o = near.origin[lo[k] + cut[keep]] - centre[k]
-            origins.append(np.column_stack([o @ e1[k], o @ e2[k]]))
-    return _Gathered(np.concatenate(qs), np.concatenate(groups),
-                     np.concatenate(origins) if near.origin is not None else None)
-
-
-@dataclass(frozen=True)
-class _Judged:
-    centre_q: np.ndarray  # (k, 2) in each plane
-    radius: np.ndarray
-    rms: np.ndarray
-    arc_deg: np.ndarray
-    good: np.ndarray
-
-
-def _fit_and_judge(pts: _Gathered, radius0: np.ndarray, toward: np.ndarray,
-                   p: ExtractParams, fixed: np.ndarray | None = None) -> _Judged:
-    """Robust circle fits of every cross-section, and whether each looks like a jacket.
-
-    `toward` (k, 2) points from each guessed centre to the tunnel's axis, in its plane: the
-    scanner stood in the tunnel, so a jacket shows the side that faces the axis, while a
-    corner of the lining or of a rack, which a circle can also touch, shows the side away.
-    """
-    k = len(radius0)
-    q, group = pts.q, pts.group
-    # Only points near the first guess take part in the fit; the wider band is for judging.
-    near = np.abs(np.hypot(*q.T) - radius0[group]) <= p.gather_m
-    origin = None if pts.origin is None else pts.origin[near]
-    fits = fit_circles(q[near], group[near], np.zeros((k, 2)), radius0, p.noise_scale_m, fixed,
-                       origin=origin)
-    res = np.hypot(*(q - fits.centre[group]).T) - fits.radius[group]
-    band = 2.5 * p.noise_scale_m
-    inlier = np.abs(res) <= band
-    n_in = np.bincount(group[inlier], minlength=k)
-    inside = np.bincount(group[res < -band - p.noise_scale_m], minlength=k)
-    shell = np.bincount(group[(res > band + p.noise_scale_m) & (res <= band + 2 * p.gather_m)], minlength=k)
-    d = q[inlier] - fits.centre[group[inlier]]
-    sector = ((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / (2 * math.pi) * ARC_BINS).astype(int) % ARC_BINS
-    seen = np.zeros((k, ARC_BINS), dtype=bool)
-    seen[group[inlier], sector] = True
-    arc = seen.sum(axis=1) * (360.0 / ARC_BINS)
-    unit = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    mean_dir = np.column_stack([np.bincount(group[inlier], unit[:, i], k) for i in range(2)]).astype(float)
-    mean_dir /= np.maximum(n_in, 1)[:, None]
-    to_axis = toward - fits.centre
-    facing = (mean_dir * to_axis).sum(axis=1) / np.maximum(np.linalg.norm(to_axis, axis=1), 1e-12)
-    good = ((n_in >= p.min_points) & (arc >= p.min_arc_deg) & (fits.rms_m <= p.max_rms_m)
-            & (inside <= p.max_interior * n_in) & (shell <= p.max_shell * n_in)
-            & (fits.radius >= p.radius_min_m) & (fits.radius <= p.radius_max_m)
-            & (np.hypot(*fits.centre.T) <= p.gather_m + 0.5 * radius0) & (facing >= p.min_facing))
-    return _Judged(fits.centre, fits.radius, fits.rms_m, arc, good)
-
-
 def _fit_tracks(nears: list[_Near], tracks: list[_Track], frame: TunnelFrame,
                 p: ExtractParams) -> list[Section]:
     """Cross-sections along every track: a free-radius pass on the tracks' own lines, then a pass
@@ -620,204 +479,3 @@ def _fit_batch(jobs: list[tuple[_Near, np.ndarray, np.ndarray, np.ndarray]],
     fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
     return [_Pass(fitted[a:b], judged.radius[a:b], judged.rms[a:b], judged.arc_deg[a:b], judged.good[a:b])
             for a, b in itertools.pairwise(offsets)]
-
-
-def _tangents(centre: np.ndarray) -> np.ndarray:
-    """Unit tangents (k, 3) of a line of points, by central differences over two steps."""
-    k = len(centre)
-    a = centre[np.clip(np.arange(k) - 2, 0, k - 1)]
-    b = centre[np.clip(np.arange(k) + 2, 0, k - 1)]
-    t = b - a
-    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
-
-
-def _smooth_line(centre: np.ndarray, good: np.ndarray, half: int = 2) -> np.ndarray:
-    """The good centres, bridged linearly over the others and averaged over 2·half + 1 sections."""
-    idx = np.arange(len(centre))
-    filled = np.column_stack([np.interp(idx, idx[good], centre[good, i]) for i in range(3)])
-    kernel = np.ones(2 * half + 1) / (2 * half + 1)
-    padded = np.pad(filled, ((half, half), (0, 0)), mode="edge")
-    return np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(3)])
-
-
-def _held_radius(radius: np.ndarray, good: np.ndarray, p: ExtractParams) -> np.ndarray:
-    """Per section the radius to hold: the cable's median, or a sleeve's median over its run."""
-    jacket = float(np.median(radius[good]))
-    thick = good & (radius >= p.sleeve_ratio * jacket)
-    held = np.full(len(radius), jacket)
-    for a, b in _true_runs(thick, bridge=1):
-        held[a:b] = float(np.median(radius[a:b][good[a:b]]))
-    # a short lone thick stretch is noise, not a sleeve: the jacket's radius holds there too
-    for a, b in _true_runs(thick, bridge=1):
-        if (b - a) * p.fit_step_m < p.sleeve_min_length_m / 2:
-            held[a:b] = jacket
-    return held
-
-
-def _true_runs(mask: np.ndarray, bridge: int = 0) -> list[tuple[int, int]]:
-    """[a, b) index runs where mask holds, gaps of at most `bridge` false entries closed."""
-    m = mask.copy()
-    if bridge:
-        idx = np.flatnonzero(mask)
-        for i, j in itertools.pairwise(idx):
-            if 1 < j - i <= bridge + 1:
-                m[i:j] = True
-    edges = np.diff(np.concatenate([[0], m.astype(int), [0]]))
-    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
-
-
-def _runs(sec: Section, p: ExtractParams) -> list[Section]:
-    """The stretches of a track that are cable: good sections, gaps up to max_gap_m bridged,
-    at least min_length_m long, and seen: good over min_length_m, or over half the stretch.
-    (Two short good bits bridged into 0.75 m of a post and its bracket, 6 good sections of 15,
-    made a false cable in a 44 m rect scan; a real cable's stretches are 85-100 % good.)"""
-    bridge = round(p.max_gap_m / p.fit_step_m)
-    out = []
-    for a, b in _true_runs(sec.good, bridge):
-        good = int(sec.good[a:b].sum())
-        if good < 3 or sec.s_m[b - 1] - sec.s_m[a] < p.min_length_m:
-            continue
-        if good * p.fit_step_m < p.min_length_m and good < 0.5 * (b - a):
-            continue
-        out.append(sec.cut(a, b))
-    return out
-
-
-# --- follow the ends --------------------------------------------------------------------------
-
-
-@dataclass
-class _End:
-    """An open end of a piece, followed step by step along its own tangent."""
-
-    piece: int
-    sign: int  # +1 grows past the last section, -1 before the first
-    centre: np.ndarray
-    tangent: np.ndarray  # unit, pointing the way it grows
-    radius: float
-    misses: int = 0
-    found: list[tuple[float, np.ndarray, float, float]] = field(default_factory=list)
-    done: bool = False
-
-
-def _grow(pieces: list[Section], scan: _SortedScan, p: ExtractParams) -> list[Section]:
-    """Follow each piece past its ends, a cross-section at a time across its own tangent, until
-    the fits fail for `max_gap_m` or the scan ends. Slab detection loses a cable where it
-    drops steeply or bends (its cut is an ellipse, not a circle); a fit across the cable's own
-    axis does not."""
-    ends = []
-    for i, sec in enumerate(pieces):
-        jacket = float(np.median(sec.radius_m))
-        for sign in (1, -1):
-            tail = _end_sections(sec, sign)
-            if len(tail) < 2:
-                continue
-            direction = _line_direction(sec.centre_m[tail])
-            if direction is None:
-                continue
-            ends.append(_End(i, sign, sec.centre_m[tail[-1]], direction, jacket))
-    near = _Near(scan.xyz, scan.s, scan.l, scan.origin)
-    max_misses = max(1, round(p.max_gap_m / p.fit_step_m))
-    lo_s, hi_s = scan.s[0], scan.s[-1]
-    for _ in range(MAX_GROW_STEPS):
-        live = [e for e in ends if not e.done]
-        if not live:
-            break
-        centre = np.array([e.centre + e.tangent * p.fit_step_m for e in live])
-        tangent = np.array([e.tangent for e in live])
-        radius = np.array([e.radius for e in live])
-        s, _ = scan.frame.to_tunnel(centre[:, :2])
-        gathered = _gather(near, s, centre, tangent, radius, scan.frame, p)
-        e1, e2 = _plane_basis(tangent)
-        axis = scan.frame.to_scene(s, np.zeros(len(s)), np.full(len(s), scan.frame.mid_z)) - centre
-        toward = np.column_stack([(axis * e1).sum(axis=1), (axis * e2).sum(axis=1)])
-        judged = _fit_and_judge(gathered, radius, toward, p, radius)
-        fitted = centre + judged.centre_q[:, :1] * e1 + judged.centre_q[:, 1:] * e2
-        for k, e in enumerate(live):
-            if judged.good[k]:
-                step = fitted[k] - e.centre
-                if np.linalg.norm(step) > 1e-9:
-                    e.tangent = _unit(0.6 * e.tangent + 0.4 * step / np.linalg.norm(step))
-                e.centre, e.misses = fitted[k], 0
-                e.found.append((float(s[k]), fitted[k], float(judged.rms[k]), float(judged.arc_deg[k])))
-            else:
-                e.centre, e.misses = centre[k], e.misses + 1  # coast across an occlusion
-            if (e.misses > max_misses or not lo_s + p.fit_step_m < s[k] < hi_s - p.fit_step_m
-                    or _on_other(pieces, e.piece, float(s[k]), e.centre)):
-                e.done = True
-    return [_extended(sec, [e for e in ends if e.piece == i]) for i, sec in enumerate(pieces)]
-
-
-MAX_GROW_STEPS = 200  # 10 m at the default step: drops and bends are far shorter
-# The stretch of good sections at a piece's end whose line sets the way it grows. The last 4
-# sections' end points (0.15 m) let two sections shifted by an occluder turn it by 10-20°; on
-# the 10 m rect scan at 10 mm noise the longer line took the false length from 0.48 % to
-# 0.34 % and the right ids from 13 to 14 of 15. (The 44 m scan's split cables were mended by
-# the trim in joining, extract_assemble._continuation: this alone left them split.)
-END_BASELINE_M = 0.5
-
-
-def _end_sections(sec: Section, sign: int) -> np.ndarray:
-    """The good sections within END_BASELINE_M of a piece's end (at least 4 if it has them),
-    in the order it grows (the end last)."""
-    g = np.flatnonzero(sec.good)
-    if not len(g):
-        return g
-    end_s = sec.s_m[g[-1]] if sign > 0 else sec.s_m[g[0]]
-    near = g[np.abs(sec.s_m[g] - end_s) <= END_BASELINE_M]
-    if len(near) < 4:
-        near = g[-4:] if sign > 0 else g[:4]
-    return near if sign > 0 else near[::-1]
-
-
-def _line_direction(points: np.ndarray) -> np.ndarray | None:
-    """The unit direction of the least-squares line through points (k, 3), from the first to
-    the last; None if they do not span one."""
-    centred = points - points.mean(axis=0)
-    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
-    if sv[0] < 1e-9:
-        return None
-    d = vt[0]
-    return d if d @ (points[-1] - points[0]) >= 0 else -d
-
-
-def _on_other(pieces: list[Section], own: int, s: float, centre: np.ndarray) -> bool:
-    """Whether a growing end has reached another piece (they are one cable: merged later)."""
-    for i, q in enumerate(pieces):
-        if i == own or not q.s_m[0] <= s <= q.s_m[-1]:
-            continue
-        c = np.array([np.interp(s, q.s_m, q.centre_m[:, k]) for k in range(3)])
-        if np.linalg.norm(c - centre) < np.median(q.radius_m):
-            return True
-    return False
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
-def _extended(sec: Section, ends: list[_End]) -> Section:
-    """The piece with the sections its ends found (in order along s), duplicates of its own s dropped."""
-    parts = [sec]
-    for e in ends:
-        if not e.found:
-            continue
-        s = np.array([f[0] for f in e.found])
-        keep = (s > sec.s_m[-1] + 1e-6) if e.sign > 0 else (s < sec.s_m[0] - 1e-6)
-        if not keep.any():
-            continue
-        rows = [f for f, k in zip(e.found, keep, strict=True) if k]
-        add = Section(np.array([f[0] for f in rows]), np.array([f[1] for f in rows]),
-                      np.full(len(rows), float(np.median(sec.radius_m))),
-                      np.array([f[2] for f in rows]), np.array([f[3] for f in rows]),
-                      np.ones(len(rows), dtype=bool))
-        parts.append(add)
-    out = _concat_sections(parts)
-    order = np.argsort(out.s_m, kind="stable")
-    return out.cut(0, len(out)) if (order == np.arange(len(out))).all() else Section(
-        *(getattr(out, f)[order] for f in ("s_m", "centre_m", "radius_m", "rms_m", "arc_deg", "good")))
-
-
-def _concat_sections(parts: list[Section]) -> Section:
-    return Section(*(np.concatenate([getattr(q, f) for q in parts])
-                     for f in ("s_m", "centre_m", "radius_m", "rms_m", "arc_deg", "good")))

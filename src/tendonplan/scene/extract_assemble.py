@@ -49,7 +49,8 @@ class Section:
 _FIELDS = ("s_m", "centre_m", "radius_m", "rms_m", "arc_deg", "good")
 
 
-def _concat(parts: list[Section]) -> Section:
+def concat_sections(parts: list[Section]) -> Section:
+    """The sections of several pieces of one track as one, in the given order."""
     return Section(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
 
 
@@ -115,7 +116,7 @@ def _merge(pieces: list[Section]) -> list[Section]:
             outside = (sec.s_m < k.s_m[0] - 1e-9) | (sec.s_m > k.s_m[-1] + 1e-9)
             before, after = outside & (sec.s_m < k.s_m[0]), outside & (sec.s_m > k.s_m[-1])
             parts = [sec.cut(*_span(before)), k, sec.cut(*_span(after))]
-            kept[i] = _concat([q for q in parts if len(q)])
+            kept[i] = concat_sections([q for q in parts if len(q)])
             break
         else:
             kept.append(sec)
@@ -147,7 +148,7 @@ def _join(pieces: list[Section], p: AssembleParams) -> list[Section]:
                 cut = _continuation(a, b, p) if same_r else None
                 if cut is not None:
                     a, b = a.cut(0, cut[0]), b.cut(cut[1], len(b))
-                    pieces[i] = _concat([a, _bridge(a, b, p.fit_step_m), b])
+                    pieces[i] = concat_sections([a, _bridge(a, b, p.fit_step_m), b])
                     del pieces[j]
                     changed = True
                     break

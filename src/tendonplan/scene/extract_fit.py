@@ -2,10 +2,10 @@
 
 Three tools, each for one job:
 
-- `hough_circles`: where the circles are in one slab of the tunnel (2-D points across it). Each
-  occupied pixel votes for the centres of every ring of radius r through it; a jacket gives a
-  peak even when only half of it is seen (the vote is the share of the ring's pixels occupied),
-  and walls, racks and floors, being straight, spread their votes thin.
+- `CircleVote`: where the circles are in one slab of the tunnel (2-D points across it). Each
+  occupied pixel votes along its normal for the centres of circles of every radius tried; a
+  jacket gives a peak even when only half of it is seen, and walls, racks and floors, being
+  straight, spread their votes thin.
 - `kasa_fit`: the algebraic circle fit (a linear least-squares problem), a start for the next.
 - `fit_circles`: many geometric circle fits at once, min Σ ρ((|q - c| - R)² / f²) with the Cauchy
   loss ρ(z) = ln(1 + z), by iteratively reweighted Gauss-Newton (the weight of a residual e is

@@ -2,7 +2,7 @@
 
 Cables run roughly along the tunnel, so slices across its axis cut them in near-circles; the
 frame is what the slices are cut in. It needs only to be roughly right: every fit that measures
-a cable is made in 3-D, across the cable's own axis (`extract.py`).
+a cable is made in 3-D, across the cable's own axis (`extract_section.py`).
 """
 
 from __future__ import annotations

@@ -123,18 +123,28 @@ def footprint_centre(viewpoint: Viewpoint, probe_axis: np.ndarray | None = None)
         raise UserInputError(f"viewpoint {viewpoint.id!r} has no footprint (make it with targets.ring)")
     if probe_axis is None:
         return foot.s_m, foot.phi_rad
-    a = np.asarray(probe_axis, dtype=float)
-    a = a / np.linalg.norm(a)
+    s, phi = footprint_centres(viewpoint, np.asarray(probe_axis, dtype=float)[None])
+    return float(s[0]), float(phi[0])
+
+
+def footprint_centres(viewpoint: Viewpoint, probe_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`footprint_centre` for many probe axes (K, 3) of one viewpoint at once: (s (K,), φ (K,))."""
+    foot = viewpoint.footprint
+    if foot is None:
+        raise UserInputError(f"viewpoint {viewpoint.id!r} has no footprint (make it with targets.ring)")
+    a = probe_axes / np.linalg.norm(probe_axes, axis=1, keepdims=True)
     t = foot.tangent
     w = viewpoint.position - foot.axis_point
-    w_perp, a_perp = w - (w @ t) * t, a - (a @ t) * t
-    qa, qb, qc = a_perp @ a_perp, 2.0 * (w_perp @ a_perp), w_perp @ w_perp - foot.jacket_radius_m**2
+    w_perp, a_perp = w - (w @ t) * t, a - (a @ t)[:, None] * t
+    qa, qb = np.sum(a_perp * a_perp, axis=1), 2.0 * (a_perp @ w_perp)
+    qc = w_perp @ w_perp - foot.jacket_radius_m**2
     disc = qb * qb - 4.0 * qa * qc
-    if qa < 1e-12 or disc < 0.0 or (lam := (-qb - math.sqrt(disc)) / (2.0 * qa)) < -1e-12:
-        return foot.s_m, foot.phi_rad
-    v = viewpoint.position + lam * a - foot.axis_point
-    phi = math.atan2(float(v @ foot.turned), float(v @ foot.side)) % (2.0 * math.pi)
-    return foot.s_m + float(v @ t), phi
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (-qb - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * qa)
+    meets = (qa >= 1e-12) & (disc >= 0.0) & (lam >= -1e-12)
+    v = viewpoint.position + np.where(meets, lam, 0.0)[:, None] * a - foot.axis_point
+    phi = np.arctan2(v @ foot.turned, v @ foot.side) % (2.0 * math.pi)
+    return (np.where(meets, foot.s_m + v @ t, foot.s_m), np.where(meets, phi, foot.phi_rad))
 
 
 def _window(grid: JacketGrid, radius: float) -> tuple[np.ndarray, np.ndarray | None]:

@@ -55,7 +55,7 @@ from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.coverage import COVERED, OUTSIDE, Coverage, coverage, footprint_centre
+from tendonplan.plan.coverage import COVERED, OUTSIDE, Coverage, coverage, footprint_centre, footprint_centres
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
@@ -170,13 +170,11 @@ def _grown(vp: Viewpoint, cone_deg: float) -> Viewpoint:
     assert foot is not None
     s0, phi0 = footprint_centre(vp)
     t = np.radians(cone_deg)
-    shift = 0.0
-    for psi in np.linspace(0.0, 2.0 * math.pi, CONE_EDGE_AXES, endpoint=False):
-        across = math.cos(psi) * foot.tangent + math.sin(psi) * np.cross(vp.approach, foot.tangent)
-        axis = math.cos(t) * vp.approach + math.sin(t) * across
-        s, phi = footprint_centre(vp, axis)
-        dphi = (phi - phi0 + math.pi) % (2.0 * math.pi) - math.pi
-        shift = max(shift, math.hypot(s - s0, foot.jacket_radius_m * dphi))
+    psi = np.linspace(0.0, 2.0 * math.pi, CONE_EDGE_AXES, endpoint=False)[:, None]
+    across = np.cos(psi) * foot.tangent + np.sin(psi) * np.cross(vp.approach, foot.tangent)
+    s, phi = footprint_centres(vp, math.cos(t) * vp.approach + math.sin(t) * across)
+    dphi = (phi - phi0 + math.pi) % (2.0 * math.pi) - math.pi
+    shift = float(np.max(np.hypot(s - s0, foot.jacket_radius_m * dphi)))
     # 1 % and a tenth of a millimetre over the sampled edge: the largest shift may fall between axes.
     grown = dataclasses.replace(foot, radius_m=foot.radius_m + 1.01 * shift + 1e-4)
     return dataclasses.replace(vp, footprint=grown)

@@ -117,8 +117,8 @@ def cache_key(scene: Scene, preset: Any, poses: list[CarrierPose]) -> str:
     import tendonplan
 
     src = Path(tendonplan.__file__).parent
-    code = hashlib.sha256(b"".join((src / f).read_bytes() for f in (
-        "plan/ik.py", "plan/ik_clearance.py", "plan/targets.py", "robot/arm.py"))).hexdigest()
+    files = [*sorted((src / "plan").glob("ik*.py")), src / "plan/targets.py", src / "robot/arm.py"]
+    code = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
     text = json.dumps({
         "code": code,
         "ik": repr(preset.ik), "clearance": repr(preset.clearance), "poses": [asdict(p) for p in poses],

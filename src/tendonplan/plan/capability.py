@@ -12,6 +12,7 @@ non-singular (σmin of the tip position Jacobian ≥ sigma_required) and tension
 max-margin statics test keeps every tension ≥ tension_margin_n inside its limits) under g_base and
 the probe's contact force F_base = -contact_force_n · z (the jacket pushes back along the axis).
 Self-collision and the scene are not in the map: the stops stage confirms with the scene IK.
+The sampling and the counting into cells are plan/capability_build.py.
 
 Score of a pose (p, d) with acceptance θ: the best valid share valid/count over the cells within
 the map's resolution of it, i.e. the 3 × 3 × 3 voxels around p's voxel × every bin whose centre is
@@ -25,9 +26,10 @@ near the pose itself (plan/capability_samples.py): the map keeps every valid sam
 configuration is drawn again on demand.
 
 Storage is sparse: sorted flat cell indices c = voxel · D + bin with per-cell counts, valid counts
-and one witness (the index of a valid sample, regenerated on demand from the seed). Scoring uses a
-dense copy of the valid shares over the box of valid voxels, dilated by one voxel on every axis
-(a separable 3 × 3 × 3 max filter), so one query costs one voxel row and one D-vector of dots.
+and one witness (the index of a valid sample, regenerated on demand from the seed; `CellCounts`,
+plan/capability_build.py). Scoring uses a dense copy of the valid shares over the box of valid
+voxels, dilated by one voxel on every axis (a separable 3 × 3 × 3 max filter), so one query costs
+one voxel row and one D-vector of dots.
 """
 
 from __future__ import annotations
@@ -39,7 +41,6 @@ import math
 import os
 import time
 import zipfile
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,24 +61,27 @@ from tendonplan.config import (
 )
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability_bins import DirectionBins, VoxelGrid
+from tendonplan.plan.capability_build import (
+    SAMPLE_CHUNK,
+    CellCounts,
+    ProgressFn,
+    _Sampler,
+    draw_configurations,
+)
 from tendonplan.plan.capability_samples import ValidSamples
-from tendonplan.plan.ik import _batch_verdict
-from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.model import STANDARD_GRAVITY, Robot
 
 FORMAT_VERSION = 3  # of the cache file: bump when the arrays or their meaning change
-SAMPLE_CHUNK = 8192  # configurations per block: build and witness regeneration use the same draws
 QUERY_CHUNK = 1 << 14  # poses per block of `score`: bounds its (N, D) arrays
 SHARE_SCALE = 65535  # dense scores are uint16, rounded up so that a positive share stays positive
 MAX_CONTACT_FORCE_N = 1e6  # as the IK's bound on a tip force
 # Peak bytes per sample held while building: the block's batch kinematics and statics (3.5 KiB
-# measured for 7 joints, see plan/ik.py) are per block; per sample only its cell entry stays
+# measured for 7 joints, see plan/ik_params.py) are per block; per sample only its cell entry stays
 # (int64 cell, two int32 counts, int64 witness), twice while blocks are merged, and its tip and
 # axis (six float32) and its index (int64) if it is valid, twice while they are joined.
 BLOCK_BYTES = SAMPLE_CHUNK * 4096
 CELL_BYTES = 2 * 24 + 2 * (24 + 8)
-ProgressFn = Callable[[int, int], None]
 
 
 def _build_memory(p: CapabilityParams) -> tuple[float, str]:
@@ -124,46 +128,11 @@ def rx(angle_rad: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-@dataclass
-class _Cells:
-    """Sorted unique flat cells with their sample counts, valid counts and first valid sample."""
-
-    cells: np.ndarray  # (C,) int64, voxel · D + bin
-    count: np.ndarray  # (C,) int32
-    valid: np.ndarray  # (C,) int32
-    witness: np.ndarray  # (C,) int64 sample index of a valid sample, -1 if none
-
-    @classmethod
-    def of_samples(cls, cells: np.ndarray, valid: np.ndarray, first_index: int) -> _Cells:
-        uniq, inverse, count = np.unique(cells, return_inverse=True, return_counts=True)
-        n_valid = np.bincount(inverse, weights=valid, minlength=len(uniq)).astype(np.int32)
-        witness = np.full(len(uniq), -1, dtype=np.int64)
-        rows = np.flatnonzero(valid)[::-1]  # reversed: the first valid sample is written last
-        witness[inverse[rows]] = first_index + rows
-        return cls(uniq, count.astype(np.int32), n_valid, witness)
-
-    @classmethod
-    def merged(cls, parts: list[_Cells]) -> _Cells:
-        if not parts:
-            empty = np.zeros(0, dtype=np.int64)
-            return cls(empty, empty.astype(np.int32), empty.astype(np.int32), empty)
-        cells = np.concatenate([p.cells for p in parts])
-        uniq, inverse = np.unique(cells, return_inverse=True)
-        count = np.bincount(inverse, np.concatenate([p.count for p in parts]), len(uniq))
-        valid = np.bincount(inverse, np.concatenate([p.valid for p in parts]), len(uniq))
-        witness = np.concatenate([p.witness for p in parts])
-        big = np.iinfo(np.int64).max
-        first = np.full(len(uniq), big, dtype=np.int64)
-        np.minimum.at(first, inverse, np.where(witness >= 0, witness, big))
-        return cls(uniq, count.astype(np.int32), valid.astype(np.int32),
-                   np.where(first == big, -1, first))
-
-
 class CapabilityMap:
     """Sampled capability of one robot at one tilt and validity setting, in the base frame."""
 
     def __init__(self, *, key: str, params: CapabilityParams, settings: ValiditySettings,
-                 reach_m: float, lower: np.ndarray, upper: np.ndarray, cells: _Cells,
+                 reach_m: float, lower: np.ndarray, upper: np.ndarray, cells: CellCounts,
                  totals: dict[str, int], build_s: float, valid_poses: np.ndarray,
                  valid_index: np.ndarray) -> None:
         self.key = key
@@ -257,7 +226,7 @@ class CapabilityMap:
                                                "valid_poses", "valid_index")}
         except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
             return None  # a missing, partial or foreign file: rebuild
-        cells = _Cells(arrays["cells"], arrays["count"], arrays["valid"], arrays["witness"])
+        cells = CellCounts(arrays["cells"], arrays["count"], arrays["valid"], arrays["witness"])
         return cls(key=meta["key"], params=CapabilityParams(**meta["params"]),
                    settings=ValiditySettings(**meta["settings"]), reach_m=float(meta["reach_m"]),
                    lower=arrays["lower"], upper=arrays["upper"], cells=cells,
@@ -304,7 +273,8 @@ class CapabilityMap:
         rng = np.random.default_rng(self.params.seed)
         last = int(wanted.max(initial=-1))
         for start in range(0, last + 1, SAMPLE_CHUNK):
-            Q = _draw(rng, self.lower, self.upper, min(SAMPLE_CHUNK, self.params.samples - start))
+            Q = draw_configurations(rng, self.lower, self.upper,
+                                    min(SAMPLE_CHUNK, self.params.samples - start))
             here = (wanted >= start) & (wanted < start + len(Q))
             out[here] = Q[wanted[here] - start]
         return out
@@ -424,89 +394,10 @@ class CapabilityMap:
         }
 
 
-# --- sampling ----------------------------------------------------------------------------------
+# --- scoring helpers -------------------------------------------------------------------------
 
 
-def _draw(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray, k: int) -> np.ndarray:
-    """k configurations uniform in the box, as Robot.random_q draws them (same stream)."""
-    return rng.uniform(lower, upper, size=(k, len(lower)))
-
-
-class _Sampler:
-    """Draws blocks of configurations for a robot mounted at Rx(tilt) and bins them."""
-
-    def __init__(self, mounted: Robot, settings: ValiditySettings, params: CapabilityParams) -> None:
-        self.robot = mounted
-        self.settings = settings
-        self.params = params
-        self.batch = BatchKinematics(mounted)
-        self.grid = VoxelGrid.around(mounted.reach_m, params.voxel_m)
-        self.bins = DirectionBins(params.direction_bins)
-
-    def run(self, progress: ProgressFn | None) -> tuple[_Cells, dict[str, int], np.ndarray, np.ndarray]:
-        """(cells, counts by test, every valid sample's tip and axis (V, 6) float32 and its
-        index in the draw (V,) int64)."""
-        rng = np.random.default_rng(self.params.seed)
-        total = self.params.samples
-        parts: list[_Cells] = []
-        poses: list[np.ndarray] = []
-        index: list[np.ndarray] = []
-        pending = 0
-        totals = dict.fromkeys(("samples", "non_singular", "tension_feasible", "valid"), 0)
-        for start in range(0, total, SAMPLE_CHUNK):
-            Q = _draw(rng, self.robot.lower, self.robot.upper, min(SAMPLE_CHUNK, total - start))
-            cells, non_singular, feasible, tip_axis = self._classify(Q)
-            valid = non_singular & feasible
-            parts.append(_Cells.of_samples(cells, valid, start))
-            poses.append(tip_axis[valid].astype(np.float32))
-            index.append(start + np.flatnonzero(valid))
-            pending += len(parts[-1].cells)
-            if pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
-                parts, pending = [_Cells.merged(parts)], len(parts[0].cells)
-            for key, mask in (("non_singular", non_singular), ("tension_feasible", feasible),
-                              ("valid", valid)):
-                totals[key] += int(np.count_nonzero(mask))
-            totals["samples"] += len(Q)
-            if progress is not None:
-                progress(start + len(Q), total)
-        return (_Cells.merged(parts), totals, np.concatenate(poses or [np.zeros((0, 6), np.float32)]),
-                np.concatenate(index or [np.zeros(0, np.int64)]).astype(np.int64))
-
-    def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Flat cells (N,), non-singular (N,), tension-feasible (N,) and tip and axis (N, 6),
-        base frame, of a block."""
-        v = _batch_verdict(self.robot, self.batch, Q)
-        R = self.robot.mount.rotation  # the mount has no translation: base = Rᵀ world
-        base_p, base_z = v.tips @ R, v.axes @ R
-        margin = v.margin_n
-        if self.settings.contact_force_n > 0.0 and self.robot.cables is not None:
-            margin = self._contact_margins(Q, base_z)
-        ijk, inside = self.grid.indices(base_p)
-        if not inside.all():  # reach_m bounds every point of the arm: a tip outside is a bug
-            raise AssertionError("a sampled tip lies outside the grid around reach_m")
-        cells = self.grid.flat(ijk) * len(self.bins) + self.bins.of(base_z)
-        return (cells, v.sigma_min >= self.settings.sigma_required,
-                margin >= self.settings.tension_margin_n, np.hstack([base_p, base_z]))
-
-    def _contact_margins(self, Q: np.ndarray, base_z: np.ndarray) -> np.ndarray:
-        """Tension margins under gravity and F_base = -f z per sample.
-
-        The load is linear in F, rhs(F) = rhs(0) + Σ_k F_k (rhs(e_k) - rhs(0)), and the batch
-        statics take one force for the whole block: three unit loads give every sample its own.
-        """
-        st = self.batch.placements(Q)
-        J_L, rhs0 = self.batch.balance_system(st)
-        R = self.robot.mount.rotation
-        force_base = -self.settings.contact_force_n * base_z
-        rhs = rhs0.copy()
-        for k in range(3):
-            _, rhs_k = self.batch.balance_system(st, R[:, k])  # world force = base e_k
-            rhs += force_base[:, k : k + 1] * (rhs_k - rhs0)
-        _, margin, _ = self.robot.tension_solver.solve_batch(J_L, rhs)
-        return margin
-
-
-def _dilated_shares(cells: _Cells, grid: VoxelGrid, D: int, params: CapabilityParams
+def _dilated_shares(cells: CellCounts, grid: VoxelGrid, D: int, params: CapabilityParams
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     keep = cells.valid > 0
     flat, share = cells.cells[keep], cells.valid[keep] / cells.count[keep]

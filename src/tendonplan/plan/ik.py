@@ -9,12 +9,8 @@ For a probe target (tip position p*, approach direction d, optional tip force F)
 (the statics rows as `statics.balance_system` writes them: at a ball joint, torques about its
 centre, which stay full rank at θb = 0) and, with a scene, every link section above the tangent
 planes of the nearby obstacles by its clearance (plan/ik_clearance.py), maximising the tension
-margin s while staying close to a seed posture. The approach is two equalities uᵀz = wᵀz = 0
-with (u, w) an orthonormal basis of d⊥ (plus dᵀz ≥ 0): full rank, unlike z = d; a sensor with
-an acceptance cone of half-angle θ has the one inequality dᵀz ≥ cos θ in their place. The
-singular-value bound is exact and smooth: a symmetric 3×3 matrix is PSD iff its trace, the sum of
-its 2×2 principal minors and its determinant are ≥ 0 (Descartes' rule on the
-characteristic polynomial). A robot without cables simply has no statics rows.
+margin s while staying close to a seed posture. The NLP itself, with the approach and the
+singular-value bound written as smooth full-rank rows, is built in plan/ik_nlp.py.
 
 The NLP is written in the arm's base frame, with gravity in that frame a parameter: the carrier
 pose only turns the target, approach, force and gravity into the base frame, so one NLP (one
@@ -23,11 +19,11 @@ sampled once per base-frame gravity, that is per tilt (plan/ik_seeds.py); the pa
 re-check are plan/ik_params.py and plan/ik_verdict.py.
 
 The NLP is built once per IKSolver; targets, approach, force and seed are parameters, and the
-diagnosis of a failure only changes constraint bounds: relax the tensions (s free), then the
-singular-value bound, then solve for the closest reachable pose (with a scene, the clearance
-rows go first: a valid pose without them that collides is the "collision" verdict). Every answer
-is re-checked independently (Pinocchio FK, SVD, the exact statics test, coal against the scene)
-before it is called solved.
+diagnosis of a failure (plan/ik_diagnose.py) only changes constraint bounds: relax the tensions
+(s free), then the singular-value bound, then solve for the closest reachable pose (with a scene,
+the clearance rows go first: a valid pose without them that collides is the "collision" verdict).
+Every answer is re-checked independently (Pinocchio FK, SVD, the exact statics test, coal against
+the scene) before it is called solved.
 """
 
 from __future__ import annotations
@@ -36,17 +32,15 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
-import pinocchio as pin
 
-from tendonplan.compiled import c_compiler, compiled_library, generated_source
 from tendonplan.errors import UserInputError
 from tendonplan.interrupts import raise_if_interrupted
-from tendonplan.plan.ik_clearance import OBSTACLES, ClearanceRows
+from tendonplan.plan.ik_clearance import OBSTACLES
+from tendonplan.plan.ik_diagnose import diagnose_failure
+from tendonplan.plan.ik_nlp import IKProblem, perpendicular_basis
 from tendonplan.plan.ik_params import IPOPT_OPTIONS, IKParams
 from tendonplan.plan.ik_seeds import SeedLibraries, SeedLibrary, _batch_verdict
 from tendonplan.plan.ik_verdict import (
@@ -64,7 +58,6 @@ from tendonplan.plan.ik_verdict import (
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.model import Robot
 from tendonplan.robot.statics import balance_system
-from tendonplan.robot.symbolic import base_frame_expressions
 
 if TYPE_CHECKING:
     from tendonplan.scene.collision import CarrierPose, CollisionWorld
@@ -75,7 +68,6 @@ __all__ = [
     "IKSolver", "SeedLibrary", "_batch_verdict", "angle_limit_deg", "pose_verdict",
 ]
 
-_CFLAGS = "-O1 -fPIC -shared"
 UNDIAGNOSED = "not diagnosed"  # how a failure's reason starts when solve(diagnose=False)
 
 
@@ -122,30 +114,6 @@ class IKResult:
         }
 
 
-@dataclass(frozen=True)
-class _TensionTerms:
-    groups: dict[str, tuple[ca.SX, float, float]]
-    variables: list[ca.SX]
-    lower: list[float]
-    upper: list[float]
-    margin_objective: ca.SX
-    regulariser: ca.SX
-
-
-def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(d, u)
-
-
-def _singular_rows(J: ca.SX, sigma: float) -> ca.SX:
-    """σmin(J) ≥ σ as J Jᵀ - σ² I ⪰ 0: its trace, sum of 2×2 principal minors and det ≥ 0."""
-    M = ca.mtimes(J, J.T) - sigma**2 * ca.SX.eye(3)
-    minors2 = sum(M[i, i] * M[j, j] - M[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2)))
-    return ca.vertcat(ca.trace(M), 10.0 * minors2, 100.0 * ca.det(M))
-
-
 class IKSolver:
     """Tension-feasible, non-singular IK for one Robot; the IPOPT solver is built once and reused."""
 
@@ -172,7 +140,9 @@ class IKSolver:
         self.m = len(robot.cables) if robot.cables is not None else 0
         self._batch = BatchKinematics(robot)
         self._libraries = SeedLibraries(self.params)
-        self._build()
+        self._nlp = IKProblem(robot, self.params, scene=collision is not None)
+        self._clearance = self._nlp.clearance
+        self.compiled = self._nlp.compiled
 
     @property
     def library(self) -> SeedLibrary:
@@ -194,111 +164,6 @@ class IKSolver:
             self.collision.set_base(pose)
         self.robot = self.robot.with_mount(pose.se3())
         self._batch = BatchKinematics(self.robot)
-
-    # --- the NLP ----------------------------------------------------------------------------
-
-    def _build(self) -> None:
-        robot, prm, n = self.robot, self.params, self.n
-        base_g = ca.SX.sym("g", 3)  # gravity in the base frame: the carrier's tilt
-        ex = base_frame_expressions(robot, base_g)
-        # Plane slots per section: the structure and the cables, once per round.
-        self._clearance = (
-            ClearanceRows(robot, ex.model, prm.section_length_m, OBSTACLES * prm.clearance_rounds)
-            if self.collision is not None
-            else None
-        )
-        P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
-        target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
-        q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
-        P = ca.vertcat(P, base_g)
-        # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
-        # instead of constraining it, and drops the other terms.
-        keep = 1.0 - reach_weight
-        z = ex.tip_rotation[:, 2]
-        rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
-        task_error = ca.sumsqr(ex.tip_position - target) / 1e-6 + (1.0 - ca.dot(d, z)) / 1.5e-4
-        objective = keep * prm.posture_weight * ca.sumsqr((ex.q - q_seed) / rng_q)
-        objective += reach_weight * task_error
-        groups: dict[str, tuple[ca.SX, float, float]] = {
-            "position": (ex.tip_position - target, 0.0, 0.0),
-            "axis": (ca.vertcat(ca.dot(u, z), ca.dot(w, z)), 0.0, 0.0),
-            "axis_sign": (ca.dot(d, z), 0.0, math.inf),
-        }
-        x_parts, lbx, ubx = [ex.q], list(robot.lower), list(robot.upper)
-        if self.m:
-            tension = self._tension_terms(ex, F)
-            objective += keep * tension.margin_objective + tension.regulariser
-            groups |= tension.groups
-            x_parts += tension.variables
-            lbx += tension.lower
-            ubx += tension.upper
-        groups["sigma"] = (_singular_rows(ex.position_jacobian, prm.sigma_required), 0.0, math.inf)
-        if self._clearance is not None:
-            groups["clearance"] = (self._clearance.rows, 0.0, math.inf)
-            P = ca.vertcat(P, self._clearance.params)
-        self._lbx, self._ubx = np.array(lbx), np.array(ubx)
-        self._make_solver(ca.vertcat(*x_parts), P, objective, groups)
-
-    def _tension_terms(self, ex: Any, F: ca.SX) -> _TensionTerms:
-        """Tensions t (scaled by T_max) and the common margin s: statics rows, bounds, objective."""
-        robot, prm, m = self.robot, self.params, self.m
-        lim = robot.tension
-        scale = lim.max_n  # tensions enter scaled to O(1)
-        t, s = ca.SX.sym("t", m), ca.SX.sym("s")
-        # Statics rows in units of the largest gravity torque at rest, so they are O(1).
-        torque_scale = _torque_scale(robot)
-        # The rows of `balance_system` (ball joints as torques about their centres), so the
-        # NLP and the exact re-check agree at θb = 0, where the coordinate rows go blind.
-        statics = (
-            ca.mtimes(ex.balance_jacobian.T, scale * t) - ex.balance_load - ca.mtimes(ex.balance_force, F)
-        )
-        half = (lim.max_n - lim.min_n) / 2.0
-        self._tension_scale = scale
-        return _TensionTerms(
-            groups={
-                "statics": (statics / torque_scale, 0.0, 0.0),
-                "margin": (ca.vertcat(t - lim.min_n / scale - s, lim.max_n / scale - t - s), 0.0, math.inf),
-            },
-            variables=[t, s],
-            lower=[0.0] * m + [prm.tension_margin_n / scale],
-            upper=[1.0] * m + [half / scale],
-            margin_objective=-prm.margin_weight * s * scale / half,
-            # A small pull to mid-range fixes T in the null space of J_Lᵀ (better conditioning).
-            regulariser=1e-3 * ca.sumsqr(t - (lim.max_n + lim.min_n) / (2.0 * scale)),
-        )
-
-    def _make_solver(self, x: ca.SX, P: ca.SX, objective: ca.SX,
-                     groups: dict[str, tuple[ca.SX, float, float]]) -> None:
-        """Stack the constraint groups (rows named for the diagnosis), then build IPOPT once."""
-        prm = self.params
-        g_parts, lbg, ubg, self._rows = [], [], [], {}
-        for name, (expr, lo, hi) in groups.items():
-            start = sum(e.numel() for e in g_parts)
-            self._rows[name] = slice(start, start + expr.numel())
-            g_parts.append(expr)
-            lbg += [lo] * expr.numel()
-            ubg += [hi] * expr.numel()
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        opts = {
-            "print_time": False,
-            "error_on_fail": False,
-            "ipopt": {
-                "print_level": 0,
-                "sb": "yes",
-                "tol": prm.ipopt_tol,
-                "acceptable_tol": 1e-4,
-                "mu_init": 1e-3,  # seeds are close: start the barrier low
-                "max_iter": prm.max_iter,
-                "max_wall_time": prm.max_solve_s,
-                **prm.extra,
-            },
-        }
-        nlp = ca.nlpsol(
-            "tension_ik", "ipopt", {"x": x, "p": P, "f": objective, "g": ca.vertcat(*g_parts)}, opts
-        )
-        library = _compiled(nlp) if prm.compile else None
-        self.compiled = library is not None
-        self._nlp = ca.nlpsol("tension_ik", "ipopt", str(library), opts) if library else nlp
 
     # --- public API -------------------------------------------------------------------------
 
@@ -378,7 +243,7 @@ class IKSolver:
             status, reason = self._verdict(found)
             return self._result(status, f"{UNDIAGNOSED}: at the best pose found: {reason}", found, t0,
                                 starts, iterations)
-        status, reason, check, extra_starts, extra_its = self._diagnose(tgt, seeds, best, colliding)
+        status, reason, check, extra_starts, extra_its = diagnose_failure(self, tgt, seeds, best, colliding)
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
 
     def check(
@@ -517,17 +382,18 @@ class IKSolver:
         """One IPOPT start; `relax` names constraint groups to drop, `planes` are the clearance
         planes (none: every clearance row holds). Returns (q or None, iterations)."""
         base = self._in_base(tgt)
-        u, w = _perpendicular_basis(base.approach)
+        u, w = perpendicular_basis(base.approach)
         p = np.r_[base.position, u, w, base.approach, base.force, q_seed, 1.0 if reach else 0.0,
                   self.robot.model.gravity.linear]
         if self._clearance is not None:
             p = np.r_[p, (planes if planes is not None else self._clearance.inactive()).ravel()]
-        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        rows = self._nlp.rows
+        lbg, ubg = self._nlp.lbg.copy(), self._nlp.ubg.copy()
         if tgt.acceptance_deg > 0.0 and "axis" not in relax:
             # The cone: the two axis equalities give way to dᵀz ≥ cos θ (the axis_sign row).
-            lbg[self._rows["axis"]], ubg[self._rows["axis"]] = -math.inf, math.inf
-            lbg[self._rows["axis_sign"]] = math.cos(math.radians(tgt.acceptance_deg))
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+            lbg[rows["axis"]], ubg[rows["axis"]] = -math.inf, math.inf
+            lbg[rows["axis_sign"]] = math.cos(math.radians(tgt.acceptance_deg))
+        lbx, ubx = self._nlp.lbx.copy(), self._nlp.ubx.copy()
         lower, upper = self._limits(tgt)
         lbx[: self.n], ubx[: self.n] = lower, upper
         for name in relax:
@@ -536,17 +402,17 @@ class IKSolver:
                 # [T_min, T_max] the best balance must go.
                 lbx[self.n :] = -math.inf
                 ubx[self.n : -1] = math.inf
-            elif name in self._rows:
-                lbg[self._rows[name]], ubg[self._rows[name]] = -math.inf, math.inf
+            elif name in rows:
+                lbg[rows[name]], ubg[rows[name]] = -math.inf, math.inf
         x0 = np.r_[q0, self._tension_guess(q0, tgt.force)] if self.m else q0
         try:
-            sol = self._nlp(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            sol = self._nlp.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         except RuntimeError:  # a NaN in an evaluation, or IPOPT giving up abnormally
             return None, 0
         finally:
             # CasADi turns Ctrl-C into an aborted solve and returns normally: stop here instead.
-            raise_if_interrupted(self._nlp)
-        stats = self._nlp.stats()
+            raise_if_interrupted(self._nlp.solver)
+        stats = self._nlp.solver.stats()
         iters = int(stats.get("iter_count", 0))
         x = np.array(sol["x"]).ravel()
         if not np.all(np.isfinite(x)):
@@ -561,7 +427,7 @@ class IKSolver:
         T = res.tensions if res.tensions is not None else np.full(self.m, (lim.min_n + lim.max_n) / 2)
         T = np.clip(T, lim.min_n, lim.max_n)
         s = float(np.clip(res.margin_n, self.params.tension_margin_n, (lim.max_n - lim.min_n) / 2))
-        return np.r_[T, s] / self._tension_scale
+        return np.r_[T, s] / self._nlp.tension_scale
 
     def _check(self, q: np.ndarray, tgt: _Target) -> _Check:
         hit = self.collision is not None and self.collision.collides(q)
@@ -586,69 +452,6 @@ class IKSolver:
         """Reach, limits, σmin and tensions, the scene left out (`pose_verdict`'s judgement)."""
         return _judge(self.robot, self.params, c)
 
-    def _diagnose(
-        self, tgt: _Target, seeds: list[np.ndarray], best: _Check | None, colliding: _Check | None
-    ) -> tuple[str, str, _Check | None, int, int]:
-        """Relax the constraints one group at a time; the first group whose removal lets the
-        target be reached is the reason. `colliding` is a valid pose found colliding."""
-        starts = iterations = 0
-        if self.collision is not None:
-            # Without the clearance rows: a valid pose that collides says "collision".
-            for q0 in seeds[: self.params.diagnose_starts if colliding is None else 0]:
-                q, its = self._run(tgt, q0, q0, ("clearance",))
-                starts, iterations = starts + 1, iterations + its
-                check = self._check(q, tgt) if q is not None else None
-                if check is None or self._pose_verdict(check)[0] != "solved":
-                    continue
-                if not check.colliding:
-                    return "solved", "", check, starts, iterations
-                colliding = colliding or check
-            if colliding is not None:
-                status, reason = self._verdict(colliding, "every valid pose found collides")
-                return status, reason, colliding, starts, iterations
-        free = ("clearance",) if self.collision is not None else ()
-        levels: list[tuple[str, tuple[str, ...]]] = []
-        if self.m:
-            levels.append(("tension-infeasible", ("tension", *free)))
-        levels.append(("singular", ("tension", "sigma", *free)))
-        for status, relax in levels:
-            for q0 in seeds[: self.params.diagnose_starts]:
-                q, its = self._run(tgt, q0, q0, relax)
-                starts, iterations = starts + 1, iterations + its
-                if q is None:
-                    continue
-                check = self._check(q, tgt)
-                verdict, reason = self._verdict(check)
-                if verdict == status or (verdict == "tension-infeasible" and status == "singular"):
-                    return verdict, reason, check, starts, iterations
-                if verdict == "solved":  # the relaxed solve found a fully valid pose after all
-                    return "solved", "", check, starts, iterations
-        # Nothing reaches the target even without tensions and σ: find how close it gets.
-        closest: _Check | None = None
-        for q0 in seeds[: self.params.diagnose_starts]:
-            q, its = self._run(
-                tgt,
-                q0,
-                q0,
-                ("tension", "sigma", "statics", "position", "axis", "axis_sign", *free),
-                reach=True,
-            )
-            starts, iterations = starts + 1, iterations + its
-            if q is not None:
-                check = self._check(q, tgt)
-                if closest is None or _task_error(check) < _task_error(closest):
-                    closest = check
-        closest = closest or best
-        if closest is None:
-            return "solver-failure", "IPOPT returned no usable point from any start", None, starts, iterations
-        verdict, reason = self._verdict(closest)
-        if verdict == "unreachable":
-            reason = f"closest pose found: {reason}"
-        elif verdict != "solved":
-            # The relaxed solves did not converge, but the closest pose reaches the target.
-            reason = f"at the closest pose found: {reason}"
-        return verdict, reason, closest, starts, iterations
-
     def _result(
         self, status: str, reason: str, c: _Check | None, t0: float, starts: int, iterations: int
     ) -> IKResult:
@@ -668,33 +471,3 @@ class IKSolver:
             starts,
             iterations,
         )
-
-
-def _compiled(nlp: ca.Function) -> Path | None:
-    """The NLP's functions as C, compiled once into a shared library cached by source hash.
-
-    Compiled evaluation roughly halves an IPOPT iteration; without a C compiler (or on any
-    build error) the interpreted functions are used instead.
-    """
-    if c_compiler() is None:
-        return None
-    source = generated_source(nlp, "tension_ik", dependencies=True)
-    return compiled_library(source, "tension_ik", "ik", _CFLAGS)
-
-
-def _task_error(c: _Check) -> float:
-    return c.position_error + 0.01 * c.angle_error_deg
-
-
-def _torque_scale(robot: Robot) -> float:
-    """The largest gravity torque at q = 0 over gravity along ±x, ±y, ±z of the base frame (N·m,
-    at least 1): the statics rows' unit, the same for every carrier pose, so one NLP serves all."""
-    model = robot.model.copy()
-    data = model.createData()
-    q0 = robot.E @ np.zeros(robot.nq)
-    g = np.linalg.norm(model.gravity.linear)
-    worst = 1.0
-    for axis in np.vstack((np.eye(3), -np.eye(3))):
-        model.gravity = pin.Motion(g * axis, np.zeros(3))
-        worst = max(worst, float(np.abs(robot.E.T @ pin.computeGeneralizedGravity(model, data, q0)).max()))
-    return worst

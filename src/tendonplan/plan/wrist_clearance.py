@@ -31,20 +31,15 @@ contribution to the slack, down to `resolution_deg`; one such cell left, one cen
 every gap, or the per-viewpoint sample budget spent, and the viewpoint passes. A body that is
 round about the tip axis (the straight probe: a coaxial rod and disc) needs no roll.
 
-Distances, exact or from above (a larger distance only weakens the test, never makes it wrong):
-cables as round capsules (centre-line segments and radius, joint sleeves too; the collision
-world's 16-sided tubes contain them, so a valid pose is at least as far from these), each
-segment against a shape by a golden-section search of the convex distance along the segment;
-the structure with coal, the scene's own mesh (or voxel OcTree), asked only where it could
-settle something (the tip's distance to it less ρ_k bounds shape k's from below). Only
-cylinders, capsules and spheres are read (the distances above are exact for them); other shapes
-are left out, and a robot with none fixed to its tip frame (a Panda's hand is a mesh) passes
-every viewpoint.
+The shapes fixed to the tip frame are read from the robot in plan/wrist_body.py: only cylinders,
+capsules and spheres, other shapes are left out, and a robot with none fixed to its tip frame (a
+Panda's hand is a mesh) passes every viewpoint. Their distances to the cables and the structure,
+exact or from above (a larger distance only weakens the test, never makes it wrong), are
+plan/wrist_distances.py.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Sequence
@@ -54,24 +49,24 @@ from typing import Any
 
 import coal
 import numpy as np
-import pinocchio as pin
-from trimesh.remesh import subdivide_to_size
 
 from tendonplan.config import Checked, checked, ge, gt, integer, le
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.targets import Viewpoint
+from tendonplan.plan.wrist_body import TipBody
+from tendonplan.plan.wrist_distances import (
+    VIEWPOINT_BATCH,
+    WristObstacles,
+    _cylinder_segment_distance,
+    point_segment_distance,
+)
 from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
-from tendonplan.robot.selfcollision import geometry_link, tip_link
-from tendonplan.robot.shapes import bounding_cylinder
-from tendonplan.scene.collision import MAX_EDGE_M, STRUCTURE, ClearanceParams, bvh_model
+from tendonplan.scene.collision import STRUCTURE, ClearanceParams
 from tendonplan.scene.scene import Scene
 
 # Beyond the IK's own position tolerance: coal's GJK and the collision check's rounding (m).
 DISTANCE_EPS_M = 1e-5
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-_EXACT = (coal.Cylinder, coal.Capsule, coal.Sphere)
-VIEWPOINT_BATCH = 512  # viewpoints searched together
 POSE_CHUNK = 16384  # poses measured together
 
 
@@ -90,92 +85,6 @@ class WristStatus(StrEnum):
     UNPROVEN = "unproven"  # neither shown clear nor shown blocked at the resolution or the budget
     BLOCKED = "blocked"  # proved: no tip pose in the cone keeps the gaps
     UNCHECKED = "unchecked"  # no shape fixed to the tip frame that the test can read
-
-
-@dataclass(frozen=True)
-class TipShape:
-    """One collision shape fixed to the tip frame, in the tip frame (m)."""
-
-    name: str  # the geometry object's name
-    link: str
-    probe: bool  # the probe link: only it may come to the standoff of a cable
-    centre: np.ndarray  # (3,)
-    axis: np.ndarray  # (3,) unit
-    radius_m: float
-    half_length_m: float
-    sweep_m: float  # a capsule's or sphere's radius about its core segment
-    reach_m: float  # ρ: its farthest point from the tip origin
-    axis_reach_m: float  # its farthest point from the tip's +Z axis (bounds what a roll moves)
-    circumradius_m: float  # its farthest point from its own centre
-    geometry: coal.CollisionGeometry
-    tip_T_shape: pin.SE3
-
-    def describe(self) -> str:
-        if isinstance(self.geometry, coal.Cylinder):
-            size = f"cylinder r {self.radius_m * 1e3:.3g} mm × {2e3 * self.half_length_m:.3g} mm"
-        elif isinstance(self.geometry, coal.Capsule):
-            size = f"capsule r {self.sweep_m * 1e3:.3g} mm × {2e3 * self.half_length_m:.3g} mm"
-        else:
-            size = f"sphere r {self.sweep_m * 1e3:.3g} mm"
-        tilt = math.degrees(math.acos(float(np.clip(abs(self.axis[2]), 0.0, 1.0))))
-        return (f"{self.name} ({self.link}: {size}, centre {-self.centre[2] * 1e3:.3g} mm behind the "
-                f"tip, axis {tilt:.3g}° off the tip axis)")
-
-
-@dataclass(frozen=True)
-class TipBody:
-    """The collision shapes fixed to a robot's tip frame, read from its model."""
-
-    shapes: tuple[TipShape, ...]
-    symmetric: bool  # every shape is round about the tip's +Z: the roll changes nothing
-
-    @classmethod
-    def of_robot(cls, robot: Robot) -> TipBody:
-        """The cylinders, capsules and spheres on the joint that carries the tip frame, placed by
-        the model's fixed placements (for the paper arm: the `probe_mount` joint, bend included)."""
-        model = robot.model
-        tip = model.frames[robot.tip_frame_id]
-        links = {geometry_link(model, g) for g in robot.collision_model.geometryObjects}
-        probe_link = tip_link(model, links, robot.tip_frame_id)  # as the collision world names it
-        shapes = []
-        for g in robot.collision_model.geometryObjects:
-            if g.parentJoint != tip.parentJoint or not isinstance(g.geometry, _EXACT):
-                continue
-            tip_T_shape = tip.placement.inverse() * g.placement
-            cyl = bounding_cylinder(g.geometry)  # exact for these three kinds
-            centre = tip_T_shape.act(np.asarray(cyl.centre, dtype=float))
-            axis = tip_T_shape.rotation @ np.asarray(cyl.axis, dtype=float)
-            link = geometry_link(model, g)
-            # off the tip axis: the centre's offset, plus half the length along the axis's own
-            # offset, plus the radius (every direction across the axis has a horizontal one)
-            across = (math.hypot(centre[0], centre[1]) + cyl.half_length * math.hypot(axis[0], axis[1])
-                      + cyl.radius + cyl.sweep)
-            shapes.append(TipShape(g.name, link, link == probe_link, centre, axis, float(cyl.radius),
-                                   float(cyl.half_length), float(cyl.sweep),
-                                   _farthest(centre, axis, cyl.radius, cyl.half_length) + cyl.sweep,
-                                   across, math.hypot(cyl.radius, cyl.half_length) + cyl.sweep,
-                                   g.geometry, tip_T_shape))
-        symmetric = all(_round_about_z(s) for s in shapes)
-        return cls(tuple(shapes), symmetric)
-
-    def describe(self) -> str:
-        if not self.shapes:
-            return "no cylinder, capsule or sphere fixed to the tip frame: nothing to test"
-        roll = "round about the tip axis" if self.symmetric else "rolls searched"
-        return "; ".join(s.describe() for s in self.shapes) + f"; {roll}"
-
-
-def _farthest(centre: np.ndarray, axis: np.ndarray, radius: float, half: float) -> float:
-    """The largest |x| over a solid cylinder: on a rim, at one end, on the side away from 0."""
-    along = float(centre @ axis)
-    across = float(np.linalg.norm(centre - along * axis))
-    return max(math.hypot(along + s * half, across + radius) for s in (-1.0, 1.0))
-
-
-def _round_about_z(s: TipShape) -> bool:
-    on_axis = math.hypot(s.centre[0], s.centre[1]) < 1e-12
-    along = s.axis[0] ** 2 + s.axis[1] ** 2 < 1e-24 or (s.radius_m == 0.0 and s.half_length_m == 0.0)
-    return on_axis and along
 
 
 @dataclass(frozen=True)
@@ -287,135 +196,13 @@ def _rotations(frames: np.ndarray, params: np.ndarray) -> np.ndarray:
     return frames @ S @ Rz
 
 
-class _Scene:
-    """What the shapes are measured against: per viewpoint and shape, the capsule segments near
-    enough to matter; the structure in coal, and which shapes it can come near at all."""
-
-    def __init__(self, scene: Scene, positions: np.ndarray, reach_m: np.ndarray) -> None:
-        tubes = [(a, b, r, k) for k, c in enumerate(scene.cables) for xyz, r in c.tubes()
-                 for a, b in itertools.pairwise(xyz)]
-        self.cable_ids = [c.id for c in scene.cables]
-        self.segments = [_segments(positions, tubes, float(r)) for r in reach_m]
-        self.structure = _structure_object(scene)
-        self.structure_m = self._structure_distances(positions)
-
-    def _structure_distances(self, P: np.ndarray) -> np.ndarray:
-        """(V,) each tip's distance to the structure: less a shape's reach, it bounds the shape's
-        distance from below at every pose with the tip there (inf without a structure)."""
-        d = np.full(len(P), np.inf)
-        if self.structure is None:
-            return d
-        point = coal.Sphere(1e-9)
-        req, res = coal.DistanceRequest(), coal.DistanceResult()
-        identity = coal.Transform3s()
-        for i, p in enumerate(P):
-            res.clear()
-            d[i] = coal.distance(point, coal.Transform3s(np.eye(3), p), self.structure, identity, req, res)
-        return d
-
-
-@dataclass
-class _Segments:
-    """Per viewpoint, capsule segments clipped to a ball about the tip, padded to one width."""
-
-    a: np.ndarray  # (V, M, 3)
-    b: np.ndarray  # (V, M, 3)
-    r: np.ndarray  # (V, M) jacket radius
-    cable: np.ndarray  # (V, M) index into the scene's cables
-    valid: np.ndarray  # (V, M)
-
-
-def _segments(P: np.ndarray, tubes: list, reach_m: float) -> _Segments:
-    """Each capsule's axis clipped to the ball of radius reach + its radius about each tip:
-    beyond it the jacket is farther than reach from the tip, so farther than any requirement
-    from every point of the shape (reach_m includes the largest requirement)."""
-    V = len(P)
-    A = np.array([t[0] for t in tubes]).reshape(-1, 3)
-    ab = np.array([t[1] for t in tubes]).reshape(-1, 3) - A
-    r = np.array([t[2] for t in tubes], dtype=float)
-    owner = np.array([t[3] for t in tubes], dtype=int)
-    clipped: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per viewpoint: index, t0, t1
-    for start in range(0, V, VIEWPOINT_BATCH):  # viewpoints × segments at a time, in memory
-        rel = A[None, :, :] - P[start:start + VIEWPOINT_BATCH, None, :]
-        # |rel + t ab|² = (reach + r)²: where the axis enters and leaves the ball
-        L2 = (ab * ab).sum(axis=1)
-        bq = (rel * ab[None]).sum(axis=2) / L2
-        cq = ((rel * rel).sum(axis=2) - (reach_m + r[None, :]) ** 2) / L2
-        disc = bq**2 - cq
-        root = np.sqrt(np.maximum(disc, 0.0))
-        t0, t1 = np.maximum(-bq - root, 0.0), np.minimum(-bq + root, 1.0)
-        hit = (disc > 0.0) & (t1 > t0)
-        clipped += [(np.flatnonzero(h), t0[k, h], t1[k, h]) for k, h in enumerate(hit)]
-    m = max((len(c[0]) for c in clipped), default=0)
-    out = _Segments(np.zeros((V, m, 3)), np.zeros((V, m, 3)), np.zeros((V, m)),
-                    np.zeros((V, m), dtype=int), np.zeros((V, m), dtype=bool))
-    for v, (idx, t0v, t1v) in enumerate(clipped):
-        n = len(idx)
-        out.a[v, :n] = A[idx] + t0v[:, None] * ab[idx]
-        out.b[v, :n] = A[idx] + t1v[:, None] * ab[idx]
-        out.r[v, :n], out.cable[v, :n], out.valid[v, :n] = r[idx], owner[idx], True
-    return out
-
-
-def _structure_object(scene: Scene) -> coal.CollisionGeometry | None:
-    """The scene's structure as the collision world holds it (its triangles split to short edges,
-    or its voxels as an OcTree), uncropped."""
-    if scene.mesh is not None:
-        vertices, faces = subdivide_to_size(np.asarray(scene.mesh.vertices, dtype=float),
-                                            np.asarray(scene.mesh.faces), MAX_EDGE_M)
-        return bvh_model(vertices, faces)
-    if scene.voxels is not None and len(scene.voxels):
-        return coal.makeOctree(np.ascontiguousarray(scene.voxels, dtype=float), scene.voxel_m)
-    return None
-
-
-def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """|x - segment a-b| row by row (all (P, 3))."""
-    ab = b - a
-    t = np.clip(((x - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(a + t[:, None] * ab - x, axis=-1)
-
-
-def _cylinder_segment_distance(shape: TipShape, centre: np.ndarray, axis: np.ndarray, a: np.ndarray,
-                               b: np.ndarray, steps: int) -> np.ndarray:
-    """Distance from each segment a-b to the shape placed at centre, axis (all (..., 3)), from
-    above: the convex distance along the segment is minimised by golden section and the smallest
-    value met is returned (each is the distance of a point of the segment)."""
-    va, vb = a - centre, b - centre
-    za, zb = (va * axis).sum(-1), (vb * axis).sum(-1)
-    wa, wb = va - za[..., None] * axis, vb - zb[..., None] * axis
-    dw = wb - wa
-    A, B, C = (wa * wa).sum(-1), (wa * dw).sum(-1), (dw * dw).sum(-1)
-    dz = zb - za
-    R, h = shape.radius_m, shape.half_length_m
-
-    def f(t: np.ndarray) -> np.ndarray:
-        rho = np.sqrt(np.maximum(A + t * (2.0 * B + t * C), 0.0))
-        return np.hypot(np.maximum(rho - R, 0.0), np.maximum(np.abs(za + t * dz) - h, 0.0))
-
-    lo, hi = np.zeros_like(A), np.ones_like(A)
-    x1, x2 = hi - _GOLDEN, lo + _GOLDEN
-    f1, f2 = f(x1), f(x2)
-    best = np.minimum(np.minimum(f(lo), f(hi)), np.minimum(f1, f2))
-    for _ in range(steps):
-        left = f1 <= f2
-        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
-        kept_x, kept_f = np.where(left, x1, x2), np.where(left, f1, f2)
-        new = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
-        fn = f(new)
-        best = np.minimum(best, fn)
-        x1, f1 = np.where(left, new, kept_x), np.where(left, fn, kept_f)
-        x2, f2 = np.where(left, kept_x, new), np.where(left, kept_f, fn)
-    return best - shape.sweep_m
-
-
 class _Search:
     """The branch and bound of every viewpoint at once, level by level (module docstring).
 
     Each pose has two margins per shape (distance less requirement): to the cables (column 2k)
     and to the structure (2k + 1), and what each is measured to (a cable index, or -1)."""
 
-    def __init__(self, body: TipBody, world: _Scene, positions: np.ndarray, approaches: np.ndarray,
+    def __init__(self, body: TipBody, world: WristObstacles, positions: np.ndarray, approaches: np.ndarray,
                  cone_rad: float, required: tuple[np.ndarray, float], position_tol_m: float,
                  params: WristParams) -> None:
         self.body, self.world, self.P, self.params = body, world, positions, params
@@ -529,7 +316,7 @@ class _Search:
         s = self.body.shapes[k]
         centre, axis = self.P[v] + R @ s.centre, R @ s.axis
         a, b, r = seg.a[v[i], j], seg.b[v[i], j], seg.r[v[i], j]
-        m = _point_segment_distance(centre[i], a, b) - s.circumradius_m - r - self.req_cable[k]
+        m = point_segment_distance(centre[i], a, b) - s.circumradius_m - r - self.req_cable[k]
         short = np.flatnonzero(m < 0.0)
         m[short] = (_cylinder_segment_distance(s, centre[i[short]], axis[i[short]], a[short], b[short],
                                                self.params.golden_steps) - r[short] - self.req_cable[k])
@@ -621,7 +408,7 @@ def wrist_clearance(robot: Robot, scene: Scene, positions: np.ndarray, approache
     # Beyond this from the tip nothing can come within any requirement of shape k.
     reach = (np.array([s.reach_m for s in body.shapes]) + position_tol_m
              + max(clearance.clearance_m, probe_margin) + DISTANCE_EPS_M)
-    world = _Scene(scene, P, reach)
+    world = WristObstacles(scene, P, reach)
     search = _Search(body, world, P, D, math.radians(cone_deg), (req_cable, clearance.clearance_m),
                      position_tol_m, params)
     search.run()

@@ -23,10 +23,11 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(VENV)/.installed
 
 # The IK → plan → time → check walk-through, then the main job on the built-in 10 m rect
-# (two cables, the demo preset's coarse carrier grid; the full default takes far longer).
+# (two cables, the demo preset's coarse carrier grid; the full default takes far longer) on two
+# local Dask workers (the same plan as in one process, ~30 s sooner on 2 cores).
 demo: $(VENV)/.installed
 	$(BIN)/tendonplan demo -o out/demo
-	$(BIN)/tendonplan inspect --preset demo --cables L3-C,L2-B -o out/inspect
+	$(BIN)/tendonplan inspect --preset demo --cables L3-C,L2-B --workers 2 -o out/inspect
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -17,7 +17,15 @@ from tendonplan.errors import UserInputError
 from tendonplan.plan import design as design_module
 from tendonplan.plan.carrier import CarrierParams
 from tendonplan.plan.coverage import footprint_centre
-from tendonplan.plan.design import ResultStore, StudySpec, _grown, _run_tasks, bound_task, run_study
+from tendonplan.plan.design import (
+    ResultStore,
+    StudySpec,
+    _grown,
+    _run_tasks,
+    bound_task,
+    each_arm_first,
+    run_study,
+)
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.targets import scene_viewpoints
@@ -263,6 +271,15 @@ def test_bounds_on_a_dask_cluster_equal_the_in_process_ones(scene_toml: Path, sm
         there = _run_tasks("bound", bound_task, spec, changes, client, ResultStore(None), None)
     for a, b in zip(here, there, strict=True):
         assert _timeless(a) == _timeless(b)
+
+
+def test_each_arms_first_design_goes_first() -> None:
+    """Eight designs of three arms, the last option varied fastest (as design_grid makes them):
+    the first of each arm, then the second of each, then the third, each group in grid order."""
+    arms = ["a", "a", "b", "b", "a", "c", "b", "c"]
+    todo = [10, 11, 12, 13, 14, 15, 16, 17]
+    assert each_arm_first(todo, arms) == [10, 12, 15, 11, 13, 17, 14, 16]
+    assert each_arm_first(todo, list("abcdefgh")) == todo
 
 
 def test_a_sweep_over_the_budget_is_refused_with_the_estimate(scene_toml: Path, small_preset: Path,

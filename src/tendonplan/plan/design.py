@@ -307,7 +307,9 @@ def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str,
                changes: list[dict[str, Any]], client: Any, store: ResultStore,
                progress: Progress | None, label: str = "") -> list[dict[str, Any]]:
     """`task` for each design's changes: from the store (by `stage` and the changes), else in this
-    process or on the cluster; progress is reported as `label` (default: the stage)."""
+    process or on the cluster; progress is reported as `label` (default: the stage).
+
+    The tasks go in `each_arm_first` order."""
     keys = [_task_key(stage, spec, c) for c in changes]
     first = {key: keys.index(key) for key in keys}  # a design given twice runs once
     results: dict[int, dict[str, Any]] = {}
@@ -315,6 +317,8 @@ def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str,
         if (hit := store.get(key)) is not None:
             results[i] = hit
     todo = [i for i in first.values() if i not in results]
+    carrier = _context(spec).preset.carrier
+    todo = each_arm_first(todo, [repr(apply_changes(spec.arm, carrier, changes[i])[0]) for i in todo])
 
     def finished(i: int, result: dict[str, Any]) -> None:
         store.put(keys[i], result)
@@ -332,6 +336,16 @@ def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str,
         for future in as_completed(futures):
             finished(futures[future], future.result())
     return [results[first[key]] for key in keys]
+
+
+def each_arm_first(todo: list[int], arms: list[str]) -> list[int]:
+    """The designs `todo` (with their arms) reordered: the first design of each arm, then the
+    second of each, and so on, each group in its given order. Designs with the same arm build the
+    same capability maps (the carrier options do not change them), and two workers that started
+    them together would both build them; in this order the later ones find them in the cache.
+    (A cluster starts tasks in the order they are submitted.)"""
+    rank = [arms[:k].count(arm) for k, arm in enumerate(arms)]
+    return [i for _, i in sorted(zip(rank, todo, strict=True))]
 
 
 def estimate_s(spec: StudySpec, designs: int, confirms: int, workers: int) -> tuple[float, str]:

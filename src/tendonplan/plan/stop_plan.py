@@ -210,7 +210,7 @@ def _assign(kept: list[int], sel: StopSelector,
         stop = Stop(f"stop{rank + 1:03d}", sel.candidates[c])
         solved = [v for v, r in sel.confirmed[c].items() if r.solved and v not in assigned]
         for v in sorted(solved, key=lambda v: sel.vps[v].id):
-            cells = sel._actual_cells(c, v)
+            cells = sel.actual_cells(c, v)
             new = ~covered[cells]
             if new.any():
                 covered[cells] = True
@@ -229,7 +229,7 @@ def _outcomes(viewpoints: Sequence[Viewpoint], stops: list[Stop], assigned: dict
     stop_of = {vid: s.id for s in stops for vid in s.viewpoints}
     covered = np.zeros_like(sel.covered)
     for v, c in assigned.items():
-        covered[sel._actual_cells(c, v)] = True
+        covered[sel.actual_cells(c, v)] = True
     out = []
     for v, vp in enumerate(viewpoints):
         if v in assigned:

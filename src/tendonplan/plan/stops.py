@@ -374,7 +374,7 @@ class StopSelector:
         self._sorted_vps = [v[o] for v, o in zip(self.pairs.vps, order, strict=True)]
         self._sorted_scores = [s[o] for s, o in zip(self.pairs.scores, order, strict=True)]
 
-    def _actual_cells(self, c: int, v: int) -> np.ndarray:
+    def actual_cells(self, c: int, v: int) -> np.ndarray:
         """The cells of v's footprint where the probe axis of its answer from c meets the jacket."""
         cells = self._cells.get((c, v))
         if cells is None:
@@ -388,7 +388,7 @@ class StopSelector:
         for v, res in self.confirmed.get(c, {}).items():
             if not res.solved or v in self.reached:
                 continue
-            cells = self._actual_cells(c, v)
+            cells = self.actual_cells(c, v)
             new = cells[~(self.covered[cells] | add[cells])]
             if new.size:
                 add[new] = True
@@ -456,7 +456,7 @@ class StopSelector:
             return
         for v in used:
             self.reached[v] = c
-            self.covered[self._actual_cells(c, v)] = True
+            self.covered[self.actual_cells(c, v)] = True
 
     def _report(self, chosen: list[tuple[int, float, list[int]]], total_area: float) -> None:
         if self.progress is not None:

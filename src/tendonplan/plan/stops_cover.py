@@ -84,7 +84,7 @@ def prune_stops(chosen: list[tuple[int, float, list[int]]], sel: StopSelector,
     """The chosen stops that an exact cover still needs: a stop whose covered cells the others
     cover is dropped (an ILP when few enough, else greedily from the smallest gain)."""
     stops = [c for c, _, _ in chosen]
-    cover_sets = {c: np.unique(np.concatenate([sel._actual_cells(c, v) for v in
+    cover_sets = {c: np.unique(np.concatenate([sel.actual_cells(c, v) for v in
                                                (v for v, r in sel.confirmed[c].items() if r.solved)]))
                   for c in stops}
     need = np.flatnonzero(sel.covered)

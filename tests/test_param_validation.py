@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import tomli_w
 from conftest import REPO
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tendonplan.cli import main
@@ -335,6 +335,8 @@ def test_fuzzed_preset_loads_sound_or_names_the_key(values: dict[str, Any],
 
 @settings(max_examples=300, deadline=None)
 @given(values=st.dictionaries(st.sampled_from(ARM_KEYS), NUMBERS, min_size=1, max_size=3))
+# Found by this test: a sheave's cables along a 2e-16 m upper arm had no direction in the model.
+@example(values={"paper_arm.upper_arm_m": 2.220446049250313e-16, "paper_arm.elbow_sheave_radius_m": 0.25})
 def test_fuzzed_arm_loads_sound_or_names_the_key(values: dict[str, Any],
                                                  tmp_path_factory: pytest.TempPathFactory) -> None:
     path = _fuzz_file(tmp_path_factory, "arm", values)

@@ -69,7 +69,7 @@ def test_params_round_trip_and_reject_unknown_keys(tmp_path) -> None:
         PaperArmParams.load(broken)
     negative = tmp_path / "negative.toml"
     negative.write_text("[paper_arm]\nupper_arm_m = -0.5\n")
-    with pytest.raises(ConfigError, match="upper_arm_m must be > 0"):
+    with pytest.raises(ConfigError, match=r"upper_arm_m must be >= 0\.001"):
         PaperArmParams.load(negative)
     wrong_type = tmp_path / "type.toml"
     wrong_type.write_text('[paper_arm]\nupper_arm_m = "long"\n')

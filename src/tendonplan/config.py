@@ -4,7 +4,7 @@ Every params dataclass declares what physics allows next to each default
 (`upper_arm_m: float = checked(0.65, gt(0.0), le(MAX_LENGTH_M))`) and inherits `Checked`, so the
 rules run whenever one is made (from a file, by `dataclasses.replace`, or in code). A broken rule
 raises `ParamError` naming the field and the value; `from_mapping` puts the file and table in
-front, so a bad file gives one line: `arm.toml [paper_arm]: upper_arm_m must be > 0, got -0.5`.
+front, so a bad file gives one line: `arm.toml [paper_arm]: probe_length_m must be > 0, got -0.5`.
 """
 
 from __future__ import annotations

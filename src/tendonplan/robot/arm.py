@@ -26,6 +26,7 @@ import tomli_w
 
 from tendonplan.config import (
     LENGTH,
+    MAX_LENGTH_M,
     Checked,
     Rule,
     above,
@@ -51,6 +52,9 @@ _MASS: tuple[Rule, ...] = (ge(0.0), le(1000.0))
 # A joint limit below 0.1° is a locked joint, not a limit (and a subnormal one is 0 rad).
 MIN_LIMIT_DEG = 0.1
 _CABLE_JOINT_ANGLE: tuple[Rule, ...] = (ge(MIN_LIMIT_DEG), le(90.0))  # the paper's bend < 90°
+# The elbow sheave's cables run the upper arm's length on one body: an arm much shorter than a
+# millimetre leaves them no direction (a fuzzed 2e-16 m arm with a sheave failed in the model).
+MIN_UPPER_ARM_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -86,7 +90,7 @@ class PaperArmParams(Checked):
     anchor_radius_m: float = checked(0.05, *LENGTH)  # p = q = d / 2
     elbow_bracket_m: float = checked(0.05, *LENGTH)  # k1
     intermediate_link_m: float = checked(0.10, *LENGTH)  # k2
-    upper_arm_m: float = checked(0.65, *LENGTH)  # l
+    upper_arm_m: float = checked(0.65, ge(MIN_UPPER_ARM_M), le(MAX_LENGTH_M))  # l
     probe_length_m: float = checked(0.05, *LENGTH)  # l_probe (assumption)
     # β: the sensor axis turned from the wrist axis about o2's X. The design range stops at
     # ±120°: further and the sensor looks back along the arm it is mounted on.

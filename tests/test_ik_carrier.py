@@ -183,11 +183,12 @@ def test_a_joint_box_holds_the_answer_and_its_starts() -> None:
     ±0.05 rad around it, is solved inside that box; in boxes that leave out its side of the
     first coordinate (by 0.1 and 0.2 rad) every answer, solved or not, lies in the box and is
     measured where it lies, and one pose is still solved there, by another arm posture (the arm
-    is redundant for a probe pose). A box outside the limits is refused."""
+    is redundant for a probe pose); with that coordinate pinned to the box's edge one pose is
+    solved with it exactly there. A box outside the limits is refused."""
     arm = paper_arm_robot()
     ik = IKSolver(arm, PARAMS)
     rng = np.random.default_rng(3)
-    elsewhere = 0
+    elsewhere = held = 0
     for q_star in ik.library.q[rng.choice(len(ik.library.q), 4, replace=False)]:
         state = arm.state(q_star)
         target, approach = state.tip_position, state.probe_axis
@@ -202,7 +203,15 @@ def test_a_joint_box_holds_the_answer_and_its_starts() -> None:
             reached = arm.state(away.q).tip_position
             assert away.position_error == pytest.approx(np.linalg.norm(reached - target), abs=1e-9)
             elsewhere += away.solved
+            # The first coordinate pinned off the library's value: a solve is possible only if
+            # IPOPT itself holds the bound (an answer found elsewhere and clipped back misses).
+            pinned_lower, pinned_upper = arm.lower.copy(), arm.upper.copy()
+            pinned_lower[0] = pinned_upper[0] = box_lower[0]
+            pinned = ik.solve(target, approach, joint_box=(pinned_lower, pinned_upper), diagnose=False)
+            assert pinned.q is not None and pinned.q[0] == box_lower[0]
+            held += pinned.solved
     assert elsewhere >= 1
+    assert held >= 1  # measured: 1 of these 8 with the bound, 0 with the bound left out of the NLP
     with pytest.raises(UserInputError, match="joint_box"):
         ik.solve(target, approach, joint_box=(arm.lower - 0.1, arm.upper))
     with pytest.raises(UserInputError, match="joint_box"):

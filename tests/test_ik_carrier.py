@@ -45,6 +45,9 @@ def test_a_moved_solver_answers_as_one_built_there(scene_toml: Path) -> None:
     arm_b, world_b = CollisionWorld.on_carrier(paper_arm_robot(), scene, TILTED)
     built = IKSolver(arm_b, PARAMS, collision=world_b)
     assert np.allclose(moved.robot.mount.homogeneous, TILTED.se3().homogeneous)
+    robot = moved.robot
+    moved.set_base(TILTED)  # where it stands: nothing is moved or rebuilt
+    assert moved.robot is robot and moved.collision is not None and moved.collision.base == TILTED
     statuses = []
     for target, approach in _targets(arm_b, 6, seed=3):
         a, b = moved.solve(target, approach), built.solve(target, approach)

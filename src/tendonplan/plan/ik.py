@@ -135,6 +135,7 @@ class IKSolver:
         gets them as starts after the nearest library sample."""
         self.robot = robot
         self.collision = collision
+        self._base: CarrierPose | None = collision.base if collision is not None else None
         self.params = params or IKParams()
         self.n = robot.nq
         self.m = len(robot.cables) if robot.cables is not None else 0
@@ -159,11 +160,15 @@ class IKSolver:
         """Move the solver to another carrier pose: the robot's mount, gravity and the world.
 
         A pose outside the scene's corridor or mast range raises CarrierPoseError (the world
-        refuses it) and leaves the solver where it was."""
+        refuses it) and leaves the solver where it was. The pose it stands at already costs
+        nothing (callers move it before every call)."""
+        if pose == self._base:
+            return
         if self.collision is not None:
             self.collision.set_base(pose)
         self.robot = self.robot.with_mount(pose.se3())
         self._batch = BatchKinematics(self.robot)
+        self._base = pose
 
     # --- public API -------------------------------------------------------------------------
 

@@ -255,9 +255,7 @@ class StopSelector:
         cached = self.confirmed.get(c, {}).get(v)
         if cached is not None and not (diagnose and cached.reason.startswith(UNDIAGNOSED)):
             return cached
-        pose = self.candidates[c]
-        if self.ik.collision is None or self.ik.collision.base != pose:
-            self.ik.set_base(pose)
+        self.ik.set_base(self.candidates[c])
         t0 = time.perf_counter()
         res = solve_viewpoint(self.ik, self.vps[v], self.force_n, self.acceptance_deg, seed, diagnose)
         self.ik_s += time.perf_counter() - t0
@@ -327,8 +325,7 @@ class StopSelector:
         t0 = time.perf_counter()
         pose, todo = self.candidates[c], self._remaining(c)
         if todo:
-            if self.ik.collision is None or self.ik.collision.base != pose:
-                self.ik.set_base(pose)
+            self.ik.set_base(pose)
             assert self.ik.collision is not None
             free = self.screen.free_samples(self.ik.collision, pose, [self.vps[v] for v in todo])
             for v, Q in zip(todo, free, strict=True):

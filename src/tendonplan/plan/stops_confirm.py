@@ -48,8 +48,7 @@ def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: Cove
     """The IK's answers at the task's stop (module docstring), in the order they were computed."""
     from tendonplan.plan.stops import solve_viewpoint
 
-    if ik.collision is None or ik.collision.base != task.pose:
-        ik.set_base(task.pose)
+    ik.set_base(task.pose)
     covered = np.unpackbits(task.covered, count=task.cells).astype(bool)
     seed, answers = task.seed, []
     for k, v in enumerate(task.todo):

@@ -188,6 +188,12 @@ def _job_cables(job: JobSpec, scene: Any) -> list[Any] | None:
     return None if job.cables is None else [c for c in scene.cables if c.id in job.cables]
 
 
+def _cable_list(job: JobSpec) -> list[Any]:
+    """The cables the job inspects (all the scene's when it names none)."""
+    _, scene, _ = _context(job)
+    return [c for c in scene.cables if job.cables is None or c.id in job.cables]
+
+
 def _confirm_on_cluster(client: Any, job: JobSpec, sel: Any, tasks: list[Any]) -> list[Any]:
     """A selection round's confirmations (plan/stops_confirm.py), one Dask task per candidate."""
     return client.gather([client.submit(confirm_at_stop, job, task, pure=False) for task in tasks])
@@ -242,9 +248,7 @@ def _job_viewpoints(job: JobSpec) -> dict[str, Any]:
     found = _WORKER_VIEWPOINTS.get(job.key())
     if found is None:
         _WORKER_VIEWPOINTS.clear()
-        _, scene, _ = _context(job)
-        cables = _job_cables(job, scene)
-        viewpoints = scene_viewpoints(list(scene.cables if cables is None else cables))
+        viewpoints = scene_viewpoints(_cable_list(job))
         found = _WORKER_VIEWPOINTS[job.key()] = {vp.id: vp for vp in viewpoints}
     return found
 
@@ -259,15 +263,13 @@ def confirm_at_stop(job: JobSpec, task: Any) -> list[Any]:
     from tendonplan.plan.stops import CoverGrid
     from tendonplan.plan.stops_confirm import confirm_candidate
 
-    _, scene, preset = _context(job)
+    _, _, preset = _context(job)
     found = _WORKER_COVER.get(job.key())
     if found is None:
         _WORKER_COVER.clear()
-        cables = _job_cables(job, scene)
-        cables = list(scene.cables if cables is None else cables)
         viewpoints = list(_job_viewpoints(job).values())
         grid = GridParams(preset.stops.selection_axial_m, preset.stops.selection_angle_deg)
-        found = _WORKER_COVER[job.key()] = (viewpoints, CoverGrid(cables, viewpoints, grid))
+        found = _WORKER_COVER[job.key()] = (viewpoints, CoverGrid(_cable_list(job), viewpoints, grid))
     viewpoints, cover = found
     return confirm_candidate(_worker_ik(job, task.pose), viewpoints, cover, task,
                              preset.probe.contact_force_n, preset.probe.acceptance_deg)
@@ -318,9 +320,7 @@ Routes = dict[str, tuple[dict[str, Any], "Trajectory | None"]]
 def final_coverage(job: JobSpec, stops: dict[str, Any], routes: Routes) -> tuple[Coverage, dict[str, Any]]:
     """Coverage of the viewpoints that ended on an exported trajectory; the viewpoints' records
     with those dropped by a route (or whose stop's trajectory failed) marked with the reason."""
-    _, scene, _ = _context(job)
-    cables = [c for c in scene.cables if job.cables is None or c.id in job.cables]
-    vps = scene_viewpoints(cables)
+    cables, vps = _cable_list(job), list(_job_viewpoints(job).values())
     records = {v["id"]: dict(v) for v in stops["viewpoints"]}
     for stop_id, (route, _) in routes.items():
         for vid, aim in route.get("reaimed", {}).items():

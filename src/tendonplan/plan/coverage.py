@@ -34,7 +34,7 @@ import numpy as np
 
 from tendonplan.config import LENGTH, Checked, checked, gt, le
 from tendonplan.errors import UserInputError
-from tendonplan.plan.targets import Viewpoint, jacket_radii
+from tendonplan.plan.targets import Footprint, Viewpoint, jacket_radii
 from tendonplan.scene.cables import Cable
 
 COVERED = "covered"
@@ -107,6 +107,12 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _footprint(viewpoint: Viewpoint) -> Footprint:
+    if viewpoint.footprint is None:
+        raise UserInputError(f"viewpoint {viewpoint.id!r} has no footprint (make it with targets.ring)")
+    return viewpoint.footprint
+
+
 def footprint_centre(viewpoint: Viewpoint, probe_axis: np.ndarray | None = None) -> tuple[float, float]:
     """(s, φ) where the probe axis from the viewpoint's tip meets the jacket's local cylinder.
 
@@ -118,10 +124,8 @@ def footprint_centre(viewpoint: Viewpoint, probe_axis: np.ndarray | None = None)
     standoff · tan θ; tilted around it, by r Δφ = standoff · tan θ to first order. An axis that
     misses the cylinder (or none) gives the nominal foot.
     """
-    foot = viewpoint.footprint
-    if foot is None:
-        raise UserInputError(f"viewpoint {viewpoint.id!r} has no footprint (make it with targets.ring)")
     if probe_axis is None:
+        foot = _footprint(viewpoint)
         return foot.s_m, foot.phi_rad
     s, phi = footprint_centres(viewpoint, np.asarray(probe_axis, dtype=float)[None])
     return float(s[0]), float(phi[0])
@@ -129,9 +133,7 @@ def footprint_centre(viewpoint: Viewpoint, probe_axis: np.ndarray | None = None)
 
 def footprint_centres(viewpoint: Viewpoint, probe_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`footprint_centre` for many probe axes (K, 3) of one viewpoint at once: (s (K,), φ (K,))."""
-    foot = viewpoint.footprint
-    if foot is None:
-        raise UserInputError(f"viewpoint {viewpoint.id!r} has no footprint (make it with targets.ring)")
+    foot = _footprint(viewpoint)
     a = probe_axes / np.linalg.norm(probe_axes, axis=1, keepdims=True)
     t = foot.tangent
     w = viewpoint.position - foot.axis_point

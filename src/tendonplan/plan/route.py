@@ -12,7 +12,7 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
 2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
    within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
    route's side of every barrier), started from the route's configurations nearest to it, and
-   chains the route again with those that the IK reaches there;
+   continues the route from its last viewpoint through those that the IK reaches there;
 3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
    dwell_s at each viewpoint;
 4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
@@ -307,7 +307,9 @@ def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]]
         q, failure = reaim(vid, box, [route_q[i] for i in near[:REAIM_SEEDS]])
         if q is None:
             dropped[vid] = f"{why}; aimed again on the route's side: {failure}"
-        elif not np.allclose(q, given[vid]):
+        elif np.allclose(q, given[vid]):
+            dropped[vid] = f"{why}; aimed again on the route's side: the same configuration"
+        else:
             new.append((vid, np.asarray(q, float)))
     if not new:
         return (points, holds, visited, dropped, counts), {}

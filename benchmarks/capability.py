@@ -12,6 +12,10 @@ The same with the stops stage's sample-gap test on top (`map+gap`, `[stops] max_
 The baseline is a brute-force nearest-sample search: a k-d tree over every valid sample's
 (tip, λ·axis) with λ = voxel / chord(θ + r), a pose positive when its nearest valid sample is
 within √2 voxel in that metric; same samples, same IK poses.
+
+Then the maps of the carrier's six tilts (0, ±45°, ±90°, 180°) built in one pass
+(`CapabilityMap.build_tilts`: the placements, σmin, cells and J_L shared) against one map at a time,
+without and with a 20 N contact force, and whether the arrays are identical (`--tilts-samples`).
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
 
-from tendonplan.plan.capability import CapabilityMap, CapabilityParams, rx
+from tendonplan.plan.capability import CapabilityMap, CapabilityParams
+from tendonplan.plan.capability_build import rx
 from tendonplan.plan.ik import IKParams, IKSolver, _batch_verdict
 from tendonplan.plan.stops import StopsParams
 from tendonplan.robot import Robot, paper_arm_robot
@@ -95,6 +100,8 @@ def main() -> None:
     ap.add_argument("--tilt-deg", type=float, default=45.0)
     ap.add_argument("--ik-poses", type=int, default=150)
     ap.add_argument("--precision-poses", type=int, default=100)
+    ap.add_argument("--tilts-samples", type=int, default=300_000,
+                    help="samples per map of the six-tilt table")
     args = ap.parse_args()
     robot = paper_arm_robot()
     tilt = math.radians(args.tilt_deg)
@@ -156,6 +163,27 @@ def main() -> None:
         print(f"{'k-d tree':<9} {samples:>9} {base.build_s:>8.2f} {base.tree.n:>8} {mib:>6.1f} "
               f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
     print(cmap.to_json())
+    tilts_table(robot, prm, CapabilityParams(samples=args.tilts_samples))
+
+
+def tilts_table(robot: Robot, prm: IKParams, params: CapabilityParams) -> None:
+    """Six tilts' maps in one pass against one at a time: seconds, ratio, identical arrays."""
+    tilts = [math.radians(t) for t in (0.0, 45.0, -45.0, 90.0, -90.0, 180.0)]
+    print(f"\nsix tilts' maps, {params.samples} samples each")
+    print(f"{'contact force':>13} {'one at a time s':>15} {'one pass s':>10} {'ratio':>6} {'identical':>9}")
+    for force in (0.0, 20.0):
+        kw = {"sigma_required": prm.sigma_required, "tension_margin_n": prm.tension_margin_n,
+              "contact_force_n": force, "params": params}
+        t = time.perf_counter()
+        alone = [CapabilityMap.build(robot, tilt_rad=tilt, **kw) for tilt in tilts]
+        alone_s = time.perf_counter() - t
+        t = time.perf_counter()
+        together = CapabilityMap.build_tilts(robot, tilts_rad=tilts, **kw)
+        together_s = time.perf_counter() - t
+        same = all(np.array_equal(getattr(a, k), getattr(b, k)) for a, b in zip(alone, together, strict=True)
+                   for k in ("cells", "count", "valid", "witness", "valid_poses"))
+        print(f"{force:>11g} N {alone_s:>15.2f} {together_s:>10.2f} {alone_s / together_s:>5.1f}x "
+              f"{'yes' if same else 'NO':>9}", flush=True)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ from stops import DEFAULT_CABLES, Case, make_case, warm_maps
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKResult, IKSolver, _batch_verdict, pose_verdict
+from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.stops import score_pairs
 from tendonplan.plan.targets import Viewpoint, scene_viewpoints
 from tendonplan.robot import Robot, paper_arm_robot
@@ -260,10 +261,7 @@ def run(robot: Robot, case: Case, args: argparse.Namespace, rng: np.random.Gener
     warm_maps(robot, case.preset)
     viewpoints = scene_viewpoints(case.cables)
     candidates = candidate_stops(case.scene, case.preset.carrier)
-    maps = {t: CapabilityMap.load_or_build(
-        robot, tilt_rad=t, sigma_required=case.preset.ik.sigma_required,
-        tension_margin_n=case.preset.ik.tension_margin_n, contact_force_n=case.preset.probe.contact_force_n,
-        params=case.preset.capability) for t in case.preset.carrier.tilts_rad}
+    maps = capability_maps(robot, case.preset)
     rows = likely_pairs(robot, case, viewpoints, candidates, maps)
     print(f"## IK misses: rect {args.length:g} m, cables {args.cables}, {args.grid} grid, preset "
           f"{args.preset!r}, seed {args.seed}; {len(rows)} likely pairs over {len(candidates)} "

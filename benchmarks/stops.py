@@ -49,11 +49,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.coverage import GridParams
 from tendonplan.plan.ik import IKSolver
-from tendonplan.plan.stop_plan import _assign, _coverage, _outcomes, plan_stops
+from tendonplan.plan.stop_plan import _assign, _coverage, _outcomes, capability_maps, plan_stops
 from tendonplan.plan.stops import CoverGrid, StopSelector, StopsParams, _Pairs, prune_stops
 from tendonplan.plan.targets import Viewpoint, scene_viewpoints
 from tendonplan.presets import Preset, load_preset
@@ -119,10 +118,7 @@ def make_case(length_m: float, cable_ids: str | None, preset_name: str, grid: st
 def warm_maps(robot: Robot, preset: Preset) -> float:
     """Build (or load) the capability map of every tilt before any timing; seconds spent."""
     t0 = time.perf_counter()
-    for tilt in preset.carrier.tilts_rad:
-        CapabilityMap.load_or_build(robot, tilt_rad=tilt, sigma_required=preset.ik.sigma_required,
-                                    tension_margin_n=preset.ik.tension_margin_n,
-                                    contact_force_n=preset.probe.contact_force_n, params=preset.capability)
+    capability_maps(robot, preset)
     return time.perf_counter() - t0
 
 

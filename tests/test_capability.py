@@ -21,8 +21,8 @@ from tendonplan.plan.capability import (
     ValiditySettings,
     _Sampler,
     cache_key,
-    rx,
 )
+from tendonplan.plan.capability_build import rx
 from tendonplan.plan.ik import IKParams, IKSolver, pose_verdict
 from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
 from tendonplan.robot.statics import balance_system
@@ -156,14 +156,49 @@ def test_scores_zero_beyond_reach_and_for_a_direction_the_arm_cannot_point(
     assert np.all(cmap.score(p, -p, 30.0) == 0.0)
 
 
+def test_one_pass_over_several_tilts_counts_each_tilt_as_its_mounted_arm_does(arm: Robot) -> None:
+    """build_tilts shares the placements, the cells and J_L between tilts; each map must still
+    be what the mounted arm's own batch verdict (world tips and axes rotated back, the statics
+    with the mount's gravity and a world force) counts, sample for sample."""
+    from tendonplan.plan.capability_build import SAMPLE_CHUNK, CellCounts, draw_configurations
+    from tendonplan.plan.ik import _batch_verdict
+    from tendonplan.robot.batch import BatchKinematics
+
+    params = CapabilityParams(samples=SAMPLE_CHUNK + 1000, voxel_m=0.1, direction_bins=64)
+    tilts = [0.0, math.radians(90.0), math.pi]
+    maps = CapabilityMap.build_tilts(arm, tilts_rad=tilts, sigma_required=IK.sigma_required,
+                                     tension_margin_n=IK.tension_margin_n, contact_force_n=20.0,
+                                     params=params)
+    Q = draw_configurations(np.random.default_rng(params.seed), arm.lower, arm.upper, params.samples)
+    for tilt, cmap in zip(tilts, maps, strict=True):
+        mounted = _mounted(arm, tilt)
+        R = mounted.mount.rotation
+        v = _batch_verdict(mounted, BatchKinematics(mounted), Q)
+        base_p, base_z = v.tips @ R, v.axes @ R
+        margin = np.array([mounted.tension_solver.solve(*balance_system(
+            mounted, mounted.state(q), -20.0 * (R @ z))).margin_n for q, z in zip(Q, base_z, strict=True)])
+        valid = (v.sigma_min >= IK.sigma_required) & (margin >= IK.tension_margin_n)
+        ijk, _ = cmap.grid.indices(base_p)
+        cells = cmap.grid.flat(ijk) * len(cmap.bins) + cmap.bins.of(base_z)
+        expected = CellCounts.of_samples(cells, valid, 0)
+        for name in ("cells", "count", "valid", "witness"):
+            assert np.array_equal(getattr(cmap, name), getattr(expected, name)), (tilt, name)
+        assert cmap.totals["valid"] == int(valid.sum()) > 0
+    assert maps[0].totals["tension_feasible"] != maps[2].totals["tension_feasible"]  # gravity turned
+    single = _build(arm, tilt_rad=tilts[1], params=params, contact_force_n=20.0)
+    assert single.key == maps[1].key and np.array_equal(single.valid, maps[1].valid)
+
+
 def test_contact_force_loads_match_the_single_pose_statics(arm: Robot) -> None:
     mounted = _mounted(arm, TILT_RAD)
     settings = ValiditySettings(TILT_RAD, 0.0, 1.0, 20.0)
-    sampler = _Sampler(mounted, settings, SMALL)
+    sampler = _Sampler(arm, [settings], SMALL)
     Q = mounted.random_q(40, np.random.default_rng(4))
     R = mounted.mount.rotation
     base_z = np.array([R.T @ mounted.state(q).probe_axis for q in Q])
-    batch = sampler._contact_margins(Q, base_z)
+    block = sampler._block(Q)
+    assert np.allclose(block.tip_axis[:, 3:], base_z, atol=1e-12)
+    batch = sampler._margins(sampler.batches[0], block, settings)
     for q, z, margin in zip(Q, base_z, batch, strict=True):
         force_world = -20.0 * (R @ z)
         exact = mounted.tension_solver.solve(*balance_system(mounted, mounted.state(q), force_world))

@@ -15,10 +15,9 @@ import pytest
 import trimesh
 from test_stops import SMALL_PRESET
 
-from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKSolver
-from tendonplan.plan.stop_plan import plan_stops
+from tendonplan.plan.stop_plan import capability_maps, plan_stops
 from tendonplan.plan.stops import StopSelector, ViewpointStatus, score_pairs, solve_viewpoint
 from tendonplan.plan.stops_reasons import WRIST_BLOCKED
 from tendonplan.plan.targets import scene_viewpoints
@@ -268,10 +267,7 @@ def _likely(robot, scene, preset, cables, maps_dir):
     """The stops stage's likely pairs for these cables: viewpoints, candidates and pairs."""
     vps = scene_viewpoints(cables)
     candidates = candidate_stops(scene, preset.carrier)
-    maps = {t: CapabilityMap.load_or_build(robot, tilt_rad=t, sigma_required=preset.ik.sigma_required,
-                                           tension_margin_n=preset.ik.tension_margin_n,
-                                           params=preset.capability, cache_dir=maps_dir)
-            for t in preset.carrier.tilts_rad}
+    maps = capability_maps(robot, preset, cache_dir=maps_dir)
     pairs = score_pairs(vps, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     return vps, candidates, pairs

@@ -41,16 +41,17 @@ import math
 import os
 import time
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from tendonplan.config import (
     Checked,
     atomic_path,
+    available_memory_bytes,
     checked,
     fits_memory,
     ge,
@@ -122,12 +123,6 @@ class ValiditySettings:
                                      f"[{lo:g}, {hi:g}], got {value!r}")
 
 
-def rx(angle_rad: float) -> np.ndarray:
-    """Rotation about the base x axis (the carrier's forward axis) by angle_rad."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 class CapabilityMap:
     """Sampled capability of one robot at one tilt and validity setting, in the base frame."""
 
@@ -169,17 +164,35 @@ class CapabilityMap:
             params: resolution and sampling; CapabilityParams() by default.
             progress: called with (samples done, samples) after every block.
         """
+        return cls.build_tilts(robot, tilts_rad=[tilt_rad], sigma_required=sigma_required,
+                               tension_margin_n=tension_margin_n, contact_force_n=contact_force_n,
+                               params=params, progress=progress)[0]
+
+    @classmethod
+    def build_tilts(cls, robot: Robot, *, tilts_rad: Sequence[float], sigma_required: float,
+                    tension_margin_n: float, contact_force_n: float = 0.0,
+                    params: CapabilityParams | None = None,
+                    progress: ProgressFn | None = None) -> list[CapabilityMap]:
+        """`build` for each tilt, from one pass over the samples: the maps of one robot share
+        everything but gravity's load and the tension test (plan/capability_build.py), and each
+        is the map `build` makes for its tilt. `build_s` is the pass's time, shared."""
         params = params or CapabilityParams()
-        settings = ValiditySettings(float(tilt_rad), float(sigma_required), float(tension_margin_n),
-                                    float(contact_force_n))
-        t0 = time.perf_counter()
-        mounted = robot.with_mount(pin.SE3(rx(settings.tilt_rad), np.zeros(3)))
-        sampler = _Sampler(mounted, settings, params)
-        cells, totals, valid_poses, valid_index = sampler.run(progress)
-        return cls(key=cache_key(robot, settings, params), params=params, settings=settings,
-                   reach_m=float(robot.reach_m), lower=robot.lower.copy(), upper=robot.upper.copy(),
-                   cells=cells, totals=totals, build_s=time.perf_counter() - t0, valid_poses=valid_poses,
-                   valid_index=valid_index)
+        settings = [ValiditySettings(float(t), float(sigma_required), float(tension_margin_n),
+                                     float(contact_force_n)) for t in tilts_rad]
+        # As many maps a pass as fit in memory (the parameters' own check passed one).
+        need, _ = _build_memory(params)
+        at_once = max(1, int((available_memory_bytes() - BLOCK_BYTES) // (need - BLOCK_BYTES)))
+        maps = []
+        for first in range(0, len(settings), at_once):
+            group = settings[first : first + at_once]
+            t0 = time.perf_counter()
+            sampled = _Sampler(robot, group, params).run(progress)
+            build_s = time.perf_counter() - t0
+            maps += [cls(key=cache_key(robot, s, params), params=params, settings=s,
+                         reach_m=float(robot.reach_m), lower=robot.lower.copy(), upper=robot.upper.copy(),
+                         cells=m.cells(), totals=m.totals, build_s=build_s, valid_poses=m.valid_poses(),
+                         valid_index=m.valid_index()) for s, m in zip(group, sampled, strict=True)]
+        return maps
 
     @classmethod
     def load_or_build(cls, robot: Robot, *, tilt_rad: float, sigma_required: float,
@@ -187,18 +200,34 @@ class CapabilityMap:
                       params: CapabilityParams | None = None, cache_dir: Path | None = None,
                       progress: ProgressFn | None = None) -> CapabilityMap:
         """The cached map for these inputs if there is one, else build it and cache it."""
+        return cls.load_or_build_tilts(robot, tilts_rad=[tilt_rad], sigma_required=sigma_required,
+                                       tension_margin_n=tension_margin_n, contact_force_n=contact_force_n,
+                                       params=params, cache_dir=cache_dir, progress=progress)[tilt_rad]
+
+    @classmethod
+    def load_or_build_tilts(cls, robot: Robot, *, tilts_rad: Sequence[float], sigma_required: float,
+                            tension_margin_n: float, contact_force_n: float = 0.0,
+                            params: CapabilityParams | None = None, cache_dir: Path | None = None,
+                            progress: ProgressFn | None = None) -> dict[float, CapabilityMap]:
+        """tilt -> map: the cached ones, and the others built together (`build_tilts`) and cached."""
         params = params or CapabilityParams()
-        settings = ValiditySettings(float(tilt_rad), float(sigma_required), float(tension_margin_n),
-                                    float(contact_force_n))
-        path = (cache_dir or default_cache_dir()) / f"capability_{cache_key(robot, settings, params)}.npz"
-        loaded = cls.load(path)
-        if loaded is not None:
-            return loaded
-        cmap = cls.build(robot, tilt_rad=tilt_rad, sigma_required=sigma_required,
-                         tension_margin_n=tension_margin_n, contact_force_n=contact_force_n,
-                         params=params, progress=progress)
-        cmap.save(path)
-        return cmap
+        folder = cache_dir or default_cache_dir()
+
+        def path(tilt: float) -> Path:
+            settings = ValiditySettings(float(tilt), float(sigma_required), float(tension_margin_n),
+                                        float(contact_force_n))
+            return folder / f"capability_{cache_key(robot, settings, params)}.npz"
+
+        maps = {tilt: cls.load(path(tilt)) for tilt in tilts_rad}
+        missing = [tilt for tilt, m in maps.items() if m is None]
+        if missing:
+            built = cls.build_tilts(robot, tilts_rad=missing, sigma_required=sigma_required,
+                                    tension_margin_n=tension_margin_n, contact_force_n=contact_force_n,
+                                    params=params, progress=progress)
+            for tilt, cmap in zip(missing, built, strict=True):
+                cmap.save(path(tilt))
+                maps[tilt] = cmap
+        return {tilt: m for tilt, m in maps.items() if m is not None}
 
     # --- the disk cache ---------------------------------------------------------------------
 

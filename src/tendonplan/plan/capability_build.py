@@ -10,15 +10,16 @@ counts merged now and then so that memory follows the cells.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
 
 from tendonplan.plan.capability_bins import DirectionBins, VoxelGrid
-from tendonplan.plan.ik import _batch_verdict
-from tendonplan.robot.batch import BatchKinematics
+from tendonplan.robot.batch import BatchKinematics, BatchState, singular_values
 from tendonplan.robot.model import Robot
 
 if TYPE_CHECKING:
@@ -63,80 +64,117 @@ class CellCounts:
                    np.where(first == big, -1, first))
 
 
+def rx(angle_rad: float) -> np.ndarray:
+    """Rotation about the base x axis (the carrier's forward axis) by angle_rad."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
 def draw_configurations(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray, k: int) -> np.ndarray:
     """k configurations uniform in the box, as Robot.random_q draws them (same stream)."""
     return rng.uniform(lower, upper, size=(k, len(lower)))
 
 
 class _Sampler:
-    """Draws blocks of configurations for a robot mounted at Rx(tilt) and bins them."""
+    """Draws blocks of configurations and bins them for maps of one robot at several tilts.
 
-    def __init__(self, mounted: Robot, settings: ValiditySettings, params: CapabilityParams) -> None:
-        self.robot = mounted
+    The joint placements, σmin, the tip and axis in the base frame (so the cells) and the statics'
+    cable Jacobian do not depend on the mount: a block computes them once, and each tilt only its
+    gravity load and the tension test."""
+
+    def __init__(self, robot: Robot, settings: list[ValiditySettings], params: CapabilityParams) -> None:
         self.settings = settings
         self.params = params
-        self.batch = BatchKinematics(mounted)
-        self.grid = VoxelGrid.around(mounted.reach_m, params.voxel_m)
+        self.robot = robot
+        self.batches = [BatchKinematics(robot.with_mount(pin.SE3(rx(s.tilt_rad), np.zeros(3))))
+                        for s in settings]
+        self.grid = VoxelGrid.around(robot.reach_m, params.voxel_m)
         self.bins = DirectionBins(params.direction_bins)
 
-    def run(self, progress: ProgressFn | None) -> tuple[CellCounts, dict[str, int], np.ndarray, np.ndarray]:
-        """(cells, counts by test, every valid sample's tip and axis (V, 6) float32 and its
-        index in the draw (V,) int64)."""
+    def run(self, progress: ProgressFn | None) -> list[SampledMap]:
+        """One SampledMap per tilt, in the order of the settings."""
         rng = np.random.default_rng(self.params.seed)
         total = self.params.samples
-        parts: list[CellCounts] = []
-        poses: list[np.ndarray] = []
-        index: list[np.ndarray] = []
-        pending = 0
-        totals = dict.fromkeys(("samples", "non_singular", "tension_feasible", "valid"), 0)
+        maps = [SampledMap() for _ in self.settings]
         for start in range(0, total, SAMPLE_CHUNK):
             Q = draw_configurations(rng, self.robot.lower, self.robot.upper, min(SAMPLE_CHUNK, total - start))
-            cells, non_singular, feasible, tip_axis = self._classify(Q)
-            valid = non_singular & feasible
-            parts.append(CellCounts.of_samples(cells, valid, start))
-            poses.append(tip_axis[valid].astype(np.float32))
-            index.append(start + np.flatnonzero(valid))
-            pending += len(parts[-1].cells)
-            if pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
-                parts, pending = [CellCounts.merged(parts)], len(parts[0].cells)
-            for key, mask in (("non_singular", non_singular), ("tension_feasible", feasible),
-                              ("valid", valid)):
-                totals[key] += int(np.count_nonzero(mask))
-            totals["samples"] += len(Q)
+            block = self._block(Q)
+            for sampled, settings, batch in zip(maps, self.settings, self.batches, strict=True):
+                feasible = self._margins(batch, block, settings) >= settings.tension_margin_n
+                sampled.add(start, block, block.sigma_min >= settings.sigma_required, feasible)
             if progress is not None:
                 progress(start + len(Q), total)
-        return (CellCounts.merged(parts), totals, np.concatenate(poses or [np.zeros((0, 6), np.float32)]),
-                np.concatenate(index or [np.zeros(0, np.int64)]).astype(np.int64))
+        return maps
 
-    def _classify(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Flat cells (N,), non-singular (N,), tension-feasible (N,) and tip and axis (N, 6),
-        base frame, of a block."""
-        v = _batch_verdict(self.robot, self.batch, Q)
-        R = self.robot.mount.rotation  # the mount has no translation: base = Rᵀ world
-        base_p, base_z = v.tips @ R, v.axes @ R
-        margin = v.margin_n
-        if self.settings.contact_force_n > 0.0 and self.robot.cables is not None:
-            margin = self._contact_margins(Q, base_z)
+    def _block(self, Q: np.ndarray) -> _Block:
+        """What every tilt shares of a block: placements, σmin, tip and axis, cells, J_L."""
+        batch = self.batches[0]
+        st = batch.placements(Q)
+        sigma = singular_values(batch.tip_jacobians(st))[:, -1]
+        base_p, base_z = batch.tip_base(st), batch.tip_axis_base(st)
         ijk, inside = self.grid.indices(base_p)
         if not inside.all():  # reach_m bounds every point of the arm: a tip outside is a bug
             raise AssertionError("a sampled tip lies outside the grid around reach_m")
         cells = self.grid.flat(ijk) * len(self.bins) + self.bins.of(base_z)
-        return (cells, v.sigma_min >= self.settings.sigma_required,
-                margin >= self.settings.tension_margin_n, np.hstack([base_p, base_z]))
+        J_L = batch.balance_jacobian(st) if self.robot.cables is not None else None
+        return _Block(st, sigma, np.hstack([base_p, base_z]), cells, J_L)
 
-    def _contact_margins(self, Q: np.ndarray, base_z: np.ndarray) -> np.ndarray:
-        """Tension margins under gravity and F_base = -f z per sample.
+    def _margins(self, batch: BatchKinematics, block: _Block, settings: ValiditySettings) -> np.ndarray:
+        """Tension margins (N,) under the tilt's gravity and F_base = -f z per sample.
 
-        The load is linear in F, rhs(F) = rhs(0) + Σ_k F_k (rhs(e_k) - rhs(0)), and the batch
-        statics take one force for the whole block: three unit loads give every sample its own.
-        """
-        st = self.batch.placements(Q)
-        J_L, rhs0 = self.batch.balance_system(st)
-        R = self.robot.mount.rotation
-        force_base = -self.settings.contact_force_n * base_z
-        rhs = rhs0.copy()
-        for k in range(3):
-            _, rhs_k = self.batch.balance_system(st, R[:, k])  # world force = base e_k
-            rhs += force_base[:, k : k + 1] * (rhs_k - rhs0)
-        _, margin, _ = self.robot.tension_solver.solve_batch(J_L, rhs)
+        The load is linear in F, rhs(F) = rhs_gravity + Σ_k F_k rhs(e_k), so three unit loads at
+        the tip give every sample its own force."""
+        if block.J_L is None:
+            return np.full(len(block.cells), math.inf)
+        rhs = batch.gravity_rhs(block.st)
+        if settings.contact_force_n > 0.0:
+            force_base = -settings.contact_force_n * block.tip_axis[:, 3:]
+            for k, unit in enumerate(np.eye(3)):
+                rhs += force_base[:, k : k + 1] * batch.force_rhs(block.st, unit)
+        _, margin, _ = self.robot.tension_solver.solve_batch(block.J_L, rhs)
         return margin
+
+
+@dataclass
+class _Block:
+    st: BatchState
+    sigma_min: np.ndarray  # (N,)
+    tip_axis: np.ndarray  # (N, 6) tip and probe axis in the base frame
+    cells: np.ndarray  # (N,) flat cells
+    J_L: np.ndarray | None  # (N, m, n), None for a robot without cables
+
+
+@dataclass
+class SampledMap:
+    """One tilt's samples as they are counted: cells, totals, every valid sample's pose and index."""
+
+    parts: list[CellCounts] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    index: list[np.ndarray] = field(default_factory=list)
+    pending: int = 0
+    totals: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
+        ("samples", "non_singular", "tension_feasible", "valid"), 0))
+
+    def add(self, start: int, block: _Block, non_singular: np.ndarray, feasible: np.ndarray) -> None:
+        valid = non_singular & feasible
+        self.parts.append(CellCounts.of_samples(block.cells, valid, start))
+        self.poses.append(block.tip_axis[valid].astype(np.float32))
+        self.index.append(start + np.flatnonzero(valid))
+        self.pending += len(self.parts[-1].cells)
+        if self.pending > 4 * SAMPLE_CHUNK * 64:  # merge now and then: memory follows the cells
+            self.parts = [CellCounts.merged(self.parts)]
+            self.pending = len(self.parts[0].cells)
+        for key, mask in (("non_singular", non_singular), ("tension_feasible", feasible), ("valid", valid)):
+            self.totals[key] += int(np.count_nonzero(mask))
+        self.totals["samples"] += len(valid)
+
+    def cells(self) -> CellCounts:
+        return CellCounts.merged(self.parts)
+
+    def valid_poses(self) -> np.ndarray:
+        """Every valid sample's tip and axis (V, 6) float32, base frame."""
+        return np.concatenate(self.poses or [np.zeros((0, 6), np.float32)])
+
+    def valid_index(self) -> np.ndarray:
+        """Every valid sample's index in the draw (V,) int64."""
+        return np.concatenate(self.index or [np.zeros(0, np.int64)]).astype(np.int64)

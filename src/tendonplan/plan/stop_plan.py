@@ -18,6 +18,7 @@ import numpy as np
 
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap, CapabilityParams
+from tendonplan.plan.capability_build import ProgressFn
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.coverage import Coverage, GridParams, coverage
 from tendonplan.plan.ik import IKSolver
@@ -84,6 +85,18 @@ class StopPlan:
                 "viewpoints": [o.to_json() for o in self.outcomes]}
 
 
+def capability_maps(robot: Robot, preset: Preset, *, params: CapabilityParams | None = None,
+                    cache_dir: Path | None = None, progress: ProgressFn | None = None
+                    ) -> dict[float, CapabilityMap]:
+    """tilt -> the robot's capability map, for every tilt the preset's carrier allows, with the
+    preset's validity (σ, tension margin, contact force) and `params` (default: the preset's
+    [capability]): the cached maps loaded, the others built in one pass and cached."""
+    return CapabilityMap.load_or_build_tilts(
+        robot, tilts_rad=preset.carrier.tilts_rad, sigma_required=preset.ik.sigma_required,
+        tension_margin_n=preset.ik.tension_margin_n, contact_force_n=preset.probe.contact_force_n,
+        params=params or preset.capability, cache_dir=cache_dir, progress=progress)
+
+
 def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[Cable] | None = None,
                viewpoint_params: ViewpointParams | None = None, grid: GridParams | None = None,
                params: StopsParams | None = None, capability: CapabilityParams | None = None,
@@ -122,12 +135,9 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     viewpoints = scene_viewpoints(cables, viewpoint_params)
     candidates = candidate_stops(scene, preset.carrier)
     lap("viewpoints_and_candidates")
-    maps = {tilt: CapabilityMap.load_or_build(
-        robot, tilt_rad=tilt, sigma_required=preset.ik.sigma_required,
-        tension_margin_n=preset.ik.tension_margin_n, contact_force_n=preset.probe.contact_force_n,
-        params=capability, cache_dir=cache_dir,
-        progress=None if progress is None else lambda d, n: progress("capability map", d, n))
-        for tilt in preset.carrier.tilts_rad}
+    maps_progress = None if progress is None else lambda d, n: progress("capability maps", d, n)
+    maps = capability_maps(robot, preset, params=capability or CapabilityParams(), cache_dir=cache_dir,
+                           progress=maps_progress)
     lap("capability_maps")
     pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         params.min_score, progress, params.max_sample_gap_m)

@@ -160,19 +160,25 @@ class BatchKinematics:
 
     # --- tip --------------------------------------------------------------------------------
 
-    def _tip_base(self, st: BatchState) -> np.ndarray:
+    def tip_base(self, st: BatchState) -> np.ndarray:
+        """Tip positions (N, 3) in the base frame."""
         j, _, tf = self._tip
         return st.p[j] + _apply(st.R[j], tf)
 
+    def tip_axis_base(self, st: BatchState) -> np.ndarray:
+        """The tip frame's +Z (the probe axis) (N, 3) in the base frame."""
+        j, Rf, _ = self._tip
+        return _apply(st.R[j], Rf[:, 2])
+
     def tip_positions(self, st: BatchState) -> np.ndarray:
         """Tip positions in the world (N, 3) (the robot's mount applied)."""
-        x = self._tip_base(st)
+        x = self.tip_base(st)
         M = self.robot.mount
         return x @ M.rotation.T + M.translation
 
     def tip_jacobians(self, st: BatchState) -> np.ndarray:
         """Base-frame position Jacobians of the tip (N, 3, n)."""
-        return self.point_jacobian(st, self._tip[0], self._tip_base(st))
+        return self.point_jacobian(st, self._tip[0], self.tip_base(st))
 
     def tip_and_sigma(self, Q: np.ndarray, chunk: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
         """Tip positions (N, 3) and σmin (N,) for Q (N, n), in chunks."""
@@ -242,20 +248,21 @@ class BatchKinematics:
 
     def balance_system(self, st: BatchState, force_world: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row.
+        """(J_L (N, m, n), rhs (N, n)) of the statics, as `statics.balance_system` for each row:
+        `balance_jacobian` and the loads, gravity's and the tip force's (world frame)."""
+        rhs = self.gravity_rhs(st)
+        if force_world is not None:
+            unit, e = split_magnitude(np.asarray(force_world, float))
+            rhs += unscale(self.force_rhs(st, self.robot.mount.rotation.T @ unit), e)
+        return self.balance_jacobian(st), rhs
+
+    def balance_jacobian(self, st: BatchState) -> np.ndarray:
+        """J_L (N, m, n) of the statics: the cable Jacobian, a ball joint's columns as the cables'
+        moments about its centre. It does not depend on the mount.
 
         Wraps keep their constant columns: they are never on a ball's coordinates (cables.py)."""
         x, lengths, units = self._segment_geometry(st)
         _, J_L = self._cable_system(st, x, lengths, units)
-        rhs = -self.gravity_gradient(st)
-        force_base, e = None, 0
-        if force_world is not None:
-            unit, e = split_magnitude(np.asarray(force_world, float))
-            force_base = self.robot.mount.rotation.T @ unit
-            rhs += unscale(np.einsum("nij,i->nj", self.tip_jacobians(st), force_base), e)
-        if not self.robot.ball_joints:
-            return J_L, rhs
-        tip = self._tip_base(st)
         for ball, moved in zip(self.robot.ball_joints, self.robot.ball_anchor_masks, strict=True):
             cols, centre = list(ball.coords), st.p[ball.joints[0]]
             J_L[:, :, cols] = 0.0
@@ -264,11 +271,24 @@ class BatchKinematics:
                     continue  # both anchors turn with the ball, or neither: the length stays
                 sign, anchor = (1.0, b) if moved[b] else (-1.0, a)
                 J_L[:, c, cols] += sign * cross(x[anchor] - centre, u)
+        return J_L
+
+    def gravity_rhs(self, st: BatchState) -> np.ndarray:
+        """Gravity's load (N, n) on the statics' rows (a ball joint's: its torque about the centre)."""
+        rhs = -self.gravity_gradient(st)
+        for ball in self.robot.ball_joints:
             S, M = self._mass_moment(st, ball.moved)
-            rhs[:, cols] = cross(S - M * centre, self.gravity)
-            if force_base is not None:
-                rhs[:, cols] += unscale(cross(tip - centre, force_base), e)
-        return J_L, rhs
+            rhs[:, list(ball.coords)] = cross(S - M * st.p[ball.joints[0]], self.gravity)
+        return rhs
+
+    def force_rhs(self, st: BatchState, force_base: np.ndarray) -> np.ndarray:
+        """The load (N, n) of a force (3,) at the tip, in the base frame: J_tipᵀ F (a ball joint's
+        rows: the force's torque about its centre). Linear in the force, not scaled."""
+        rhs = np.einsum("nij,i->nj", self.tip_jacobians(st), force_base)
+        tip = self.tip_base(st)
+        for ball in self.robot.ball_joints:
+            rhs[:, list(ball.coords)] = cross(tip - st.p[ball.joints[0]], force_base)
+        return rhs
 
     def _mass_moment(self, st: BatchState, joints: frozenset[int]) -> tuple[np.ndarray, float]:
         """Σ m_k c_k (N, 3) and Σ m_k over the bodies of `joints`."""

@@ -20,12 +20,12 @@ from tendonplan.plan.coverage import footprint_centre
 from tendonplan.plan.design import (
     ResultStore,
     StudySpec,
-    _grown,
     _run_tasks,
     bound_task,
     each_arm_first,
     run_study,
 )
+from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.targets import scene_viewpoints
@@ -131,7 +131,7 @@ def test_grown_footprints_hold_every_tilted_foot(scene_toml: Path, rng: np.rando
     vps = [vp for vp in scene_viewpoints(scene.cables) if vp.cable in ("L3-C", "R3-B")][::7]
     assert len(vps) > 40
     for vp in vps:
-        grown = _grown(vp, math.degrees(cone))
+        grown = grown_footprint(vp, math.degrees(cone))
         extra = grown.footprint.radius_m - vp.footprint.radius_m
         assert 0.005 < extra < 0.02  # ~ standoff · tan 15° on a 0.06 m jacket, more on the joint
         s0, phi0 = footprint_centre(vp)

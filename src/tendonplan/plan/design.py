@@ -55,7 +55,14 @@ from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.coverage import COVERED, OUTSIDE, Coverage, coverage, footprint_centre, footprint_centres
+from tendonplan.plan.coverage import COVERED, OUTSIDE, coverage
+from tendonplan.plan.design_coverage import (
+    band_areas,
+    band_share,
+    grown_footprint,
+    likely_ids,
+    peak_tension_n,
+)
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
@@ -63,15 +70,15 @@ from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.presets import Preset, load_preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
-from tendonplan.robot.statics import solve_tensions
 
 Progress = Callable[[str, int, int], None]
 SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE)  # the search's or the sampling's, not the arm's
-CONE_EDGE_AXES = 24  # axes on the acceptance cone's edge that bound a footprint's shift
 # Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
-# build per sample, the map scoring per (stop, viewpoint) pair, an IK call of the selection and
-# a diagnosed one. They turn a sweep into the time it would take, so a too-long one is refused.
-MAP_S_PER_SAMPLE = 1.2e-5
+# build per sample (one of a design's six tilts, built in one pass: 2.6 s for 6 × 1e5 alone,
+# 1.2e-5 a map built on its own; rounded up for two workers), the map scoring per (stop,
+# viewpoint) pair, an IK call of the selection and a diagnosed one. They turn a sweep into the
+# time it would take, so a too-long one is refused.
+MAP_S_PER_SAMPLE = 6e-6
 SCORE_S_PER_PAIR = 1.2e-6
 IK_S_PER_CALL = 0.25
 DIAGNOSIS_S_PER_CALL = 0.55
@@ -124,34 +131,10 @@ def _context(spec: StudySpec) -> _Context:
     sampled = scene_viewpoints(cables, vp_params) if step > 0 else viewpoints
     nominal = coverage(cables, sampled, [vp.id for vp in sampled])
     bands = {cid: c.covered for cid, c in nominal.cables.items()}
-    grown = [_grown(vp, cone_deg) for vp in viewpoints]
-    sampled_grown = [_grown(vp, cone_deg) for vp in sampled] if step > 0 else grown
+    grown = [grown_footprint(vp, cone_deg) for vp in viewpoints]
+    sampled_grown = [grown_footprint(vp, cone_deg) for vp in sampled] if step > 0 else grown
     return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params,
                     inputs_digest(scene, preset))
-
-
-def band_share(cov: Coverage, bands: dict[str, np.ndarray]) -> tuple[float, dict[str, float]]:
-    """Covered share of the cells inside `bands` (module docstring), in total and per cable."""
-    per_cable, covered, inside = {}, 0.0, 0.0
-    for cid, c in cov.cables.items():
-        area = c.grid.area
-        a_in, a_cov = float(area[bands[cid]].sum()), float(area[bands[cid] & c.covered].sum())
-        per_cable[cid] = a_cov / a_in if a_in > 0 else 0.0
-        covered, inside = covered + a_cov, inside + a_in
-    return (covered / inside if inside > 0 else 0.0), per_cable
-
-
-def band_areas(cov: Coverage, bands: dict[str, np.ndarray]) -> dict[str, float]:
-    """Jacket area (m²) under each label inside `bands`: the confirmation's reasons on its own
-    cells (outside them lie the rings it did not plan)."""
-    out: dict[str, float] = {}
-    for cid, c in cov.cables.items():
-        inside = bands[cid]
-        sums = np.bincount(c.label[inside], c.grid.area[inside], len(c.labels))
-        for name, area in zip(c.labels, sums, strict=True):
-            if area > 0.0:
-                out[name] = out.get(name, 0.0) + float(area)
-    return out
 
 
 def study_preset(spec: StudySpec) -> Preset:
@@ -163,34 +146,15 @@ def study_preset(spec: StudySpec) -> Preset:
                                        samples=preset.design.map_samples))
 
 
-def _grown(vp: Viewpoint, cone_deg: float) -> Viewpoint:
-    """`vp` with its footprint radius grown by the largest shift of its foot over the cone's edge
-    (the shift grows with the tilt, so the edge bounds the inside)."""
-    foot = vp.footprint
-    assert foot is not None
-    s0, phi0 = footprint_centre(vp)
-    t = np.radians(cone_deg)
-    psi = np.linspace(0.0, 2.0 * math.pi, CONE_EDGE_AXES, endpoint=False)[:, None]
-    across = np.cos(psi) * foot.tangent + np.sin(psi) * np.cross(vp.approach, foot.tangent)
-    s, phi = footprint_centres(vp, math.cos(t) * vp.approach + math.sin(t) * across)
-    dphi = (phi - phi0 + math.pi) % (2.0 * math.pi) - math.pi
-    shift = float(np.max(np.hypot(s - s0, foot.jacket_radius_m * dphi)))
-    # 1 % and a tenth of a millimetre over the sampled edge: the largest shift may fall between axes.
-    grown = dataclasses.replace(foot, radius_m=foot.radius_m + 1.01 * shift + 1e-4)
-    return dataclasses.replace(vp, footprint=grown)
-
-
 def _design(spec: StudySpec, ctx: _Context, changes: dict[str, Any]) -> tuple[PaperArmParams, Preset]:
     arm, carrier = apply_changes(spec.arm, ctx.preset.carrier, changes)
     return arm, dataclasses.replace(ctx.preset, carrier=carrier)
 
 
 def _maps(robot: Any, preset: Preset, spec: StudySpec) -> dict[float, CapabilityMap]:
-    cache = None if spec.cache_dir is None else Path(spec.cache_dir)
-    return {tilt: CapabilityMap.load_or_build(
-        robot, tilt_rad=tilt, sigma_required=preset.ik.sigma_required,
-        tension_margin_n=preset.ik.tension_margin_n, contact_force_n=preset.probe.contact_force_n,
-        params=preset.capability, cache_dir=cache) for tilt in preset.carrier.tilts_rad}
+    from tendonplan.plan.stop_plan import capability_maps
+
+    return capability_maps(robot, preset, cache_dir=None if spec.cache_dir is None else Path(spec.cache_dir))
 
 
 def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
@@ -203,18 +167,18 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     candidates = candidate_stops(ctx.scene, preset.carrier)
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
-    full = coverage(ctx.cables, ctx.grown, _likely(ctx.viewpoints, pairs))
+    full = coverage(ctx.cables, ctx.grown, likely_ids(ctx.viewpoints, pairs))
     if ctx.sampled is ctx.viewpoints:
         sampled = full
     else:  # the confirmation's own rings, so that the bound stays above its number
         sampled_pairs = score_pairs(ctx.sampled, candidates, maps, robot.reach_m,
                                     preset.probe.acceptance_deg, preset.stops.min_score,
                                     max_gap_m=preset.stops.max_sample_gap_m)
-        sampled = coverage(ctx.cables, ctx.sampled_grown, _likely(ctx.sampled, sampled_pairs))
+        sampled = coverage(ctx.cables, ctx.sampled_grown, likely_ids(ctx.sampled, sampled_pairs))
     bound_sampled, sampled_per_cable = band_share(sampled, ctx.bands)
     return {"bound": full.total, "bound_per_cable": full.per_cable, "bound_sampled": bound_sampled,
             "bound_sampled_per_cable": sampled_per_cable,
-            "possible_viewpoints": len(_likely(ctx.viewpoints, pairs)),
+            "possible_viewpoints": len(likely_ids(ctx.viewpoints, pairs)),
             "viewpoints": len(ctx.viewpoints), "candidate_stops": len(candidates),
             "mass_kg": robot.total_mass(), "reach_m": robot.reach_m,
             "seconds": time.perf_counter() - t0}
@@ -240,31 +204,6 @@ def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
             "stops": len(plan.stops), "peak_tension_n": peak_tension_n(robot, plan, preset),
             "area_by_reason_m2": band_areas(plan.coverage, ctx.bands), "unreached": unreached,
             "counts": plan.counts, "seconds": time.perf_counter() - t0}
-
-
-def _likely(viewpoints: list[Viewpoint], pairs: Any) -> list[str]:
-    """Ids of the viewpoints some candidate stop's map scores likely: exactly the pairs the stops
-    stage would try."""
-    likely = np.zeros(len(viewpoints), dtype=bool)
-    for vps in pairs.vps:
-        likely[vps] = True
-    return [vp.id for vp, ok in zip(viewpoints, likely, strict=True) if ok]
-
-
-def peak_tension_n(robot: Any, plan: Any, preset: Preset) -> float | None:
-    """The largest cable tension over the reached viewpoints' configurations, each at its stop's
-    mount with the probe's contact force (the exact statics test's max-margin tensions)."""
-    poses = {s.id: s.pose for s in plan.stops}
-    peak = None
-    for o in plan.outcomes:
-        if o.status is not ViewpointStatus.REACHED or o.q is None:
-            continue
-        mounted = robot.with_mount(poses[o.stop].se3())
-        force = -preset.probe.contact_force_n * o.probe_axis if o.probe_axis is not None else None
-        result = solve_tensions(mounted, o.q, force)
-        if result.tensions is not None:
-            peak = max(peak or 0.0, float(np.max(result.tensions)))
-    return peak
 
 
 # ----------------------------------------------------------------------------------------------
@@ -303,39 +242,63 @@ def _task_key(stage: str, spec: StudySpec, changes: dict[str, Any]) -> str:
     return f"{stage}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
 
 
-def _run_tasks(stage: str, task: Callable[[StudySpec, dict[str, Any]], dict[str, Any]], spec: StudySpec,
-               changes: list[dict[str, Any]], client: Any, store: ResultStore,
-               progress: Progress | None, label: str = "") -> list[dict[str, Any]]:
-    """`task` for each design's changes: from the store (by `stage` and the changes), else in this
-    process or on the cluster; progress is reported as `label` (default: the stage).
+Task = Callable[[StudySpec, dict[str, Any]], dict[str, Any]]
 
-    The tasks go in `each_arm_first` order."""
-    keys = [_task_key(stage, spec, c) for c in changes]
-    first = {key: keys.index(key) for key in keys}  # a design given twice runs once
-    results: dict[int, dict[str, Any]] = {}
-    for key, i in first.items():
-        if (hit := store.get(key)) is not None:
-            results[i] = hit
-    todo = [i for i in first.values() if i not in results]
+
+@dataclass(frozen=True)
+class Stage:
+    """Tasks of one kind for a list of designs' changes: `name` keys the store, `label` (default:
+    the name) is what progress reports."""
+
+    name: str
+    task: Task
+    changes: list[dict[str, Any]]
+    label: str = ""
+
+
+def _run_tasks(stage: str, task: Task, spec: StudySpec, changes: list[dict[str, Any]], client: Any,
+               store: ResultStore, progress: Progress | None, label: str = "") -> list[dict[str, Any]]:
+    """`task` for each design's changes (`_run_stages` with one stage)."""
+    return _run_stages([Stage(stage, task, changes, label)], spec, client, store, progress)[0]
+
+
+def _run_stages(stages: list[Stage], spec: StudySpec, client: Any, store: ResultStore,
+                progress: Progress | None) -> list[list[dict[str, Any]]]:
+    """Each stage's results, one per changes: from the store (by stage and changes), else in this
+    process or on the cluster, every stage's tasks submitted together, so that a long task of one
+    stage fills the workers another leaves idle. The stages go in the given order (put the long
+    tasks first), each stage's tasks in `each_arm_first` order."""
     carrier = _context(spec).preset.carrier
-    todo = each_arm_first(todo, [repr(apply_changes(spec.arm, carrier, changes[i])[0]) for i in todo])
+    keys = [[_task_key(st.name, spec, c) for c in st.changes] for st in stages]
+    results: list[dict[str, dict[str, Any]]] = [{} for _ in stages]
+    todo: list[tuple[int, int]] = []  # (stage, index of its first design with that key)
+    for s, (st, stage_keys) in enumerate(zip(stages, keys, strict=True)):
+        first = {key: stage_keys.index(key) for key in stage_keys}  # a design given twice runs once
+        for key in first:
+            if (hit := store.get(key)) is not None:
+                results[s][key] = hit
+        waiting = [i for key, i in first.items() if key not in results[s]]
+        arms = [repr(apply_changes(spec.arm, carrier, st.changes[i])[0]) for i in waiting]
+        todo += [(s, i) for i in each_arm_first(waiting, arms)]
+    totals = [len(set(k)) for k in keys]
 
-    def finished(i: int, result: dict[str, Any]) -> None:
-        store.put(keys[i], result)
-        results[i] = result
+    def finished(s: int, i: int, result: dict[str, Any]) -> None:
+        store.put(keys[s][i], result)
+        results[s][keys[s][i]] = result
         if progress is not None:
-            progress(label or stage, len(results), len(first))
+            progress(stages[s].label or stages[s].name, len(results[s]), totals[s])
 
     if client is None:
-        for i in todo:
-            finished(i, task(spec, changes[i]))
+        for s, i in todo:
+            finished(s, i, stages[s].task(spec, stages[s].changes[i]))
     else:
         from distributed import as_completed
 
-        futures = {client.submit(task, spec, changes[i], pure=False): i for i in todo}
+        futures = {client.submit(stages[s].task, spec, stages[s].changes[i], pure=False): (s, i)
+                   for s, i in todo}
         for future in as_completed(futures):
-            finished(futures[future], future.result())
-    return [results[first[key]] for key in keys]
+            finished(*futures[future], future.result())
+    return [[results[s][key] for key in stage_keys] for s, stage_keys in enumerate(keys)]
 
 
 def each_arm_first(todo: list[int], arms: list[str]) -> list[int]:
@@ -405,15 +368,16 @@ def run_study(spec: StudySpec, varies: list[Vary], *, workers: int = 1, client: 
                              f"{budget:g} s ([design] budget_s or --budget-s): vary fewer values, or "
                              "raise the budget")
     sizes = [change_size(d, varies, spec.arm, ctx.preset.carrier) for d in designs]
-    bounds = _run_tasks("bound", bound_task, spec, [{}] + [d.changes for d in designs], client, store,
-                        progress)
+    # The paper arm's confirmation needs no bound: it starts first, beside the bounds.
+    bound_stage = Stage("bound", bound_task, [{}] + [d.changes for d in designs])
+    (paper_confirm,), bounds = _run_stages([Stage("confirm", confirm_task, [{}]), bound_stage], spec,
+                                           client, store, progress)
     paper_bound, bounds = bounds[0], bounds[1:]
     ranked = sorted(range(len(designs)), key=lambda i: (-bounds[i]["bound"], sizes[i], i))
     best = [i for i in ranked if designs[i].changes][:params.confirm_best]
-    confirmed = _run_tasks("confirm", confirm_task, spec, [{}] + [designs[i].changes for i in best],
+    confirmed = _run_tasks("confirm", confirm_task, spec, [designs[i].changes for i in best],
                            client, store, progress)
-    paper_confirm = confirmed[0]
-    by_design = dict(zip(best, confirmed[1:], strict=True))
+    by_design = dict(zip(best, confirmed, strict=True))
     for i, d in enumerate(designs):  # a grid point equal to the paper arm is the paper arm
         if not d.changes:
             by_design[i] = paper_confirm

@@ -22,7 +22,8 @@ import trimesh
 
 from tendonplan.cli import main
 from tendonplan.cli.common import paper_arm_record
-from tendonplan.plan.check import CheckParams, TrajectoryLimits, check_file, check_trajectory
+from tendonplan.plan.check import CheckParams, TrajectoryLimits, check_trajectory
+from tendonplan.plan.check_file import check_file
 from tendonplan.plan.validity import CollisionTerm, LimitsTerm, SigmaTerm, TensionTerm, ValidityChecker
 from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
 from tendonplan.robot import Robot

@@ -10,7 +10,7 @@ import pytest
 
 from tendonplan.cli import main
 from tendonplan.outputs import read_manifest
-from tendonplan.plan.check import check_file
+from tendonplan.plan.check_file import check_file
 from tendonplan.report.trajectory import read_trajectory
 
 START = ["11.5", "17.2", "17.2", "-34.4", "0", "0", "0"]

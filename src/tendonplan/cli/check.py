@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from tendonplan.plan.check import check_file
+    from tendonplan.plan.check_file import check_file
 
     report = check_file(args.trajectory, args.scene, args.base)
     if args.json:

@@ -183,6 +183,33 @@ def test_batch_equals_single_and_cropping_culls(worlds: tuple[CollisionWorld, Co
     assert kept < 0.5 * len(world._structure.faces)
 
 
+def test_a_kept_crop_gives_the_verdicts_of_a_fresh_one(scenes: tuple[Path, Path]) -> None:
+    """set_base keeps the last CROPS_KEPT crops by centre: after the world has stood at more
+    positions than that (so the first crop was dropped) and come back, and at a pose whose crop
+    is kept (another yaw and tilt at a visited position), its verdicts and clearances are a fresh
+    world's, on mesh and scan."""
+    from tendonplan.scene.collision import CROPS_KEPT
+
+    robot = paper_arm_robot()
+    Q = robot.random_q(60, np.random.default_rng(5))
+    for path in scenes:
+        scene = _wide(load_scene(path))
+        world = CollisionWorld.for_robot(robot, scene)
+        first = CarrierPose(5.0, 0.0, 0.0)
+        world.set_base(first)
+        for k in range(CROPS_KEPT + 2):  # the first crop is dropped
+            world.set_base(CarrierPose(1.0 + 0.1 * k, 0.2, 0.0))
+        source = world._structure
+        assert len(source._crops) == CROPS_KEPT
+        for pose in (first, CarrierPose(7.4, 0.2, math.pi / 2, 0.4, math.pi / 4)):
+            world.set_base(pose)
+            fresh = CollisionWorld.for_robot(robot, scene)
+            fresh.set_base(pose)
+            assert world.collides_many(Q).tolist() == fresh.collides_many(Q).tolist()
+            assert world.check(Q[0]).min_clearance_m == fresh.check(Q[0]).min_clearance_m
+        assert 0 < world.collides_many(Q).sum() < len(Q)
+
+
 def test_paper_arm_links_adjacency_and_probe(worlds: tuple[CollisionWorld, CollisionWorld]) -> None:
     world = worlds[0]
     assert world.probe_link == "probe_tip"

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -43,6 +44,7 @@ MAX_EDGE_M = 1.0
 # Scene parts farther than this beyond the robot's reach are dropped at each carrier pose, so
 # distances up to it are exact; beyond it they are lower bounds of nothing (reported as such).
 REPORT_RANGE_M = 0.5
+CROPS_KEPT = 64  # cropped scene parts kept per source (_StructureSource)
 
 
 @dataclass(frozen=True)
@@ -357,10 +359,15 @@ class CollisionWorld:
 
 
 class _StructureSource:
-    """The full scene part (mesh split to short edges, or voxels) that set_base crops from."""
+    """The full scene part (mesh split to short edges, or voxels) that set_base crops from.
+
+    The last CROPS_KEPT crops are kept by centre and radius: a stops run moves one solver over
+    hundreds of candidate stops at a few dozen positions (every yaw and tilt of a position has
+    its crop), in no order, and building the BVH was a sixth of a design confirmation's time."""
 
     def __init__(self, scene: Scene, mesh: trimesh.Trimesh | None = None) -> None:
         self.voxel_m = scene.voxel_m
+        self._crops: OrderedDict[tuple[float, ...], coal.CollisionGeometry | None] = OrderedDict()
         self.points: np.ndarray | None = None
         self.vertices: np.ndarray | None = None
         mesh = mesh if mesh is not None else scene.mesh
@@ -378,6 +385,17 @@ class _StructureSource:
 
     def crop(self, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
         """A coal object of the parts within `radius` of `centre`, or None if there are none."""
+        key = (*map(float, centre), float(radius))
+        if key in self._crops:
+            self._crops.move_to_end(key)
+            return self._crops[key]
+        obj = self._crop(centre, radius)
+        self._crops[key] = obj
+        if len(self._crops) > CROPS_KEPT:
+            self._crops.popitem(last=False)
+        return obj
+
+    def _crop(self, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
         if self.vertices is not None:
             near = np.linalg.norm(np.clip(centre, self.lo, self.hi) - centre, axis=1) <= radius
             if not near.any():

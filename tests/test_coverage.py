@@ -17,6 +17,7 @@ from tendonplan.plan.coverage import (
     TILTED,
     GridParams,
     coverage,
+    covered_cells,
     footprint_centre,
     jacket_grid,
 )
@@ -156,6 +157,28 @@ def test_total_is_area_weighted_over_cables_and_sleeves() -> None:
         assert c.area_m2 == pytest.approx(area[cid], rel=1e-12)
     assert cov.per_cable["J"] == 0.0
     assert cov.total == pytest.approx(cov.per_cable["S"] * area["S"] / sum(area.values()), rel=1e-12)
+
+
+def test_covered_cells_are_the_cells_coverage_calls_covered() -> None:
+    """The bound's one-pass mask against coverage's nearest-footprint labelling, on rect's bend,
+    drop and sleeve with a random half of the viewpoints reached, and on a sleeved cable with
+    none of its viewpoints reached (every cell uncovered)."""
+    scene = build_scene("rect", length_m=4.0)
+    cables = [c for c in scene.cables if c.id in ("L1-A", "L3-C")] + [
+        Cable("J", ((0.0, 1.0, 1.0), (1.0, 1.0, 1.0)), R, joint=(CableJoint(0.5, 0.3, 0.125),))]
+    vps = scene_viewpoints(cables)
+    rng = np.random.default_rng(2)
+    reached = [v.id for v in vps if v.cable != "J" and rng.random() < 0.5]
+    for grid in (None, GridParams(0.01, 5.0)):
+        full = coverage(cables, vps, reached, grid=grid)
+        mask = covered_cells(cables, vps, reached, grid=grid)
+        assert mask.keys() == full.cables.keys()
+        for cid, c in full.cables.items():
+            assert np.array_equal(mask[cid].covered, c.covered), cid
+            assert np.array_equal(mask[cid].grid.area, c.grid.area)
+        assert 0.0 < full.per_cable["L1-A"] < 1.0 and not mask["J"].covered.any()
+    with pytest.raises(UserInputError, match="no viewpoint 'nope'"):
+        covered_cells(cables, vps, ["nope"])
 
 
 def _rings(length: float, p: ViewpointParams) -> int:

@@ -188,9 +188,7 @@ def nearest_footprint(grid: JacketGrid, s_c: np.ndarray, phi_c: np.ndarray,
     none = len(s_c)
     best = np.full(grid.s.size * grid.phi.size, np.inf)
     who = np.full(best.size, none)
-    rows_off, cols_off = _window(grid, float(radius.max()) if radius.size else 0.0)
-    chunk = max(1, _CHUNK_ENTRIES // (rows_off.size * (grid.phi.size if cols_off is None else cols_off.size)))
-    for lo in range(0, none, chunk):
+    for lo in range(0, none, chunk := _chunk(grid, radius)):
         part = slice(lo, lo + chunk)
         cells, dist, k = footprint_cells(grid, s_c[part], phi_c[part], radius[part])
         who[cells[dist < best[cells]]] = none  # a nearer centre: forget the earlier one
@@ -199,6 +197,45 @@ def nearest_footprint(grid: JacketGrid, s_c: np.ndarray, phi_c: np.ndarray,
         np.minimum.at(who, cells[nearest], k[nearest] + lo)
     who[who == none] = -1
     return best.reshape(grid.shape), who.reshape(grid.shape)
+
+
+def _chunk(grid: JacketGrid, radius: np.ndarray) -> int:
+    """Centres per footprint_cells call, so that its (centres, rows, columns) arrays stay small."""
+    rows_off, cols_off = _window(grid, float(radius.max()) if radius.size else 0.0)
+    return max(1, _CHUNK_ENTRIES // (rows_off.size * (grid.phi.size if cols_off is None else cols_off.size)))
+
+
+@dataclass(frozen=True)
+class CoveredCells:
+    """One jacket's grid and the cells inside some reached viewpoint's nominal footprint: what
+    `coverage` calls covered, without the reasons, for callers that need only the share."""
+
+    grid: JacketGrid
+    covered: np.ndarray  # (n_s, n_phi) bool
+
+
+def covered_cells(cables: Iterable[Cable], viewpoints: Sequence[Viewpoint],
+                  reached: Iterable[str], *, grid: GridParams | None = None) -> dict[str, CoveredCells]:
+    """Per cable, the cells `coverage(cables, viewpoints, reached, grid=grid)` labels covered
+    (nominal axes): one pass over the reached footprints, where `coverage` also finds every
+    cell's nearest footprint, reached or not, for its reason."""
+    hit = set(reached)
+    if unknown := sorted(hit - {vp.id for vp in viewpoints}):
+        raise UserInputError(f"reached: no viewpoint {unknown[0]!r} ({len(unknown)} unknown ids)")
+    by_cable: dict[str, list[Viewpoint]] = {}
+    for vp in viewpoints:
+        if vp.id in hit:
+            by_cable.setdefault(vp.cable, []).append(vp)
+    out = {}
+    for cable in cables:
+        g = jacket_grid(cable, grid)
+        mask = np.zeros(g.s.size * g.phi.size, dtype=bool)
+        s, phi, radius = _centres(by_cable.get(cable.id, []), None)
+        for lo in range(0, len(s), chunk := _chunk(g, radius)):
+            part = slice(lo, lo + chunk)
+            mask[footprint_cells(g, s[part], phi[part], radius[part])[0]] = True
+        out[cable.id] = CoveredCells(g, mask.reshape(g.shape))
+    return out
 
 
 @dataclass(frozen=True)

@@ -55,11 +55,12 @@ from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.coverage import COVERED, OUTSIDE, coverage
+from tendonplan.plan.coverage import COVERED, OUTSIDE, covered_cells
 from tendonplan.plan.design_coverage import (
     band_areas,
     band_share,
     grown_footprint,
+    jacket_share,
     likely_ids,
     peak_tension_n,
 )
@@ -129,8 +130,8 @@ def _context(spec: StudySpec) -> _Context:
     step = preset.design.confirm_axial_step_m
     vp_params = ViewpointParams(axial_step_m=step) if step > 0 else ViewpointParams()
     sampled = scene_viewpoints(cables, vp_params) if step > 0 else viewpoints
-    nominal = coverage(cables, sampled, [vp.id for vp in sampled])
-    bands = {cid: c.covered for cid, c in nominal.cables.items()}
+    nominal = covered_cells(cables, sampled, [vp.id for vp in sampled])
+    bands = {cid: c.covered for cid, c in nominal.items()}
     grown = [grown_footprint(vp, cone_deg) for vp in viewpoints]
     sampled_grown = [grown_footprint(vp, cone_deg) for vp in sampled] if step > 0 else grown
     return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params,
@@ -167,16 +168,18 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     candidates = candidate_stops(ctx.scene, preset.carrier)
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
-    full = coverage(ctx.cables, ctx.grown, likely_ids(ctx.viewpoints, pairs))
+    # Only the covered cells count for a bound: covered_cells, not coverage and its reasons.
+    full = covered_cells(ctx.cables, ctx.grown, likely_ids(ctx.viewpoints, pairs))
     if ctx.sampled is ctx.viewpoints:
         sampled = full
     else:  # the confirmation's own rings, so that the bound stays above its number
         sampled_pairs = score_pairs(ctx.sampled, candidates, maps, robot.reach_m,
                                     preset.probe.acceptance_deg, preset.stops.min_score,
                                     max_gap_m=preset.stops.max_sample_gap_m)
-        sampled = coverage(ctx.cables, ctx.sampled_grown, likely_ids(ctx.sampled, sampled_pairs))
+        sampled = covered_cells(ctx.cables, ctx.sampled_grown, likely_ids(ctx.sampled, sampled_pairs))
+    bound, bound_per_cable = jacket_share(full)
     bound_sampled, sampled_per_cable = band_share(sampled, ctx.bands)
-    return {"bound": full.total, "bound_per_cable": full.per_cable, "bound_sampled": bound_sampled,
+    return {"bound": bound, "bound_per_cable": bound_per_cable, "bound_sampled": bound_sampled,
             "bound_sampled_per_cable": sampled_per_cable,
             "possible_viewpoints": len(likely_ids(ctx.viewpoints, pairs)),
             "viewpoints": len(ctx.viewpoints), "candidate_stops": len(candidates),
@@ -195,7 +198,7 @@ def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     cache = None if spec.cache_dir is None else Path(spec.cache_dir)
     plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, viewpoint_params=ctx.viewpoint_params,
                       params=preset.stops, capability=preset.capability, cache_dir=cache)
-    share, share_per_cable = band_share(plan.coverage, ctx.bands)
+    share, share_per_cable = band_share(plan.coverage.cables, ctx.bands)
     unreached = [{"id": o.viewpoint.id, "cable": o.viewpoint.cable, "status": str(o.status),
                   "category": o.category, "reason": o.reason}
                  for o in plan.outcomes if o.status is not ViewpointStatus.REACHED]

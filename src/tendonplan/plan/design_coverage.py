@@ -6,11 +6,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from tendonplan.plan.coverage import Coverage, footprint_centre, footprint_centres
+from tendonplan.plan.coverage import (
+    CableCoverage,
+    Coverage,
+    CoveredCells,
+    footprint_centre,
+    footprint_centres,
+)
 from tendonplan.plan.stops import ViewpointStatus
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.presets import Preset
@@ -19,16 +26,28 @@ from tendonplan.robot.statics import solve_tensions
 CONE_EDGE_AXES = 24  # axes on the acceptance cone's edge that bound a footprint's shift
 
 
-def band_share(cov: Coverage, bands: dict[str, np.ndarray]) -> tuple[float, dict[str, float]]:
+def band_share(cells: Mapping[str, CableCoverage | CoveredCells], bands: dict[str, np.ndarray]
+               ) -> tuple[float, dict[str, float]]:
     """Covered share of the cells inside `bands` (plan/design.py, "sampled rings"), in total and
     per cable."""
     per_cable, covered, inside = {}, 0.0, 0.0
-    for cid, c in cov.cables.items():
+    for cid, c in cells.items():
         area = c.grid.area
         a_in, a_cov = float(area[bands[cid]].sum()), float(area[bands[cid] & c.covered].sum())
         per_cable[cid] = a_cov / a_in if a_in > 0 else 0.0
         covered, inside = covered + a_cov, inside + a_in
     return (covered / inside if inside > 0 else 0.0), per_cable
+
+
+def jacket_share(cells: Mapping[str, CoveredCells]) -> tuple[float, dict[str, float]]:
+    """Covered share of the whole jackets, in total and per cable, summed as Coverage.total and
+    Coverage.per_cable sum them."""
+    per_cable, covered, area = {}, 0.0, 0.0
+    for cid, c in cells.items():
+        a, a_cov = float(c.grid.area.sum()), float(c.grid.area[c.covered].sum())
+        per_cable[cid] = a_cov / a
+        covered, area = covered + a_cov, area + a
+    return covered / area, per_cable
 
 
 def band_areas(cov: Coverage, bands: dict[str, np.ndarray]) -> dict[str, float]:

@@ -5,7 +5,8 @@ its seed, a block of SAMPLE_CHUNK at a time, and the same draws give its witness
 samples' configurations again on demand. Each block is classified (non-singular, tension-feasible
 under gravity and the contact force, both in the tilted base frame) and counted into cells: sorted
 flat cell indices with per-cell counts, valid counts and one witness (`CellCounts`), the blocks'
-counts merged now and then so that memory follows the cells.
+counts merged now and then so that memory follows the cells. The maps of several tilts are built
+in one pass: a block's placements, σmin, cells and cable Jacobian are the same at every tilt.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """How often the stops stage's IK calls a (viewpoint, stop) pair failed when a valid answer exists.
 
     .venv/bin/python benchmarks/ik_misses.py [--pairs 120] [--seed 0] [--length 4] [--cables L1-C,R3-B]
-        [--grid coarse] [--witness 20] [--library 50] [--random 20] [--dense 10]
+        [--grid coarse] [--preset NAME|FILE] [--params FILE] [--witness 20] [--library 50]
+        [--random 20] [--dense 10]
 
 Issue 10, item 5: "a failure verdict is only as good as the search behind it". What is measured:
 
@@ -48,7 +49,7 @@ from tendonplan.plan.ik import IKResult, IKSolver, _batch_verdict, pose_verdict
 from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.stops import score_pairs
 from tendonplan.plan.targets import Viewpoint, scene_viewpoints
-from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
 
@@ -240,7 +241,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--length", type=float, default=4.0)
     p.add_argument("--cables", default=DEFAULT_CABLES)
     p.add_argument("--grid", choices=("coarse", "preset"), default="coarse")
-    p.add_argument("--preset", default="default")
+    p.add_argument("--preset", default="default", help="preset name or file")
+    p.add_argument("--params", type=Path, help="the arm's parameter file (default: the paper arm), e.g. a "
+                   "design study's chosen/params.toml with --preset chosen/preset.toml --grid preset")
     p.add_argument("--witness", type=int, default=20)
     p.add_argument("--library", type=int, default=50)
     p.add_argument("--random", type=int, default=20)
@@ -251,7 +254,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
     rng = np.random.default_rng(args.seed)
-    robot = paper_arm_robot()
+    robot = paper_arm_robot(PaperArmParams.load(args.params) if args.params else None)
     with tempfile.TemporaryDirectory() as tmp:
         case = make_case(args.length, args.cables, args.preset, args.grid, None, Path(tmp))
         return run(robot, case, args, rng)

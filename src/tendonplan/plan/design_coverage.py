@@ -92,14 +92,13 @@ def likely_ids(viewpoints: list[Viewpoint], pairs: Any) -> list[str]:
 def peak_tension_n(robot: Any, plan: Any, preset: Preset) -> float | None:
     """The largest cable tension over the reached viewpoints' configurations, each at its stop's
     mount with the probe's contact force (the exact statics test's max-margin tensions)."""
-    poses = {s.id: s.pose for s in plan.stops}
+    mounted = {s.id: robot.with_mount(s.pose.se3()) for s in plan.stops}  # once a stop, not a viewpoint
     peak = None
     for o in plan.outcomes:
         if o.status is not ViewpointStatus.REACHED or o.q is None:
             continue
-        mounted = robot.with_mount(poses[o.stop].se3())
         force = -preset.probe.contact_force_n * o.probe_axis if o.probe_axis is not None else None
-        result = solve_tensions(mounted, o.q, force)
+        result = solve_tensions(mounted[o.stop], o.q, force)
         if result.tensions is not None:
             peak = max(peak or 0.0, float(np.max(result.tensions)))
     return peak

@@ -183,12 +183,13 @@ def test_batch_equals_single_and_cropping_culls(worlds: tuple[CollisionWorld, Co
     assert kept < 0.5 * len(world._structure.faces)
 
 
-def test_a_kept_crop_gives_the_verdicts_of_a_fresh_one(scenes: tuple[Path, Path]) -> None:
-    """set_base keeps the last CROPS_KEPT crops by centre: after the world has stood at more
-    positions than that (so the first crop was dropped) and come back, and at a pose whose crop
-    is kept (another yaw and tilt at a visited position), its verdicts and clearances are a fresh
-    world's, on mesh and scan."""
-    from tendonplan.scene.collision import CROPS_KEPT
+def test_a_kept_crop_gives_the_verdicts_of_a_fresh_one(scenes: tuple[Path, Path],
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """set_base keeps its last crops by centre up to CROP_CACHE_BYTES (set here to hold about
+    three): after the world has stood at more positions than that (so the first crop was
+    dropped) and come back, and at a pose whose crop is kept (another yaw and tilt at a visited
+    position), its verdicts and clearances are a fresh world's, on mesh and scan."""
+    from tendonplan.scene import collision
 
     robot = paper_arm_robot()
     Q = robot.random_q(60, np.random.default_rng(5))
@@ -197,17 +198,22 @@ def test_a_kept_crop_gives_the_verdicts_of_a_fresh_one(scenes: tuple[Path, Path]
         world = CollisionWorld.for_robot(robot, scene)
         first = CarrierPose(5.0, 0.0, 0.0)
         world.set_base(first)
-        for k in range(CROPS_KEPT + 2):  # the first crop is dropped
-            world.set_base(CarrierPose(1.0 + 0.1 * k, 0.2, 0.0))
         source = world._structure
-        assert len(source._crops) == CROPS_KEPT
-        for pose in (first, CarrierPose(7.4, 0.2, math.pi / 2, 0.4, math.pi / 4)):
+        _, size = source._crops[next(reversed(source._crops))]  # the crop at `first`
+        monkeypatch.setattr(collision, "CROP_CACHE_BYTES", 3.5 * size)
+        for k in range(6):  # the first crop is dropped
+            world.set_base(CarrierPose(1.0 + 0.5 * k, 0.2, 0.0))
+        assert 2 <= len(source._crops) <= 4
+        assert source._crop_bytes == sum(b for _, b in source._crops.values()) <= 3.5 * size
+        for pose, kept in ((first, False), (CarrierPose(3.5, 0.2, math.pi / 2, 0.4, math.pi / 4), True)):
+            assert ((pose.x, pose.y, pose.z) in {key[:3] for key in source._crops}) == kept
             world.set_base(pose)
             fresh = CollisionWorld.for_robot(robot, scene)
             fresh.set_base(pose)
             assert world.collides_many(Q).tolist() == fresh.collides_many(Q).tolist()
             assert world.check(Q[0]).min_clearance_m == fresh.check(Q[0]).min_clearance_m
         assert 0 < world.collides_many(Q).sum() < len(Q)
+        monkeypatch.undo()
 
 
 def test_paper_arm_links_adjacency_and_probe(worlds: tuple[CollisionWorld, CollisionWorld]) -> None:

@@ -44,7 +44,12 @@ MAX_EDGE_M = 1.0
 # Scene parts farther than this beyond the robot's reach are dropped at each carrier pose, so
 # distances up to it are exact; beyond it they are lower bounds of nothing (reported as such).
 REPORT_RANGE_M = 0.5
-CROPS_KEPT = 64  # cropped scene parts kept per source (_StructureSource)
+# Cropped scene parts kept per source (_StructureSource), by their estimated resident size: coal
+# 3.0.3 measured here at 557 bytes a triangle of an OBBRSS BVH and 52 a point of an OcTree
+# (a 2 cm scan's crop at one stop: ~6 MiB; a mesh's: ~1 MiB), rounded up.
+CROP_CACHE_BYTES = 256 * 2**20
+BVH_BYTES_PER_TRIANGLE = 600
+OCTREE_BYTES_PER_POINT = 64
 
 
 @dataclass(frozen=True)
@@ -361,13 +366,16 @@ class CollisionWorld:
 class _StructureSource:
     """The full scene part (mesh split to short edges, or voxels) that set_base crops from.
 
-    The last CROPS_KEPT crops are kept by centre and radius: a stops run moves one solver over
-    hundreds of candidate stops at a few dozen positions (every yaw and tilt of a position has
-    its crop), in no order, and building the BVH was a sixth of a design confirmation's time."""
+    The last crops are kept by centre and radius, up to CROP_CACHE_BYTES of them: a stops run
+    moves one solver over hundreds of candidate stops at a few dozen positions (every yaw and
+    tilt of a position has its crop), in no order, and building the BVH was a sixth of a design
+    confirmation's time."""
 
     def __init__(self, scene: Scene, mesh: trimesh.Trimesh | None = None) -> None:
         self.voxel_m = scene.voxel_m
-        self._crops: OrderedDict[tuple[float, ...], coal.CollisionGeometry | None] = OrderedDict()
+        # centre and radius -> (crop, its estimated bytes), the least recently used first
+        self._crops: OrderedDict[tuple[float, ...], tuple[coal.CollisionGeometry | None, int]] = OrderedDict()
+        self._crop_bytes = 0
         self.points: np.ndarray | None = None
         self.vertices: np.ndarray | None = None
         mesh = mesh if mesh is not None else scene.mesh
@@ -388,25 +396,30 @@ class _StructureSource:
         key = (*map(float, centre), float(radius))
         if key in self._crops:
             self._crops.move_to_end(key)
-            return self._crops[key]
-        obj = self._crop(centre, radius)
-        self._crops[key] = obj
-        if len(self._crops) > CROPS_KEPT:
-            self._crops.popitem(last=False)
+            return self._crops[key][0]
+        obj, size = self._crop(centre, radius)
+        self._crops[key] = (obj, size)
+        self._crop_bytes += size
+        while self._crop_bytes > CROP_CACHE_BYTES and len(self._crops) > 1:
+            _, (_, dropped) = self._crops.popitem(last=False)
+            self._crop_bytes -= dropped
         return obj
 
-    def _crop(self, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
+    def _crop(self, centre: np.ndarray, radius: float) -> tuple[coal.CollisionGeometry | None, int]:
+        """The crop and its estimated bytes."""
         if self.vertices is not None:
             near = np.linalg.norm(np.clip(centre, self.lo, self.hi) - centre, axis=1) <= radius
             if not near.any():
-                return None
+                return None, 0
             used, faces = np.unique(self.faces[near], return_inverse=True)
-            return bvh_model(self.vertices[used], faces.reshape(-1, 3))
+            bvh = bvh_model(self.vertices[used], faces.reshape(-1, 3))
+            return bvh, BVH_BYTES_PER_TRIANGLE * int(near.sum())
         assert self.points is not None
         near = np.linalg.norm(self.points - centre, axis=1) <= radius + self.voxel_m
         if not near.any():
-            return None
-        return coal.makeOctree(np.ascontiguousarray(self.points[near]), self.voxel_m)
+            return None, 0
+        points = np.ascontiguousarray(self.points[near])
+        return coal.makeOctree(points, self.voxel_m), OCTREE_BYTES_PER_POINT * len(points)
 
 
 def nearest_cable(point: np.ndarray, cables: Sequence[Cable]) -> int:

@@ -198,7 +198,7 @@ def test_contact_force_loads_match_the_single_pose_statics(arm: Robot) -> None:
     base_z = np.array([R.T @ mounted.state(q).probe_axis for q in Q])
     block = sampler._block(Q)
     assert np.allclose(block.tip_axis[:, 3:], base_z, atol=1e-12)
-    batch = sampler._margins(sampler.batches[0], block, settings)
+    batch = sampler._margins(sampler.batches[0], block)
     for q, z, margin in zip(Q, base_z, batch, strict=True):
         force_world = -20.0 * (R @ z)
         exact = mounted.tension_solver.solve(*balance_system(mounted, mounted.state(q), force_world))

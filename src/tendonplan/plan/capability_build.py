@@ -84,6 +84,8 @@ class _Sampler:
     gravity load and the tension test."""
 
     def __init__(self, robot: Robot, settings: list[ValiditySettings], params: CapabilityParams) -> None:
+        if len({(s.sigma_required, s.tension_margin_n, s.contact_force_n) for s in settings}) > 1:
+            raise ValueError("one pass builds maps that differ in their tilt only")
         self.settings = settings
         self.params = params
         self.robot = robot
@@ -101,7 +103,7 @@ class _Sampler:
             Q = draw_configurations(rng, self.robot.lower, self.robot.upper, min(SAMPLE_CHUNK, total - start))
             block = self._block(Q)
             for sampled, settings, batch in zip(maps, self.settings, self.batches, strict=True):
-                feasible = self._margins(batch, block, settings) >= settings.tension_margin_n
+                feasible = self._margins(batch, block) >= settings.tension_margin_n
                 sampled.add(start, block, block.sigma_min >= settings.sigma_required, feasible)
             if progress is not None:
                 progress(start + len(Q), total)
@@ -117,21 +119,20 @@ class _Sampler:
         if not inside.all():  # reach_m bounds every point of the arm: a tip outside is a bug
             raise AssertionError("a sampled tip lies outside the grid around reach_m")
         cells = self.grid.flat(ijk) * len(self.bins) + self.bins.of(base_z)
-        J_L = batch.balance_jacobian(st) if self.robot.cables is not None else None
-        return _Block(st, sigma, np.hstack([base_p, base_z]), cells, J_L)
+        J_L = contact = None
+        if self.robot.cables is not None:
+            J_L = batch.balance_jacobian(st)
+            force_n = self.settings[0].contact_force_n  # the jacket pushes back along the axis
+            contact = batch.force_rhs(st, -force_n * base_z) if force_n > 0.0 else None
+        return _Block(st, sigma, np.hstack([base_p, base_z]), cells, J_L, contact)
 
-    def _margins(self, batch: BatchKinematics, block: _Block, settings: ValiditySettings) -> np.ndarray:
-        """Tension margins (N,) under the tilt's gravity and F_base = -f z per sample.
-
-        The load is linear in F, rhs(F) = rhs_gravity + Σ_k F_k rhs(e_k), so three unit loads at
-        the tip give every sample its own force."""
+    def _margins(self, batch: BatchKinematics, block: _Block) -> np.ndarray:
+        """Tension margins (N,) under the tilt's gravity and the block's contact loads."""
         if block.J_L is None:
             return np.full(len(block.cells), math.inf)
         rhs = batch.gravity_rhs(block.st)
-        if settings.contact_force_n > 0.0:
-            force_base = -settings.contact_force_n * block.tip_axis[:, 3:]
-            for k, unit in enumerate(np.eye(3)):
-                rhs += force_base[:, k : k + 1] * batch.force_rhs(block.st, unit)
+        if block.contact_rhs is not None:
+            rhs += block.contact_rhs
         _, margin, _ = self.robot.tension_solver.solve_batch(block.J_L, rhs)
         return margin
 
@@ -143,6 +144,7 @@ class _Block:
     tip_axis: np.ndarray  # (N, 6) tip and probe axis in the base frame
     cells: np.ndarray  # (N,) flat cells
     J_L: np.ndarray | None  # (N, m, n), None for a robot without cables
+    contact_rhs: np.ndarray | None  # (N, n) the contact force's loads, None without a force or cables
 
 
 @dataclass

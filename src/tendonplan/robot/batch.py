@@ -282,9 +282,11 @@ class BatchKinematics:
         return rhs
 
     def force_rhs(self, st: BatchState, force_base: np.ndarray) -> np.ndarray:
-        """The load (N, n) of a force (3,) at the tip, in the base frame: J_tipᵀ F (a ball joint's
-        rows: the force's torque about its centre). Linear in the force, not scaled."""
-        rhs = np.einsum("nij,i->nj", self.tip_jacobians(st), force_base)
+        """The load (N, n) of a force at the tip, one for all (3,) or one per row (N, 3), in the
+        base frame: J_tipᵀ F (a ball joint's rows: the force's torque about its centre). Linear
+        in the force, not scaled."""
+        J = self.tip_jacobians(st)
+        rhs = np.einsum("nij,ni->nj", J, np.broadcast_to(force_base, (len(J), 3)))
         tip = self.tip_base(st)
         for ball in self.robot.ball_joints:
             rhs[:, list(ball.coords)] = cross(tip - st.p[ball.joints[0]], force_base)

@@ -66,6 +66,7 @@ from tendonplan.plan.design_coverage import (
 )
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
 from tendonplan.plan.ik_verdict import angle_limit_deg
+from tendonplan.plan.stop_plan import capability_maps, plan_stops
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
 from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
@@ -153,8 +154,6 @@ def _design(spec: StudySpec, ctx: _Context, changes: dict[str, Any]) -> tuple[Pa
 
 
 def _maps(robot: Any, preset: Preset, spec: StudySpec) -> dict[float, CapabilityMap]:
-    from tendonplan.plan.stop_plan import capability_maps
-
     return capability_maps(robot, preset, cache_dir=None if spec.cache_dir is None else Path(spec.cache_dir))
 
 
@@ -169,7 +168,8 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     # Only the covered cells count for a bound: covered_cells, not coverage and its reasons.
-    full = covered_cells(ctx.cables, ctx.grown, likely_ids(ctx.viewpoints, pairs))
+    likely = likely_ids(ctx.viewpoints, pairs)
+    full = covered_cells(ctx.cables, ctx.grown, likely)
     if ctx.sampled is ctx.viewpoints:
         sampled = full
     else:  # the confirmation's own rings, so that the bound stays above its number
@@ -181,7 +181,7 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     bound_sampled, sampled_per_cable = band_share(sampled, ctx.bands)
     return {"bound": bound, "bound_per_cable": bound_per_cable, "bound_sampled": bound_sampled,
             "bound_sampled_per_cable": sampled_per_cable,
-            "possible_viewpoints": len(likely_ids(ctx.viewpoints, pairs)),
+            "possible_viewpoints": len(likely),
             "viewpoints": len(ctx.viewpoints), "candidate_stops": len(candidates),
             "mass_kg": robot.total_mass(), "reach_m": robot.reach_m,
             "seconds": time.perf_counter() - t0}
@@ -189,8 +189,6 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
 
 def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     """One design's coverage confirmed by the stops stage, its stops, peak tension and reasons."""
-    from tendonplan.plan.stop_plan import plan_stops
-
     t0 = time.perf_counter()
     ctx = _context(spec)
     arm, preset = _design(spec, ctx, changes)

@@ -21,6 +21,7 @@ from tendonplan.plan.coverage import (
     footprint_centre,
     jacket_grid,
 )
+from tendonplan.plan.design_coverage import jacket_share
 from tendonplan.plan.targets import ViewpointParams, point_on, scene_viewpoints, viewpoints
 from tendonplan.scene.cables import Cable, CableJoint, segment_distance
 from tendonplan.scene.tunnel import build_scene
@@ -177,6 +178,7 @@ def test_covered_cells_are_the_cells_coverage_calls_covered() -> None:
             assert np.array_equal(mask[cid].covered, c.covered), cid
             assert np.array_equal(mask[cid].grid.area, c.grid.area)
         assert 0.0 < full.per_cable["L1-A"] < 1.0 and not mask["J"].covered.any()
+        assert jacket_share(mask) == (full.total, full.per_cable)  # the bound's sums, to the last digit
     with pytest.raises(UserInputError, match="no viewpoint 'nope'"):
         covered_cells(cables, vps, ["nope"])
 

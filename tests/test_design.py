@@ -19,7 +19,9 @@ from tendonplan.plan.carrier import CarrierParams
 from tendonplan.plan.coverage import footprint_centre
 from tendonplan.plan.design import (
     ResultStore,
+    Stage,
     StudySpec,
+    _run_stages,
     _run_tasks,
     bound_task,
     each_arm_first,
@@ -243,7 +245,24 @@ def test_a_sampled_study_resumes_from_its_finished_tasks(scene_toml: Path, small
     spec = _spec(scene_toml, sampled, tmp_path)
     varies = [parse_vary("probe_length_m=0.05,0.1")]
     store = ResultStore(tmp_path / "store")
+    calls: list[tuple[str, dict]] = []
+
+    def recording(name: str):
+        real = getattr(design_module, name)
+
+        def run(spec_: StudySpec, changes: dict) -> dict:
+            calls.append((name, changes))
+            return real(spec_, changes)
+        return run
+
+    for name in ("bound_task", "confirm_task"):
+        monkeypatch.setattr(design_module, name, recording(name))
     first = run_study(spec, varies, store=store).data
+    monkeypatch.undo()
+    # The paper arm's confirmation needs no bound: it goes first, then every bound, then the rest.
+    assert calls[0] == ("confirm_task", {})
+    kinds = [name for name, _ in calls[1:]]
+    assert kinds == sorted(kinds) and {"bound_task", "confirm_task"} <= set(kinds)  # bounds, then confirms
     paper = first["paper_arm"]
     assert 0.0 < paper["confirmed"] <= paper["bound_sampled"] <= 1.0
     full = len(scene_viewpoints([c for c in load_scene(scene_toml).cables if c.id == CABLE]))
@@ -271,6 +290,31 @@ def test_bounds_on_a_dask_cluster_equal_the_in_process_ones(scene_toml: Path, sm
         there = _run_tasks("bound", bound_task, spec, changes, client, ResultStore(None), None)
     for a, b in zip(here, there, strict=True):
         assert _timeless(a) == _timeless(b)
+
+
+def test_stages_run_in_the_given_order_once_a_design_and_resume_from_the_store(
+        scene_toml: Path, small_preset: Path, tmp_path: Path) -> None:
+    """run_study starts the paper arm's confirmation before the bounds: _run_stages runs the
+    stages' tasks in the given order (as a cluster is given them), a design listed twice in a
+    stage once, each stage's results in its own order; a second run takes them all from the store."""
+    spec = _spec(scene_toml, small_preset, tmp_path)
+    ran: list[tuple[str, float | None]] = []
+
+    def task(stage: str):
+        def run(_spec: StudySpec, changes: dict) -> dict:
+            ran.append((stage, changes.get("probe_length_m")))
+            return {"stage": stage, "probe": changes.get("probe_length_m")}
+        return run
+
+    stages = [Stage("confirm", task("confirm"), [{}]),
+              Stage("bound", task("bound"), [{}, {"probe_length_m": 0.1}, {}, {"probe_length_m": 0.1}])]
+    store = ResultStore(tmp_path / "store")
+    out = _run_stages(stages, spec, None, store, None)
+    assert ran == [("confirm", None), ("bound", None), ("bound", 0.1)]
+    assert out == [[{"stage": "confirm", "probe": None}],
+                   [{"stage": "bound", "probe": p} for p in (None, 0.1, None, 0.1)]]
+    ran.clear()
+    assert _run_stages(stages, spec, None, store, None) == out and ran == []
 
 
 def test_each_arms_first_design_goes_first() -> None:

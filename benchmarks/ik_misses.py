@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 from stops import DEFAULT_CABLES, Case, make_case, warm_maps
 
+from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKResult, IKSolver, _batch_verdict, pose_verdict
@@ -254,9 +255,13 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
     rng = np.random.default_rng(args.seed)
-    robot = paper_arm_robot(PaperArmParams.load(args.params) if args.params else None)
     with tempfile.TemporaryDirectory() as tmp:
-        case = make_case(args.length, args.cables, args.preset, args.grid, None, Path(tmp))
+        try:  # a bad --params or --preset: one line naming the file, exit 2
+            robot = paper_arm_robot(PaperArmParams.load(args.params) if args.params else None)
+            case = make_case(args.length, args.cables, args.preset, args.grid, None, Path(tmp))
+        except UserInputError as exc:
+            print(f"ik_misses: {exc}", file=sys.stderr)
+            return 2
         return run(robot, case, args, rng)
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from tendonplan.cli import main as tendonplan
 from tendonplan.config import to_toml
+from tendonplan.plan.reasons_check import describe
 from tendonplan.presets import load_preset
 from tendonplan.scene import build_scene
 
@@ -120,6 +121,10 @@ def report(data: dict, wall: float, workers: int) -> None:
           f"unexplored by the search: {uncovered['unexplored_m2']:.3f}")
     for label, area in sorted(data["uncovered"]["area_by_reason_m2"].items(), key=lambda kv: -kv[1]):
         print(f"  {label}: {area:.3f}")
+    print(f"\nthe binding reason confirmed: {uncovered['binding_confirmed']}; the broad search on each "
+          "reason that is not a proof:")
+    for check in uncovered["reason_checks"]:
+        print(f"  - {describe(check)} ({check['seconds']:.0f} s)")
 
 
 def main() -> None:

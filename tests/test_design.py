@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from tendonplan.plan.design import (
 from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
+from tendonplan.plan.reasons_check import PROOFS
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
 from tendonplan.report.design_figure import pareto_front
@@ -57,6 +59,8 @@ diagnose_stops = 1
 [design]
 map_samples = 60000
 confirm_best = 1
+check_samples = 1
+check_stops = 1
 """
 VARIES = ["probe_length_m=0.05,0.1", "elbow_sheave_radius_m=0,0.03"]
 
@@ -213,6 +217,17 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert uncovered["unexplored_m2"] == pytest.approx(sum(uncovered["area_by_reason_m2"].values())
                                                        - sum(physical.values()), rel=1e-12)
     assert all(v["reason"] or v["category"] for v in uncovered["viewpoints"])
+    # Every uncovered category that is not a proof is checked by the broad search, on a sample.
+    counts = Counter(v["category"] for v in uncovered["viewpoints"] if v["category"])
+    checks = {c["category"]: c for c in uncovered["reason_checks"]}
+    assert checks and set(checks) == set(counts) - set(PROOFS)
+    for category, c in checks.items():
+        assert c["viewpoints"] == counts[category] and c["sampled"] == 1 >= c["answered"]
+        assert c["confirmed"] == (c["answered"] == 0) and len(c["checks"]) == 1
+        assert c["checks"][0]["found_from"] is None or c["checks"][0]["found_by"]
+    binding = uncovered["binding"]
+    expected = True if binding in PROOFS else checks[binding]["confirmed"] if binding in checks else None
+    assert uncovered["binding_confirmed"] is expected
 
 
 def test_the_chosen_files_reproduce_the_confirmation(study, scene_toml: Path, tmp_path: Path) -> None:
@@ -250,19 +265,21 @@ def test_a_sampled_study_resumes_from_its_finished_tasks(scene_toml: Path, small
     def recording(name: str):
         real = getattr(design_module, name)
 
-        def run(spec_: StudySpec, changes: dict) -> dict:
+        def run(spec_: StudySpec, changes: dict, *extra: object) -> dict:
             calls.append((name, changes))
-            return real(spec_, changes)
+            return real(spec_, changes, *extra)
         return run
 
-    for name in ("bound_task", "confirm_task"):
+    for name in ("bound_task", "confirm_task", "check_task"):
         monkeypatch.setattr(design_module, name, recording(name))
     first = run_study(spec, varies, store=store).data
     monkeypatch.undo()
     # The paper arm's confirmation needs no bound: it goes first, then every bound, then the rest.
     assert calls[0] == ("confirm_task", {})
     kinds = [name for name, _ in calls[1:]]
-    assert kinds == sorted(kinds) and {"bound_task", "confirm_task"} <= set(kinds)  # bounds, then confirms
+    # bounds, then confirmations, then the reason checks
+    assert kinds == sorted(kinds, key=["bound_task", "confirm_task", "check_task"].index)
+    assert {"bound_task", "confirm_task", "check_task"} <= set(kinds)
     paper = first["paper_arm"]
     assert 0.0 < paper["confirmed"] <= paper["bound_sampled"] <= 1.0
     full = len(scene_viewpoints([c for c in load_scene(scene_toml).cables if c.id == CABLE]))
@@ -272,8 +289,8 @@ def test_a_sampled_study_resumes_from_its_finished_tasks(scene_toml: Path, small
     def never(*_args: object) -> None:
         raise AssertionError("a finished task ran again")
 
-    monkeypatch.setattr(design_module, "bound_task", never)
-    monkeypatch.setattr(design_module, "confirm_task", never)
+    for name in ("bound_task", "confirm_task", "check_task"):
+        monkeypatch.setattr(design_module, name, never)
     again = run_study(spec, varies, store=store).data
     assert _timeless(again) == _timeless(first)
 
@@ -315,6 +332,18 @@ def test_stages_run_in_the_given_order_once_a_design_and_resume_from_the_store(
                    [{"stage": "bound", "probe": p} for p in (None, 0.1, None, 0.1)]]
     ran.clear()
     assert _run_stages(stages, spec, None, store, None) == out and ran == []
+    # With extras, each task gets its own and is stored under it: same changes, two tasks.
+    seen: list[object] = []
+
+    def with_extra(_spec: StudySpec, changes: dict, extra: object) -> dict:
+        seen.append(extra)
+        return {"extra": extra}
+
+    split = [Stage("check", with_extra, [{}, {}, {}], extras=[["a"], ["b"], ["a"]])]
+    expected = [[{"extra": ["a"]}, {"extra": ["b"]}, {"extra": ["a"]}]]
+    assert _run_stages(split, spec, None, store, None) == expected
+    assert seen == [["a"], ["b"]]
+    assert _run_stages(split, spec, None, store, None)[0][1] == {"extra": ["b"]} and len(seen) == 2
 
 
 def test_each_arms_first_design_goes_first() -> None:

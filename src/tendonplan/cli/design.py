@@ -164,6 +164,16 @@ def _print(data: dict[str, Any], out: Path) -> None:
               f"{100 * data['target_coverage']:.0f}%)")
     for step in data["ablation"]:
         print(f"  ablation: {step['step']}: {100 * step['confirmed']:.1f}%")
-    if data["uncovered"]["binding"]:
-        print(f"the largest uncovered area is: {data['uncovered']['binding']}")
+    _print_uncovered(data["uncovered"])
     print(f"wrote {out / 'design.json'}")
+
+
+def _print_uncovered(uncovered: dict[str, Any]) -> None:
+    from tendonplan.plan.reasons_check import describe
+
+    if uncovered["binding"]:
+        confirmed = {True: "confirmed", False: "NOT confirmed by the broad search",
+                     None: "not checked"}[uncovered["binding_confirmed"]]
+        print(f"the largest uncovered area is: {uncovered['binding']} ({confirmed})")
+    for check in uncovered["reason_checks"]:
+        print(f"  {describe(check)}")

@@ -38,8 +38,6 @@ this process or as Dask tasks; a worker builds the scene and its viewpoints once
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import hashlib
 import json
 import math
@@ -49,28 +47,31 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tendonplan.config import write_text_atomic
 from tendonplan.errors import UserInputError
-from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.coverage import COVERED, OUTSIDE, covered_cells
+from tendonplan.plan.design_check import check_params, check_parts, check_summary, check_task
+from tendonplan.plan.design_context import (
+    StudyContext,
+    StudySpec,
+    design_maps,
+    design_of,
+    study_context,
+)
 from tendonplan.plan.design_coverage import (
     band_areas,
     band_share,
-    grown_footprint,
     jacket_share,
     likely_ids,
     peak_tension_n,
 )
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
-from tendonplan.plan.ik_verdict import angle_limit_deg
-from tendonplan.plan.stop_plan import capability_maps, plan_stops
+from tendonplan.plan.reasons_check import PROOFS, CategoryCheck
+from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
 from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
-from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
-from tendonplan.presets import Preset, load_preset
+from tendonplan.presets import Preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 
 Progress = Callable[[str, int, int], None]
@@ -85,85 +86,20 @@ SCORE_S_PER_PAIR = 1.2e-6
 IK_S_PER_CALL = 0.25
 DIAGNOSIS_S_PER_CALL = 0.55
 STAGE_OVERHEAD_S = 15.0  # the IK's build, the viewpoints, the coverage grid of one stops run
-
-
-@dataclass(frozen=True)
-class StudySpec:
-    """What a design study is, as plain data a worker rebuilds it from."""
-
-    scene: str  # absolute path of scene.toml
-    preset: str  # name or path
-    seed: int
-    arm: PaperArmParams  # the design everything is changed from (the paper arm by default)
-    cables: tuple[str, ...] | None = None
-    cache_dir: str | None = None  # the capability maps' cache (default: the user's cache)
-
-    def key(self) -> str:
-        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:20]
-
-
-@dataclass(frozen=True)
-class _Context:
-    scene: Any
-    preset: Preset
-    cables: list[Any]
-    viewpoints: list[Viewpoint]  # the full density: the bound that ranks designs
-    grown: list[Viewpoint]  # the same, footprints grown by the cone's largest shift
-    sampled: list[Viewpoint]  # the confirmation's rings
-    sampled_grown: list[Viewpoint]
-    bands: dict[str, np.ndarray]  # per cable, the cells inside the sampled rings' nominal footprints
-    viewpoint_params: ViewpointParams
-    inputs: str  # pipeline.inputs_digest: what the preset and the scene's files hold
-
-
-@functools.lru_cache(maxsize=2)
-def _context(spec: StudySpec) -> _Context:
-    """Scene, preset, cables and viewpoints of a study, once per process."""
-    from tendonplan.pipeline import inputs_digest
-    from tendonplan.scene.scene import load_scene
-
-    preset = study_preset(spec)
-    scene = load_scene(spec.scene)
-    cables = list(scene.cables) if spec.cables is None else [c for c in scene.cables if c.id in spec.cables]
-    cone_deg = angle_limit_deg(preset.ik, preset.probe.acceptance_deg)
-    viewpoints = scene_viewpoints(cables)
-    step = preset.design.confirm_axial_step_m
-    vp_params = ViewpointParams(axial_step_m=step) if step > 0 else ViewpointParams()
-    sampled = scene_viewpoints(cables, vp_params) if step > 0 else viewpoints
-    nominal = covered_cells(cables, sampled, [vp.id for vp in sampled])
-    bands = {cid: c.covered for cid, c in nominal.items()}
-    grown = [grown_footprint(vp, cone_deg) for vp in viewpoints]
-    sampled_grown = [grown_footprint(vp, cone_deg) for vp in sampled] if step > 0 else grown
-    return _Context(scene, preset, cables, viewpoints, grown, sampled, sampled_grown, bands, vp_params,
-                    inputs_digest(scene, preset))
-
-
-def study_preset(spec: StudySpec) -> Preset:
-    """The preset with the study's seed and the [design] table's map resolution in [capability]."""
-    preset = load_preset(spec.preset)
-    return dataclasses.replace(
-        preset, ik=dataclasses.replace(preset.ik, library_seed=spec.seed),
-        capability=dataclasses.replace(preset.capability, seed=spec.seed,
-                                       samples=preset.design.map_samples))
-
-
-def _design(spec: StudySpec, ctx: _Context, changes: dict[str, Any]) -> tuple[PaperArmParams, Preset]:
-    arm, carrier = apply_changes(spec.arm, ctx.preset.carrier, changes)
-    return arm, dataclasses.replace(ctx.preset, carrier=carrier)
-
-
-def _maps(robot: Any, preset: Preset, spec: StudySpec) -> dict[float, CapabilityMap]:
-    return capability_maps(robot, preset, cache_dir=None if spec.cache_dir is None else Path(spec.cache_dir))
+# The reason checks: a broad search that finds nothing (benchmarks/ik_misses.py: 3.5 s for about
+# 90 one-start IK runs), for the checkable categories a chosen design typically leaves (5 on the
+# 10 m rect: not diagnosed, the map's, and three of the IK's).
+CHECK_S_PER_PAIR = 3.5
+CHECK_CATEGORIES = 5
 
 
 def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     """One design's coverage bound from its capability maps (module docstring), and its mass."""
     t0 = time.perf_counter()
-    ctx = _context(spec)
-    arm, preset = _design(spec, ctx, changes)
+    ctx = study_context(spec)
+    arm, preset = design_of(spec, ctx, changes)
     robot = paper_arm_robot(arm)
-    maps = _maps(robot, preset, spec)
+    maps = design_maps(robot, preset, spec)
     candidates = candidate_stops(ctx.scene, preset.carrier)
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
@@ -190,8 +126,8 @@ def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
 def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     """One design's coverage confirmed by the stops stage, its stops, peak tension and reasons."""
     t0 = time.perf_counter()
-    ctx = _context(spec)
-    arm, preset = _design(spec, ctx, changes)
+    ctx = study_context(spec)
+    arm, preset = design_of(spec, ctx, changes)
     robot = paper_arm_robot(arm)
     cache = None if spec.cache_dir is None else Path(spec.cache_dir)
     plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, viewpoint_params=ctx.viewpoint_params,
@@ -235,11 +171,12 @@ class ResultStore:
             write_text_atomic(path, json.dumps(data))
 
 
-def _task_key(stage: str, spec: StudySpec, changes: dict[str, Any]) -> str:
+def _task_key(stage: str, spec: StudySpec, changes: dict[str, Any], extra: Any = None) -> str:
     """A task's name in the store: its stage, the study (and what its files hold, so a result of an
-    edited preset or scene is not taken for the new one's) and the design's changes."""
-    text = json.dumps([stage, spec.key(), _context(spec).inputs,
-                       sorted((k, repr(v)) for k, v in changes.items())])
+    edited preset or scene is not taken for the new one's), the design's changes and the task's
+    extra argument."""
+    parts = [stage, spec.key(), study_context(spec).inputs, sorted((k, repr(v)) for k, v in changes.items())]
+    text = json.dumps(parts + ([] if extra is None else [repr(extra)]))
     return f"{stage}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
 
 
@@ -249,12 +186,17 @@ Task = Callable[[StudySpec, dict[str, Any]], dict[str, Any]]
 @dataclass(frozen=True)
 class Stage:
     """Tasks of one kind for a list of designs' changes: `name` keys the store, `label` (default:
-    the name) is what progress reports."""
+    the name) is what progress reports. With `extras`, task i is `task(spec, changes[i],
+    extras[i])` (e.g. the viewpoints a reason check searches)."""
 
     name: str
-    task: Task
+    task: Callable[..., dict[str, Any]]
     changes: list[dict[str, Any]]
     label: str = ""
+    extras: list[Any] | None = None
+
+    def args(self, i: int) -> tuple[Any, ...]:
+        return (self.changes[i],) if self.extras is None else (self.changes[i], self.extras[i])
 
 
 def _run_tasks(stage: str, task: Task, spec: StudySpec, changes: list[dict[str, Any]], client: Any,
@@ -269,8 +211,8 @@ def _run_stages(stages: list[Stage], spec: StudySpec, client: Any, store: Result
     process or on the cluster, every stage's tasks submitted together, so that a long task of one
     stage fills the workers another leaves idle. The stages go in the given order (put the long
     tasks first), each stage's tasks in `each_arm_first` order."""
-    carrier = _context(spec).preset.carrier
-    keys = [[_task_key(st.name, spec, c) for c in st.changes] for st in stages]
+    carrier = study_context(spec).preset.carrier
+    keys = [[_task_key(st.name, spec, *st.args(i)) for i in range(len(st.changes))] for st in stages]
     results: list[dict[str, dict[str, Any]]] = [{} for _ in stages]
     todo: list[tuple[int, int]] = []  # (stage, index of its first design with that key)
     for s, (st, stage_keys) in enumerate(zip(stages, keys, strict=True)):
@@ -291,11 +233,11 @@ def _run_stages(stages: list[Stage], spec: StudySpec, client: Any, store: Result
 
     if client is None:
         for s, i in todo:
-            finished(s, i, stages[s].task(spec, stages[s].changes[i]))
+            finished(s, i, stages[s].task(spec, *stages[s].args(i)))
     else:
         from distributed import as_completed
 
-        futures = {client.submit(stages[s].task, spec, stages[s].changes[i], pure=False): (s, i)
+        futures = {client.submit(stages[s].task, spec, *stages[s].args(i), pure=False): (s, i)
                    for s, i in todo}
         for future in as_completed(futures):
             finished(*futures[future], future.result())
@@ -315,7 +257,7 @@ def each_arm_first(todo: list[int], arms: list[str]) -> list[int]:
 def estimate_s(spec: StudySpec, designs: int, confirms: int, workers: int) -> tuple[float, str]:
     """How long a study would take at most (s), and how the number comes about (every map built,
     every confirmation using its whole IK budget)."""
-    ctx = _context(spec)
+    ctx = study_context(spec)
     preset = ctx.preset
     tilts = len(preset.carrier.tilts_rad)
     candidates = len(candidate_stops(ctx.scene, preset.carrier))
@@ -324,14 +266,16 @@ def estimate_s(spec: StudySpec, designs: int, confirms: int, workers: int) -> tu
     stops = preset.stops
     confirm = (STAGE_OVERHEAD_S + stops.max_ik_calls * IK_S_PER_CALL
                + stops.max_diagnoses * stops.diagnose_stops * DIAGNOSIS_S_PER_CALL)
-    total = (designs * bound + confirms * confirm) / max(1, workers)
+    checks = (preset.design.check_samples * CHECK_CATEGORIES * preset.design.check_stops
+              * CHECK_S_PER_PAIR)
+    total = (designs * bound + confirms * confirm + checks) / max(1, workers)
     how = (f"{designs} bounds × {bound:.0f} s ({tilts} maps of {preset.capability.samples} samples, "
            f"{pairs} pairs) + {confirms} confirmations × up to {confirm:.0f} s (max_ik_calls "
-           f"{stops.max_ik_calls}), on {workers} worker(s)")
+           f"{stops.max_ik_calls}) + reason checks {checks:.0f} s, on {workers} worker(s)")
     return total, how
 
 
-def _viewpoints_in_reach(ctx: _Context) -> int:
+def _viewpoints_in_reach(ctx: StudyContext) -> int:
     """Viewpoints within the paper arm's reach of a stop, on average: the tunnel's cables within a
     reach-long stretch of corridor."""
     length = max(1e-9, float(ctx.scene.corridor.length_m))
@@ -355,7 +299,7 @@ def run_study(spec: StudySpec, varies: list[Vary], *, workers: int = 1, client: 
     """Screen every design by its bound, confirm the paper arm and the best bounds, choose, ablate."""
     t0 = time.perf_counter()
     store = store or ResultStore(None)
-    ctx = _context(spec)
+    ctx = study_context(spec)
     params = ctx.preset.design
     paper = Design(spec.arm, ctx.preset.carrier, {})
     designs = design_grid(spec.arm, ctx.preset.carrier, varies)
@@ -386,13 +330,16 @@ def run_study(spec: StudySpec, varies: list[Vary], *, workers: int = 1, client: 
     ablation = _ablation(spec, designs[chosen], paper_confirm, by_design[chosen], client, store,
                          progress) if chosen is not None and params.ablation else []
     rows = [_row(d, bounds[i], by_design.get(i), sizes[i]) for i, d in enumerate(designs)]
+    final = by_design[chosen] if chosen is not None else paper_confirm
+    checks = _check_reasons(spec, designs[chosen].changes if chosen is not None else {}, final, client,
+                            store, progress)
     data = {
         "varies": [v.to_json() for v in varies], "designs": rows, "chosen": chosen,
         "paper_arm": _row(paper, paper_bound, paper_confirm, 0.0),
         "target_coverage": params.target_coverage,
         "reached_target": chosen is not None and by_design[chosen]["confirmed"] >= params.target_coverage,
         "ablation": ablation,
-        "uncovered": _uncovered(by_design[chosen] if chosen is not None else paper_confirm),
+        "uncovered": _uncovered(final, checks),
         "estimate_s": need_s, "seconds": time.perf_counter() - t0,
     }
     return StudyResult(data, designs[chosen] if chosen is not None else None, paper, ctx.preset)
@@ -447,12 +394,27 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
     }
 
 
-def _uncovered(confirm: dict[str, Any]) -> dict[str, Any]:
+def _check_reasons(spec: StudySpec, changes: dict[str, Any], confirm: dict[str, Any], client: Any,
+                   store: ResultStore, progress: Progress | None) -> list[CategoryCheck]:
+    """The broad search on a sample of each uncovered category that is not a proof
+    (plan/design_check.py); none with `[design] check_samples = 0`."""
+    categories = {v["id"]: v["category"] for v in confirm["unreached"]}
+    sample, parts = check_parts(categories, check_params(study_context(spec).preset, spec.seed))
+    stage = Stage("check", check_task, [changes] * len(parts), "reason checks", parts)
+    return check_summary(categories, sample, _run_stages([stage], spec, client, store, progress)[0])
+
+
+def _uncovered(confirm: dict[str, Any], checks: list[CategoryCheck]) -> dict[str, Any]:
     """The chosen design's uncovered jacket inside the confirmation's bands: area by reason, the
-    one that binds (module docstring), the area the search left unexplored, every viewpoint."""
+    one that binds (module docstring) and whether it is confirmed (a proof, or a category whose
+    sample the broad search never answered; None when it was not checked), the area the search
+    left unexplored, the reason checks, every viewpoint."""
     areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
     physical = {k: v for k, v in areas.items() if k not in SEARCH_LABELS}
     binding = max(physical, key=physical.get) if physical else None
-    return {"area_by_reason_m2": areas, "binding": binding,
+    by_category = {c.category: c for c in checks}
+    confirmed = (True if binding in PROOFS else by_category[binding].confirmed if binding in by_category
+                 else None)
+    return {"area_by_reason_m2": areas, "binding": binding, "binding_confirmed": confirmed,
             "unexplored_m2": sum(v for k, v in areas.items() if k in SEARCH_LABELS),
-            "viewpoints": confirm["unreached"]}
+            "reason_checks": [c.to_json() for c in checks], "viewpoints": confirm["unreached"]}

@@ -45,6 +45,8 @@ class DesignParams(Checked):
     "sampled rings"). confirm_best: designs beside the paper arm confirmed
     by the stops stage, the best bounds first. target_coverage: the confirmed coverage a chosen
     design should reach. budget_s: a sweep estimated to take longer is refused before it starts.
+    check_samples, check_stops: the chosen design's uncovered reasons checked by the broad search
+    (plan/reasons_check.py): viewpoints per category, candidate stops per viewpoint (0: no check).
     """
 
     map_samples: int = checked(200_000, integer, ge(1000), le(100_000_000))
@@ -55,6 +57,8 @@ class DesignParams(Checked):
     target_coverage: float = checked(0.95, gt(0.0), le(1.0))
     budget_s: float = checked(600.0, gt(0.0), le(1e7))
     ablation: bool = True
+    check_samples: int = checked(6, integer, ge(0), le(1000))
+    check_stops: int = checked(2, integer, ge(1), le(100))
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 its wall time beside a naive sweep's, the paper arm's confirmed coverage beside the chosen design's.
 
     .venv/bin/python benchmarks/design.py [--length 10] [--cables ID,...] [--workers 2]
-        [--preset design] [--vary NAME=SPEC ...] [--budget-s 1200] [--final-ik-calls N]
+        [--preset design] [--vary NAME=SPEC ...] [--budget-s 1200] [--final-ik-calls N] [--keep DIR]
 
 It runs `tendonplan design` (the CLI's default sweep unless --vary is given) on N local Dask
 workers and prints:
@@ -137,9 +137,11 @@ def main() -> None:
     p.add_argument("--budget-s", type=float, default=1200.0)
     p.add_argument("--final-ik-calls", type=int, default=0,
                    help="confirm the paper arm and the chosen design again with this IK budget")
+    p.add_argument("--keep", type=Path,
+                   help="write the study (design.json, chosen/) here, not to a temporary folder")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
+        work = args.keep or Path(tmp)
         data, wall = run_sweep(args, work)
         report(data, wall, args.workers)
         if args.final_ik_calls and data["chosen"] is not None:

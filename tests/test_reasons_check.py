@@ -6,6 +6,7 @@ sample skips the reasons that are proofs."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -21,10 +22,11 @@ from tendonplan.plan.reasons_check import (
     check_viewpoints,
     sample_to_check,
     summarise,
+    upper95,
 )
 from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.stops import score_pairs
-from tendonplan.plan.stops_reasons import NO_VALID, NOT_DIAGNOSED, OUT_OF_REACH, WRIST_BLOCKED
+from tendonplan.plan.stops_reasons import NO_VALID, NOT_DIAGNOSED, OUT_OF_REACH, WRIST_BLOCKED, ik_label
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import Preset
 from tendonplan.robot import paper_arm_robot
@@ -97,6 +99,15 @@ def test_a_probe_turned_against_its_cable_is_not_answered_after_every_seed(case)
     assert not answer.found and answer.q is None
     seeds = search.seed_sources(reversed_vp, candidates[stops[0]], pair_rng(0, reversed_vp.id, stops[0]))
     assert answer.starts == sum(len(s) for s in seeds.values()) > SMALL.library
+    # As a reason check: unanswered, with the verdict the stage's own IK gives at that stop.
+    (check,) = check_viewpoints(search, [reversed_vp], candidates, maps, robot.reach_m, GAP_M,
+                                ReasonCheckParams(samples=1, stops=1))
+    assert check.found_from is None and check.stops == stops
+    arm, world = CollisionWorld.on_carrier(robot, scene, candidates[stops[0]], params=preset.clearance)
+    stage = IKSolver(arm, preset.ik, collision=world).solve(
+        reversed_vp.position, reversed_vp.approach, acceptance_deg=preset.probe.acceptance_deg)
+    assert not stage.solved
+    assert (check.diagnosis, check.reason) == (ik_label(stage), f"{stage.status}: {stage.reason}")
 
 
 def test_the_answers_do_not_depend_on_how_the_viewpoints_are_split(case, reached) -> None:
@@ -133,3 +144,13 @@ def test_the_sample_skips_the_proofs_and_is_seeded() -> None:
         (NO_VALID, 10, 4), (NOT_DIAGNOSED, 3, 3), ("collision with a cable", 1, 1)]
     assert [c.confirmed for c in summary] == [True, False, True]
     assert summary[1].to_json()["answered_share"] == pytest.approx(1 / 3)
+
+
+def test_the_upper_bound_of_a_share_is_the_exact_one_sided_95_percent_bound() -> None:
+    """k = 0 has a closed form, 1 - 0.05^(1/n); k > 0 is where P(X <= k | p) = 0.05."""
+    for n in (1, 6, 20):
+        assert upper95(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
+    p = upper95(2, 10)
+    tail = sum(math.comb(10, j) * p**j * (1 - p) ** (10 - j) for j in range(3))
+    assert tail == pytest.approx(0.05, rel=1e-7)
+    assert upper95(5, 5) == 1.0

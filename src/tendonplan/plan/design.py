@@ -79,17 +79,19 @@ SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE)  # the search's or the samp
 # Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
 # build per sample (one of a design's six tilts, built in one pass: 2.6 s for 6 × 1e5 alone,
 # 1.2e-5 a map built on its own; rounded up for two workers), the map scoring per (stop,
-# viewpoint) pair, an IK call of the selection and a diagnosed one. They turn a sweep into the
-# time it would take, so a too-long one is refused.
+# viewpoint) pair, an IK call of the selection (the default 10 m `stops`: 524 s of IK for 4 013
+# calls; a design confirmation: 77 s for 600 calls and 40 diagnoses) and a diagnosed one. They
+# turn a sweep into the time it would take, so a too-long one is refused.
 MAP_S_PER_SAMPLE = 6e-6
 SCORE_S_PER_PAIR = 1.2e-6
-IK_S_PER_CALL = 0.25
+IK_S_PER_CALL = 0.13
 DIAGNOSIS_S_PER_CALL = 0.55
 STAGE_OVERHEAD_S = 15.0  # the IK's build, the viewpoints, the coverage grid of one stops run
 # The reason checks: a broad search that finds nothing (benchmarks/ik_misses.py: 3.5 s for about
-# 90 one-start IK runs), for the checkable categories a chosen design typically leaves (5 on the
-# 10 m rect: not diagnosed, the map's, and three of the IK's).
-CHECK_S_PER_PAIR = 3.5
+# 90 one-start IK runs; benchmarks/design.py: 223 s for 24 viewpoints from 2 stops each, most
+# unanswered), for the checkable categories a chosen design typically leaves (5 on the 10 m
+# rect: not diagnosed, the map's, and three of the IK's).
+CHECK_S_PER_PAIR = 4.5
 CHECK_CATEGORIES = 5
 
 

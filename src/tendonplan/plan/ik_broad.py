@@ -76,6 +76,8 @@ class BroadSearch:
                  pose: CarrierPose, params: BroadParams | None = None) -> None:
         arm, self.world = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
         self.ik = IKSolver(arm, replace(preset.ik, max_starts=1), collision=self.world)
+        self._stage_args = (robot, scene, preset)
+        self._stage: IKSolver | None = None
         self.maps = maps
         self.force_n = preset.probe.contact_force_n
         self.acceptance_deg = preset.probe.acceptance_deg
@@ -98,8 +100,21 @@ class BroadSearch:
         return answer
 
     def solve(self, vp: Viewpoint, seed: np.ndarray | None, diagnose: bool) -> IKResult:
-        return self.ik.solve(vp.position, vp.approach, -self.force_n * vp.approach, seed=seed,
-                             acceptance_deg=self.acceptance_deg, diagnose=diagnose)
+        return self._solve(self.ik, vp, seed, diagnose)
+
+    def diagnose(self, vp: Viewpoint, pose: CarrierPose) -> IKResult:
+        """The stops stage's own verdict at a stop, with its diagnosis: the preset's IK (its
+        starts), in a world of its own (each solver moves its world to its stop)."""
+        if self._stage is None:
+            robot, scene, preset = self._stage_args
+            arm, world = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
+            self._stage = IKSolver(arm, preset.ik, collision=world)
+        self._stage.set_base(pose)
+        return self._solve(self._stage, vp, None, True)
+
+    def _solve(self, ik: IKSolver, vp: Viewpoint, seed: np.ndarray | None, diagnose: bool) -> IKResult:
+        return ik.solve(vp.position, vp.approach, -self.force_n * vp.approach, seed=seed,
+                        acceptance_deg=self.acceptance_deg, diagnose=diagnose)
 
     def accepted(self, vp: Viewpoint, res: IKResult) -> bool:
         """The IK's "solved" confirmed by the independent re-check (pose verdict + coal)."""

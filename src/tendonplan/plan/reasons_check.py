@@ -18,15 +18,18 @@ largest patches first, so that k/n speaks for the whole category.
 
 from __future__ import annotations
 
+import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.stats import beta
 
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.ik_broad import BroadSearch, pair_rng, stops_to_search
-from tendonplan.plan.stops_reasons import OUT_OF_REACH, REDUNDANT_LABEL, UNASSIGNED, WRIST_BLOCKED
+from tendonplan.plan.stops_reasons import OUT_OF_REACH, REDUNDANT_LABEL, UNASSIGNED, WRIST_BLOCKED, ik_label
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
 
@@ -56,10 +59,13 @@ class ViewpointCheck:
     found_by: str = ""
     starts: int = 0
     seconds: float = 0.0
+    diagnosis: str = ""  # unanswered: the stage IK's verdict at the first stop, as a coverage label
+    reason: str = ""
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "stops": self.stops, "found_from": self.found_from,
-                "found_by": self.found_by, "starts": self.starts, "seconds": self.seconds}
+                "found_by": self.found_by, "starts": self.starts, "seconds": self.seconds,
+                "diagnosis": self.diagnosis, "reason": self.reason}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> ViewpointCheck:
@@ -85,10 +91,19 @@ class CategoryCheck:
 
     def to_json(self) -> dict[str, Any]:
         n, k = len(self.checks), len(self.answered)
+        diagnoses = Counter(c.diagnosis for c in self.checks if c.found_from is None)
         return {"category": self.category, "viewpoints": self.viewpoints, "sampled": n, "answered": k,
-                "answered_share": k / n if n else None, "confirmed": self.confirmed,
+                "answered_share": k / n if n else None,
+                "answered_share_upper95": upper95(k, n) if n else None, "confirmed": self.confirmed,
+                "diagnoses": dict(diagnoses.most_common()),
                 "seconds": sum(c.seconds for c in self.checks),
                 "checks": [c.to_json() for c in self.checks]}
+
+
+def upper95(k: int, n: int) -> float:
+    """The exact (Clopper-Pearson) one-sided 95 % upper bound of a share seen k times in n: what
+    a sample of n can rule out (0 of 6 still allows 39 %)."""
+    return 1.0 if k >= n else float(beta.ppf(0.95, k + 1, n - k))
 
 
 def sample_to_check(categories: Mapping[str, str], params: ReasonCheckParams) -> dict[str, list[str]]:
@@ -108,18 +123,30 @@ def check_viewpoints(search: BroadSearch, viewpoints: Sequence[Viewpoint], candi
                      params: ReasonCheckParams) -> list[ViewpointCheck]:
     """The broad search for each viewpoint from its `params.stops` most promising stops, until
     one answers. Each pair's random seeds depend on the pair alone (`pair_rng`), so the answers
-    are the same however the viewpoints are split between processes."""
+    are the same however the viewpoints are split between processes. A viewpoint none answers
+    gets the stage IK's diagnosis at its first stop: what binds there, for the category's
+    breakdown (a "no valid configuration" of the map is then out of reach, or tension-infeasible,
+    or singular)."""
     out = []
     for vp in viewpoints:
         stops = stops_to_search(vp, candidates, maps, reach_m, search.acceptance_deg, max_gap_m, params.stops)
         check = ViewpointCheck(vp.id, stops)
+        t0 = time.perf_counter()
         for c in stops:
             answer = search.search(vp, candidates[c], pair_rng(params.seed, vp.id, c))
             check.starts += answer.starts
-            check.seconds += answer.seconds
             if answer.found:
                 check.found_from, check.found_by = c, answer.found_by
                 break
+        if check.found_from is None and stops:
+            res = search.diagnose(vp, candidates[stops[0]])
+            if search.accepted(vp, res):  # the stage's own starts did better than the broad ones
+                check.found_from, check.found_by = stops[0], "stage"
+            else:
+                check.diagnosis, check.reason = ik_label(res), f"{res.status}: {res.reason}"
+        elif not stops:
+            check.diagnosis = OUT_OF_REACH
+        check.seconds = time.perf_counter() - t0
         out.append(check)
     return out
 
@@ -140,5 +167,7 @@ def describe(check: Mapping[str, Any]) -> str:
     n, k = check["sampled"], check["answered"]
     verdict = ("confirmed: none answered" if check["confirmed"]
                else f"NOT confirmed: {k} of {n} answered, so about {100 * k / n:.0f} % of it is reachable")
+    bound = f"(at most {100 * check['answered_share_upper95']:.0f} % reachable, 95 % confidence)"
+    why = ", ".join(f"{label} {count}" for label, count in check["diagnoses"].items())
     return (f"{check['category']} ({check['viewpoints']} viewpoints): the broad search tried {n} again, "
-            f"{verdict}")
+            f"{verdict} {bound}" + (f"; the IK's diagnosis of the rest: {why}" if why else ""))

@@ -55,7 +55,8 @@ def collision_label(reason: str) -> str:
     return "self-collision"
 
 
-def _label(res: IKResult) -> str:
+def ik_label(res: IKResult) -> str:
+    """The coverage label of an IK failure: the obstacle class of a collision, or the status."""
     if res.status == "collision":
         return collision_label(res.reason)
     if res.status == "unreachable":
@@ -104,7 +105,7 @@ def _from_ik(o: ViewpointOutcome, v: int, likely: list[tuple[float, int]], sel: 
                     "did not keep (its gain was below min_gain_m2 or max_stops was reached)")
         return
     res, c = min(verdicts, key=lambda rc: _RANK.get(rc[0].status, 9))
-    o.status, o.category = _STATUS.get(res.status, ViewpointStatus.NOT_TRIED), _label(res)
+    o.status, o.category = _STATUS.get(res.status, ViewpointStatus.NOT_TRIED), ik_label(res)
     o.reason = (f"from the {len(verdicts)} best-scoring of {len(likely)} likely candidate stops, "
                 f"closest to success at {_pose_text(sel, c)}: {res.status}: {res.reason}")
 

@@ -121,10 +121,16 @@ def report(data: dict, wall: float, workers: int) -> None:
           f"unexplored by the search: {uncovered['unexplored_m2']:.3f}")
     for label, area in sorted(data["uncovered"]["area_by_reason_m2"].items(), key=lambda kv: -kv[1]):
         print(f"  {label}: {area:.3f}")
-    print(f"\nthe binding reason confirmed: {uncovered['binding_confirmed']}; the broad search on each "
-          "reason that is not a proof:")
+    print("\nthe broad search on each reason that is not a proof:")
     for check in uncovered["reason_checks"]:
         print(f"  - {describe(check)} ({check['seconds']:.0f} s)")
+    print(f"\nthe same area by what binds, estimated from those samples (m²): binding = "
+          f"{uncovered['binding']}; reachable, left by the search: {uncovered['reachable_m2']:.3f}")
+    for label, area in uncovered["area_by_constraint_m2"].items():
+        print(f"  {label}: {area:.3f}")
+    checks_s = sum(c["seconds"] for c in uncovered["reason_checks"])
+    print(f"\nreason checks: {checks_s:.0f} s of work, about {checks_s / workers:.0f} s of the wall time "
+          f"on {workers} workers")
 
 
 def main() -> None:

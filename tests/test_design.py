@@ -31,7 +31,7 @@ from tendonplan.plan.design import (
 from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
-from tendonplan.plan.reasons_check import PROOFS
+from tendonplan.plan.reasons_check import FOUND, PROOFS
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
 from tendonplan.report.design_figure import pareto_front
@@ -209,11 +209,8 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert steps[0]["step"] == "paper arm" and steps[0]["confirmed"] == data["paper_arm"]["confirmed"]
     assert steps[-1]["confirmed"] == chosen["confirmed"]
     uncovered = data["uncovered"]
-    # what binds is the arm's or the scene's, not the search's budget or the viewpoints' sampling
-    physical = {k: v for k, v in uncovered["area_by_reason_m2"].items()
-                if k not in ("not diagnosed", "reachable, no chosen stop",
-                             "outside every viewpoint's footprint")}
-    assert uncovered["binding"] == max(physical, key=physical.get)
+    search = ("not diagnosed", "reachable, no chosen stop", "outside every viewpoint's footprint")
+    physical = {k: v for k, v in uncovered["area_by_reason_m2"].items() if k not in search}
     assert uncovered["unexplored_m2"] == pytest.approx(sum(uncovered["area_by_reason_m2"].values())
                                                        - sum(physical.values()), rel=1e-12)
     assert all(v["reason"] or v["category"] for v in uncovered["viewpoints"])
@@ -225,9 +222,19 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
         assert c["viewpoints"] == counts[category] and c["sampled"] == 1 >= c["answered"]
         assert c["confirmed"] == (c["answered"] == 0) and len(c["checks"]) == 1
         assert c["checks"][0]["found_from"] is None or c["checks"][0]["found_by"]
-    binding = uncovered["binding"]
-    expected = True if binding in PROOFS else checks[binding]["confirmed"] if binding in checks else None
-    assert uncovered["binding_confirmed"] is expected
+    # By constraint: a checked category's area goes whole to its one sample's finding (found, or
+    # the IK's diagnosis), the others' stays; the total is the same, and what binds is the
+    # largest constraint of the arm or the scene, not the search's or the sampling's.
+    expected: Counter[str] = Counter()
+    for category, area in uncovered["area_by_reason_m2"].items():
+        check = checks[category]["checks"][0] if category in checks else None
+        found = check is not None and check["found_from"] is not None
+        label = category if check is None else FOUND if found else check["diagnosis"]
+        expected[label] += area
+    assert uncovered["area_by_constraint_m2"] == pytest.approx(dict(expected), rel=1e-12)
+    arm = {k: v for k, v in expected.items() if k not in (*search, FOUND)}
+    assert uncovered["binding"] == max(arm, key=arm.get)
+    assert uncovered["reachable_m2"] == pytest.approx(expected[FOUND] + expected["reachable, no chosen stop"])
 
 
 def test_the_chosen_files_reproduce_the_confirmation(study, scene_toml: Path, tmp_path: Path) -> None:

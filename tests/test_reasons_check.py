@@ -16,9 +16,11 @@ from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.ik import IKSolver, pose_verdict
 from tendonplan.plan.ik_broad import BroadParams, BroadSearch, pair_rng, stops_to_search
 from tendonplan.plan.reasons_check import (
+    FOUND,
     PROOFS,
     ReasonCheckParams,
     ViewpointCheck,
+    area_by_constraint,
     check_viewpoints,
     sample_to_check,
     summarise,
@@ -144,6 +146,15 @@ def test_the_sample_skips_the_proofs_and_is_seeded() -> None:
         (NO_VALID, 10, 4), (NOT_DIAGNOSED, 3, 3), ("collision with a cable", 1, 1)]
     assert [c.confirmed for c in summary] == [True, False, True]
     assert summary[1].to_json()["answered_share"] == pytest.approx(1 / 3)
+    for c in summary[0].checks:
+        c.diagnosis = "out of reach (IK)"
+    for c in summary[1].checks[1:]:
+        c.diagnosis = "collision with a cable"
+    areas = {NO_VALID: 1.2, NOT_DIAGNOSED: 0.9, WRIST_BLOCKED: 0.5}  # the cable's check left no diagnosis
+    split = area_by_constraint(areas, summary)
+    assert split == pytest.approx({"out of reach (IK)": 1.2, FOUND: 0.3, "collision with a cable": 0.6,
+                                   WRIST_BLOCKED: 0.5})
+    assert sum(split.values()) == pytest.approx(sum(areas.values()), rel=1e-15)
 
 
 def test_the_upper_bound_of_a_share_is_the_exact_one_sided_95_percent_bound() -> None:

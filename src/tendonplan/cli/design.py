@@ -172,8 +172,7 @@ def _print_uncovered(uncovered: dict[str, Any]) -> None:
     from tendonplan.plan.reasons_check import describe
 
     if uncovered["binding"]:
-        confirmed = {True: "confirmed", False: "NOT confirmed by the broad search",
-                     None: "not checked"}[uncovered["binding_confirmed"]]
-        print(f"the largest uncovered area is: {uncovered['binding']} ({confirmed})")
+        print(f"the largest uncovered area is: {uncovered['binding']} "
+              f"({uncovered['area_by_constraint_m2'][uncovered['binding']]:.3f} m²)")
     for check in uncovered["reason_checks"]:
         print(f"  {describe(check)}")

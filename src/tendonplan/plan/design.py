@@ -30,7 +30,10 @@ whole jacket by the confirmation's stops.
 
 The uncovered patches' reasons say what binds. Two of them are about the search, not the arm: a
 viewpoint the IK budget never reached ("not diagnosed") and one reachable from a stop that was not
-chosen; they are reported as unexplored, and `binding` is the largest of the others.
+chosen; they are reported as unexplored. A reason that is not a proof is then checked on a random
+sample by the broad search (plan/design_check.py): `area_by_constraint_m2` splits each checked
+reason's area in the shares its sample shows (found reachable, or the stage IK's diagnosis there),
+and `binding` is its largest constraint of the arm or the scene.
 
 Tasks are plain data in, plain data out (`bound_task`, `confirm_task`), one per design, run in
 this process or as Dask tasks; a worker builds the scene and its viewpoints once per study.
@@ -67,7 +70,7 @@ from tendonplan.plan.design_coverage import (
     peak_tension_n,
 )
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
-from tendonplan.plan.reasons_check import PROOFS, CategoryCheck
+from tendonplan.plan.reasons_check import FOUND, CategoryCheck, area_by_constraint
 from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
 from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
@@ -408,15 +411,15 @@ def _check_reasons(spec: StudySpec, changes: dict[str, Any], confirm: dict[str, 
 
 def _uncovered(confirm: dict[str, Any], checks: list[CategoryCheck]) -> dict[str, Any]:
     """The chosen design's uncovered jacket inside the confirmation's bands: area by reason, the
-    one that binds (module docstring) and whether it is confirmed (a proof, or a category whose
-    sample the broad search never answered; None when it was not checked), the area the search
-    left unexplored, the reason checks, every viewpoint."""
+    same area by what binds as the reason checks estimate it, the constraint that binds most
+    (module docstring), the area the search (not the arm) left (`reachable_m2`: reached from a
+    stop not chosen, or found by the broad search) or never explored, the checks, every
+    viewpoint."""
     areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
-    physical = {k: v for k, v in areas.items() if k not in SEARCH_LABELS}
-    binding = max(physical, key=physical.get) if physical else None
-    by_category = {c.category: c for c in checks}
-    confirmed = (True if binding in PROOFS else by_category[binding].confirmed if binding in by_category
-                 else None)
-    return {"area_by_reason_m2": areas, "binding": binding, "binding_confirmed": confirmed,
+    constraints = area_by_constraint(areas, checks)
+    physical = {k: v for k, v in constraints.items() if k not in SEARCH_LABELS and k != FOUND}
+    return {"area_by_reason_m2": areas, "area_by_constraint_m2": constraints,
+            "binding": max(physical, key=physical.get) if physical else None,
+            "reachable_m2": constraints.get(FOUND, 0.0) + constraints.get(UNASSIGNED, 0.0),
             "unexplored_m2": sum(v for k, v in areas.items() if k in SEARCH_LABELS),
             "reason_checks": [c.to_json() for c in checks], "viewpoints": confirm["unreached"]}

@@ -34,6 +34,7 @@ from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
 
 PROOFS = (WRIST_BLOCKED, OUT_OF_REACH, UNASSIGNED, REDUNDANT_LABEL)
+FOUND = "reachable (found by the broad search)"
 
 
 @dataclass(frozen=True)
@@ -171,3 +172,20 @@ def describe(check: Mapping[str, Any]) -> str:
     why = ", ".join(f"{label} {count}" for label, count in check["diagnoses"].items())
     return (f"{check['category']} ({check['viewpoints']} viewpoints): the broad search tried {n} again, "
             f"{verdict} {bound}" + (f"; the IK's diagnosis of the rest: {why}" if why else ""))
+
+
+def area_by_constraint(areas: Mapping[str, float], checks: Sequence[CategoryCheck]) -> dict[str, float]:
+    """The uncovered area by what binds, estimated: each checked category's area (m²) split in
+    the shares its random sample shows (answered: FOUND; otherwise the stage IK's diagnosis),
+    every other category's area as it is (a proof, or unchecked). A stratified estimate, one
+    stratum a category, so it adds up to the same total."""
+    by_category = {c.category: c for c in checks}
+    out: Counter[str] = Counter()
+    for category, area in areas.items():
+        check = by_category.get(category)
+        if check is None or not check.checks:
+            out[category] += area
+            continue
+        for c in check.checks:
+            out[FOUND if c.found_from is not None else c.diagnosis or category] += area / len(check.checks)
+    return dict(out.most_common())

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from tendonplan.errors import UserInputError
 from tendonplan.plan.carrier import CarrierParams, candidate_stops, check_tilt, mast_heights
 from tendonplan.plan.coverage import GridParams, coverage
 from tendonplan.plan.ik import pose_verdict
+from tendonplan.plan.reasons_check import PROOFS
 from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import CoverGrid, StopsParams, ViewpointStatus
 from tendonplan.plan.targets import scene_viewpoints
@@ -243,8 +245,32 @@ def test_nothing_reached_is_exit_3_with_the_reason(scene_toml: Path, tmp_path: P
     assert (tmp_path / "out" / "coverage.png").stat().st_size > 0
 
 
+def test_reason_checks_go_into_stops_json_and_split_the_uncovered_area(scene_toml: Path, small_preset: Path,
+                                                                      tmp_path: Path, capsys) -> None:
+    """`--check-reasons 1`: every unreached reason that is not a proof has one viewpoint searched
+    again; the uncovered area by what binds adds up to the area by reason."""
+    out = tmp_path / "out"
+    assert main(["stops", str(scene_toml), "-o", str(out), "--preset", str(small_preset), "--cables", CABLE,
+                 "--check-reasons", "1", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    data = json.loads((out / "stops.json").read_text())
+    unreached = Counter(v["category"] for v in data["viewpoints"]
+                        if v["status"] != "reached" and v["category"])
+    checks = data["reason_checks"]
+    assert checks == summary["reason_checks"]
+    assert {c["category"] for c in checks} == set(unreached) - set(PROOFS) != set()
+    for c in checks:
+        assert c["sampled"] == 1 and c["viewpoints"] == unreached[c["category"]]
+        (check,) = c["checks"]
+        assert (check["found_from"] is None) == bool(check["diagnosis"])
+    areas = data["coverage"]["area_by_reason_m2"]
+    split = data["coverage"]["area_by_constraint_m2"]
+    assert sum(split.values()) == pytest.approx(sum(v for k, v in areas.items() if k != "covered"), rel=1e-12)
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--cables", "X-9"], "--cables: no cable 'X-9'"),
+    (["--check-reasons", "-1"], "--check-reasons: must be >= 0"),
     (["--preset", "nosuch"], "unknown preset 'nosuch'"),
     (["--seed", "-1"], "seed"),
     (["--max-ik-calls", "0"], "max-ik-calls"),

@@ -50,6 +50,11 @@ def positive_int(text: str) -> int:
     return _bounded_int(text, 1)
 
 
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _bounded_int(text, 0)
+
+
 def seed_int(text: str) -> int:
     """argparse type: a random seed, 0 ≤ seed < 2**63 (numpy's generators take no negative seed)."""
     value = _bounded_int(text, 0)

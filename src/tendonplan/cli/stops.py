@@ -12,6 +12,7 @@ from tendonplan.cli.common import (
     add_robot_arguments,
     builtin_scene,
     load_robot,
+    nonnegative_int,
     positive_int,
     print_json,
     robot_record,
@@ -52,6 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "preset's [capability] seed); the same seed gives the same plan")
     p.add_argument("--max-ik-calls", type=positive_int, metavar="N",
                    help="the selection's IK budget (default: the preset's [stops] max_ik_calls)")
+    p.add_argument("--check-reasons", type=nonnegative_int, metavar="N",
+                   help="search N unreached viewpoints of every reason that is not a proof again with the "
+                        "broad search (many IK starts from several seed sources, plan/ik_broad.py), and "
+                        "estimate the uncovered area by what binds from them (default: the preset's "
+                        "[stops] check_samples; 0: none)")
     p.add_argument("--json", action="store_true", help="print the summary (the top of stops.json)")
     p.set_defaults(func=cmd_stops)
 
@@ -69,6 +75,8 @@ def cmd_stops(args: argparse.Namespace) -> int:
     seed = preset.capability.seed if args.seed is None else args.seed
     params = (preset.stops if args.max_ik_calls is None
               else replace(preset.stops, max_ik_calls=args.max_ik_calls))
+    if args.check_reasons is not None:
+        params = replace(params, check_samples=args.check_reasons)
     preset = replace(preset, ik=replace(preset.ik, library_seed=seed),
                      capability=replace(preset.capability, seed=seed))
     robot = load_robot(args)
@@ -123,6 +131,13 @@ def _print(summary: dict[str, Any], plan: Any) -> None:
         print(f"  {cid}: {100 * f:.1f}%")
     print("jacket area by reason (m²): "
           + ", ".join(f"{k} {v:.4f}" for k, v in cov["area_by_reason_m2"].items()))
+    if summary["reason_checks"]:
+        from tendonplan.plan.reasons_check import describe
+
+        for check in summary["reason_checks"]:
+            print(f"  {describe(check)}")
+        print("uncovered area by what binds, estimated from those samples (m²): "
+              + ", ".join(f"{k} {v:.4f}" for k, v in cov["area_by_constraint_m2"].items()))
     print(f"counts: {summary['counts']}")
     for f in summary["files"]:
         print(f"wrote {f}")

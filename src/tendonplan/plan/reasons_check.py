@@ -29,6 +29,7 @@ from scipy.stats import beta
 
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.ik_broad import BroadSearch, pair_rng, stops_to_search
+from tendonplan.plan.stops import Progress, ViewpointOutcome, ViewpointStatus
 from tendonplan.plan.stops_reasons import OUT_OF_REACH, REDUNDANT_LABEL, UNASSIGNED, WRIST_BLOCKED, ik_label
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
@@ -121,7 +122,7 @@ def sample_to_check(categories: Mapping[str, str], params: ReasonCheckParams) ->
 
 def check_viewpoints(search: BroadSearch, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose],
                      maps: Mapping[float, CapabilityMap], reach_m: float, max_gap_m: float,
-                     params: ReasonCheckParams) -> list[ViewpointCheck]:
+                     params: ReasonCheckParams, progress: Progress | None = None) -> list[ViewpointCheck]:
     """The broad search for each viewpoint from its `params.stops` most promising stops, until
     one answers. Each pair's random seeds depend on the pair alone (`pair_rng`), so the answers
     are the same however the viewpoints are split between processes. A viewpoint none answers
@@ -149,7 +150,24 @@ def check_viewpoints(search: BroadSearch, viewpoints: Sequence[Viewpoint], candi
             check.diagnosis = OUT_OF_REACH
         check.seconds = time.perf_counter() - t0
         out.append(check)
+        if progress is not None:
+            progress("reason checks (broad search)", len(out), len(viewpoints))
     return out
+
+
+def check_outcomes(outcomes: Sequence[ViewpointOutcome], search: BroadSearch,
+                   candidates: Sequence[CarrierPose], maps: Mapping[float, CapabilityMap], reach_m: float,
+                   max_gap_m: float, params: ReasonCheckParams,
+                   progress: Progress | None = None) -> list[CategoryCheck]:
+    """The reason checks of a stops plan: its unreached viewpoints' categories sampled, searched
+    again, summarised."""
+    categories = {o.viewpoint.id: o.category for o in outcomes if o.status is not ViewpointStatus.REACHED}
+    sample = sample_to_check(categories, params)
+    by_id = {o.viewpoint.id: o.viewpoint for o in outcomes}
+    ids = [i for group in sample.values() for i in group]
+    checks = check_viewpoints(search, [by_id[i] for i in ids], candidates, maps, reach_m, max_gap_m, params,
+                              progress)
+    return summarise(categories, sample, checks)
 
 
 def summarise(categories: Mapping[str, str], sample: Mapping[str, list[str]],

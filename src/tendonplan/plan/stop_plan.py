@@ -20,8 +20,10 @@ from tendonplan.errors import UserInputError
 from tendonplan.plan.capability import CapabilityMap, CapabilityParams
 from tendonplan.plan.capability_build import ProgressFn
 from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.coverage import Coverage, GridParams, coverage
+from tendonplan.plan.coverage import COVERED, Coverage, GridParams, coverage
 from tendonplan.plan.ik import IKSolver
+from tendonplan.plan.ik_broad import BroadSearch
+from tendonplan.plan.reasons_check import CategoryCheck, ReasonCheckParams, area_by_constraint, check_outcomes
 from tendonplan.plan.stops import (
     CoverGrid,
     Progress,
@@ -44,7 +46,7 @@ from tendonplan.plan.wrist_clearance import check_viewpoints
 from tendonplan.presets import Preset
 from tendonplan.robot.model import Robot
 from tendonplan.scene.cables import Cable
-from tendonplan.scene.collision import CollisionWorld
+from tendonplan.scene.collision import CarrierPose, CollisionWorld
 from tendonplan.scene.scene import Scene, first_point_outside
 
 
@@ -59,6 +61,7 @@ class StopPlan:
     coverage: Coverage
     timings_s: dict[str, float] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
+    reason_checks: list[CategoryCheck] = field(default_factory=list)  # [stops] check_samples > 0
 
     def summary(self) -> dict[str, Any]:
         """The top of stops.json: status, counts, coverage and timings."""
@@ -72,13 +75,20 @@ class StopPlan:
             "viewpoint_count": len(self.outcomes),
             "viewpoints_by_status": dict(sorted(by_status.items())),
             "coverage": self.coverage_json(),
+            "reason_checks": [c.to_json() for c in self.reason_checks],
             "timings": {k: round(v, 3) for k, v in self.timings_s.items()},
             "counts": self.counts,
         }
 
     def coverage_json(self) -> dict[str, Any]:
-        return {"total": self.coverage.total, "per_cable": self.coverage.per_cable,
-                "area_by_reason_m2": self.coverage.area_by_label()}
+        """Coverage per cable and in total, the area by reason and, with reason checks, by what
+        binds as their samples estimate it (plan/reasons_check.py)."""
+        areas = self.coverage.area_by_label()
+        out = {"total": self.coverage.total, "per_cable": self.coverage.per_cable, "area_by_reason_m2": areas}
+        if self.reason_checks:
+            uncovered = {k: v for k, v in areas.items() if k != COVERED}
+            out["area_by_constraint_m2"] = area_by_constraint(uncovered, self.reason_checks)
+        return out
 
     def to_json(self) -> dict[str, Any]:
         return {**self.summary(), "stops": [s.to_json() for s in self.stops],
@@ -164,6 +174,8 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     lap("reasons")
     cov = _coverage(cables, viewpoints, outcomes, grid)
     lap("coverage")
+    checks = _check_reasons(robot, scene, preset, maps, candidates, outcomes, params, progress)
+    lap("reason_checks")
     reached = sum(o.status is ViewpointStatus.REACHED for o in outcomes)
     status = StopsStatus.PLANNED if reached else StopsStatus.NOTHING_REACHED
     reason = "" if reached else (f"no candidate stop of the {len(candidates)} reaches any of the "
@@ -178,7 +190,19 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
                  for what, n in (("tried", tried), ("solved", solved))}, **wrist}
     timings["ik_solving"] = selector.ik_s
     timings["scene_screen"] = selector.screen_s
-    return StopPlan(status, reason, stops, outcomes, cov, timings, counts)
+    return StopPlan(status, reason, stops, outcomes, cov, timings, counts, checks)
+
+
+def _check_reasons(robot: Robot, scene: Scene, preset: Preset, maps: dict[float, CapabilityMap],
+                   candidates: Sequence[CarrierPose], outcomes: Sequence[ViewpointOutcome],
+                   params: StopsParams, progress: Progress | None) -> list[CategoryCheck]:
+    """The broad search on `check_samples` unreached viewpoints of each reason that is not a proof."""
+    if params.check_samples == 0 or not candidates:
+        return []
+    search = BroadSearch(robot, scene, preset, maps, candidates[0])
+    check = ReasonCheckParams(params.check_samples, params.check_stops, preset.capability.seed)
+    return check_outcomes(outcomes, search, candidates, maps, robot.reach_m, params.max_sample_gap_m, check,
+                          progress)
 
 
 def _wrist_prefilter(robot: Robot, scene: Scene, viewpoints: Sequence[Viewpoint], pairs: _Pairs,

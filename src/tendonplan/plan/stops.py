@@ -104,6 +104,10 @@ class StopsParams(Checked):
     # pair are checked against the scene at its stop before the IK is; a pair with no free one is
     # left for a second greedy pass (0: no screen, one pass over every likely pair)
     screen_samples: int = checked(32, integer, ge(0), le(10000))
+    # the reason checks (plan/reasons_check.py): unreached viewpoints of each reason that is not a
+    # proof searched again by the broad search, per reason (0: none), each from check_stops stops
+    check_samples: int = checked(0, integer, ge(0), le(10000))
+    check_stops: int = checked(2, integer, ge(1), le(100))
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Capability map: build time and size, scoring throughput, agreement with the IK, and a baseline.
 
     .venv/bin/python benchmarks/capability.py [--samples 100000,300000,1000000] [--tilt-deg 45]
+        [--gaps-m 0.06,0.1] [--tilts-samples 0]
 
 For each sample count: the map's build time, cells and bytes, the scoring throughput on 1e6 poses
 near the workspace, and its agreement with the IK (`IKSolver`, no scene, the same σ and tension
@@ -8,7 +9,8 @@ margins, the robot mounted at the tilt):
 - recall: the share of IK-solved poses the map scores > 0 (must be 100 %),
 - precision: the share of map-positive random poses (uniform in the reach ball, uniform
   directions) that the IK solves.
-The same with the stops stage's sample-gap test on top (`map+gap`, `[stops] max_sample_gap_m`).
+The same with the stops stage's sample-gap test on top (`map+gap`, `[stops] max_sample_gap_m`, or
+each of `--gaps-m`).
 The baseline is a brute-force nearest-sample search: a k-d tree over every valid sample's
 (tip, λ·axis) with λ = voxel / chord(θ + r), a pose positive when its nearest valid sample is
 within √2 voxel in that metric; same samples, same IK poses.
@@ -101,8 +103,12 @@ def main() -> None:
     ap.add_argument("--ik-poses", type=int, default=150)
     ap.add_argument("--precision-poses", type=int, default=100)
     ap.add_argument("--tilts-samples", type=int, default=300_000,
-                    help="samples per map of the six-tilt table")
+                    help="samples per map of the six-tilt table (0: no table)")
+    ap.add_argument("--gaps-m",
+                    help="sample gaps to measure, comma-separated (default: [stops] max_sample_gap_m)")
     args = ap.parse_args()
+    gaps = ([float(g) for g in args.gaps_m.split(",")] if args.gaps_m
+            else [StopsParams().max_sample_gap_m])
     robot = paper_arm_robot()
     tilt = math.radians(args.tilt_deg)
     mounted = robot.with_mount(pin.SE3(rx(tilt), np.zeros(3)))
@@ -138,19 +144,20 @@ def main() -> None:
         precision = solved_share(ik, R, P_rand[picks], D_rand[picks])
         print(f"{'map':<9} {samples:>9} {cmap.build_s:>8.2f} {len(cmap.cells):>8} {mib:>6.1f} "
               f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
-        gap = StopsParams().max_sample_gap_m  # the stops stage's sample-gap test on top
-        gap_score = functools.partial(cmap.score, acceptance_deg=prm.angle_tol_deg, max_gap_m=gap)
-        gap_score(P_many[:10], D_many[:10])  # its k-d tree, once
-        t = time.perf_counter()
-        gap_score(P_many, D_many)
-        rate = len(P_many) / (time.perf_counter() - t) / 1e6
-        recall = float(np.mean(gap_score(P_ik, D_ik)[solved] > 0))
-        pos = gap_score(P_rand, D_rand) > 0
-        picks = np.flatnonzero(pos)[: args.precision_poses]
-        precision = solved_share(ik, R, P_rand[picks], D_rand[picks])
         mib += cmap.valid_poses.nbytes / 2**20
-        print(f"{'map+gap':<9} {samples:>9} {cmap.build_s:>8.2f} {len(cmap.cells):>8} {mib:>6.1f} "
-              f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
+        for gap in gaps:  # the stops stage's sample-gap test on top
+            gap_score = functools.partial(cmap.score, acceptance_deg=prm.angle_tol_deg, max_gap_m=gap)
+            gap_score(P_many[:10], D_many[:10])  # its k-d tree, once
+            t = time.perf_counter()
+            gap_score(P_many, D_many)
+            rate = len(P_many) / (time.perf_counter() - t) / 1e6
+            recall = float(np.mean(gap_score(P_ik, D_ik)[solved] > 0))
+            pos = gap_score(P_rand, D_rand) > 0
+            picks = np.flatnonzero(pos)[: args.precision_poses]
+            precision = solved_share(ik, R, P_rand[picks], D_rand[picks])
+            label = "map+gap" if len(gaps) == 1 else f"gap {100 * gap:g}cm"
+            print(f"{label:<9} {samples:>9} {cmap.build_s:>8.2f} {len(cmap.cells):>8} {mib:>6.1f} "
+                  f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
         base = Baseline(mounted, params, prm, math.radians(prm.angle_tol_deg) + cmap.bins.radius_rad)
         t = time.perf_counter()
         base.positive(P_many, D_many)
@@ -163,7 +170,8 @@ def main() -> None:
         print(f"{'k-d tree':<9} {samples:>9} {base.build_s:>8.2f} {base.tree.n:>8} {mib:>6.1f} "
               f"{rate:>9.2f} {recall:>7.1%} {pos.mean():>7.2%} {precision:>9.1%}", flush=True)
     print(cmap.to_json())
-    tilts_table(robot, prm, CapabilityParams(samples=args.tilts_samples))
+    if args.tilts_samples:
+        tilts_table(robot, prm, CapabilityParams(samples=args.tilts_samples))
 
 
 def tilts_table(robot: Robot, prm: IKParams, params: CapabilityParams) -> None:

@@ -58,8 +58,8 @@ from tendonplan.plan.design_check import check_params, check_parts, check_summar
 from tendonplan.plan.design_context import (
     StudyContext,
     StudySpec,
-    design_maps,
     design_of,
+    design_setup,
     study_context,
 )
 from tendonplan.plan.design_coverage import (
@@ -101,11 +101,8 @@ CHECK_CATEGORIES = 5
 def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     """One design's coverage bound from its capability maps (module docstring), and its mass."""
     t0 = time.perf_counter()
-    ctx = study_context(spec)
-    arm, preset = design_of(spec, ctx, changes)
-    robot = paper_arm_robot(arm)
-    maps = design_maps(robot, preset, spec)
-    candidates = candidate_stops(ctx.scene, preset.carrier)
+    setup = design_setup(spec, changes)
+    ctx, preset, robot, maps, candidates = setup.ctx, setup.preset, setup.robot, setup.maps, setup.candidates
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     # Only the covered cells count for a bound: covered_cells, not coverage and its reasons.

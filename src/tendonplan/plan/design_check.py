@@ -12,8 +12,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from tendonplan.plan.carrier import candidate_stops
-from tendonplan.plan.design_context import StudySpec, design_maps, design_of, study_context
+from tendonplan.plan.design_context import StudySpec, design_setup
 from tendonplan.plan.ik_broad import BroadSearch
 from tendonplan.plan.reasons_check import (
     CategoryCheck,
@@ -24,7 +23,6 @@ from tendonplan.plan.reasons_check import (
     summarise,
 )
 from tendonplan.presets import Preset
-from tendonplan.robot import paper_arm_robot
 
 CHECK_CHUNK = 4  # viewpoints per task: fixed, so a resumed study finds its tasks whatever the workers
 
@@ -36,15 +34,11 @@ def check_params(preset: Preset, seed: int) -> ReasonCheckParams:
 def check_task(spec: StudySpec, changes: dict[str, Any], ids: list[str]) -> dict[str, Any]:
     """The broad search for these viewpoints of the confirmation's rings, for one design."""
     t0 = time.perf_counter()
-    ctx = study_context(spec)
-    arm, preset = design_of(spec, ctx, changes)
-    robot = paper_arm_robot(arm)
-    maps = design_maps(robot, preset, spec)
-    candidates = candidate_stops(ctx.scene, preset.carrier)
-    by_id = {vp.id: vp for vp in ctx.sampled}
-    search = BroadSearch(robot, ctx.scene, preset, maps, candidates[0])
-    checks = check_viewpoints(search, [by_id[i] for i in ids], candidates, maps, robot.reach_m,
-                              preset.stops.max_sample_gap_m, check_params(preset, spec.seed))
+    s = design_setup(spec, changes)
+    by_id = {vp.id: vp for vp in s.ctx.sampled}
+    search = BroadSearch(s.robot, s.ctx.scene, s.preset, s.maps, s.candidates[0])
+    checks = check_viewpoints(search, [by_id[i] for i in ids], s.candidates, s.maps, s.robot.reach_m,
+                              s.preset.stops.max_sample_gap_m, check_params(s.preset, spec.seed))
     return {"checks": [c.to_json() for c in checks], "seconds": time.perf_counter() - t0}
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from tendonplan.plan.capability import CapabilityMap
+from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.coverage import covered_cells
 from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import apply_changes
@@ -24,7 +25,7 @@ from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.presets import Preset, load_preset
-from tendonplan.robot import PaperArmParams
+from tendonplan.robot import PaperArmParams, paper_arm_robot
 
 
 @dataclass(frozen=True)
@@ -95,3 +96,23 @@ def design_of(spec: StudySpec, ctx: StudyContext, changes: dict[str, Any]) -> tu
 
 def design_maps(robot: Any, preset: Preset, spec: StudySpec) -> dict[float, CapabilityMap]:
     return capability_maps(robot, preset, cache_dir=None if spec.cache_dir is None else Path(spec.cache_dir))
+
+
+@dataclass(frozen=True)
+class DesignSetup:
+    """What a bound or a reason check of one design stands on: its preset, robot, capability maps
+    (one per tilt) and candidate stops, with the study's context."""
+
+    ctx: StudyContext
+    preset: Preset
+    robot: Any
+    maps: dict[float, CapabilityMap]
+    candidates: list[Any]
+
+
+def design_setup(spec: StudySpec, changes: dict[str, Any]) -> DesignSetup:
+    ctx = study_context(spec)
+    arm, preset = design_of(spec, ctx, changes)
+    robot = paper_arm_robot(arm)
+    return DesignSetup(ctx, preset, robot, design_maps(robot, preset, spec),
+                       candidate_stops(ctx.scene, preset.carrier))

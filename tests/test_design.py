@@ -209,7 +209,8 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert steps[0]["step"] == "paper arm" and steps[0]["confirmed"] == data["paper_arm"]["confirmed"]
     assert steps[-1]["confirmed"] == chosen["confirmed"]
     uncovered = data["uncovered"]
-    search = ("not diagnosed", "reachable, no chosen stop", "outside every viewpoint's footprint")
+    search = ("not diagnosed", "reachable, no chosen stop", "outside every viewpoint's footprint",
+              "solver failure")
     physical = {k: v for k, v in uncovered["area_by_reason_m2"].items() if k not in search}
     assert uncovered["unexplored_m2"] == pytest.approx(sum(uncovered["area_by_reason_m2"].values())
                                                        - sum(physical.values()), rel=1e-12)

@@ -73,12 +73,13 @@ from tendonplan.plan.design_space import Design, Vary, apply_changes, change_siz
 from tendonplan.plan.reasons_check import FOUND, CategoryCheck, area_by_constraint
 from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
-from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, UNASSIGNED
+from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, SOLVER_FAILURE, UNASSIGNED
 from tendonplan.presets import Preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 
 Progress = Callable[[str, int, int], None]
-SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE)  # the search's or the sampling's, not the arm's
+# the search's or the sampling's, not the arm's
+SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE, SOLVER_FAILURE)
 # Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
 # build per sample (one of a design's six tilts, built in one pass: 2.6 s for 6 × 1e5 alone,
 # 1.2e-5 a map built on its own; rounded up for two workers), the map scoring per (stop,

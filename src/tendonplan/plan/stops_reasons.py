@@ -36,6 +36,7 @@ UNLIKELY = "unlikely (capability map)"
 NOT_DIAGNOSED = "not diagnosed"
 UNASSIGNED = "reachable, no chosen stop"
 WRIST_BLOCKED = "collision: the wrist cannot keep its clearance"
+SOLVER_FAILURE = "solver failure"  # IPOPT gave no usable point: the search's, not the arm's
 INHERIT_M = 0.3
 # Verdicts closest to success first: a collision means limits, σ and tensions could all be met.
 _RANK = {"collision": 0, "tension-infeasible": 1, "singular": 2, "unreachable": 3, "solver-failure": 4}
@@ -61,7 +62,7 @@ def ik_label(res: IKResult) -> str:
         return collision_label(res.reason)
     if res.status == "unreachable":
         return "out of reach (IK)"
-    return res.status if res.status in ("tension-infeasible", "singular") else "solver failure"
+    return res.status if res.status in ("tension-infeasible", "singular") else SOLVER_FAILURE
 
 
 def _likely_by_viewpoint(sel: StopSelector) -> dict[int, list[tuple[float, int]]]:

@@ -13,7 +13,7 @@ import pytest
 
 from tendonplan.plan.capability import CapabilityParams
 from tendonplan.plan.carrier import CarrierParams, candidate_stops
-from tendonplan.plan.ik import IKSolver, pose_verdict
+from tendonplan.plan.ik import IKSolver, _batch_verdict, pose_verdict
 from tendonplan.plan.ik_broad import BroadParams, BroadSearch, pair_rng, stops_to_search
 from tendonplan.plan.reasons_check import (
     FOUND,
@@ -29,9 +29,10 @@ from tendonplan.plan.reasons_check import (
 from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.stops import score_pairs
 from tendonplan.plan.stops_reasons import NO_VALID, NOT_DIAGNOSED, OUT_OF_REACH, WRIST_BLOCKED, ik_label
-from tendonplan.plan.targets import scene_viewpoints
+from tendonplan.plan.targets import Viewpoint, scene_viewpoints
 from tendonplan.presets import Preset
 from tendonplan.robot import paper_arm_robot
+from tendonplan.robot.batch import BatchKinematics
 from tendonplan.scene import CollisionWorld, build_scene, load_scene
 
 CABLE = "L3-C"  # the right rack's top-tier inner cable, reachable from upright stops
@@ -165,3 +166,25 @@ def test_the_upper_bound_of_a_share_is_the_exact_one_sided_95_percent_bound() ->
     tail = sum(math.comb(10, j) * p**j * (1 - p) ** (10 - j) for j in range(3))
     assert tail == pytest.approx(0.05, rel=1e-7)
     assert upper95(5, 5) == 1.0
+
+
+def test_the_broad_search_finds_a_panda_pose_made_from_one_of_its_free_configurations(
+        case, panda, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The robot is data: a Panda at a stop of the same scene, its target the tip pose of a valid,
+    collision-free configuration (so an answer exists); the search finds one, valid on a fresh
+    world by the same independent re-check."""
+    scene, preset, _, _, candidates, _ = case
+    maps = capability_maps(panda, preset, cache_dir=tmp_path_factory.mktemp("panda_maps"))
+    pose = candidates[len(candidates) // 2]
+    search = BroadSearch(panda, scene, preset, maps, pose, SMALL)
+    free = search.valid_free(search.ik.robot.random_q(400, np.random.default_rng(5)))
+    assert len(free)
+    v = _batch_verdict(search.ik.robot, BatchKinematics(search.ik.robot), free[:1])
+    target = Viewpoint("made", 0.0, 0, v.tips[0], v.axes[0], id="made")
+    answer = search.search(target, pose, pair_rng(0, target.id, 0))
+    assert answer.found and answer.q is not None
+    arm, world = CollisionWorld.on_carrier(panda, scene, pose, params=preset.clearance)
+    status, reason = pose_verdict(arm, answer.q, None, target.position, target.approach, np.zeros(3),
+                                  preset.ik, preset.probe.acceptance_deg)
+    assert status == "solved", reason
+    assert not world.collides(answer.q)

@@ -87,6 +87,18 @@ def test_an_answer_of_the_broad_search_is_valid_by_an_independent_recheck(case, 
     assert not world.collides(answer.q)
 
 
+def test_the_stage_verdict_is_rechecked_at_its_own_stop(case, reached) -> None:
+    """After a search at another stop, the stage IK's answer at the reached pair's stop is
+    accepted: the re-check stands where the answer was found, not where the search last was."""
+    scene, preset, robot, maps, candidates, viewpoints = case
+    c, v = reached
+    search = BroadSearch(robot, scene, preset, maps, candidates[0], SMALL)
+    far = max(range(len(candidates)), key=lambda k: abs(candidates[k].x - candidates[c].x))
+    search.search(viewpoints[v], candidates[far], pair_rng(0, viewpoints[v].id, far))
+    res = search.diagnose(viewpoints[v], candidates[c])
+    assert res.solved and search.accepted(viewpoints[v], res)
+
+
 def test_a_probe_turned_against_its_cable_is_not_answered_after_every_seed(case) -> None:
     """The viewpoint with its approach reversed: the probe would point away from the jacket it is
     3 cm from, so its own body would pass through the cable. No seed of any source gives an

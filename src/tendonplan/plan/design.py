@@ -70,7 +70,7 @@ from tendonplan.plan.design_coverage import (
     peak_tension_n,
 )
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
-from tendonplan.plan.reasons_check import FOUND, CategoryCheck, area_by_constraint
+from tendonplan.plan.reasons_check import FOUND, REFUSED, CategoryCheck, area_by_constraint
 from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import ViewpointStatus, score_pairs
 from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, SOLVER_FAILURE, UNASSIGNED
@@ -415,7 +415,7 @@ def _uncovered(confirm: dict[str, Any], checks: list[CategoryCheck]) -> dict[str
     viewpoint."""
     areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
     constraints = area_by_constraint(areas, checks)
-    physical = {k: v for k, v in constraints.items() if k not in SEARCH_LABELS and k != FOUND}
+    physical = {k: v for k, v in constraints.items() if k not in (*SEARCH_LABELS, FOUND, REFUSED)}
     return {"area_by_reason_m2": areas, "area_by_constraint_m2": constraints,
             "binding": max(physical, key=physical.get) if physical else None,
             "reachable_m2": constraints.get(FOUND, 0.0) + constraints.get(UNASSIGNED, 0.0),

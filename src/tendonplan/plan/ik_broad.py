@@ -104,12 +104,14 @@ class BroadSearch:
 
     def diagnose(self, vp: Viewpoint, pose: CarrierPose) -> IKResult:
         """The stops stage's own verdict at a stop, with its diagnosis: the preset's IK (its
-        starts), in a world of its own (each solver moves its world to its stop)."""
+        starts), in a world of its own (each solver moves its world to its stop). The search
+        moves there too, so that `accepted` re-checks the answer at the stop it was found at."""
         if self._stage is None:
             robot, scene, preset = self._stage_args
             arm, world = CollisionWorld.on_carrier(robot, scene, pose, params=preset.clearance)
             self._stage = IKSolver(arm, preset.ik, collision=world)
         self._stage.set_base(pose)
+        self.ik.set_base(pose)
         return self._solve(self._stage, vp, None, True)
 
     def _solve(self, ik: IKSolver, vp: Viewpoint, seed: np.ndarray | None, diagnose: bool) -> IKResult:

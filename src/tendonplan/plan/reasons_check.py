@@ -36,6 +36,7 @@ from tendonplan.scene.collision import CarrierPose
 
 PROOFS = (WRIST_BLOCKED, OUT_OF_REACH, UNASSIGNED, REDUNDANT_LABEL)
 FOUND = "reachable (found by the broad search)"
+REFUSED = "solved by the IK, refused by the re-check"  # a disagreement to look into, not a constraint
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,8 @@ def check_viewpoints(search: BroadSearch, viewpoints: Sequence[Viewpoint], candi
             if search.accepted(vp, res):  # the stage's own starts did better than the broad ones
                 check.found_from, check.found_by = stops[0], "stage"
             else:
-                check.diagnosis, check.reason = ik_label(res), f"{res.status}: {res.reason}"
+                check.diagnosis = REFUSED if res.solved else ik_label(res)
+                check.reason = f"{res.status}: {res.reason}"
         elif not stops:
             check.diagnosis = OUT_OF_REACH
         check.seconds = time.perf_counter() - t0

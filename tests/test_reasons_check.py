@@ -72,7 +72,7 @@ def reached(case):
     pytest.fail("no pair among the 40 best-scored is solved by the stage's IK")
 
 
-def test_an_answer_of_the_broad_search_is_valid_by_an_independent_recheck(case, reached) -> None:
+def test_an_answer_of_the_broad_search_is_valid_on_a_fresh_robot_and_world(case, reached) -> None:
     scene, preset, robot, maps, candidates, viewpoints = case
     c, v = reached
     search = BroadSearch(robot, scene, preset, maps, candidates[-1], SMALL)
@@ -184,7 +184,7 @@ def test_the_broad_search_finds_a_panda_pose_made_from_one_of_its_free_configura
         case, panda, tmp_path_factory: pytest.TempPathFactory) -> None:
     """The robot is data: a Panda at a stop of the same scene, its target the tip pose of a valid,
     collision-free configuration (so an answer exists); the search finds one, valid on a fresh
-    world by the same independent re-check."""
+    world by the same re-check."""
     scene, preset, _, _, candidates, _ = case
     maps = capability_maps(panda, preset, cache_dir=tmp_path_factory.mktemp("panda_maps"))
     pose = candidates[len(candidates) // 2]

@@ -12,9 +12,12 @@ four sources in this order, stopping at the first accepted answer:
   and collision-free ones ranked by their distance to the probe pose (tip metres +
   `DIRECTION_M` per unit of axis chord beyond the cone), IK from the best of them.
 
-An answer counts only when the IK says "solved" and an independent re-check agrees:
-`pose_verdict` (FK, limits, σmin, exact statics under the force) and the collision world's exact
-`collides` (coal).
+An answer counts only when the IK says "solved" and a re-check from the answer alone agrees, with
+the robot and world standing at the stop being searched: `pose_verdict` (FK, limits, σmin, exact
+statics under the force) and the collision world's exact `collides` (coal). These are the IK's
+own verdict functions, not the independent checker of plan/check.py (that one judges exported
+trajectories; an answer here only goes into a report): the re-check guards against a verdict
+read at the wrong stop or from a stale solver state, not against a wrong verdict function.
 """
 
 from __future__ import annotations
@@ -119,7 +122,7 @@ class BroadSearch:
                         acceptance_deg=self.acceptance_deg, diagnose=diagnose)
 
     def accepted(self, vp: Viewpoint, res: IKResult) -> bool:
-        """The IK's "solved" confirmed by the independent re-check (pose verdict + coal)."""
+        """The IK's "solved" confirmed from the answer alone at the search's stop (module docstring)."""
         if not res.solved or res.q is None:
             return False
         status, _ = pose_verdict(self.ik.robot, res.q, None, vp.position, vp.approach,

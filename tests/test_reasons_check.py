@@ -87,6 +87,23 @@ def test_an_answer_of_the_broad_search_is_valid_on_a_fresh_robot_and_world(case,
     assert not world.collides(answer.q)
 
 
+def test_the_stops_searched_first_are_the_ones_the_stage_scores_best(case, reached) -> None:
+    """stops_to_search against the stops stage's own scoring (score_pairs, every candidate): the
+    stops are within reach, the first has the best score with the sample gap, the order follows it."""
+    _, preset, robot, maps, candidates, viewpoints = case
+    _, v = reached
+    vp = viewpoints[v]
+    stops = stops_to_search(vp, candidates, maps, robot.reach_m, preset.probe.acceptance_deg, GAP_M, 3)
+    pairs = score_pairs([vp], candidates, maps, robot.reach_m, preset.probe.acceptance_deg, 0.0,
+                        max_gap_m=GAP_M)
+    score = {c: float(s[0]) if len(s) else 0.0 for c, s in enumerate(pairs.scores)}
+    assert len(stops) == 3
+    for c in stops:
+        assert np.linalg.norm(vp.position - candidates[c].se3().translation) <= robot.reach_m
+    assert score[stops[0]] == max(score.values()) > 0
+    assert [score[c] for c in stops] == sorted((score[c] for c in stops), reverse=True)
+
+
 def test_the_stage_verdict_is_rechecked_at_its_own_stop(case, reached) -> None:
     """After a search at another stop, the stage IK's answer at the reached pair's stop is
     accepted: the re-check stands where the answer was found, not where the search last was."""

@@ -177,16 +177,19 @@ def stops_to_search(vp: Viewpoint, candidates: Sequence[CarrierPose], maps: Mapp
     """The k candidate stops within the arm's reach of a viewpoint where its probe pose looks
     most reachable: the capability map's score as the stops stage ranks pairs (with its
     sample-gap test, `max_gap_m`), then the score without that test, then whether the map holds
-    a valid sample near the pose at all (its witnesses). Ties go to the candidate's order."""
+    a valid sample near the pose at all (its witnesses). Ties go to the candidate's order.
+    The scores are computed for all of a tilt's candidates in one call."""
+    poses = [pose.se3() for pose in candidates]
+    near = [c for c, M in enumerate(poses) if np.linalg.norm(vp.position - M.translation) <= reach_m]
     ranked = []
-    for c, pose in enumerate(candidates):
-        world_T_base = pose.se3()
-        if np.linalg.norm(vp.position - world_T_base.translation) > reach_m:
-            continue
-        R = world_T_base.rotation
-        p, d = R.T @ (vp.position - world_T_base.translation), R.T @ vp.approach
-        cmap = maps[pose.tilt]
-        scores = [float(cmap.score(p[None], d[None], acceptance_deg, gap)[0]) for gap in (max_gap_m, 0.0)]
-        witness = cmap.witness_seeds(p, d, acceptance_deg, k=1)
-        ranked.append((-scores[0], -scores[1], 0 if len(witness) else 1, c))
+    for tilt in sorted({candidates[c].tilt for c in near}):
+        cs = [c for c in near if candidates[c].tilt == tilt]
+        # Row vectors: base = Rᵀ (world - t) is (world - t) @ R.
+        p = np.array([(vp.position - poses[c].translation) @ poses[c].rotation for c in cs])
+        d = np.array([vp.approach @ poses[c].rotation for c in cs])
+        cmap = maps[tilt]
+        gap, plain = (cmap.score(p, d, acceptance_deg, g) for g in (max_gap_m, 0.0))
+        for i, c in enumerate(cs):
+            witness = cmap.witness_seeds(p[i], d[i], acceptance_deg, k=1)
+            ranked.append((-float(gap[i]), -float(plain[i]), 0 if len(witness) else 1, c))
     return [c for *_, c in sorted(ranked)[:k]]

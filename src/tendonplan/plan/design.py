@@ -102,8 +102,8 @@ CHECK_CATEGORIES = 5
 def bound_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     """One design's coverage bound from its capability maps (module docstring), and its mass."""
     t0 = time.perf_counter()
-    setup = design_setup(spec, changes)
-    ctx, preset, robot, maps, candidates = setup.ctx, setup.preset, setup.robot, setup.maps, setup.candidates
+    s = design_setup(spec, changes)
+    ctx, preset, robot, maps, candidates = s.ctx, s.preset, s.robot, s.maps, s.candidates
     pairs = score_pairs(ctx.viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
                         preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
     # Only the covered cells count for a bound: covered_cells, not coverage and its reasons.

@@ -25,7 +25,8 @@ from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.stop_plan import capability_maps
 from tendonplan.plan.targets import Viewpoint, ViewpointParams, scene_viewpoints
 from tendonplan.presets import Preset, load_preset
-from tendonplan.robot import PaperArmParams, paper_arm_robot
+from tendonplan.robot import PaperArmParams, Robot, paper_arm_robot
+from tendonplan.scene.collision import CarrierPose
 
 
 @dataclass(frozen=True)
@@ -105,9 +106,9 @@ class DesignSetup:
 
     ctx: StudyContext
     preset: Preset
-    robot: Any
+    robot: Robot
     maps: dict[float, CapabilityMap]
-    candidates: list[Any]
+    candidates: list[CarrierPose]
 
 
 def design_setup(spec: StudySpec, changes: dict[str, Any]) -> DesignSetup:

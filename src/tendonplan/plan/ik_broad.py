@@ -32,6 +32,7 @@ import numpy as np
 
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.ik import IKResult, IKSolver, _batch_verdict, pose_verdict
+from tendonplan.plan.ik_seeds import _BatchVerdict
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.presets import Preset
 from tendonplan.robot.batch import BatchKinematics
@@ -140,8 +141,8 @@ class BroadSearch:
         random = drawn[rng.permutation(len(drawn))[: prm.random]]
         parents = np.vstack([witness, library[:10]]) if len(witness) else library[:10]
         noise = rng.normal(0.0, prm.perturb_rad, size=(len(parents), prm.perturb_per_seed, parents.shape[1]))
-        near = self.valid_free((parents[:, None, :] + noise).reshape(-1, parents.shape[1]))
-        dense = near[np.argsort(self.pose_distance(near, vp))[: prm.dense]] if len(near) else near
+        near, verdict = self._valid_free((parents[:, None, :] + noise).reshape(-1, parents.shape[1]))
+        dense = near[np.argsort(self._pose_distance(verdict, vp))[: prm.dense]] if len(near) else near
         return {"witness": witness, "library": library, "random": random, "dense": dense}
 
     def base_pose(self, vp: Viewpoint) -> tuple[np.ndarray, np.ndarray]:
@@ -150,17 +151,24 @@ class BroadSearch:
 
     def valid_free(self, Q: np.ndarray) -> np.ndarray:
         """The rows of Q within limits (clipped), non-singular, tension-feasible and collision-free."""
+        return self._valid_free(Q)[0]
+
+    def _valid_free(self, Q: np.ndarray) -> tuple[np.ndarray, _BatchVerdict | None]:
+        """valid_free's rows and their batch verdict (FK tips and axes among it); None when empty."""
         robot, prm = self.ik.robot, self.ik.params
         if not len(Q):
-            return Q
+            return Q, None
         Q = np.clip(Q, robot.lower, robot.upper)
         v = _batch_verdict(robot, BatchKinematics(robot), Q)
-        Q = Q[(v.sigma_min >= prm.sigma_required) & (v.margin_n >= prm.tension_margin_n)]
-        return Q[~self.world.collides_many(Q)] if len(Q) else Q
+        ok = np.flatnonzero((v.sigma_min >= prm.sigma_required) & (v.margin_n >= prm.tension_margin_n))
+        if len(ok):
+            ok = ok[~self.world.collides_many(Q[ok])]
+        return Q[ok], _BatchVerdict(v.sigma_min[ok], v.margin_n[ok], v.tips[ok], v.axes[ok])
 
-    def pose_distance(self, Q: np.ndarray, vp: Viewpoint) -> np.ndarray:
+    def _pose_distance(self, v: _BatchVerdict | None, vp: Viewpoint) -> np.ndarray:
         """Tip metres + DIRECTION_M per unit axis chord beyond the acceptance cone (world frame)."""
-        v = _batch_verdict(self.ik.robot, BatchKinematics(self.ik.robot), Q)
+        if v is None:
+            return np.zeros(0)
         tip = np.linalg.norm(v.tips - vp.position, axis=1)
         angle = np.arccos(np.clip(v.axes @ vp.approach, -1.0, 1.0))
         beyond = np.maximum(0.0, angle - math.radians(self.acceptance_deg))

@@ -32,6 +32,7 @@ from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.reasons_check import FOUND, PROOFS
+from tendonplan.plan.stops_reasons import WRIST_BLOCKED
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
 from tendonplan.report.design_figure import pareto_front
@@ -189,6 +190,13 @@ def test_the_bound_is_never_below_the_confirmed_coverage(study) -> None:
         assert 0.0 <= r["confirmed_total"] <= r["bound"] <= 1.0
         for cable, value in r["confirmed_per_cable"].items():
             assert value <= r["bound_sampled_per_cable"][cable]
+        # The wrist proof's ceiling: every viewpoint it leaves, reached or not, grown by the cone,
+        # so never below what was reached.
+        assert r["confirmed"] <= r["ceiling"] <= 1.0
+    # The whole band when the proof blocks none of the chosen design's viewpoints, less otherwise.
+    chosen = data["designs"][data["chosen"]]
+    blocked = [v for v in data["uncovered"]["viewpoints"] if v["category"] == WRIST_BLOCKED]
+    assert (chosen["ceiling"] < 1.0) if blocked else (chosen["ceiling"] == pytest.approx(1.0, abs=1e-12))
 
 
 def test_design_json_says_what_the_issue_asks(study) -> None:

@@ -47,8 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "then the stops stage (scene-aware IK) confirms the paper arm and the [design] "
             "confirm_best best bounds. The chosen design is the smallest change that reaches the "
             "[design] target_coverage, else the best confirmed; its changes are then confirmed one "
-            "at a time (the ablation). Writes DIR/design.json (every design with its parameters, "
-            "bound, confirmed coverage, stops, mass, peak tension; the chosen one; the paper arm; "
+            "at a time (the ablation). A confirmed design also gets its ceiling: what the "
+            "viewpoints the wrist proof leaves could cover, from any stop (a proof, not a map). "
+            "Writes DIR/design.json (every design with its parameters, "
+            "bound, confirmed coverage, ceiling, stops, mass, peak tension; the chosen one; the paper arm; "
             "the ablation; the chosen design's uncovered jacket area by reason), DIR/pareto.png "
             "and DIR/chosen/ (params.toml, preset.toml, the URDF and routing, for `stops --params "
             "DIR/chosen/params.toml --preset DIR/chosen/preset.toml` and `inspect`). A sweep "
@@ -162,6 +164,9 @@ def _print(data: dict[str, Any], out: Path) -> None:
         verdict = "reaches" if data["reached_target"] else "does not reach"
         print(f"chosen: {c['label']} (confirmed {100 * c['confirmed']:.1f}%, {verdict} the target "
               f"{100 * data['target_coverage']:.0f}%)")
+        if c["ceiling"] is not None:
+            print(f"  ceiling {100 * c['ceiling']:.1f}%: the wrist proof leaves no more to any stop or "
+                  "arm behind this tip body")
     for step in data["ablation"]:
         print(f"  ablation: {step['step']}: {100 * step['confirmed']:.1f}%")
     _print_uncovered(data["uncovered"])

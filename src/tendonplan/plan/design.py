@@ -17,6 +17,11 @@ For every design, two numbers:
 - **confirmed**: the stops stage's coverage (scene-aware IK, selection, reasons), for the paper arm
   and the designs with the best bounds; then the chosen design's changes one at a time (the
   ablation).
+- **ceiling** (confirmed designs, with the wrist prefilter on): the share of the bands that the
+  grown footprints of every viewpoint the wrist proof (plan/wrist_clearance.py) leaves could
+  cover. That proof fixes only the tip body, the scene and the cone, so no carrier stop and no arm
+  behind the same tip body covers more: unlike the bound, it is a proof, not a map's sample. A
+  ceiling under the target says the tip body itself must change.
 
 `bound` is the whole jacket's bound at the viewpoints' full density: it ranks the designs.
 `bound_sampled` and `confirmed` are shares of the **sampled rings' bands**: with
@@ -72,8 +77,8 @@ from tendonplan.plan.design_coverage import (
 from tendonplan.plan.design_space import Design, Vary, apply_changes, change_size, design_grid
 from tendonplan.plan.reasons_check import FOUND, REFUSED, CategoryCheck, area_by_constraint
 from tendonplan.plan.stop_plan import plan_stops
-from tendonplan.plan.stops import ViewpointStatus, score_pairs
-from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, SOLVER_FAILURE, UNASSIGNED
+from tendonplan.plan.stops import ViewpointOutcome, ViewpointStatus, score_pairs
+from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, SOLVER_FAILURE, UNASSIGNED, WRIST_BLOCKED
 from tendonplan.presets import Preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 
@@ -136,14 +141,24 @@ def confirm_task(spec: StudySpec, changes: dict[str, Any]) -> dict[str, Any]:
     plan = plan_stops(robot, ctx.scene, preset, cables=ctx.cables, viewpoint_params=ctx.viewpoint_params,
                       params=preset.stops, capability=preset.capability, cache_dir=cache)
     share, share_per_cable = band_share(plan.coverage.cables, ctx.bands)
+    ceiling = _wrist_ceiling(ctx, plan.outcomes) if preset.stops.wrist_prefilter else None
     unreached = [{"id": o.viewpoint.id, "cable": o.viewpoint.cable, "status": str(o.status),
                   "category": o.category, "reason": o.reason}
                  for o in plan.outcomes if o.status is not ViewpointStatus.REACHED]
     return {"confirmed": share, "confirmed_per_cable": share_per_cable,
             "confirmed_total": plan.coverage.total, "viewpoints": len(ctx.sampled),
+            "ceiling": ceiling,
             "stops": len(plan.stops), "peak_tension_n": peak_tension_n(robot, plan, preset),
             "area_by_reason_m2": band_areas(plan.coverage, ctx.bands), "unreached": unreached,
             "counts": plan.counts, "seconds": time.perf_counter() - t0}
+
+
+def _wrist_ceiling(ctx: StudyContext, outcomes: list[ViewpointOutcome]) -> float:
+    """The bands' share the grown footprints of the viewpoints not proved blocked by the wrist
+    cover (module docstring: ceiling)."""
+    blocked = {o.viewpoint.id for o in outcomes if o.category == WRIST_BLOCKED}
+    left = [vp.id for vp in ctx.sampled if vp.id not in blocked]
+    return band_share(covered_cells(ctx.cables, ctx.sampled_grown, left), ctx.bands)[0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -390,6 +405,7 @@ def _row(design: Design, bound: dict[str, Any], confirm: dict[str, Any] | None,
         "confirmed": None if confirm is None else confirm["confirmed"],
         "confirmed_total": None if confirm is None else confirm["confirmed_total"],
         "confirmed_per_cable": None if confirm is None else confirm["confirmed_per_cable"],
+        "ceiling": None if confirm is None else confirm.get("ceiling"),
         "stops": None if confirm is None else confirm["stops"],
         "mass_kg": bound["mass_kg"], "reach_m": bound["reach_m"],
         "peak_tension_n": None if confirm is None else confirm["peak_tension_n"],

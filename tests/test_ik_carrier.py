@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -166,7 +167,7 @@ def test_more_seeds_start_before_the_library() -> None:
     tension-margin term moves it), where the library's seeds lead elsewhere. The stops stage hands
     its scene-screened samples over this way."""
     arm = paper_arm_robot()
-    ik = IKSolver(arm, PARAMS)
+    ik = IKSolver(arm, dataclasses.replace(PARAMS, projected_starts=0))  # IPOPT's own first start
     others = IKSolver(arm, IKParams(compile=False, library_size=4000, library_seed=1)).library.q
     rng = np.random.default_rng(11)
     closer = 0

@@ -42,6 +42,7 @@ from tendonplan.plan.ik_clearance import OBSTACLES
 from tendonplan.plan.ik_diagnose import diagnose_failure
 from tendonplan.plan.ik_nlp import IKProblem, perpendicular_basis
 from tendonplan.plan.ik_params import IPOPT_OPTIONS, IKParams
+from tendonplan.plan.ik_project import project_tip
 from tendonplan.plan.ik_seeds import SeedLibraries, SeedLibrary, _batch_verdict
 from tendonplan.plan.ik_verdict import (
     MAX_TIP_FORCE_N,
@@ -188,7 +189,9 @@ class IKSolver:
         `force` is the external force on the tip (world, N); `seed` a posture to start from and
         stay close to (e.g. the previous viewpoint's answer); `more_seeds` are tried after it and
         before the closed form and the seed library (e.g. valid, collision-free configurations
-        sampled near the pose). `acceptance_deg` > 0 is the
+        sampled near the pose), and the first `projected_starts` of them before any IPOPT run
+        too, moved onto the target by Newton steps (plan/ik_project.py): the first such pose
+        the re-check accepts is the answer, with no IPOPT start. `acceptance_deg` > 0 is the
         sensor's acceptance cone: the probe axis z need only satisfy dᵀz ≥ cos θ, one inequality
         in place of the two equalities of the exact approach. `diagnose=False` skips the
         diagnosis of a failure (the relaxed solves, most of a failure's cost): the status is then
@@ -208,6 +211,9 @@ class IKSolver:
             return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
                                 f"point of the arm gets farther than {self.robot.reach_m:.4g} m",
                                 None, t0, 0, 0)
+        projected = self._projected(tgt, more_seeds[: self.params.projected_starts])
+        if projected is not None:
+            return self._result("solved", "", projected, t0, 0, 0)
         seeds = self._seeds(tgt, seed, more_seeds)
         given = (seed is not None) + len(more_seeds)
         best: _Check | None = None
@@ -308,6 +314,17 @@ class IKSolver:
         if not seeds:
             seeds.append((lower + upper) / 2.0)
         return seeds
+
+    def _projected(self, tgt: _Target, starts: Sequence[np.ndarray]) -> _Check | None:
+        """The first of `starts` that Newton steps move onto the target into a valid,
+        collision-free pose (plan/ik_project.py), checked like an IPOPT answer; else None."""
+        lower, upper = self._limits(tgt)
+        for q0 in starts:
+            q = project_tip(self.robot, self.robot.check_q(q0, "seed"), tgt.position, lower, upper,
+                            self.params.position_tol_m)
+            if q is not None and self._valid(check := self._check(q, tgt)):
+                return check
+        return None
 
     def _analytic_seeds(self, tgt: _Target) -> list[np.ndarray]:
         """Closed-form candidates, the valid ones first, by tension margin then σmin."""

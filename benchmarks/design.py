@@ -12,7 +12,8 @@ workers and prints:
 2. the naive baseline in the same run: confirming every design with the stops stage instead of
    screening by the bound (designs × this run's mean confirmation time / workers, an estimate from
    the measured confirmations, not a run), and the ratio;
-3. the paper arm's confirmed coverage beside the chosen design's, against the 95 % target;
+3. the paper arm's confirmed coverage beside the chosen design's, against the 95 % target, and each
+   confirmed design's ceiling (what the viewpoints the wrist proof leaves could cover, from any stop);
 4. the ablation (the chosen design's changes one at a time) and the chosen design's uncovered
    jacket area by reason, i.e. which constraint binds for the last patches;
 5. with --final-ik-calls N: the paper arm and the chosen design confirmed again by the stops stage
@@ -98,14 +99,14 @@ def report(data: dict, wall: float, workers: int) -> None:
           f"{confirm_s:.0f} s |")
     print(f"\nratio naive / this run: {naive / wall:.1f}x; goal: >= {GOAL_DESIGNS} designs in <= "
           f"{GOAL_WALL_S:.0f} s: {'met' if len(rows) >= GOAL_DESIGNS and wall <= GOAL_WALL_S else 'not met'}")
-    print("\n| design | bound | bound (sampled rings) | confirmed (sampled rings) | stops | mass (kg) | "
-          "peak tension (N) |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| design | bound | bound (sampled rings) | confirmed (sampled rings) | ceiling (wrist proof) | "
+          "stops | mass (kg) | peak tension (N) |")
+    print("|---|---|---|---|---|---|---|---|")
     best = sorted(rows, key=lambda r: -r["bound"])[:8]
     for r in [paper, *best]:
         peak = "-" if r["peak_tension_n"] is None else f"{r['peak_tension_n']:.0f}"
         print(f"| {r['label']} | {_pct(r['bound'])} | {_pct(r['bound_sampled'])} | {_pct(r['confirmed'])} | "
-              f"{r['stops'] or '-'} | "
+              f"{_pct(r.get('ceiling'))} | {r['stops'] or '-'} | "
               f"{r['mass_kg']:.2f} | {peak} |")
     chosen = rows[data["chosen"]] if data["chosen"] is not None else None
     if chosen is not None:

@@ -306,8 +306,12 @@ def test_dask_workers_route_the_stops_as_this_process_does(job, first_run: Path)
     where = str(scene.resolve())
     spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where)
     plan = json.loads((first_run / "plan.json").read_text())
-    routed = [s["id"] for s in plan["stops"] if s["status"] == "done"][-1:]
+    # A stop whose route aimed no viewpoint a second time: plan.json keeps a re-aimed viewpoint's
+    # new configuration, not the stops stage's, so a route from it would start from other targets.
+    routed = [s["id"] for s in plan["stops"] if s["status"] == "done" and not s["reaimed"]
+              and not any("aimed again" in why for why in s["dropped"].values())][-1:]
     chosen = [s for s in plan["stops"] if s["id"] in routed]
+    assert chosen and len(chosen[0]["viewpoints"]) >= 2  # a route with an order to keep
     # The stops stage's assignment: the stop's visited viewpoints and those its route dropped.
     owner = {vid: s["id"] for s in chosen for vid in [*s["viewpoints"], *s["dropped"]]}
     stops = {"stops": chosen, "viewpoints": [v | {"status": "reached", "stop": owner[v["id"]]}

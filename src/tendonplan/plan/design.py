@@ -20,8 +20,9 @@ For every design, two numbers:
 - **ceiling** (confirmed designs, with the wrist prefilter on): the share of the bands that the
   grown footprints of every viewpoint the wrist proof (plan/wrist_clearance.py) leaves could
   cover. That proof fixes only the tip body, the scene and the cone, so no carrier stop and no arm
-  behind the same tip body covers more: unlike the bound, it is a proof, not a map's sample. A
-  ceiling under the target says the tip body itself must change.
+  behind the same tip body covers more: unlike the bound, it is a proof, not a map's sample. It
+  is loose (a footprint grown by the whole cone is a generous cover), so a ceiling under the
+  target says the tip body itself must change, and one above it says nothing.
 
 `bound` is the whole jacket's bound at the viewpoints' full density: it ranks the designs.
 `bound_sampled` and `confirmed` are shares of the **sampled rings' bands**: with

@@ -23,7 +23,9 @@ diagnosis of a failure (plan/ik_diagnose.py) only changes constraint bounds: rel
 (s free), then the singular-value bound, then solve for the closest reachable pose (with a scene,
 the clearance rows go first: a valid pose without them that collides is the "collision" verdict).
 Every answer is re-checked independently (Pinocchio FK, SVD, the exact statics test, coal against
-the scene) before it is called solved.
+the scene) before it is called solved. Before any IPOPT run, the first given start (the seed)
+is moved onto the target by Newton steps (plan/ik_project.py); if that same re-check accepts it,
+it is the answer and IPOPT does not run.
 """
 
 from __future__ import annotations
@@ -189,9 +191,10 @@ class IKSolver:
         `force` is the external force on the tip (world, N); `seed` a posture to start from and
         stay close to (e.g. the previous viewpoint's answer); `more_seeds` are tried after it and
         before the closed form and the seed library (e.g. valid, collision-free configurations
-        sampled near the pose), and the first `projected_starts` of them before any IPOPT run
-        too, moved onto the target by Newton steps (plan/ik_project.py): the first such pose
-        the re-check accepts is the answer, with no IPOPT start. `acceptance_deg` > 0 is the
+        sampled near the pose). Before any IPOPT run the first `projected_starts` of the given
+        starts (the seed, then `more_seeds`) are moved onto the target by Newton steps
+        (plan/ik_project.py): the first such pose the re-check accepts is the answer, with no
+        IPOPT start (from the seed, the least change from it). `acceptance_deg` > 0 is the
         sensor's acceptance cone: the probe axis z need only satisfy dᵀz ≥ cos θ, one inequality
         in place of the two equalities of the exact approach. `diagnose=False` skips the
         diagnosis of a failure (the relaxed solves, most of a failure's cost): the status is then
@@ -211,7 +214,8 @@ class IKSolver:
             return self._result("unreachable", f"the target is {distance:.4g} m from the arm base; no "
                                 f"point of the arm gets farther than {self.robot.reach_m:.4g} m",
                                 None, t0, 0, 0)
-        projected = self._projected(tgt, more_seeds[: self.params.projected_starts])
+        given_starts = ([] if seed is None else [seed]) + list(more_seeds)
+        projected = self._projected(tgt, given_starts[: self.params.projected_starts])
         if projected is not None:
             return self._result("solved", "", projected, t0, 0, 0)
         seeds = self._seeds(tgt, seed, more_seeds)

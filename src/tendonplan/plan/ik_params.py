@@ -111,9 +111,10 @@ class IKParams(Checked):
     clearance_rounds: int = checked(2, ge(1), le(100))
     # longest piece of a link that gets planes of its own
     section_length_m: float = checked(0.2, *LENGTH)
-    # the first this many of a call's `more_seeds` are moved onto the target by Newton steps and
-    # checked before any IPOPT run (plan/ik_project.py); a pose that passes is the answer (0: off)
-    projected_starts: int = checked(2, integer, ge(0), le(1000))
+    # the first this many of a call's given starts (its seed, then `more_seeds`) are moved onto
+    # the target by Newton steps and checked before any IPOPT run (plan/ik_project.py); a pose
+    # that passes is the answer (0: off)
+    projected_starts: int = checked(1, integer, ge(0), le(1000))
     # further IPOPT options, by name (IPOPT_OPTIONS)
     extra: dict[str, int | float | str] = field(default_factory=dict,
                                                 metadata=rules(options(IPOPT_OPTIONS, "IPOPT option")))

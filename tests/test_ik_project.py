@@ -85,3 +85,35 @@ def test_a_projected_pose_that_collides_is_not_the_answer(scene_toml: Path) -> N
         assert res.starts >= 1 or not res.solved  # never the projected colliding start
         if res.solved:
             assert not fresh.check(res.q).pairs and not np.allclose(res.q, q_bad, atol=1e-9)
+
+
+@pytest.mark.parametrize("failing", ["singular", "tension-infeasible", "cone"])
+def test_a_projected_start_that_fails_the_pose_verdict_is_not_the_answer(failing: str) -> None:
+    """Starts already on their own tip whose pose fails one verdict alone (σmin, tensions, or the
+    probe axis turned 90° from the approach, outside the 15° cone): the projection returns them
+    unchanged, and the IK's pose check must refuse them, with no scene to do it instead."""
+    arm = paper_arm_robot()
+    ik = IKSolver(arm, PARAMS)
+    starts = []
+    for q in arm.random_q(4000, np.random.default_rng(2)):
+        state = arm.state(q)
+        approach = state.probe_axis if failing != "cone" else np.cross(state.probe_axis, [0.0, 0.0, 1.0])
+        if np.linalg.norm(approach) < 0.5:
+            continue
+        status, _ = pose_verdict(arm, q, None, state.tip_position, approach, params=PARAMS,
+                                 acceptance_deg=CONE_DEG)
+        wanted = "unreachable" if failing == "cone" else failing
+        if status == wanted and (failing == "cone" or pose_verdict(
+                arm, q, None, state.tip_position, state.probe_axis, params=PARAMS,
+                acceptance_deg=CONE_DEG)[0] == failing):
+            starts.append((q, state.tip_position, approach))
+        if len(starts) == 3:
+            break
+    assert len(starts) == 3
+    for q, target, approach in starts:
+        assert np.allclose(project_tip(arm, q, target, arm.lower, arm.upper, PARAMS.position_tol_m), q)
+        res = ik.solve(target, approach, more_seeds=[q], acceptance_deg=CONE_DEG)
+        assert res.starts >= 1 or not res.solved  # never the projected start itself
+        if res.solved:
+            assert pose_verdict(arm, res.q, res.tensions, target, approach, params=PARAMS,
+                                acceptance_deg=CONE_DEG)[0] == "solved"

@@ -4,6 +4,7 @@ Dask, the Pareto front and the bad input."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections import Counter
@@ -24,14 +25,17 @@ from tendonplan.plan.design import (
     StudySpec,
     _run_stages,
     _run_tasks,
+    _wrist_ceiling,
     bound_task,
     each_arm_first,
     run_study,
 )
+from tendonplan.plan.design_context import study_context
 from tendonplan.plan.design_coverage import grown_footprint
 from tendonplan.plan.design_space import Design, apply_changes, change_size, design_grid, parse_vary
 from tendonplan.plan.ik_verdict import angle_limit_deg
 from tendonplan.plan.reasons_check import FOUND, PROOFS
+from tendonplan.plan.stops import ViewpointOutcome, ViewpointStatus
 from tendonplan.plan.stops_reasons import WRIST_BLOCKED
 from tendonplan.plan.targets import scene_viewpoints
 from tendonplan.presets import load_preset
@@ -150,6 +154,24 @@ def test_grown_footprints_hold_every_tilted_foot(scene_toml: Path, rng: np.rando
             s, phi = footprint_centre(vp, math.cos(tilt) * vp.approach + math.sin(tilt) * u)
             dphi = (phi - phi0 + math.pi) % (2 * math.pi) - math.pi
             assert math.hypot(s - s0, vp.footprint.jacket_radius_m * dphi) <= extra
+
+
+def test_the_ceiling_is_zero_when_the_wrist_proof_blocks_every_ring(scene_toml: Path, tmp_path: Path) -> None:
+    """The ceiling on outcomes made by hand: nothing blocked leaves the whole band (1), blocking
+    more of the confirmation's ring viewpoints never raises it, and blocking all of them leaves 0
+    (a ceiling counted over other viewpoints than the rings' would not). The `design` preset's
+    rings, 1 m apart."""
+    ctx = study_context(_spec(scene_toml, Path("design"), tmp_path))
+    rings = ctx.sampled
+    assert len(rings) < len(ctx.viewpoints)  # the rings are a sample of the full density
+    ceilings = []
+    for k in np.linspace(0, len(rings), 6).round().astype(int):
+        blocked = rings[:k]
+        outcomes = [ViewpointOutcome(vp, ViewpointStatus.COLLISION, category=WRIST_BLOCKED) for vp in blocked]
+        ceilings.append(_wrist_ceiling(ctx, outcomes))
+    assert ceilings[0] == pytest.approx(1.0, abs=1e-12) and ceilings[-1] == 0.0
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(ceilings))
+    assert any(0.0 < c < 1.0 for c in ceilings)
 
 
 def test_pareto_front_keeps_the_undominated() -> None:

@@ -13,11 +13,11 @@ Issue 10, item 5: "a failure verdict is only as good as the search behind it". W
    `diagnose=True` as in the reasons stage) until `--pairs` of them have failed as unreachable,
    collision, singular or tension-infeasible.
 2. The broad search (`tendonplan.plan.ik_broad.BroadSearch`, the one the design study's reason
-   checks use), per failed pair from the same stop: the same NLP, preset, cone and force, one
-   IPOPT start per seed, seeds from the capability map's witnesses (`--witness`), the IK's seed
-   library (`--library`), uniform valid draws (`--random`) and perturbations of the first two
-   (`--dense`), stopping at the first answer that a re-check from the answer alone accepts
-   (`pose_verdict` and `CollisionWorld.collides`).
+   checks use), per failed pair from the same stop: the same NLP, preset, cone and force, per
+   seed the IK's Newton projection then one IPOPT start, seeds from the capability map's
+   witnesses (`--witness`), the IK's seed library (`--library`), uniform valid draws
+   (`--random`) and perturbations of the first two (`--dense`), stopping at the first answer
+   that a re-check from the answer alone accepts (`pose_verdict` and `CollisionWorld.collides`).
 3. The share of failed pairs the broad search answers, per verdict class (goal < 1 %), the mean
    time of the stage's verdict and of the broad search, and which seed source found each miss.
    A collision verdict whose target itself leaves the probe's end within the clearance of the

@@ -2,8 +2,9 @@
 a failure verdict (issue 10, item 5: "a failure verdict is only as good as the search behind it").
 
 The same NLP, preset, acceptance cone and contact force as the stage, but one start per call
-(`max_starts = 1`: every seed is one IPOPT start with its clearance rounds), from the seeds of
-four sources in this order, stopping at the first accepted answer:
+(`max_starts = 1`: every seed is the IK's Newton projection of it, plan/ik_project.py, then, if
+the IK's check refuses that, one IPOPT start with its clearance rounds), from the seeds of four
+sources in this order, stopping at the first accepted answer:
 
 - witness: the capability map's valid samples near the probe pose (`witness_seeds`);
 - library: the nearest samples of the IK's own seed library (the stage uses a handful);

@@ -29,10 +29,10 @@ from itertools import pairwise
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from tendonplan.plan.barriers import side_box
 from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
+from tendonplan.plan.ik_project import tip_steps
 from tendonplan.plan.motion import MotionPlanner
 from tendonplan.plan.timing import PathTimer
 from tendonplan.presets import Preset
@@ -51,9 +51,7 @@ class RouteStatus(StrEnum):
 
 MAX_STARTS = 8  # nearest-neighbour starts, spread over the viewpoints
 RETREAT_STEP_M = 0.01  # a retreat's waypoints: one per centimetre of tip travel
-RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint
-RETREAT_DAMPING = 1e-8  # λ² of the position task's damped least squares (m²)
-RETREAT_ORIENTATION_DAMPING = 1e-3  # λ² of the orientation task's, in the position's null space (rad²)
+RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint (plan/ik_project.py `tip_steps`)
 RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
 REAIM_SEEDS = 3  # the route's configurations, nearest the dropped viewpoint's tip, a re-aim starts from
@@ -151,7 +149,7 @@ def retreat(planner: MotionPlanner, q: np.ndarray, distance_m: float) -> list[np
     here = np.asarray(q, float)
     for k in range(1, round(distance_m / RETREAT_STEP_M) + 1):
         target = start.translation - k * RETREAT_STEP_M * start.rotation[:, 2]
-        nxt = _retreat_step(arm, here, target, start.rotation)
+        nxt = tip_steps(arm, here, target, start.rotation, arm.lower, arm.upper, RETREAT_ITERATIONS)
         if (np.linalg.norm(arm.tip_position(nxt) - target) > RETREAT_TOL_M
                 or not checker.segment_valid(here, nxt)):
             break
@@ -160,39 +158,6 @@ def retreat(planner: MotionPlanner, q: np.ndarray, distance_m: float) -> list[np
     if len(out) > 1 and checker.segment_valid(np.asarray(q, float), out[-1]):
         return out[-1:]
     return out
-
-
-def _retreat_step(arm: Robot, q: np.ndarray, target: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """q moved so that the tip reaches `target` with its orientation kept near `rotation`: the
-    position first, by damped least squares on the tip's position Jacobian, the orientation in
-    that task's null space, and a coordinate that would leave its limits held where it is.
-    IK answers sit on joint limits, where holding the orientation exactly would need them to
-    move out: at the demo job's third stop, 2 of its 4 viewpoints could not back out 1 cm so,
-    and with both tasks weighted in one least squares the tip missed the line by 4 mm."""
-    n = arm.nq
-    for _ in range(RETREAT_ITERATIONS):
-        state = arm.state(q)
-        tip = state.world_T_tip
-        e_p, e_o = target - tip.translation, pin.log3(rotation @ tip.rotation.T)
-        J = state.tip_jacobian()
-        free = np.ones(n, bool)
-        dq = np.zeros(n)
-        for _ in range(n):  # hold the coordinates the step would push out of their limits
-            Jp, Jo = J[:3, free], J[3:, free]
-            Jp_pinv = Jp.T @ np.linalg.inv(Jp @ Jp.T + RETREAT_DAMPING * np.eye(3))
-            first = Jp_pinv @ e_p
-            null = np.eye(int(free.sum())) - Jp_pinv @ Jp
-            JoN = Jo @ null
-            second = null @ (JoN.T @ np.linalg.solve(JoN @ JoN.T + RETREAT_ORIENTATION_DAMPING * np.eye(3),
-                                                     e_o - Jo @ first))
-            dq = np.zeros(n)
-            dq[free] = first + second
-            out = free & ((q + dq < arm.lower) | (q + dq > arm.upper))
-            if not out.any():
-                break
-            free &= ~out
-        q = np.clip(q + dq, arm.lower, arm.upper)
-    return q
 
 
 class Retreats:

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from tendonplan.cli import main
-from tendonplan.plan.ik import IKParams, IKSolver
+from tendonplan.plan.ik import UNDIAGNOSED, IKParams, IKResult, IKSolver
 from tendonplan.plan.ik_clearance import robot_sections
 from tendonplan.plan.targets import ring
 from tendonplan.robot import Robot, paper_arm_robot
@@ -110,6 +110,23 @@ def test_targets_inside_the_rack(ik: IKSolver) -> None:
     # inside the rack post at the wall: beyond reach as well
     post = ik.solve([5.5, 1.22, 0.8], [0.0, 1.0, 0.0])
     assert post.status in ("collision", "unreachable") and post.reason
+
+
+def test_a_failure_at_a_valid_pose_that_collides_is_diagnosed_without_a_solve(
+        ik: IKSolver, world: CollisionWorld) -> None:
+    """`IKSolver.diagnose` of a failure whose best pose is valid but collides (what
+    `solve(diagnose=False)` keeps) is the "collision" verdict at that pose with its pairs named:
+    no IPOPT start runs (the prior's counts and q are the result's)."""
+    q = next(q for q in ik.library.q if world.collides(q))
+    state = ik.robot.state(q)
+    target, approach = state.tip_position, state.probe_axis
+    prior = IKResult("collision", f"{UNDIAGNOSED}: at the best pose found: collides", q=q, starts=3,
+                     iterations=40, solve_ms=5.0)
+    res = ik.diagnose(prior, target, approach)
+    assert res.status == "collision" and res.reason.startswith("every valid pose found collides: ")
+    assert " / " in res.reason and "min clearance" in res.reason
+    assert (res.starts, res.iterations) == (3, 40) and res.solve_ms >= 5.0
+    np.testing.assert_array_equal(res.q, q)
 
 
 def test_cli_with_scene(scene_toml: Path, world: CollisionWorld, tmp_path: Path,

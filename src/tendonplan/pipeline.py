@@ -205,7 +205,8 @@ def _solve_on_cluster(client: Any, job: JobSpec, sel: Any, pairs: list[tuple[int
     for c, v in pairs:
         by_stop.setdefault(c, []).append(v)
     futures = [client.submit(diagnose_at_stop, job, astuple(sel.candidates[c]), [sel.vps[v] for v in vs],
-                             pure=False) for c, vs in by_stop.items()]
+                             [sel.confirmed.get(c, {}).get(v) for v in vs], pure=False)
+               for c, vs in by_stop.items()]
     answers = {(c, v): res for (c, vs), results in zip(by_stop.items(), client.gather(futures), strict=True)
                for v, res in zip(vs, results, strict=True)}
     return [answers[p] for p in pairs]
@@ -229,15 +230,20 @@ def _worker_ik(job: JobSpec, at: CarrierPose) -> Any:
     return ik
 
 
-def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any]) -> list[Any]:
-    """The stops stage's diagnosed IK for viewpoints from one carrier pose. A Dask task: the
-    worker keeps one scene IKSolver per job and moves it (`set_base`) from pose to pose."""
-    from tendonplan.plan.stops import solve_viewpoint
+def diagnose_at_stop(job: JobSpec, pose: tuple[float, ...], viewpoints: list[Any],
+                     priors: list[Any]) -> list[Any]:
+    """The stops stage's diagnosed IK for viewpoints from one carrier pose, each with the
+    selection's undiagnosed failure there or None (`StopSelector.solve(c, v, diagnose=True)`).
+    A Dask task: the worker keeps one scene IKSolver per job and moves it (`set_base`) from pose
+    to pose."""
+    from tendonplan.plan.stops import diagnose_viewpoint, solve_viewpoint
 
     _, _, preset = _context(job)
     ik = _worker_ik(job, CarrierPose(*pose))
-    return [solve_viewpoint(ik, vp, preset.probe.contact_force_n, preset.probe.acceptance_deg, None, True)
-            for vp in viewpoints]
+    force_n, cone_deg = preset.probe.contact_force_n, preset.probe.acceptance_deg
+    return [solve_viewpoint(ik, vp, force_n, cone_deg, None, True) if prior is None
+            else diagnose_viewpoint(ik, vp, prior, force_n, cone_deg)
+            for vp, prior in zip(viewpoints, priors, strict=True)]
 
 
 _WORKER_VIEWPOINTS: dict[str, dict[str, Any]] = {}

@@ -21,7 +21,8 @@ re-check are plan/ik_params.py and plan/ik_verdict.py.
 The NLP is built once per IKSolver; targets, approach, force and seed are parameters, and the
 diagnosis of a failure (plan/ik_diagnose.py) only changes constraint bounds: relax the tensions
 (s free), then the singular-value bound, then solve for the closest reachable pose (with a scene,
-the clearance rows go first: a valid pose without them that collides is the "collision" verdict).
+the clearance rows go first: a valid pose without them that collides is the "collision" verdict;
+when no start reached the target, the closest-reach solve goes first and a miss ends it).
 Every answer is re-checked independently (Pinocchio FK, SVD, the exact statics test, coal against
 the scene) before it is called solved. Before any IPOPT run, the first given start (the seed)
 is moved onto the target by Newton steps (plan/ik_project.py); if that same re-check accepts it,
@@ -33,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -50,6 +51,8 @@ from tendonplan.plan.ik_verdict import (
     MAX_TIP_FORCE_N,
     STATICS_TOL_N_M,
     STATUSES,
+    UNDIAGNOSED,
+    IKResult,
     _Check,
     _judge,
     _measure,
@@ -67,55 +70,19 @@ if TYPE_CHECKING:
 
 # Re-exported: the IK's public names live in plan/ik_*.py, split by concept.
 __all__ = [
-    "IPOPT_OPTIONS", "MAX_TIP_FORCE_N", "STATICS_TOL_N_M", "STATUSES", "IKParams", "IKResult",
-    "IKSolver", "SeedLibrary", "_batch_verdict", "angle_limit_deg", "pose_verdict",
+    "IPOPT_OPTIONS",
+    "MAX_TIP_FORCE_N",
+    "STATICS_TOL_N_M",
+    "STATUSES",
+    "UNDIAGNOSED",
+    "IKParams",
+    "IKResult",
+    "IKSolver",
+    "SeedLibrary",
+    "_batch_verdict",
+    "angle_limit_deg",
+    "pose_verdict",
 ]
-
-UNDIAGNOSED = "not diagnosed"  # how a failure's reason starts when solve(diagnose=False)
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """What the IK did for one target: the status, why, and the numbers behind it."""
-
-    status: str
-    reason: str
-    q: np.ndarray | None = None  # rad, the robot's coordinates (best pose found, also on failure)
-    tensions: np.ndarray | None = None  # N, the max-margin distribution of the exact statics test
-    sigma_min: float = math.nan
-    position_error: float = math.nan  # m
-    angle_error_deg: float = math.nan
-    tension_margin_n: float = math.nan
-    solve_ms: float = math.nan
-    starts: int = 0
-    iterations: int = 0
-
-    def __post_init__(self) -> None:
-        if self.status not in STATUSES:
-            raise ValueError(f"unknown IK status {self.status!r}")
-
-    @property
-    def solved(self) -> bool:
-        return self.status == "solved"
-
-    def to_json(self) -> dict[str, Any]:
-        def vec(v: np.ndarray | None) -> list[float] | None:
-            return None if v is None else [float(x) for x in v]
-
-        return {
-            "status": self.status,
-            "reason": self.reason,
-            "q": vec(self.q),
-            "tensions": vec(self.tensions),
-            "sigma_min": self.sigma_min,
-            "position_error": self.position_error,
-            "angle_error_deg": self.angle_error_deg,
-            "tension_margin_n": self.tension_margin_n,
-            "solve_ms": self.solve_ms,
-            "starts": self.starts,
-            "iterations": self.iterations,
-        }
-
 
 class IKSolver:
     """Tension-feasible, non-singular IK for one Robot; the IPOPT solver is built once and reused."""
@@ -260,6 +227,35 @@ class IKSolver:
                                 starts, iterations)
         status, reason, check, extra_starts, extra_its = diagnose_failure(self, tgt, seeds, best, colliding)
         return self._result(status, reason, check, t0, starts + extra_starts, iterations + extra_its)
+
+    def diagnose(
+        self,
+        prior: IKResult,
+        target: np.ndarray | list[float],
+        approach: np.ndarray | list[float],
+        force: np.ndarray | list[float] | None = None,
+        acceptance_deg: float = 0.0,
+    ) -> IKResult:
+        """The diagnosis of `prior`, a failure `solve(..., diagnose=False)` gave for this target
+        from the solver's current carrier pose, without running its starts again.
+
+        A prior whose best pose is valid but collides is the "collision" verdict at once (what
+        `solve` would conclude from it); otherwise the relaxed solves of plan/ik_diagnose.py run,
+        from that pose first, then the closed form and the seed library. A prior that is solved
+        or already diagnosed is returned as it is. Its time and counts include the prior's."""
+        if prior.solved or not prior.reason.startswith(UNDIAGNOSED):
+            return prior
+        t0 = time.perf_counter()
+        tgt = self._validated(target, approach, force, acceptance_deg)
+        best = None if prior.q is None else self._check(prior.q, tgt)
+        valid_colliding = best is not None and best.colliding and self._pose_verdict(best)[0] == "solved"
+        colliding = best if valid_colliding else None
+        seeds = self._seeds(tgt, prior.q)
+        if self.robot.analytic_seeds is not None:  # after the given seed, as in `solve`
+            seeds[1:1] = self._analytic_seeds(tgt)
+        status, reason, check, starts, iterations = diagnose_failure(self, tgt, seeds, best, colliding)
+        return self._result(status, reason, check, t0 - prior.solve_ms / 1000.0, prior.starts + starts,
+                            prior.iterations + iterations)
 
     def check(
         self, q: np.ndarray, target: np.ndarray, approach: np.ndarray, force: np.ndarray | None = None,

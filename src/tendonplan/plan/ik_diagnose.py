@@ -5,10 +5,17 @@ with constraint groups of the same NLP (plan/ik_nlp.py) relaxed through their bo
 order plan/ik.py describes; the first group whose removal lets the target be reached is the
 reason, and without any, the closest pose found says how far the target is. The solver's own
 re-check judges every relaxed answer.
+
+A target the starts did not reach gets the closest-reach solve first: when that misses too (most
+of the stops stage's diagnoses; the README gives the numbers), the verdict costs its
+`diagnose_starts` runs, not every level's. The closest-reach solve from
+the same seeds is the ladder's last step, so every verdict the full ladder calls "unreachable"
+is the same; a level that would have hit where the closest-reach solve misses is not tried.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,64 +31,93 @@ def diagnose_failure(
 ) -> tuple[str, str, _Check | None, int, int]:
     """Relax the constraints one group at a time; the first group whose removal lets the
     target be reached is the reason. `ik` is the solver that failed (its NLP runs the relaxed
-    solves, its checks judge them); `colliding` is a valid pose found colliding."""
-    starts = iterations = 0
-    if ik.collision is not None:
-        # Without the clearance rows: a valid pose that collides says "collision".
-        for q0 in seeds[: ik.params.diagnose_starts if colliding is None else 0]:
-            q, its = ik._run(tgt, q0, q0, ("clearance",))
-            starts, iterations = starts + 1, iterations + its
-            check = ik._check(q, tgt) if q is not None else None
-            if check is None or ik._pose_verdict(check)[0] != "solved":
+    solves, its checks judge them); `best` is the first start's answer, `colliding` a valid pose
+    found colliding.
+
+    When the starts' answer missed the target, the closest-reach solve (every group relaxed)
+    goes first: if it misses too, nothing less relaxed from the same starts is expected to hit,
+    and the verdict is "unreachable" after `diagnose_starts` runs instead of every level's."""
+    runs = _Runs(ik, tgt, seeds[: ik.params.diagnose_starts])
+    closest: _Check | None = None
+    if colliding is None and (best is None or ik._pose_verdict(best)[0] == "unreachable"):
+        closest = runs.closest()
+        status = None if closest is None else ik._pose_verdict(closest)[0]
+        if status == "unreachable" or (status == "solved" and closest is not None and not closest.colliding):
+            return (*_closest_verdict(ik, closest), closest, runs.starts, runs.iterations)
+    found = _clearance_level(ik, runs, colliding) or _relaxed_levels(ik, runs)
+    if found is not None:
+        return (*found[:2], found[2], runs.starts, runs.iterations)
+    # Nothing reaches the target even without tensions and σ: find how close it gets.
+    closest = closest or runs.closest() or best
+    return (*_closest_verdict(ik, closest), closest, runs.starts, runs.iterations)
+
+
+class _Runs:
+    """The diagnosis's IPOPT starts from its seeds, counted (starts, iterations)."""
+
+    def __init__(self, ik: IKSolver, tgt: _Target, seeds: list[np.ndarray]) -> None:
+        self.ik, self.tgt, self.seeds = ik, tgt, seeds
+        self.free = ("clearance",) if ik.collision is not None else ()
+        self.starts = self.iterations = 0
+
+    def each(self, relax: tuple[str, ...], reach: bool = False) -> Iterator[_Check]:
+        """The checked answer of every seed's solve with `relax` dropped (none: no usable point)."""
+        for q0 in self.seeds:
+            q, its = self.ik._run(self.tgt, q0, q0, relax, reach=reach)
+            self.starts, self.iterations = self.starts + 1, self.iterations + its
+            if q is not None:
+                yield self.ik._check(q, self.tgt)
+
+    def closest(self) -> _Check | None:
+        """The closest-reach solves (every group relaxed): the answer nearest the target."""
+        relax = ("tension", "sigma", "statics", "position", "axis", "axis_sign", *self.free)
+        return min(self.each(relax, reach=True), key=_task_error, default=None)
+
+
+def _clearance_level(ik: IKSolver, runs: _Runs, colliding: _Check | None) -> tuple[str, str, _Check] | None:
+    """Without the clearance rows: a valid pose that collides says "collision" (one the starts
+    found needs no solve), a valid one that does not is "solved"."""
+    if ik.collision is None:
+        return None
+    if colliding is None:
+        for check in runs.each(("clearance",)):
+            if ik._pose_verdict(check)[0] != "solved":
                 continue
             if not check.colliding:
-                return "solved", "", check, starts, iterations
+                return "solved", "", check
             colliding = colliding or check
-        if colliding is not None:
-            status, reason = ik._verdict(colliding, "every valid pose found collides")
-            return status, reason, colliding, starts, iterations
-    free = ("clearance",) if ik.collision is not None else ()
+    if colliding is None:
+        return None
+    return (*ik._verdict(colliding, "every valid pose found collides"), colliding)
+
+
+def _relaxed_levels(ik: IKSolver, runs: _Runs) -> tuple[str, str, _Check] | None:
+    """The tensions relaxed, then σmin too: the first level whose answer fails only by what it
+    relaxed names the reason (or an answer turns out fully valid: "solved")."""
     levels: list[tuple[str, tuple[str, ...]]] = []
     if ik.m:
-        levels.append(("tension-infeasible", ("tension", *free)))
-    levels.append(("singular", ("tension", "sigma", *free)))
+        levels.append(("tension-infeasible", ("tension", *runs.free)))
+    levels.append(("singular", ("tension", "sigma", *runs.free)))
     for status, relax in levels:
-        for q0 in seeds[: ik.params.diagnose_starts]:
-            q, its = ik._run(tgt, q0, q0, relax)
-            starts, iterations = starts + 1, iterations + its
-            if q is None:
-                continue
-            check = ik._check(q, tgt)
+        for check in runs.each(relax):
             verdict, reason = ik._verdict(check)
             if verdict == status or (verdict == "tension-infeasible" and status == "singular"):
-                return verdict, reason, check, starts, iterations
+                return verdict, reason, check
             if verdict == "solved":  # the relaxed solve found a fully valid pose after all
-                return "solved", "", check, starts, iterations
-    # Nothing reaches the target even without tensions and σ: find how close it gets.
-    closest: _Check | None = None
-    for q0 in seeds[: ik.params.diagnose_starts]:
-        q, its = ik._run(
-            tgt,
-            q0,
-            q0,
-            ("tension", "sigma", "statics", "position", "axis", "axis_sign", *free),
-            reach=True,
-        )
-        starts, iterations = starts + 1, iterations + its
-        if q is not None:
-            check = ik._check(q, tgt)
-            if closest is None or _task_error(check) < _task_error(closest):
-                closest = check
-    closest = closest or best
+                return "solved", "", check
+    return None
+
+
+def _closest_verdict(ik: IKSolver, closest: _Check | None) -> tuple[str, str]:
     if closest is None:
-        return "solver-failure", "IPOPT returned no usable point from any start", None, starts, iterations
+        return "solver-failure", "IPOPT returned no usable point from any start"
     verdict, reason = ik._verdict(closest)
     if verdict == "unreachable":
-        reason = f"closest pose found: {reason}"
-    elif verdict != "solved":
+        return verdict, f"closest pose found: {reason}"
+    if verdict != "solved":
         # The relaxed solves did not converge, but the closest pose reaches the target.
-        reason = f"at the closest pose found: {reason}"
-    return verdict, reason, closest, starts, iterations
+        return verdict, f"at the closest pose found: {reason}"
+    return verdict, reason
 
 
 def _task_error(c: _Check) -> float:

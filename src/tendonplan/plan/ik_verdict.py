@@ -24,6 +24,52 @@ MAX_TIP_FORCE_N = 1e6  # per component: far past any sensor's push, well inside 
 CONE_SLACK_DEG = 1e-3
 
 
+UNDIAGNOSED = "not diagnosed"  # how a failure's reason starts when solve(diagnose=False)
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """What the IK did for one target: the status, why, and the numbers behind it."""
+
+    status: str
+    reason: str
+    q: np.ndarray | None = None  # rad, the robot's coordinates (best pose found, also on failure)
+    tensions: np.ndarray | None = None  # N, the max-margin distribution of the exact statics test
+    sigma_min: float = math.nan
+    position_error: float = math.nan  # m
+    angle_error_deg: float = math.nan
+    tension_margin_n: float = math.nan
+    solve_ms: float = math.nan
+    starts: int = 0
+    iterations: int = 0
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"unknown IK status {self.status!r}")
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def to_json(self) -> dict[str, Any]:
+        def vec(v: np.ndarray | None) -> list[float] | None:
+            return None if v is None else [float(x) for x in v]
+
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "q": vec(self.q),
+            "tensions": vec(self.tensions),
+            "sigma_min": self.sigma_min,
+            "position_error": self.position_error,
+            "angle_error_deg": self.angle_error_deg,
+            "tension_margin_n": self.tension_margin_n,
+            "solve_ms": self.solve_ms,
+            "starts": self.starts,
+            "iterations": self.iterations,
+        }
+
+
 @dataclass(frozen=True)
 class _Check:
     """The independent re-check of one configuration against one target."""

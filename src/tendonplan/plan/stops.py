@@ -177,6 +177,13 @@ def solve_viewpoint(ik: IKSolver, vp: Viewpoint, force_n: float, acceptance_deg:
                     joint_box=joint_box)
 
 
+def diagnose_viewpoint(ik: IKSolver, vp: Viewpoint, prior: IKResult, force_n: float,
+                       acceptance_deg: float) -> IKResult:
+    """`IKSolver.diagnose` of a failure `solve_viewpoint(..., diagnose=False)` gave for vp from
+    the solver's current carrier pose: the same target, its starts not run again."""
+    return ik.diagnose(prior, vp.position, vp.approach, -force_n * vp.approach, acceptance_deg)
+
+
 def _rotation(pose: CarrierPose) -> np.ndarray:
     return pose.se3().rotation
 
@@ -255,13 +262,17 @@ class StopSelector:
 
     def solve(self, c: int, v: int, seed: np.ndarray | None = None, diagnose: bool = False) -> IKResult:
         """The scene-aware IK for viewpoint v from candidate stop c (cached per pair). The
-        selection only needs to know whether it is reached; `diagnose` asks the IK why not."""
+        selection only needs to know whether it is reached; `diagnose` asks the IK why not (for
+        a failure it has, only the diagnosis runs: `IKSolver.diagnose`)."""
         cached = self.confirmed.get(c, {}).get(v)
         if cached is not None and not (diagnose and cached.reason.startswith(UNDIAGNOSED)):
             return cached
         self.ik.set_base(self.candidates[c])
         t0 = time.perf_counter()
-        res = solve_viewpoint(self.ik, self.vps[v], self.force_n, self.acceptance_deg, seed, diagnose)
+        if cached is None:
+            res = solve_viewpoint(self.ik, self.vps[v], self.force_n, self.acceptance_deg, seed, diagnose)
+        else:  # the selection's failure: its starts ran, only the diagnosis is missing
+            res = diagnose_viewpoint(self.ik, self.vps[v], cached, self.force_n, self.acceptance_deg)
         self.ik_s += time.perf_counter() - t0
         self.store(c, v, res)
         return res

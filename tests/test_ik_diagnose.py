@@ -1,0 +1,76 @@
+"""The IK's diagnosis of a failure: the closest-reach solve first for a missed target, the full
+ladder for one the starts reached, and `IKSolver.diagnose` of a failure without its starts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_ik import _slack_only_target
+
+from tendonplan.plan.ik import UNDIAGNOSED, IKSolver
+from tendonplan.plan.ik_diagnose import _relaxed_levels, _Runs, diagnose_failure
+from tendonplan.plan.ik_verdict import _target_of
+from tendonplan.robot import Robot, paper_arm_robot
+
+# Within the arm's reach (1.11 m from its base) but under it, pointing up: no pose gets there.
+UNDER = (np.array([0.0, 0.0, -0.5]), np.array([0.0, 0.0, 1.0]))
+
+
+@pytest.fixture(scope="module")
+def arm() -> Robot:
+    return paper_arm_robot()
+
+
+@pytest.fixture(scope="module")
+def ik(arm: Robot) -> IKSolver:
+    return IKSolver(arm)
+
+
+def test_a_missed_target_ends_with_the_closest_reach_solves(ik: IKSolver) -> None:
+    """A target no start reaches costs the closest-reach solves alone: the verdict is
+    "unreachable" at the answer nearest the target of those solves, and no less relaxed level
+    (tensions, then σmin too) hits from the same seeds, so the full ladder says the same."""
+    tgt = _target_of(*UNDER, None)
+    seeds = ik._seeds(tgt, None)
+    status, reason, check, starts, _ = diagnose_failure(ik, tgt, seeds, None, None)
+    assert status == "unreachable" and reason.startswith("closest pose found: pose misses the target")
+    assert starts == ik.params.diagnose_starts
+    reference = _Runs(ik, tgt, seeds[: ik.params.diagnose_starts]).closest()
+    assert reference is not None and check is not None
+    np.testing.assert_array_equal(check.q, reference.q)
+    assert check.position_error > 0.1  # far: 0.88 m when this was written
+    assert _relaxed_levels(ik, _Runs(ik, tgt, seeds[: ik.params.diagnose_starts])) is None
+    full = ik.solve(*UNDER)
+    assert full.status == "unreachable"
+    assert full.starts == ik.params.max_starts + ik.params.diagnose_starts
+
+
+def test_a_reachable_target_goes_on_down_the_ladder(ik: IKSolver, arm: Robot) -> None:
+    """A target the closest-reach solve reaches (a slack cable wherever the tip gets there) is
+    not called unreachable: the tension level names it, after the closest-reach solves, even
+    when no start's answer is given to the diagnosis."""
+    target, approach = _slack_only_target(arm, ik)
+    tgt = _target_of(target, approach, None)
+    status, reason, check, starts, _ = diagnose_failure(ik, tgt, ik._seeds(tgt, None), None, None)
+    assert status == "tension-infeasible", reason
+    assert check is not None and check.position_error <= ik.params.position_tol_m
+    assert starts > ik.params.diagnose_starts
+
+
+def test_diagnose_adds_the_diagnosis_to_a_failure_without_its_starts(ik: IKSolver, arm: Robot) -> None:
+    """`IKSolver.diagnose(prior)`: the verdict `solve` gives with the diagnosis, from the
+    failure `solve(diagnose=False)` gave; the prior's starts are counted, not run again (fewer
+    starts than the whole solve); a solved or diagnosed result comes back as it is."""
+    target, approach = _slack_only_target(arm, ik)
+    prior = ik.solve(target, approach, diagnose=False)
+    assert prior.reason.startswith(UNDIAGNOSED)
+    diagnosed = ik.diagnose(prior, target, approach)
+    full = ik.solve(target, approach)
+    assert diagnosed.status == full.status == "tension-infeasible"
+    assert not diagnosed.reason.startswith(UNDIAGNOSED) and diagnosed.tension_margin_n < 0.0
+    assert prior.starts < diagnosed.starts < full.starts + prior.starts
+    assert ik.diagnose(full, target, approach) is full
+    q = ik.library.q[0]
+    state = arm.state(q)
+    solved = ik.solve(state.tip_position, state.probe_axis, diagnose=False)
+    assert solved.solved and ik.diagnose(solved, state.tip_position, state.probe_axis) is solved

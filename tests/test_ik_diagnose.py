@@ -45,6 +45,27 @@ def test_a_missed_target_ends_with_the_closest_reach_solves(ik: IKSolver) -> Non
     assert full.starts == ik.params.max_starts + ik.params.diagnose_starts
 
 
+def test_the_closest_reach_solve_holds_the_acceptance_cone(ik: IKSolver, arm: Robot) -> None:
+    """With an acceptance cone the closest-reach solve minimises the tip's distance with the
+    axis held in the cone. From poses whose probe axis is 12° off the approach, inside a 15°
+    cone, it stays on the target, also where the approach itself is out of reach there (the
+    solve for the exact approach misses): a solve that weighed the angle from the approach would
+    give up millimetres for degrees the cone allows, and call a reachable target missed."""
+    rng = np.random.default_rng(4)
+    tol, tilt = ik.params.position_tol_m, np.radians(12.0)
+    axis_out_of_reach = 0
+    for q in ik.library.q[rng.choice(len(ik.library.q), 12, replace=False)]:
+        state = arm.state(q)
+        u = np.cross(state.probe_axis, [1.0, 0.0, 0.0])
+        approach = np.cos(tilt) * state.probe_axis + np.sin(tilt) * u / np.linalg.norm(u)
+        closest = _Runs(ik, _target_of(state.tip_position, approach, None, 15.0), [q]).closest()
+        assert closest is not None and closest.position_error <= tol
+        assert closest.angle_error_deg <= 15.0 + 1e-6
+        exact = _Runs(ik, _target_of(state.tip_position, approach, None), [q]).closest()
+        axis_out_of_reach += exact is not None and exact.position_error > tol
+    assert axis_out_of_reach >= 2
+
+
 def test_a_reachable_target_goes_on_down_the_ladder(ik: IKSolver, arm: Robot) -> None:
     """A target the closest-reach solve reaches (a slack cable wherever the tip gets there) is
     not called unreachable: the tension level names it, after the closest-reach solves, even

@@ -406,6 +406,7 @@ class IKSolver:
         base = self._in_base(tgt)
         u, w = perpendicular_basis(base.approach)
         p = np.r_[base.position, u, w, base.approach, base.force, q_seed, 1.0 if reach else 0.0,
+                  0.0 if tgt.acceptance_deg > 0.0 else 1.0,
                   self.robot.model.gravity.linear]
         if self._clearance is not None:
             p = np.r_[p, (planes if planes is not None else self._clearance.inactive()).ravel()]

@@ -69,8 +69,10 @@ class _Runs:
                 yield self.ik._check(q, self.tgt)
 
     def closest(self) -> _Check | None:
-        """The closest-reach solves (every group relaxed): the answer nearest the target."""
-        relax = ("tension", "sigma", "statics", "position", "axis", "axis_sign", *self.free)
+        """The closest-reach solves (every group relaxed but an acceptance cone, which holds):
+        the answer nearest the target."""
+        axis = ("axis", "axis_sign") if self.tgt.acceptance_deg == 0.0 else ()
+        relax = ("tension", "sigma", "statics", "position", *axis, *self.free)
         return min(self.each(relax, reach=True), key=_task_error, default=None)
 
 

@@ -79,16 +79,19 @@ class IKProblem:
             if scene
             else None
         )
-        P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 1)
+        P = ca.SX.sym("p", 3 + 3 + 3 + 3 + 3 + n + 2)
         target, u, w, d, F = (P[3 * i : 3 * i + 3] for i in range(5))
-        q_seed, reach_weight = P[15 : 15 + n], P[15 + n]
+        q_seed, reach_weight, axis_weight = P[15 : 15 + n], P[15 + n], P[16 + n]
         P = ca.vertcat(P, base_g)
         # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
-        # instead of constraining it, and drops the other terms.
+        # instead of constraining it, and drops the other terms. With an acceptance cone the
+        # axis is held in the cone and only the tip's distance counts (axis_weight 0): weighing
+        # the angle from the cone's axis would trade millimetres for degrees the cone allows.
         keep = 1.0 - reach_weight
         z = ex.tip_rotation[:, 2]
         rng_q = np.maximum(robot.upper - robot.lower, 1e-6)
-        task_error = ca.sumsqr(ex.tip_position - target) / 1e-6 + (1.0 - ca.dot(d, z)) / 1.5e-4
+        task_error = (ca.sumsqr(ex.tip_position - target) / 1e-6
+                      + axis_weight * (1.0 - ca.dot(d, z)) / 1.5e-4)
         objective = keep * prm.posture_weight * ca.sumsqr((ex.q - q_seed) / rng_q)
         objective += reach_weight * task_error
         groups: dict[str, tuple[ca.SX, float, float]] = {

@@ -268,6 +268,46 @@ def test_reason_checks_go_into_stops_json_and_split_the_uncovered_area(scene_tom
     assert sum(split.values()) == pytest.approx(sum(v for k, v in areas.items() if k != "covered"), rel=1e-12)
 
 
+def _jobs_built_here() -> int:
+    from tendonplan import pipeline
+
+    return len(pipeline._WORKER_IK)
+
+
+def test_a_dask_cluster_gives_the_plan_of_one_process(scene_toml: Path, small_preset: Path,
+                                                      tmp_path: Path, capsys) -> None:
+    """`tendonplan stops --scheduler ADDRESS` (a local cluster of two processes here): the
+    diagnoses run on the workers, each with its own IK (they hold one afterwards), and
+    stops.json's stops, statuses, reasons and configurations are the ones of one process; some
+    unreached viewpoint was diagnosed by the IK (not only by the maps)."""
+    from distributed import Client, LocalCluster
+
+    runs = {}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        for name, extra in (("one", []), ("two", ["--scheduler", cluster.scheduler_address])):
+            out = tmp_path / name
+            assert main(["stops", str(scene_toml), "-o", str(out), "--preset", str(small_preset), "--cables",
+                         CABLE, "--json", *extra]) == 0
+            capsys.readouterr()
+            runs[name] = json.loads((out / "stops.json").read_text())
+        assert sum(client.run(_jobs_built_here).values()) >= 1
+    one, two = runs["one"], runs["two"]
+    assert one["stops"] == two["stops"]
+    keys = ("id", "stop", "status", "reason", "category", "q")
+    rows = {name: [[v[k] for k in keys] for v in run["viewpoints"]] for name, run in runs.items()}
+    assert rows["one"] == rows["two"]
+    assert one["coverage"] == two["coverage"]
+    assert any(v["reason"].startswith("from the ") for v in two["viewpoints"])
+
+
+def test_workers_and_a_scheduler_together_are_refused(scene_toml: Path, tmp_path: Path, capsys) -> None:
+    assert _run(["stops", str(scene_toml), "-o", str(tmp_path / "out"), "--workers", "2",
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--cables", "X-9"], "--cables: no cable 'X-9'"),
     (["--check-reasons", "-1"], "--check-reasons: must be >= 0"),

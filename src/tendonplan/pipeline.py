@@ -173,15 +173,24 @@ def run_stops_stage(job: JobSpec, progress: Progress | None, client: Any = None)
     from tendonplan.plan.stop_plan import plan_stops
 
     robot, scene, preset = _context(job)
-    solve_many = None if client is None else functools.partial(_solve_on_cluster, client, job)
+    plan = plan_stops(robot, scene, preset, cables=_job_cables(job, scene), params=preset.stops,
+                      capability=preset.capability, progress=progress,
+                      **stops_on_cluster(client, job, preset.stops.confirm_batch))
+    return plan.to_json()
+
+
+def stops_on_cluster(client: Any, job: JobSpec, confirm_batch: int) -> dict[str, Any]:
+    """`plan_stops`'s hooks that run its IK work on a Dask cluster as the job's tasks: the
+    diagnoses, one task per candidate stop, and with `confirm_batch` > 1 each selection round's
+    confirmations, one per candidate; none without a client. The plan is the same as in process."""
+    if client is None:
+        return {}
+    hooks: dict[str, Any] = {"solve_many": functools.partial(_solve_on_cluster, client, job)}
     # One confirmation a round gains nothing from a cluster and pays its round trip (measured: the
     # stops stage of a 1200-call demo job took 172 s with 2 workers against 101 s in process).
-    parallel = client is not None and preset.stops.confirm_batch > 1
-    confirm_many = functools.partial(_confirm_on_cluster, client, job) if parallel else None
-    plan = plan_stops(robot, scene, preset, cables=_job_cables(job, scene), params=preset.stops,
-                      capability=preset.capability, progress=progress, solve_many=solve_many,
-                      confirm_many=confirm_many)
-    return plan.to_json()
+    if confirm_batch > 1:
+        hooks["confirm_many"] = functools.partial(_confirm_on_cluster, client, job)
+    return hooks
 
 
 def _job_cables(job: JobSpec, scene: Any) -> list[Any] | None:

@@ -11,6 +11,7 @@ from tendonplan.cli.common import (
     Progress,
     add_robot_arguments,
     builtin_scene,
+    dask_client,
     load_robot,
     nonnegative_int,
     positive_int,
@@ -58,6 +59,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "broad search (many IK starts from several seed sources, plan/ik_broad.py), and "
                         "estimate the uncovered area by what binds from them (default: the preset's "
                         "[stops] check_samples; 0: none)")
+    p.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                   help="run the diagnoses of the unreached viewpoints (and, with [stops] confirm_batch "
+                        "> 1, each selection round's confirmations) in N local Dask worker processes "
+                        "(default 1: no cluster); the plan is the same")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster (tcp://host:port)")
     p.add_argument("--json", action="store_true", help="print the summary (the top of stops.json)")
     p.set_defaults(func=cmd_stops)
 
@@ -65,6 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_stops(args: argparse.Namespace) -> int:
     from tendonplan.config import write_text_atomic
     from tendonplan.outputs import OutputSet
+    from tendonplan.pipeline import JobSpec, stops_on_cluster
     from tendonplan.plan.stop_plan import plan_stops
     from tendonplan.plan.stops import StopsStatus
     from tendonplan.presets import load_preset
@@ -81,27 +88,32 @@ def cmd_stops(args: argparse.Namespace) -> int:
                      capability=replace(preset.capability, seed=seed))
     robot = load_robot(args)
     staged = OutputSet(args.output, "stops", robot.name, STOPS_FILES)
-    staged.prepare()
-    try:
-        scene_path = Path(args.scene) if args.scene else builtin_scene(staged.staging / "scene")
-        scene = load_scene(scene_path)
-        cables = scene_cables(scene, args.cables)
-        reporter = Progress(enabled=not args.json)
-        plan = plan_stops(robot, scene, preset, cables=cables, params=params,
-                          capability=preset.capability, progress=reporter)
-        reporter.done()
-        out: dict[str, Any] = {
-            "scene": str(scene_path.resolve()) if args.scene else "built-in rect (scene/scene.toml)",
-            "preset": args.preset, "seed": seed, "robot": robot_record(args),
-            "carrier": asdict(preset.carrier), "probe": asdict(preset.probe),
-        } | plan.to_json()
-        write_text_atomic(staged.staging / "stops.json", _json_text(out))
-        coverage_figure(plan.coverage, staged.staging / "coverage.png",
-                        title=f"{scene.name}: jacket coverage from {len(plan.stops)} stop(s)")
-        files = staged.commit()
-    finally:
-        if not staged.files:
-            staged.abort()
+    # The cluster first: an unreachable scheduler is refused before the output folder is touched.
+    with dask_client(args) as client:
+        staged.prepare()
+        try:
+            scene_path = Path(args.scene) if args.scene else builtin_scene(staged.staging / "scene")
+            scene = load_scene(scene_path)
+            cables = scene_cables(scene, args.cables)
+            job = JobSpec(robot_record(args), str(scene_path.resolve()), args.preset, seed,
+                          None if cables is None else tuple(c.id for c in cables), args.max_ik_calls)
+            reporter = Progress(enabled=not args.json)
+            plan = plan_stops(robot, scene, preset, cables=cables, params=params,
+                              capability=preset.capability, progress=reporter,
+                              **stops_on_cluster(client, job, params.confirm_batch))
+            reporter.done()
+            out: dict[str, Any] = {
+                "scene": str(scene_path.resolve()) if args.scene else "built-in rect (scene/scene.toml)",
+                "preset": args.preset, "seed": seed, "robot": robot_record(args),
+                "carrier": asdict(preset.carrier), "probe": asdict(preset.probe),
+            } | plan.to_json()
+            write_text_atomic(staged.staging / "stops.json", _json_text(out))
+            coverage_figure(plan.coverage, staged.staging / "coverage.png",
+                            title=f"{scene.name}: jacket coverage from {len(plan.stops)} stop(s)")
+            files = staged.commit()
+        finally:
+            if not staged.files:
+                staged.abort()
     summary = {k: out[k] for k in ("scene", "preset", "seed")} | plan.summary() | {
         "files": [str(f) for f in files if f.name in ("stops.json", "coverage.png")]}
     if args.json:

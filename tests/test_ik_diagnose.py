@@ -10,20 +10,15 @@ from test_ik import _slack_only_target
 from tendonplan.plan.ik import UNDIAGNOSED, IKSolver
 from tendonplan.plan.ik_diagnose import _relaxed_levels, _Runs, diagnose_failure
 from tendonplan.plan.ik_verdict import _target_of
-from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.robot import paper_arm_robot
 
 # Within the arm's reach (1.11 m from its base) but under it, pointing up: no pose gets there.
 UNDER = (np.array([0.0, 0.0, -0.5]), np.array([0.0, 0.0, 1.0]))
 
 
 @pytest.fixture(scope="module")
-def arm() -> Robot:
-    return paper_arm_robot()
-
-
-@pytest.fixture(scope="module")
-def ik(arm: Robot) -> IKSolver:
-    return IKSolver(arm)
+def ik() -> IKSolver:
+    return IKSolver(paper_arm_robot())
 
 
 def test_a_missed_target_ends_with_the_closest_reach_solves(ik: IKSolver) -> None:
@@ -45,12 +40,13 @@ def test_a_missed_target_ends_with_the_closest_reach_solves(ik: IKSolver) -> Non
     assert full.starts == ik.params.max_starts + ik.params.diagnose_starts
 
 
-def test_the_closest_reach_solve_holds_the_acceptance_cone(ik: IKSolver, arm: Robot) -> None:
+def test_the_closest_reach_solve_holds_the_acceptance_cone(ik: IKSolver) -> None:
     """With an acceptance cone the closest-reach solve minimises the tip's distance with the
     axis held in the cone. From poses whose probe axis is 12° off the approach, inside a 15°
     cone, it stays on the target, also where the approach itself is out of reach there (the
     solve for the exact approach misses): a solve that weighed the angle from the approach would
     give up millimetres for degrees the cone allows, and call a reachable target missed."""
+    arm = ik.robot
     rng = np.random.default_rng(4)
     tol, tilt = ik.params.position_tol_m, np.radians(12.0)
     axis_out_of_reach = 0
@@ -66,10 +62,11 @@ def test_the_closest_reach_solve_holds_the_acceptance_cone(ik: IKSolver, arm: Ro
     assert axis_out_of_reach >= 2
 
 
-def test_a_reachable_target_goes_on_down_the_ladder(ik: IKSolver, arm: Robot) -> None:
+def test_a_reachable_target_goes_on_down_the_ladder(ik: IKSolver) -> None:
     """A target the closest-reach solve reaches (a slack cable wherever the tip gets there) is
     not called unreachable: the tension level names it, after the closest-reach solves, even
     when no start's answer is given to the diagnosis."""
+    arm = ik.robot
     target, approach = _slack_only_target(arm, ik)
     tgt = _target_of(target, approach, None)
     status, reason, check, starts, _ = diagnose_failure(ik, tgt, ik._seeds(tgt, None), None, None)
@@ -78,10 +75,11 @@ def test_a_reachable_target_goes_on_down_the_ladder(ik: IKSolver, arm: Robot) ->
     assert starts > ik.params.diagnose_starts
 
 
-def test_diagnose_adds_the_diagnosis_to_a_failure_without_its_starts(ik: IKSolver, arm: Robot) -> None:
+def test_diagnose_adds_the_diagnosis_to_a_failure_without_its_starts(ik: IKSolver) -> None:
     """`IKSolver.diagnose(prior)`: the verdict `solve` gives with the diagnosis, from the
     failure `solve(diagnose=False)` gave; the prior's starts are counted, not run again (fewer
     starts than the whole solve); a solved or diagnosed result comes back as it is."""
+    arm = ik.robot
     target, approach = _slack_only_target(arm, ik)
     prior = ik.solve(target, approach, diagnose=False)
     assert prior.reason.startswith(UNDIAGNOSED)

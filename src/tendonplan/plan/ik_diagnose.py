@@ -8,9 +8,11 @@ re-check judges every relaxed answer.
 
 A target the starts did not reach gets the closest-reach solve first: when that misses too (most
 of the stops stage's diagnoses; the README gives the numbers), the verdict costs its
-`diagnose_starts` runs, not every level's. The closest-reach solve from
-the same seeds is the ladder's last step, so every verdict the full ladder calls "unreachable"
-is the same; a level that would have hit where the closest-reach solve misses is not tried.
+`diagnose_starts` runs, not every level's. The closest-reach solve from the same seeds is the
+ladder's last step, so every verdict the full ladder calls "unreachable" is the same; a level
+that would have hit where the closest-reach solve misses is not tried. With an acceptance cone
+that solve holds the axis in the cone (plan/ik_nlp.py), so a target reachable inside the cone is
+not called missed for the angle it keeps to the cone's axis.
 """
 
 from __future__ import annotations

@@ -95,7 +95,8 @@ def cmd_stops(args: argparse.Namespace) -> int:
             scene_path = Path(args.scene) if args.scene else builtin_scene(staged.staging / "scene")
             scene = load_scene(scene_path)
             cables = scene_cables(scene, args.cables)
-            job = JobSpec(robot_record(args), str(scene_path.resolve()), args.preset, seed,
+            record, where = robot_record(args), str(scene_path.resolve())
+            job = JobSpec(record, where, args.preset, seed,
                           None if cables is None else tuple(c.id for c in cables), args.max_ik_calls)
             reporter = Progress(enabled=not args.json)
             plan = plan_stops(robot, scene, preset, cables=cables, params=params,
@@ -103,8 +104,8 @@ def cmd_stops(args: argparse.Namespace) -> int:
                               **stops_on_cluster(client, job, params.confirm_batch))
             reporter.done()
             out: dict[str, Any] = {
-                "scene": str(scene_path.resolve()) if args.scene else "built-in rect (scene/scene.toml)",
-                "preset": args.preset, "seed": seed, "robot": robot_record(args),
+                "scene": where if args.scene else "built-in rect (scene/scene.toml)",
+                "preset": args.preset, "seed": seed, "robot": record,
                 "carrier": asdict(preset.carrier), "probe": asdict(preset.probe),
             } | plan.to_json()
             write_text_atomic(staged.staging / "stops.json", _json_text(out))

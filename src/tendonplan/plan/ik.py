@@ -405,9 +405,11 @@ class IKSolver:
         planes (none: every clearance row holds). Returns (q or None, iterations)."""
         base = self._in_base(tgt)
         u, w = perpendicular_basis(base.approach)
+        # The closest-reach objective weighs the angle exactly when the axis rows are relaxed
+        # (an exact approach); a cone that holds leaves the tip's distance alone (plan/ik_nlp.py).
+        axis_weight = 1.0 if "axis_sign" in relax else 0.0
         p = np.r_[base.position, u, w, base.approach, base.force, q_seed, 1.0 if reach else 0.0,
-                  0.0 if tgt.acceptance_deg > 0.0 else 1.0,
-                  self.robot.model.gravity.linear]
+                  axis_weight, self.robot.model.gravity.linear]
         if self._clearance is not None:
             p = np.r_[p, (planes if planes is not None else self._clearance.inactive()).ravel()]
         rows = self._nlp.rows

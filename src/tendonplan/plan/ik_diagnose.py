@@ -43,8 +43,7 @@ def diagnose_failure(
     closest: _Check | None = None
     if colliding is None and (best is None or ik._pose_verdict(best)[0] == "unreachable"):
         closest = runs.closest()
-        status = None if closest is None else ik._pose_verdict(closest)[0]
-        if status == "unreachable" or (status == "solved" and closest is not None and not closest.colliding):
+        if closest is not None and (ik._pose_verdict(closest)[0] == "unreachable" or ik._valid(closest)):
             return (*_closest_verdict(ik, closest), closest, runs.starts, runs.iterations)
     found = _clearance_level(ik, runs, colliding) or _relaxed_levels(ik, runs)
     if found is not None:

@@ -84,9 +84,10 @@ class IKProblem:
         q_seed, reach_weight, axis_weight = P[15 : 15 + n], P[15 + n], P[16 + n]
         P = ca.vertcat(P, base_g)
         # The closest-reach diagnosis (reach_weight 1) minimises the task error (1 mm ~ 1°)
-        # instead of constraining it, and drops the other terms. With an acceptance cone the
-        # axis is held in the cone and only the tip's distance counts (axis_weight 0): weighing
-        # the angle from the cone's axis would trade millimetres for degrees the cone allows.
+        # instead of constraining it, and drops the other terms. The angle counts (axis_weight
+        # 1) only when the axis rows are relaxed: with an acceptance cone they hold it in the
+        # cone and only the tip's distance counts, since weighing the angle from the cone's axis
+        # would trade millimetres for degrees the cone allows.
         keep = 1.0 - reach_weight
         z = ex.tip_rotation[:, 2]
         rng_q = np.maximum(robot.upper - robot.lower, 1e-6)

@@ -235,6 +235,7 @@ class IKSolver:
         approach: np.ndarray | list[float],
         force: np.ndarray | list[float] | None = None,
         acceptance_deg: float = 0.0,
+        closest_first: bool = True,
     ) -> IKResult:
         """The diagnosis of `prior`, a failure `solve(..., diagnose=False)` gave for this target
         from the solver's current carrier pose, without running its starts again.
@@ -242,7 +243,8 @@ class IKSolver:
         A prior whose best pose is valid but collides is the "collision" verdict at once (what
         `solve` would conclude from it); otherwise the relaxed solves of plan/ik_diagnose.py run,
         from that pose first, then the closed form and the seed library. A prior that is solved
-        or already diagnosed is returned as it is. Its time and counts include the prior's."""
+        or already diagnosed is returned as it is. Its time and counts include the prior's.
+        `closest_first=False` runs the whole ladder (plan/ik_diagnose.py), for comparison."""
         if prior.solved or not prior.reason.startswith(UNDIAGNOSED):
             return prior
         t0 = time.perf_counter()
@@ -253,7 +255,8 @@ class IKSolver:
         seeds = self._seeds(tgt, prior.q)
         if self.robot.analytic_seeds is not None:  # after the given seed, as in `solve`
             seeds[1:1] = self._analytic_seeds(tgt)
-        status, reason, check, starts, iterations = diagnose_failure(self, tgt, seeds, best, colliding)
+        status, reason, check, starts, iterations = diagnose_failure(self, tgt, seeds, best, colliding,
+                                                                     closest_first)
         return self._result(status, reason, check, t0 - prior.solve_ms / 1000.0, prior.starts + starts,
                             prior.iterations + iterations)
 

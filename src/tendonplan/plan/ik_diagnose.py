@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 
 
 def diagnose_failure(
-    ik: IKSolver, tgt: _Target, seeds: list[np.ndarray], best: _Check | None, colliding: _Check | None
+    ik: IKSolver, tgt: _Target, seeds: list[np.ndarray], best: _Check | None, colliding: _Check | None,
+    closest_first: bool = True,
 ) -> tuple[str, str, _Check | None, int, int]:
     """Relax the constraints one group at a time; the first group whose removal lets the
     target be reached is the reason. `ik` is the solver that failed (its NLP runs the relaxed
@@ -38,10 +39,12 @@ def diagnose_failure(
 
     When the starts' answer missed the target, the closest-reach solve (every group relaxed)
     goes first: if it misses too, nothing less relaxed from the same starts is expected to hit,
-    and the verdict is "unreachable" after `diagnose_starts` runs instead of every level's."""
+    and the verdict is "unreachable" after `diagnose_starts` runs instead of every level's
+    (`closest_first=False`: the whole ladder, benchmarks/ik_diagnose.py's baseline)."""
     runs = _Runs(ik, tgt, seeds[: ik.params.diagnose_starts])
     closest: _Check | None = None
-    if colliding is None and (best is None or ik._pose_verdict(best)[0] == "unreachable"):
+    missed = best is None or ik._pose_verdict(best)[0] == "unreachable"
+    if closest_first and colliding is None and missed:
         closest = runs.closest()
         if closest is not None and (ik._pose_verdict(closest)[0] == "unreachable" or ik._valid(closest)):
             return (*_closest_verdict(ik, closest), closest, runs.starts, runs.iterations)

@@ -13,6 +13,8 @@ import trimesh
 from tendonplan.cli import main
 from tendonplan.plan.ik import UNDIAGNOSED, IKParams, IKResult, IKSolver
 from tendonplan.plan.ik_clearance import robot_sections
+from tendonplan.plan.ik_diagnose import diagnose_failure
+from tendonplan.plan.ik_verdict import _target_of
 from tendonplan.plan.targets import ring
 from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.scene import CarrierPose, CollisionWorld, Scene, build_scene, load_scene
@@ -127,6 +129,20 @@ def test_a_failure_at_a_valid_pose_that_collides_is_diagnosed_without_a_solve(
     assert " / " in res.reason and "min clearance" in res.reason
     assert (res.starts, res.iterations) == (3, 40) and res.solve_ms >= 5.0
     np.testing.assert_array_equal(res.q, q)
+
+
+def test_a_closest_reach_pose_that_is_valid_but_collides_is_the_collision_verdict(
+        ik: IKSolver, world: CollisionWorld) -> None:
+    """The closest-reach solve goes first when no start reached the target; a pose it ends on
+    that reaches the target, valid but colliding, is the clearance level's witness: the verdict
+    is "collision" with that pose and no clearance-level solve runs (one run from one seed)."""
+    q = next(q for q in ik.library.q if world.collides(q))
+    state = ik.robot.state(q)
+    tgt = _target_of(state.tip_position, state.probe_axis, None)
+    status, reason, check, starts, _ = diagnose_failure(ik, tgt, [q], None, None)
+    assert status == "collision" and reason.startswith("every valid pose found collides: ")
+    assert starts == 1 and check is not None and check.colliding
+    assert check.position_error <= ik.params.position_tol_m
 
 
 def test_cli_with_scene(scene_toml: Path, world: CollisionWorld, tmp_path: Path,

@@ -48,6 +48,8 @@ def diagnose_failure(
         closest = runs.closest()
         if closest is not None and (ik._pose_verdict(closest)[0] == "unreachable" or ik._valid(closest)):
             return (*_closest_verdict(ik, closest), closest, runs.starts, runs.iterations)
+        if closest is not None and ik._pose_verdict(closest)[0] == "solved":
+            colliding = closest  # valid but colliding: the clearance level's witness, already found
     found = _clearance_level(ik, runs, colliding) or _relaxed_levels(ik, runs)
     if found is not None:
         return (*found[:2], found[2], runs.starts, runs.iterations)

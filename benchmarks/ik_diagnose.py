@@ -18,21 +18,15 @@ mix of verdicts differs. The machine may be shared: compare the rows of one run.
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
+from _stops_job import stops_job
 
-from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKResult, IKSolver
-from tendonplan.plan.stop_plan import capability_maps
-from tendonplan.plan.stops import score_pairs, solve_viewpoint
-from tendonplan.plan.targets import scene_viewpoints
-from tendonplan.presets import load_preset
-from tendonplan.robot import paper_arm_robot
-from tendonplan.scene import CollisionWorld, build_scene, load_scene
+from tendonplan.plan.stops import solve_viewpoint
+from tendonplan.scene import CollisionWorld
 
 PER_STOP = 10  # likely viewpoints tried per candidate stop
 VARIANTS = {"closest reach first": True, "whole ladder": False}
@@ -44,15 +38,9 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=200,
                     help="likely pairs solved (the failures are diagnosed)")
     args = ap.parse_args()
-    scene = load_scene(build_scene("rect", length_m=args.length).write(Path(tempfile.mkdtemp())))
-    preset = load_preset("default")
-    robot = paper_arm_robot()
-    maps = capability_maps(robot, preset)
-    candidates = candidate_stops(scene, preset.carrier)
-    viewpoints = scene_viewpoints(scene.cables)
-    pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
-                        preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
-    arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance)
+    job = stops_job(args.length)
+    preset, candidates, viewpoints, pairs = job.preset, job.candidates, job.viewpoints, job.pairs
+    arm, world = CollisionWorld.on_carrier(job.robot, job.scene, candidates[0], params=preset.clearance)
     ik = IKSolver(arm, preset.ik, collision=world)
     force_n, cone_deg = preset.probe.contact_force_n, preset.probe.acceptance_deg
     failures = []

@@ -17,21 +17,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
+from _stops_job import stops_job
 
-from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.ik import IKResult, IKSolver
-from tendonplan.plan.stop_plan import capability_maps
-from tendonplan.plan.stops import score_pairs, solve_viewpoint
+from tendonplan.plan.stops import solve_viewpoint
 from tendonplan.plan.stops_screen import SampleScreen
-from tendonplan.plan.targets import scene_viewpoints
-from tendonplan.presets import load_preset
-from tendonplan.robot import paper_arm_robot
-from tendonplan.scene import CollisionWorld, build_scene, load_scene
+from tendonplan.scene import CollisionWorld
 
 PER_STOP = 10  # likely viewpoints screened per candidate stop
 
@@ -42,14 +36,9 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=60)
     ap.add_argument("--projected", type=int, default=1, help="[ik] projected_starts of the second row")
     args = ap.parse_args()
-    scene = load_scene(build_scene("rect", length_m=args.length).write(Path(tempfile.mkdtemp())))
-    preset = load_preset("default")
-    robot = paper_arm_robot()
-    maps = capability_maps(robot, preset)
-    candidates = candidate_stops(scene, preset.carrier)
-    viewpoints = scene_viewpoints(scene.cables)
-    pairs = score_pairs(viewpoints, candidates, maps, robot.reach_m, preset.probe.acceptance_deg,
-                        preset.stops.min_score, max_gap_m=preset.stops.max_sample_gap_m)
+    job = stops_job(args.length)
+    scene, preset, robot, maps = job.scene, job.preset, job.robot, job.maps
+    candidates, viewpoints, pairs = job.candidates, job.viewpoints, job.pairs
     screen = SampleScreen(maps, preset.stops.max_sample_gap_m, preset.probe.acceptance_deg,
                           preset.stops.screen_samples)
     solvers = {k: _solver(robot, scene, preset, candidates[0], k) for k in (0, args.projected)}

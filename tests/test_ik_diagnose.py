@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from test_ik import _slack_only_target
 
-from tendonplan.plan.ik import UNDIAGNOSED, IKSolver
+from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
 from tendonplan.plan.ik_diagnose import _relaxed_levels, _Runs, diagnose_failure
 from tendonplan.plan.ik_verdict import _target_of
 from tendonplan.robot import paper_arm_robot
@@ -93,3 +93,22 @@ def test_diagnose_adds_the_diagnosis_to_a_failure_without_its_starts(ik: IKSolve
     state = arm.state(q)
     solved = ik.solve(state.tip_position, state.probe_axis, diagnose=False)
     assert solved.solved and ik.diagnose(solved, state.tip_position, state.probe_axis) is solved
+
+
+def test_a_diagnosis_that_finds_a_valid_pose_says_solved_and_the_pose_holds(ik: IKSolver) -> None:
+    """A failure whose diagnosis finds a pose that passes every check (the starts were unlucky)
+    is "solved", with that pose: it reaches the target within the tolerances by the robot's own
+    FK, and `check` (the verdict any answer gets) accepts it."""
+    arm = ik.robot
+    state = arm.state(ik.library.q[3])
+    target, approach = state.tip_position, state.probe_axis
+    prior = IKResult("unreachable", f"{UNDIAGNOSED}: no start reached the target", starts=4,
+                     iterations=120, solve_ms=2.0)
+    res = ik.diagnose(prior, target, approach)
+    assert res.status == "solved" and res.q is not None, res.reason
+    assert res.starts > prior.starts  # the diagnosis ran a solve of its own
+    reached = arm.state(res.q)
+    assert np.linalg.norm(reached.tip_position - target) <= ik.params.position_tol_m
+    assert np.degrees(np.arccos(min(1.0, reached.probe_axis @ approach))) <= ik.params.angle_tol_deg
+    valid, why = ik.check(res.q, target, approach)
+    assert valid, why

@@ -202,3 +202,36 @@ def test_the_obstacle_witness_is_the_same_for_an_octree_and_a_box() -> None:
         foot, normal = _obstacle_witness(res, obstacle, inside, axis, 0.1)
         assert d < 0.0 and foot[0] == pytest.approx(0.1, abs=1e-9)
         assert normal[0] > 0.8  # out of the cube (the octree's voxel corner tilts it by 34°)
+
+
+def test_the_selector_diagnoses_its_own_failure_without_its_starts(
+        ik: IKSolver, world: CollisionWorld, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`StopSelector.solve(c, v, diagnose=True)` of a pair its selection failed (an undiagnosed
+    failure, cached) diagnoses that failure (`IKSolver.diagnose`) instead of solving the pair
+    again: no new `solve` call, the prior's starts counted, the verdict a full diagnosed solve
+    gives; the diagnosed answer is then the one kept."""
+    from tendonplan.plan.coverage import GridParams
+    from tendonplan.plan.stops import CoverGrid, StopSelector, StopsParams, _Pairs
+
+    cable = next(c for c in world.scene.cables if c.id == "L1-A")
+    vps = ring(cable, BASE.x - cable.xyz[0, 0], sectors=8)
+    pairs = _Pairs([np.arange(len(vps))], [np.full(len(vps), 0.5)], np.ones(len(vps), int),
+                   np.full(len(vps), 0.5), len(vps))
+    selector = StopSelector(vps, [BASE], pairs, CoverGrid([cable], vps, GridParams(0.02, 10.0)), ik,
+                            acceptance_deg=15.0, contact_force_n=0.0, params=StopsParams())
+    solves = []
+    solve = ik.solve
+    monkeypatch.setattr(ik, "solve", lambda *a, **k: solves.append(a) or solve(*a, **k))
+    failed = next(v for v in range(len(vps)) if not selector.solve(0, v).solved)
+    prior = selector.confirmed[0][failed]
+    assert prior.reason.startswith(UNDIAGNOSED)
+    before = len(solves)
+    diagnosed = selector.solve(0, failed, diagnose=True)
+    assert len(solves) == before  # the diagnosis, not a new solve
+    assert not diagnosed.reason.startswith(UNDIAGNOSED)
+    assert diagnosed.starts > prior.starts and diagnosed.iterations >= prior.iterations
+    assert selector.confirmed[0][failed] is diagnosed
+    assert selector.solve(0, failed, diagnose=True) is diagnosed and len(solves) == before
+    vp = vps[failed]
+    full = solve(vp.position, vp.approach, np.zeros(3), acceptance_deg=15.0)
+    assert diagnosed.status == full.status, (diagnosed.reason, full.reason)

@@ -211,11 +211,11 @@ def test_the_selector_diagnoses_its_own_failure_without_its_starts(
     again: no new `solve` call, the prior's starts counted, the verdict a full diagnosed solve
     gives; the diagnosed answer is then the one kept."""
     from tendonplan.plan.coverage import GridParams
-    from tendonplan.plan.stops import CoverGrid, StopSelector, StopsParams, _Pairs
+    from tendonplan.plan.stops import CoverGrid, LikelyPairs, StopSelector, StopsParams
 
     cable = next(c for c in world.scene.cables if c.id == "L1-A")
     vps = ring(cable, BASE.x - cable.xyz[0, 0], sectors=8)
-    pairs = _Pairs([np.arange(len(vps))], [np.full(len(vps), 0.5)], np.ones(len(vps), int),
+    pairs = LikelyPairs([np.arange(len(vps))], [np.full(len(vps), 0.5)], np.ones(len(vps), int),
                    np.full(len(vps), 0.5), len(vps))
     selector = StopSelector(vps, [BASE], pairs, CoverGrid([cable], vps, GridParams(0.02, 10.0)), ik,
                             acceptance_deg=15.0, contact_force_n=0.0, params=StopsParams())

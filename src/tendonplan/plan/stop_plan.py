@@ -26,6 +26,7 @@ from tendonplan.plan.ik_broad import BroadSearch
 from tendonplan.plan.reasons_check import CategoryCheck, ReasonCheckParams, area_by_constraint, check_outcomes
 from tendonplan.plan.stops import (
     CoverGrid,
+    LikelyPairs,
     Progress,
     Stop,
     StopSelector,
@@ -33,7 +34,6 @@ from tendonplan.plan.stops import (
     StopsStatus,
     ViewpointOutcome,
     ViewpointStatus,
-    _Pairs,
     order_along,
     prune_stops,
     score_pairs,
@@ -205,7 +205,7 @@ def _check_reasons(robot: Robot, scene: Scene, preset: Preset, maps: dict[float,
                           progress)
 
 
-def _wrist_prefilter(robot: Robot, scene: Scene, viewpoints: Sequence[Viewpoint], pairs: _Pairs,
+def _wrist_prefilter(robot: Robot, scene: Scene, viewpoints: Sequence[Viewpoint], pairs: LikelyPairs,
                      preset: Preset) -> dict[str, int]:
     """Take out of every stop's likely pairs the viewpoints where no probe axis in the cone lets
     the parts fixed to the tip keep their clearance (plan/wrist_clearance.py): the test depends on

@@ -41,25 +41,23 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from tendonplan.config import Checked, checked, ge, gt, integer, le
 from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
 from tendonplan.plan.stops_confirm import ConfirmMany, ConfirmTask, budget_shares, confirm_candidate
 from tendonplan.plan.stops_cover import CoverGrid, prune_stops
+from tendonplan.plan.stops_pairs import LikelyPairs, Progress, score_pairs
 from tendonplan.plan.stops_screen import SampleScreen
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
 from tendonplan.scene.scene import Scene
-
-Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
 
 class ViewpointStatus(StrEnum):
@@ -142,30 +140,6 @@ class ViewpointOutcome:
                 "probe_axis": None if self.probe_axis is None else self.probe_axis.tolist()}
 
 
-@dataclass
-class _Pairs:
-    """The likely (stop, viewpoint) pairs: per candidate stop, viewpoint indices and scores."""
-
-    vps: list[np.ndarray]
-    scores: list[np.ndarray]
-    within_reach: np.ndarray  # (V,) candidate stops within geometric reach of each viewpoint
-    best_score: np.ndarray  # (V,) the best map score over all candidate stops
-    scored: int  # pairs scored
-    # viewpoints taken out of every stop's likely pairs: no stop can reach them (the reason why)
-    rejected: dict[int, str] = field(default_factory=dict)
-
-    def drop(self, rejected: Mapping[int, str]) -> int:
-        """Take the rejected viewpoints out of every candidate's likely pairs; the pairs dropped."""
-        self.rejected.update(rejected)
-        gone = np.array(sorted(rejected), dtype=int)
-        dropped = 0
-        for c, vps in enumerate(self.vps):
-            keep = ~np.isin(vps, gone)
-            dropped += int((~keep).sum())
-            self.vps[c], self.scores[c] = vps[keep], self.scores[c][keep]
-        return dropped
-
-
 def solve_viewpoint(ik: IKSolver, vp: Viewpoint, force_n: float, acceptance_deg: float,
                     seed: np.ndarray | None = None, diagnose: bool = False,
                     more_seeds: Sequence[np.ndarray] = (),
@@ -184,57 +158,10 @@ def diagnose_viewpoint(ik: IKSolver, vp: Viewpoint, prior: IKResult, force_n: fl
     return ik.diagnose(prior, vp.position, vp.approach, -force_n * vp.approach, acceptance_deg)
 
 
-def _rotation(pose: CarrierPose) -> np.ndarray:
-    return pose.se3().rotation
-
-
-def score_pairs(viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], maps: Mapping[float, Any],
-                reach_m: float, acceptance_deg: float, min_score: float,
-                progress: Progress | None = None, max_gap_m: float = 0.0) -> _Pairs:
-    """The capability maps' scores of every viewpoint within reach of every candidate stop
-    (`max_gap_m`: CapabilityMap.score's sample-gap test)."""
-    P = np.array([vp.position for vp in viewpoints]).reshape(-1, 3)
-    D = np.array([vp.approach for vp in viewpoints]).reshape(-1, 3)
-    tree = cKDTree(P) if len(P) else None
-    within = np.zeros(len(P), dtype=int)
-    best = np.zeros(len(P))
-    out_v: list[np.ndarray] = []
-    out_s: list[np.ndarray] = []
-    scored = 0
-    near_cache: dict[tuple[float, float, float], np.ndarray] = {}
-    for k, pose in enumerate(candidates):
-        key = (pose.x, pose.y, pose.z)
-        if key not in near_cache:
-            near_cache.clear()  # candidates come grouped by position
-            near = np.array(tree.query_ball_point(key, reach_m), dtype=int) if tree is not None else []
-            near_cache[key] = np.sort(near)
-            within[near_cache[key]] += 1
-        near = near_cache[key]
-        R = _rotation(pose)
-        base_p = (P[near] - np.array(key)) @ R  # rows: Rᵀ (p - t)
-        base_d = D[near] @ R
-        s = maps[pose.tilt].score(base_p, base_d, acceptance_deg, max_gap_m) if len(near) else np.zeros(0)
-        scored += len(near)
-        np.maximum.at(best, near, s)
-        keep = s >= max(min_score, 1e-12)
-        order = np.argsort(-s[keep], kind="stable")
-        out_v.append(near[keep][order])
-        out_s.append(s[keep][order])
-        if progress is not None and (k % 200 == 0 or k + 1 == len(candidates)):
-            progress("scoring candidate stops", k + 1, len(candidates))
-    # `within` counted each position once; every yaw and tilt there is a candidate too.
-    per_position = len(candidates) / max(1, _positions(candidates))
-    return _Pairs(out_v, out_s, (within * per_position).astype(int), best, scored)
-
-
-def _positions(candidates: Sequence[CarrierPose]) -> int:
-    return len({(p.x, p.y, p.z) for p in candidates})
-
-
 class StopSelector:
     """The lazy greedy cover of jacket area by stops, with the IK confirming each stop."""
 
-    def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: _Pairs,
+    def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: LikelyPairs,
                  cover: CoverGrid, ik: IKSolver, *, acceptance_deg: float, contact_force_n: float,
                  params: StopsParams, progress: Progress | None = None,
                  confirm_many: ConfirmMany | None = None, screen: SampleScreen | None = None) -> None:
@@ -257,6 +184,12 @@ class StopSelector:
         self.tries = self.successes = 0  # the selection's IK calls and how many reached
         self.tried_score = 0.0  # Σ map score of the pairs tried
         self.budget_spent = False
+        # The expected gains of the last call, per pair and per candidate, and what they were
+        # computed from: (screened_only, state). `state` counts the changes of the cover, the
+        # answers and the calibration; the screen only changes the candidate it screens.
+        self._state = 0
+        self._gains_of: tuple[bool, int] | None = None
+        self._pair_gain = self._gain = self._need = np.zeros(0)
 
     # --- the IK at one stop -------------------------------------------------------------------
 
@@ -281,6 +214,7 @@ class StopSelector:
         """Keep the IK's answer for (c, v), wherever it was computed (with its probe axis, if
         known)."""
         self.ik_calls += 1
+        self._state += 1
         self.confirmed.setdefault(c, {})[v] = res
         if res.solved:
             assert res.q is not None
@@ -349,6 +283,8 @@ class StopSelector:
                 else:
                     self._deferred[self._pair_index[c, v]] = True
         self.screened.add(c)
+        if self._gains_of is not None and self._gains_of[0]:  # only c's gain has changed
+            self._update_gain(c)
         self.screen_s += time.perf_counter() - t0
 
     def _score(self, c: int, v: int) -> float:
@@ -358,17 +294,37 @@ class StopSelector:
     def _expected_gains(self, screened_only: bool = False) -> np.ndarray:
         """Per candidate, the jacket area its confirmation is expected to add: Σ w_v p(v, c) over
         its likely viewpoints still needed, p = 1 (answered), 0 (failed) or the map score times
-        the calibration κ = IK successes / Σ score of the pairs tried."""
+        the calibration κ = IK successes / Σ score of the pairs tried (a copy: the caller may
+        change it). Kept between calls while nothing they depend on changes."""
+        if self._gains_of != (screened_only, self._state):
+            self._gains_of = (screened_only, self._state)
+            self._need = self.cover.needed(self.covered)
+            self._need[list(self.reached)] = False
+            self._pair_gain = self._pair_gains(slice(None), screened_only, self._tried_pairs())
+            self._gain = np.bincount(self._flat_c, self._pair_gain, minlength=len(self.candidates))
+        return self._gain.copy()
+
+    def _pair_gains(self, rows: slice, screened_only: bool, tried: dict[tuple[int, int], bool]) -> np.ndarray:
+        """w_v need_v p(v, c) of the flat pairs `rows` (`_expected_gains`), `tried` holding the
+        answered pairs among them."""
         kappa = (self.successes + 1.0) / (self.tried_score + 2.0)
-        need = self.cover.needed(self.covered)
-        need[list(self.reached)] = False
-        p = np.minimum(1.0, kappa * self._flat_s)
+        p = np.minimum(1.0, kappa * self._flat_s[rows])
         if screened_only:
-            p[self._deferred] = 0.0  # left for the second pass
-        for (c, v), ok in self._tried_pairs().items():
-            p[self._pair_index[c, v]] = 1.0 if ok else 0.0
-        return np.bincount(self._flat_c, self.cover.weight[self._flat_v] * need[self._flat_v] * p,
-                           minlength=len(self.candidates))
+            p[self._deferred[rows]] = 0.0  # left for the second pass
+        start = rows.start or 0
+        for pair, ok in tried.items():
+            p[self._pair_index[pair] - start] = 1.0 if ok else 0.0
+        v = self._flat_v[rows]
+        return self.cover.weight[v] * self._need[v] * p
+
+    def _update_gain(self, c: int) -> None:
+        """Recompute candidate c's expected gain alone, bit for bit as the whole computation
+        would: np.bincount adds a bin's terms in order, as it does over every pair at once."""
+        rows = slice(int(self._first_pair[c]), int(self._first_pair[c + 1]))
+        tried = {(c, v): r.solved for v, r in self.confirmed.get(c, {}).items() if (c, v) in self._pair_index}
+        self._pair_gain[rows] = self._pair_gains(rows, True, tried)
+        self._gain[c] = np.bincount(np.zeros(rows.stop - rows.start, np.intp), self._pair_gain[rows],
+                                    minlength=1)[0]
 
     def _tried_pairs(self) -> dict[tuple[int, int], bool]:
         return {(c, v): r.solved for c, done in self.confirmed.items() for v, r in done.items()
@@ -377,6 +333,7 @@ class StopSelector:
     def _index_pairs(self) -> None:
         sizes = [len(v) for v in self.pairs.vps]
         self._flat_c = np.repeat(np.arange(len(sizes)), sizes)
+        self._first_pair = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)  # c's pairs: [c, c + 1)
         self._flat_v = np.concatenate(self.pairs.vps).astype(int) if sizes else np.zeros(0, dtype=int)
         self._flat_s = np.concatenate(self.pairs.scores) if sizes else np.zeros(0)
         self._deferred = np.zeros(len(self._flat_s), dtype=bool)  # pairs the screen left for last
@@ -424,6 +381,7 @@ class StopSelector:
             self.passes["screened"] = [self.tries, self.successes]
             self.tries = self.successes = 0  # the pairs left over succeed far less often
             self.tried_score = 0.0
+            self._state += 1
         self._greedy(chosen, screened_only=False)
         self.passes["rest"] = [self.tries, self.successes]
         self.budget_spent = self.ik_calls >= self.params.max_ik_calls
@@ -469,6 +427,7 @@ class StopSelector:
         for v in used:
             self.reached[v] = c
             self.covered[self.actual_cells(c, v)] = True
+        self._state += 1
 
     def _report(self, chosen: list[tuple[int, float, list[int]]], total_area: float) -> None:
         if self.progress is not None:
@@ -494,6 +453,6 @@ def order_along(poses: Sequence[CarrierPose], scene: Scene) -> list[int]:
                                                    poses[i].yaw, poses[i].tilt))
 
 
-__all__ = ["CarrierParams", "CoverGrid", "Stop", "StopSelector", "StopsParams", "StopsStatus",
-           "ViewpointOutcome", "ViewpointStatus", "candidate_stops", "order_along", "prune_stops",
-           "score_pairs"]
+__all__ = ["CarrierParams", "CoverGrid", "LikelyPairs", "Progress", "Stop", "StopSelector", "StopsParams",
+           "StopsStatus", "ViewpointOutcome", "ViewpointStatus", "candidate_stops", "order_along",
+           "prune_stops", "score_pairs"]

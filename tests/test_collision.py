@@ -216,6 +216,41 @@ def test_a_kept_crop_gives_the_verdicts_of_a_fresh_one(scenes: tuple[Path, Path]
         monkeypatch.undo()
 
 
+def test_the_whole_scene_gives_the_verdicts_and_clearances_of_the_crops(
+        scenes: tuple[Path, Path]) -> None:
+    """A world holding the whole scene (`whole_scene`), moved over poses along the tunnel, one
+    tilted: every verdict is the cropping world's, and so is each link's clearance (to coal's
+    1e-6 m) where it is positive and within the report range (a penetration depth is coal's
+    estimate, which may differ), on mesh and scan; and it builds its scene objects once."""
+    from tendonplan.scene import collision
+
+    robot = paper_arm_robot()
+    Q = robot.random_q(150, np.random.default_rng(8))
+    poses = (CarrierPose(1.0, 0.0, 0.0), CarrierPose(5.0, 0.5, 0.3, 0.7),
+             CarrierPose(8.5, -0.4, 2.0, 0.9, 0.8))
+    for path in scenes:
+        scene = _wide(load_scene(path))
+        whole = CollisionWorld.for_robot(robot, scene, whole_scene=True)
+        objects = [whole.geom.geometryObjects[k].geometry for k in (whole.structure_id, whole.cables_id)]
+        cropped = CollisionWorld.for_robot(robot, scene)
+        colliding = 0
+        for pose in poses:
+            whole.set_base(pose)
+            cropped.set_base(pose)
+            hits = whole.collides_many(Q)
+            assert hits.tolist() == cropped.collides_many(Q).tolist()
+            colliding += int(hits.sum())
+            for q in Q[::10]:
+                a, b = whole.check(q), cropped.check(q)
+                assert a.pairs == b.pairs
+                for link, clearance in a.clearances.items():
+                    if 0.0 < clearance.distance_m < collision.REPORT_RANGE_M:  # exact in both
+                        assert clearance.distance_m == pytest.approx(b.clearances[link].distance_m, abs=1e-6)
+        assert 0 < colliding < len(Q) * len(poses)
+        now = [whole.geom.geometryObjects[k].geometry for k in (whole.structure_id, whole.cables_id)]
+        assert all(a is b for a, b in zip(now, objects, strict=True))
+
+
 def test_paper_arm_links_adjacency_and_probe(worlds: tuple[CollisionWorld, CollisionWorld]) -> None:
     world = worlds[0]
     assert world.probe_link == "probe_tip"

@@ -3,12 +3,12 @@
 The scene enters as two coal objects: the structure (a BVH over the mesh triangles, or an
 OcTree over the scan voxels) and the listed cables (one BVH over their tubes). Culling works at
 two levels. Per carrier pose, only the triangles and voxels within the robot's reach (plus
-`REPORT_RANGE_M`) are kept; per state, the bounding-volume hierarchies skip every triangle or
-voxel whose box is farther from a link than its margin. Long triangles (walls, straight cable
-runs) would make boxes that contain the whole tunnel, so meshes are first split to edges of at
-most `MAX_EDGE_M`. Every pair, link-structure, link-cables and non-adjacent link-link, carries
-its own security margin, so a state check is one `pin.computeCollisions` call: FK, placements
-and all pairs in C++.
+`REPORT_RANGE_M`) are kept, unless the world holds the whole scene (`whole_scene`); per state,
+the bounding-volume hierarchies skip every triangle or voxel whose box is farther from a link
+than its margin. Long triangles (walls, straight cable runs) would make boxes that contain the
+whole tunnel, so meshes are first split to edges of at most `MAX_EDGE_M`. Every pair,
+link-structure, link-cables and non-adjacent link-link, carries its own security margin, so a
+state check is one `pin.computeCollisions` call: FK, placements and all pairs in C++.
 
 The carrier pose moves the scene, not the robot: the scene objects are placed at base_T_scene
 and FK runs in the base frame as Pinocchio builds it.
@@ -162,8 +162,17 @@ class CollisionWorld:
         params: ClearanceParams | None = None,
         allowed_self_pairs: Iterable[tuple[str, str]] = (),
         reference_q: np.ndarray | None = None,
+        whole_scene: bool = False,
     ) -> None:
         """`coordinate_map` E maps planning coordinates to joint values (q_model = E q).
+
+        `whole_scene`: each scene part is one coal object of the whole scene, placed at every
+        pose, instead of a crop to the robot's reach built at each new pose (and kept, up to
+        CROP_CACHE_BYTES). The same verdicts, and distances (to coal's 1e-6 m) wherever they are
+        within the report range; only a penetration depth may differ (coal's estimate from the
+        triangles it meets first). For a solver moved over hundreds of poses in no order, as in
+        the stops stage, where building crops (about 18 ms each on `rect`) costs more than the
+        larger tree's queries.
 
         The probe link is `probe_link`, else the link carrying `tip_frame`; it alone may come to
         the standoff of a cable jacket. Self pairs follow `robot.selfcollision.self_pair_rule` at
@@ -174,6 +183,7 @@ class CollisionWorld:
         self.data = model.createData()
         self.scene = scene
         self.params = params or ClearanceParams()
+        self.whole_scene = whole_scene
         self.E = np.eye(model.nq) if coordinate_map is None else np.asarray(coordinate_map, float)
         if self.E.shape[0] != model.nq:
             raise ValueError(f"coordinate_map has {self.E.shape[0]} rows, the model nq={model.nq}")
@@ -277,7 +287,7 @@ class CollisionWorld:
         base_T_scene = pose.se3().inverse()
         present = {}
         for k, source in ((self.structure_id, self._structure), (self.cables_id, self._cables)):
-            obj = source.crop(centre, radius)
+            obj = source.whole()[0] if self.whole_scene else source.crop(centre, radius)
             present[k] = obj is not None
             if obj is not None:
                 self.geom.geometryObjects[k].geometry = obj
@@ -289,6 +299,13 @@ class CollisionWorld:
             if not present.get(j, True):
                 self.geom_data.deactivateCollisionPair(k)
         self._present = present
+
+    def whole_part(self, k: int) -> tuple[coal.CollisionGeometry | None, np.ndarray, np.ndarray]:
+        """Scene object k (structure_id or cables_id) uncropped, in the scene frame, with its
+        bounding box (lo, hi): a superset of every crop `set_base` makes of it."""
+        if k not in (self.structure_id, self.cables_id):
+            raise ValueError(f"geometry {k} is not a scene part")
+        return (self._structure if k == self.structure_id else self._cables).whole()
 
     def collides(self, q: np.ndarray) -> bool:
         """True if any pair is closer than its margin at coordinates q (stops at the first)."""
@@ -376,6 +393,7 @@ class _StructureSource:
         # centre and radius -> (crop, its estimated bytes), the least recently used first
         self._crops: OrderedDict[tuple[float, ...], tuple[coal.CollisionGeometry | None, int]] = OrderedDict()
         self._crop_bytes = 0
+        self._whole: tuple[coal.CollisionGeometry | None, np.ndarray, np.ndarray] | None = None
         self.points: np.ndarray | None = None
         self.vertices: np.ndarray | None = None
         mesh = mesh if mesh is not None else scene.mesh
@@ -390,6 +408,25 @@ class _StructureSource:
     @classmethod
     def for_cables(cls, scene: Scene) -> _StructureSource:
         return cls(scene, cables_mesh(scene.cables)[0])
+
+    def whole(self) -> tuple[coal.CollisionGeometry | None, np.ndarray, np.ndarray]:
+        """The whole part as one coal object and its bounding box (lo, hi), or (None, 0, 0) when
+        it is empty; built on first use, then kept."""
+        if self._whole is None:
+            self._whole = self._build_whole()
+        return self._whole
+
+    def _build_whole(self) -> tuple[coal.CollisionGeometry | None, np.ndarray, np.ndarray]:
+        if self.vertices is not None:
+            if not len(self.faces):
+                return None, np.zeros(3), np.zeros(3)
+            return bvh_model(self.vertices, self.faces), self.lo.min(axis=0), self.hi.max(axis=0)
+        assert self.points is not None
+        if not len(self.points):
+            return None, np.zeros(3), np.zeros(3)
+        half = self.voxel_m  # an OcTree leaf holding a point lies within a voxel of it
+        return (coal.makeOctree(self.points, self.voxel_m), self.points.min(axis=0) - half,
+                self.points.max(axis=0) + half)
 
     def crop(self, centre: np.ndarray, radius: float) -> coal.CollisionGeometry | None:
         """A coal object of the parts within `radius` of `centre`, or None if there are none."""

@@ -96,7 +96,7 @@ def build_times(robot: Robot, scene: Scene) -> str:
         _, world = CollisionWorld.on_carrier(robot, scene, pose)
         term = FastCollisionTerm(world)  # builds the pose's fields already: time a fresh build
         t0 = time.perf_counter()
-        screen = PoseScreen(world, term.spheres, term.grid)
+        screen = PoseScreen.of_pose(world, term.spheres, term.grid)
         out.append(f"{time.perf_counter() - t0:.2f}")
     grid = screen.grid
     return (f"{', '.join(out)} s  ({grid.shape[0]}^3 = {grid.size / 1e6:.2f} M nodes of "

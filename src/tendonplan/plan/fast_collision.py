@@ -16,6 +16,9 @@ Fields. Per carrier pose, a grid (spacing `spacing_m`) over the cube of half-sid
 distance d to the structure and, separately, to the cables, with f(n) ≤ d(n) at every node
 (`plan/distance_fields.py`).
 
+Scene frame. plan/fast_collision_scene.py builds the fields of the whole scene once instead, and
+proves collisions too.
+
 Lower bound. d is 1-Lipschitz, so for a sphere centre x and any grid node n (the nearest one,
 clamped into the grid), d(x) ≥ d(n) − |x − n| ≥ f(n) − |x − n|. A geometry keeps its margin m to a
 scene part if d(x) > R + m for each of its spheres; the two fields and their margins (the probe
@@ -44,6 +47,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import coal
@@ -148,35 +152,36 @@ def base_collides(world: CollisionWorld) -> bool:
     return False
 
 
-def scene_margins(world: CollisionWorld) -> np.ndarray:
+def scene_margins(world: CollisionWorld, every_pair: bool = False) -> np.ndarray:
     """(G, 2) per robot geometry its margin to the structure and to the cables; inf where the
-    world tests no such pair (an object absent at this pose deactivates its pairs)."""
+    world tests no such pair (an object absent at this pose deactivates its pairs, unless
+    `every_pair`: then the pairs count whatever the pose)."""
     out = np.full((len(world.link_of), 2), np.inf)
     column = {world.structure_id: 0, world.cables_id: 1}
     for (i, j), margin, active in zip(world.pairs, world.margins,
                                       world.geom_data.activeCollisionPairs, strict=True):
-        if j in column and active:
+        if j in column and (active or every_pair):
             out[i, column[j]] = margin
     return out
 
 
 PARTS = 2  # scene parts with a field: the structure, then the cables
+FieldOf = Callable[[int, float], np.ndarray | None]  # (part, cap) -> its field, None: nothing to test
 
 
-class PoseScreen:
-    """The slack fields of one carrier pose (module docstring): per scene part, one per margin.
+class SlackFields:
+    """The slack fields on one grid (module docstring): per scene part, one per margin class.
 
     The parts are kept apart so that a sphere that fails against one of them sends only that
     part's pair to coal."""
 
-    def __init__(self, world: CollisionWorld, spheres: SphereModel, grid: Grid) -> None:
-        margins = scene_margins(world)
+    def __init__(self, grid: Grid, spheres: SphereModel, margins: np.ndarray, field_of: FieldOf) -> None:
         # A capped node must still clear the largest sphere with its margin from anywhere within
         # √3/2 spacing of it (its nearest points): a spacing's worth is enough.
         largest = margins[np.isfinite(margins)].max(initial=0.0)
         self.cap = float(spheres.radius.max() + largest + grid.spacing)
         self.grid = grid
-        fields = [self._field(world, k) for k in (world.structure_id, world.cables_id)]
+        fields = [field_of(part, self.cap) for part in range(PARTS)]
         # One flat array of every (part, margin class) field; offset[part, sphere] is where the
         # sphere's field for that part starts. Rounding to float32 may raise a value by half an
         # ulp (1e-8 m); SLACK_M absorbs it.
@@ -189,18 +194,6 @@ class PoseScreen:
         self.radius = (spheres.radius + SLACK_M).astype(np.float32)
         self._which: np.ndarray | None = None
         self._terms: tuple[np.ndarray, np.ndarray] = (self.offset[:, :0, None], self.radius[:0, None])
-        self.base_collides = base_collides(world)
-        self.compiled: CompiledScreen | None = None  # screen.c over these fields, made on first use
-
-    def _field(self, world: CollisionWorld, k: int) -> np.ndarray | None:
-        """The field of scene object k, or None when the world tests nothing against it here."""
-        if not any(active and j == k for (_, j), active
-                   in zip(world.pairs, world.geom_data.activeCollisionPairs, strict=True)):
-            return None
-        obj = world.geom.geometryObjects[k]
-        if k == world.cables_id:
-            return cables_field(self.grid, world.scene.cables, obj.placement, self.cap)
-        return structure_field(self.grid, obj, self.cap)
 
     def _slack(self, f: np.ndarray | None, margin: float) -> np.ndarray:
         """field − margin; +inf where the part constrains nothing (no field, or no such pair)."""
@@ -209,8 +202,8 @@ class PoseScreen:
         return f - margin
 
     def clear(self, X: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """Whether each sphere `which` (S,) at centres X (3, S, K) provably keeps its margin to
-        each scene part (PARTS, S, K): slack(n) − R > |x − n|, compared squared."""
+        """Whether each sphere `which` (S,) at centres X (3, S, K), in the grid's frame, provably
+        keeps its margin to each scene part (PARTS, S, K): slack(n) − R > |x − n|, compared squared."""
         flat, gap2 = self.grid.nearest(X)
         offset, radius = self._sphere_terms(which)
         room = self.slack[flat + offset] - radius
@@ -222,6 +215,51 @@ class PoseScreen:
         if self._which is not which:
             self._which, self._terms = which, (self.offset[:, which, None], self.radius[which, None])
         return self._terms
+
+
+class PoseScreen:
+    """The screen at one carrier pose: slack fields, and whether the base itself collides.
+
+    Fields built for the pose (`of_pose`) are in the base frame; the whole scene's
+    (plan/fast_collision_scene.py) are in the scene frame, and `scene_T_base` places the
+    base-frame sphere centres there."""
+
+    def __init__(self, fields: SlackFields, base_collides: bool, scene_T_base: pin.SE3 | None = None) -> None:
+        self.fields, self.base_collides = fields, base_collides
+        self.grid, self.slack, self.offset, self.radius, self.cap = (
+            fields.grid, fields.slack, fields.offset, fields.radius, fields.cap)
+        self._place = None if scene_T_base is None else (
+            scene_T_base.rotation.astype(np.float32), scene_T_base.translation.astype(np.float32)[:, None])
+        self.compiled: CompiledScreen | None = None  # screen.c over these fields, made on first use
+        # (PARTS, proof points) margins for proofs of collision (plan/fast_collision_scene.py)
+        self.proof_margin: np.ndarray | None = None
+
+    @classmethod
+    def of_pose(cls, world: CollisionWorld, spheres: SphereModel, grid: Grid) -> PoseScreen:
+        """The fields of the scene as the world crops it at its pose, on `grid` in the base frame."""
+
+        def field_of(part: int, cap: float) -> np.ndarray | None:
+            k = (world.structure_id, world.cables_id)[part]
+            if not any(active and j == k for (_, j), active
+                       in zip(world.pairs, world.geom_data.activeCollisionPairs, strict=True)):
+                return None  # the world tests nothing against it here
+            obj = world.geom.geometryObjects[k]
+            if k == world.cables_id:
+                return cables_field(grid, world.scene.cables, obj.placement, cap)
+            return structure_field(grid, obj, cap)
+
+        return cls(SlackFields(grid, spheres, scene_margins(world), field_of), base_collides(world))
+
+    def in_grid(self, X: np.ndarray) -> np.ndarray:
+        """Points X (3, ...) of the base frame in the grid's frame."""
+        if self._place is None:
+            return X
+        R, t = self._place
+        return (R @ X.reshape(3, -1) + t).reshape(X.shape)
+
+    def clear(self, X: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """SlackFields.clear for centres X (3, S, K) in the base frame."""
+        return self.fields.clear(self.in_grid(X), which)
 
 
 # --- points on joints, self pairs ----------------------------------------------------------
@@ -311,6 +349,7 @@ class ScreenStats:
 
     states: int = 0
     by_screen: int = 0  # proved free, or the pose's base geometry collides (all states do)
+    proved_colliding: int = 0  # of those, proved to collide (plan/fast_collision_scene.py)
     coal_states: int = 0  # states with a pair left to coal
     coal_pairs: int = 0  # pairs coal was asked about (at most every pair of those states)
 
@@ -331,8 +370,8 @@ class FastCollisionTerm(CollisionTerm):
             raise ValueError(f"spacing_m and cell_m must be > 0, got {spacing_m}, {cell_m}")
         super().__init__(world)
         self.spacing_m = spacing_m
-        self.grid = Grid.cube(world.reach_m, spacing_m)  # in the base frame: the same at every pose
         self.spheres = sphere_model(world.robot_geom, cell_m)
+        self.grid = self._grid()
         self.self_screen = SelfScreen(world)
         self.poses_cached = poses_cached
         self._poses: OrderedDict[CarrierPose, PoseScreen] = OrderedDict()
@@ -361,11 +400,24 @@ class FastCollisionTerm(CollisionTerm):
         pose = self.world.base
         screen = self._poses.get(pose)
         if screen is None:
-            screen = self._poses[pose] = PoseScreen(self.world, self.spheres, self.grid)
+            screen = self._poses[pose] = self._new_pose_screen()
             while len(self._poses) > self.poses_cached:
                 self._poses.popitem(last=False)
         self._poses.move_to_end(pose)
         return screen
+
+    def _grid(self) -> Grid:
+        """The fields' grid: in the base frame, the same at every pose."""
+        return Grid.cube(self.world.reach_m, self.spacing_m)
+
+    def _new_pose_screen(self) -> PoseScreen:
+        """The screen at the world's pose: the scene as the world crops it there."""
+        return PoseScreen.of_pose(self.world, self.spheres, self.grid)
+
+    def _proved(self, batch: StateBatch, screen: PoseScreen) -> np.ndarray | None:
+        """(K,) states of the batch proved to collide without coal, or None: this term proves
+        none (plan/fast_collision_scene.py does)."""
+        return None
 
     def compiled_outputs(self, ex: RobotExpressions) -> CompiledOutputs | None:
         """The base-frame poses of the joints that carry spheres or capsules, for screen.c
@@ -421,26 +473,66 @@ class FastCollisionTerm(CollisionTerm):
 
     def valid_many(self, batch: StateBatch) -> np.ndarray:
         K, screen = len(batch.Q), self.pose_screen()
-        self.stats.states += K
         if screen.base_collides:  # coal's verdict on every state at this pose
+            self.stats.states += K
             self.stats.by_screen += K
             return np.zeros(K, bool)
         if K == 0:
             return np.zeros(0, bool)
-        free, open_ = self.open_pairs(batch, screen)
-        valid = free.copy()
+        verdicts = _Verdicts(self, batch, screen)
+        valid = verdicts.free.copy()
+        self.stats.states += int(valid.sum())
         self.stats.by_screen += int(valid.sum())
-        rows = np.flatnonzero(~free)
-        # Each such row's open pairs as a list slice: one nonzero for all rows, not one per row.
-        hit_row, hit_pair = np.nonzero(open_[rows])
-        ends = np.searchsorted(hit_row, np.arange(1, len(rows) + 1)).tolist()
-        open_lists = hit_pair.tolist()
-        for k, row in enumerate(rows.tolist()):  # in row order
-            pairs = open_lists[ends[k - 1] if k else 0 : ends[k]]
-            self.stats.coal_states += 1
-            self.stats.coal_pairs += len(pairs)
-            valid[row] = not self.world.collides_pairs(batch.Q[row], pairs)
+        for row in np.flatnonzero(~verdicts.free).tolist():  # in row order
+            valid[row] = verdicts(row)
             if batch.first_only and not valid[row]:
                 valid[row:] = False  # undecided past the first collision (StateBatch.first_only)
                 break
         return valid
+
+    def first_free(self, batch: StateBatch, groups: Sequence[slice], keep: int) -> list[np.ndarray]:
+        """Per group of the batch's rows, the first `keep` rows that are collision-free by
+        coal's verdict, in row order: the screen's proofs for the whole batch at once, coal for
+        a row's open pairs only when the row is reached (the rows after a group's keep-th free
+        one are not decided)."""
+        screen = self.pose_screen()
+        if screen.base_collides:  # coal's verdict on every state at this pose
+            self.stats.states += len(batch.Q)
+            self.stats.by_screen += len(batch.Q)
+            return [np.zeros(0, np.intp) for _ in groups]
+        verdicts = _Verdicts(self, batch, screen) if len(batch.Q) else None
+        out = []
+        for group in groups:
+            found: list[int] = []
+            for row in range(group.start, group.stop):
+                assert verdicts is not None
+                if verdicts(row):
+                    found.append(row)
+                    if len(found) == keep:
+                        break
+            out.append(np.array(found, np.intp))
+        return out
+
+
+class _Verdicts:
+    """Coal's verdict (free?) on the rows of a batch, row by row as asked: the screen's proofs,
+    free or colliding, for every row at once; coal for the open pairs of a row that neither
+    proves (module docstring, "Verdict"). Each row asked is counted in the term's `stats`."""
+
+    def __init__(self, term: FastCollisionTerm, batch: StateBatch, screen: PoseScreen) -> None:
+        self.term, self.Q = term, batch.Q
+        self.free, self.open = term.open_pairs(batch, screen)
+        proved = term._proved(batch, screen)
+        self.proved = np.zeros(len(self.free), bool) if proved is None else proved & ~self.free
+
+    def __call__(self, row: int) -> bool:
+        stats = self.term.stats
+        stats.states += 1
+        if self.free[row] or self.proved[row]:
+            stats.by_screen += 1
+            stats.proved_colliding += int(self.proved[row])
+            return bool(self.free[row])
+        pairs = np.flatnonzero(self.open[row])
+        stats.coal_states += 1
+        stats.coal_pairs += len(pairs)
+        return not self.term.world.collides_pairs(self.Q[row], pairs)

@@ -92,3 +92,18 @@ def test_a_world_at_another_stop_is_refused(setting) -> None:
     world.set_base(dataclasses.replace(STOP, x=1.0))
     with pytest.raises(ValueError, match="stands at"):
         screen.free_samples(world, STOP, vps[:1])
+
+
+def test_the_scene_fields_give_the_free_samples_coal_gives(setting) -> None:
+    """With the robot, the screen checks the samples by the whole scene's fields and proofs
+    (plan/fast_collision_scene.py), coal deciding what they cannot: the same free samples, in
+    the same order, as coal on every sample; and fewer samples decided (no chunks of 8)."""
+    scene, arm, preset, cmap, screen, screened = setting
+    fast = SampleScreen({0.0: cmap}, GAP_M, CONE_DEG, max_samples=32, keep=KEEP, robot=arm)
+    world = CollisionWorld.for_robot(arm, scene, params=preset.clearance)
+    for stop, (vps, free) in screened.items():
+        world.set_base(stop)
+        for by_coal, by_fields in zip(free, fast.free_samples(world, stop, vps), strict=True):
+            np.testing.assert_array_equal(by_fields, by_coal)
+    assert 0 < fast.checked <= screen.checked
+    assert fast._term is not None and fast._term.stats.by_screen > 0.5 * fast.checked

@@ -233,7 +233,8 @@ def _worker_ik(job: JobSpec, at: CarrierPose) -> Any:
     ik = _WORKER_IK.get(job.key())
     if ik is None:
         _WORKER_IK.clear()
-        arm, world = CollisionWorld.on_carrier(robot, scene, at, params=preset.clearance)
+        # the selection's world (plan/stop_plan.py): the same verdicts and reasons on a worker
+        arm, world = CollisionWorld.on_carrier(robot, scene, at, params=preset.clearance, whole_scene=True)
         ik = _WORKER_IK[job.key()] = IKSolver(arm, preset.ik, collision=world)
     ik.set_base(at)
     return ik

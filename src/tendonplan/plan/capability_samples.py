@@ -20,6 +20,7 @@ stop before it spends an IK call there (plan/stops_screen.py).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -72,16 +73,29 @@ class ValidSamples:
     def near(self, p: np.ndarray, d: np.ndarray, acceptance_deg: float, gap_m: float) -> np.ndarray:
         """Rows of the valid samples whose tip is within gap_m of p (3,) and whose axis is within
         acceptance_deg of the unit d (3,), nearest tip first."""
-        if not len(self.poses):
-            return np.zeros(0, dtype=np.int64)
+        return self.near_many(np.reshape(p, (1, 3)), np.reshape(d, (1, 3)), acceptance_deg, gap_m)[0]
+
+    def near_many(self, P: np.ndarray, D: np.ndarray, acceptance_deg: float, gap_m: float,
+                  limit: int | None = None) -> list[np.ndarray]:
+        """`near` for each row of P and D (N, 3), at most `limit` rows each: one query of the
+        tree for all, one pass of numpy over every sample found."""
+        P, D = np.asarray(P, float).reshape(-1, 3), np.asarray(D, float).reshape(-1, 3)
+        if not len(self.poses) or not len(P):
+            return [np.zeros(0, dtype=np.int64) for _ in range(len(P))]
         lam = cone_scale(acceptance_deg, gap_m, self._min_angle_rad)
-        rows = np.asarray(self._tree(lam).query_ball_point(np.r_[p, lam * d], math.sqrt(2.0) * gap_m),
-                          dtype=np.int64)
+        balls = self._tree(lam).query_ball_point(np.hstack([P, lam * D]), math.sqrt(2.0) * gap_m,
+                                                 return_sorted=False)
+        counts = np.fromiter(map(len, balls), np.int64, len(balls))
+        rows = np.fromiter(itertools.chain.from_iterable(balls), np.int64, int(counts.sum()))
+        owner = np.repeat(np.arange(len(P)), counts)
         poses = self.poses[rows].astype(float)
-        dist = np.linalg.norm(poses[:, :3] - p, axis=1)
-        keep = (dist <= gap_m) & (poses[:, 3:] @ d >= math.cos(math.radians(acceptance_deg)))
-        rows, dist = rows[keep], dist[keep]
-        return rows[np.argsort(dist, kind="stable")]
+        dist = np.linalg.norm(poses[:, :3] - P[owner], axis=1)
+        cone = np.einsum("ij,ij->i", poses[:, 3:], D[owner]) >= math.cos(math.radians(acceptance_deg))
+        keep = (dist <= gap_m) & cone
+        rows, dist, owner = rows[keep], dist[keep], owner[keep]
+        order = np.lexsort((dist, owner))  # by query, then nearest tip first; stable
+        parts = np.split(rows[order], np.cumsum(np.bincount(owner, minlength=len(P)))[:-1])
+        return parts if limit is None else [r[:limit] for r in parts]
 
     def configurations(self, rows: np.ndarray) -> np.ndarray:
         """The configurations (k, n) of these rows; all of them are drawn again once, on first use

@@ -155,11 +155,12 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     wrist = _wrist_prefilter(robot, scene, viewpoints, pairs, preset) if params.wrist_prefilter else {}
     lap("wrist_prefilter")
     cover = CoverGrid(cables, viewpoints, GridParams(params.selection_axial_m, params.selection_angle_deg))
-    arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance)
+    arm, world = CollisionWorld.on_carrier(robot, scene, candidates[0], params=preset.clearance,
+                                           whole_scene=True)  # moved over every candidate stop
     ik = IKSolver(arm, preset.ik, collision=world)
     lap("ik_build")
     screen = (SampleScreen(maps, params.max_sample_gap_m or DEFAULT_GAP_M, preset.probe.acceptance_deg,
-                           params.screen_samples) if params.screen_samples > 0 else None)
+                           params.screen_samples, robot=robot) if params.screen_samples > 0 else None)
     selector = StopSelector(viewpoints, candidates, pairs, cover, ik,
                             acceptance_deg=preset.probe.acceptance_deg,
                             contact_force_n=preset.probe.contact_force_n, params=params, progress=progress,

@@ -18,6 +18,11 @@ So a pair with a collision-free valid sample near it is worth an IK call (90 % a
 one without mostly is not. The screen is a ranking, not a proof: a pair without a free sample is
 left for last (`StopSelector`), never called unreachable on that ground. Its free samples are also
 the IK's first starts there, after the neighbouring answer.
+
+Most samples collide (86 % on the 4 m `rect`, every cable), and coal took ~50 µs for each. Given
+the robot, the screen checks them with the whole scene's distance fields, which prove most of them
+free or colliding, and coal decides the rest (plan/fast_collision_scene.py): coal's verdict on
+every sample, 2.3x faster over the screen (`benchmarks/stops_screen.py`).
 """
 
 from __future__ import annotations
@@ -27,7 +32,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from tendonplan.plan.capability import CapabilityMap
+from tendonplan.plan.fast_collision_scene import SceneCollisionTerm
 from tendonplan.plan.targets import Viewpoint
+from tendonplan.plan.validity import StateBatch
+from tendonplan.robot import Robot
+from tendonplan.robot.batch import BatchKinematics
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
 
 CHUNK = 8  # samples checked per call of the collision world: most free pairs stop at the first
@@ -36,13 +45,19 @@ DEFAULT_GAP_M = 0.06  # the neighbourhood searched when the preset has no sample
 
 class SampleScreen:
     """Up to `keep` collision-free valid samples near each viewpoint at a stop, nearest first,
-    out of the `max_samples` nearest valid samples of the stop's map (module docstring)."""
+    out of the `max_samples` nearest valid samples of the stop's map (module docstring).
+
+    With the `robot` (the one the maps were built for), the samples are checked by the distance
+    field screen over the whole scene (plan/fast_collision.py, "Scene frame"), coal deciding what
+    it cannot: coal's verdict, sooner. Without it, coal checks each sample."""
 
     def __init__(self, maps: Mapping[float, CapabilityMap], gap_m: float, acceptance_deg: float,
-                 max_samples: int = 32, keep: int = 2) -> None:
+                 max_samples: int = 32, keep: int = 2, robot: Robot | None = None) -> None:
         self.maps, self.gap_m, self.acceptance_deg = maps, gap_m, acceptance_deg
         self.max_samples, self.keep = max_samples, keep
         self.checked = 0  # configurations checked against the scene, in all
+        self._kinematics = None if robot is None else BatchKinematics(robot)
+        self._term: SceneCollisionTerm | None = None  # the scene's fields, for one collision world
 
     def free_samples(self, world: CollisionWorld, pose: CarrierPose,
                      viewpoints: Sequence[Viewpoint]) -> list[np.ndarray]:
@@ -52,13 +67,29 @@ class SampleScreen:
             raise ValueError(f"the collision world stands at {world.base}, not at {pose}")
         samples = self.maps[pose.tilt].samples
         M = pose.se3()
-        out = []
-        for vp in viewpoints:
-            # Row vectors: base = Rᵀ (world - t) is (world - t) @ R.
-            rows = samples.near((vp.position - M.translation) @ M.rotation, vp.approach @ M.rotation,
-                                self.acceptance_deg, self.gap_m)[: self.max_samples]
-            out.append(self._free(world, samples.configurations(rows)))
-        return out
+        # Row vectors: base = Rᵀ (world - t) is (world - t) @ R.
+        P = np.array([vp.position for vp in viewpoints]).reshape(-1, 3)
+        D = np.array([vp.approach for vp in viewpoints]).reshape(-1, 3)
+        near = [samples.configurations(rows) for rows in samples.near_many(
+            (P - M.translation) @ M.rotation, D @ M.rotation, self.acceptance_deg, self.gap_m,
+            self.max_samples)]
+        if self._kinematics is None:
+            return [self._free(world, Q) for Q in near]
+        return self._screened(world, near)
+
+    def _screened(self, world: CollisionWorld, near: list[np.ndarray]) -> list[np.ndarray]:
+        """_free for every viewpoint's samples at once, by the scene's fields and coal."""
+        assert self._kinematics is not None
+        if self._term is None or self._term.world is not world:
+            self._term = SceneCollisionTerm(world)
+        n = len(self._kinematics.robot.lower)
+        Q = np.vstack([np.zeros((0, n)), *near])
+        ends = np.cumsum([len(q) for q in near])
+        groups = [slice(int(e - len(q)), int(e)) for q, e in zip(near, ends, strict=True)]
+        before = self._term.stats.states
+        rows = self._term.first_free(StateBatch(Q, self._kinematics), groups, self.keep)
+        self.checked += self._term.stats.states - before
+        return [Q[r].reshape(-1, n) for r in rows]
 
     def _free(self, world: CollisionWorld, Q: np.ndarray) -> np.ndarray:
         free: list[np.ndarray] = []

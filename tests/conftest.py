@@ -1,14 +1,18 @@
-"""Shared fixtures: the paper arm and a Panda from example-robot-data (the standing second robot)."""
+"""Shared fixtures: the paper arm and a Panda from example-robot-data (the standing second robot),
+the built-in tunnel widened for collision tests."""
 
 from __future__ import annotations
 
 import sysconfig
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tendonplan.robot import Robot, paper_arm_robot
+from tendonplan.scene.scene import Scene, load_scene
+from tendonplan.scene.tunnel import build_scene
 
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
 PANDA_URDF = SHARE / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
@@ -48,6 +52,14 @@ SLIDER_URDF = """<robot name="slider">
 @pytest.fixture(scope="session")
 def slider() -> Robot:
     return Robot.from_urdf_string(SLIDER_URDF, tip_frame="ball")
+
+
+@pytest.fixture(scope="session")
+def wide_rect(tmp_path_factory: pytest.TempPathFactory) -> Scene:
+    """The built-in 10 m `rect` with a corridor across the whole floor: collision tests put the
+    base beside the racks, where the real corridor refuses a carrier."""
+    scene = load_scene(build_scene("rect").write(tmp_path_factory.mktemp("wide_rect")))
+    return replace(scene, corridor=replace(scene.corridor, half_width_m=1.2))
 
 
 @pytest.fixture

@@ -22,8 +22,7 @@ from tendonplan.robot.selfcollision import segment_distances
 from tendonplan.robot.shapes import BoundingCylinder
 from tendonplan.scene.cables import Cable, cables_mesh
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
-from tendonplan.scene.scene import Corridor, Scene, load_scene
-from tendonplan.scene.tunnel import build_scene
+from tendonplan.scene.scene import Corridor, Scene
 
 CENTRE = CarrierPose(5.0, 0.0, 0.0)
 # Bases beside the racks and cables (the corridor is widened to allow them), one yawed and tilted.
@@ -33,9 +32,8 @@ BASE_IN_RACK = CarrierPose(5.0, 0.7, 0.0, 0.4)  # the shoulder's fixed platform 
 
 
 @pytest.fixture(scope="module")
-def rect(tmp_path_factory: pytest.TempPathFactory) -> Scene:
-    scene = load_scene(build_scene("rect").write(tmp_path_factory.mktemp("rect")))
-    return replace(scene, corridor=replace(scene.corridor, half_width_m=1.2))
+def rect(wide_rect: Scene) -> Scene:
+    return wide_rect
 
 
 @pytest.fixture(scope="module")

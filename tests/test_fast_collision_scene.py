@@ -20,8 +20,7 @@ from tendonplan.robot import Robot, paper_arm_robot
 from tendonplan.robot.batch import BatchKinematics
 from tendonplan.robot.shapes import points_in
 from tendonplan.scene.collision import CarrierPose, CollisionWorld
-from tendonplan.scene.scene import Scene, load_scene
-from tendonplan.scene.tunnel import build_scene
+from tendonplan.scene.scene import Scene
 
 # Beside the racks and cables (the corridor widened to allow them), yawed, tilted, upside down.
 POSES = (CarrierPose(5.0, 0.0, 0.0), CarrierPose(5.0, 0.5, 0.0, 0.6), CarrierPose(4.8, 0.25, 0.7, 1.0, 0.2),
@@ -29,14 +28,8 @@ POSES = (CarrierPose(5.0, 0.0, 0.0), CarrierPose(5.0, 0.5, 0.0, 0.6), CarrierPos
 
 
 @pytest.fixture(scope="module")
-def rect(tmp_path_factory: pytest.TempPathFactory) -> Scene:
-    scene = load_scene(build_scene("rect").write(tmp_path_factory.mktemp("rect")))
-    return replace(scene, corridor=replace(scene.corridor, half_width_m=1.2))
-
-
-@pytest.fixture(scope="module")
-def paper(rect: Scene) -> tuple[Robot, SceneCollisionTerm]:
-    robot, world = CollisionWorld.on_carrier(paper_arm_robot(), rect, POSES[0])
+def scene_term(wide_rect: Scene) -> tuple[Robot, SceneCollisionTerm]:
+    robot, world = CollisionWorld.on_carrier(paper_arm_robot(), wide_rect, POSES[0])
     return robot, SceneCollisionTerm(world)
 
 
@@ -54,8 +47,8 @@ def layers_against_coal(robot: Robot, term: SceneCollisionTerm, Q: np.ndarray) -
     return float(coal_hits.mean()), float(proved.mean()), float(free.mean())
 
 
-def test_every_layer_agrees_with_coal_near_the_racks(paper: tuple[Robot, SceneCollisionTerm]) -> None:
-    robot, term = paper
+def test_every_layer_agrees_with_coal_near_the_racks(scene_term: tuple[Robot, SceneCollisionTerm]) -> None:
+    robot, term = scene_term
     rng = np.random.default_rng(1)
     hits = proved = 0.0
     for pose in POSES:
@@ -68,10 +61,10 @@ def test_every_layer_agrees_with_coal_near_the_racks(paper: tuple[Robot, SceneCo
     assert proved >= 0.8 * hits  # the proofs are worth having: most collisions skip coal
 
 
-def test_the_scene_fields_are_the_same_at_every_pose(paper: tuple[Robot, SceneCollisionTerm]) -> None:
+def test_the_scene_fields_are_the_same_at_every_pose(scene_term: tuple[Robot, SceneCollisionTerm]) -> None:
     """One grid over the whole scene (not a cube about the base); a pose's screen shares its
     arrays and holds only the pose and its margins."""
-    _, term = paper
+    _, term = scene_term
     term.world.set_base(POSES[0])
     first = term.pose_screen()
     term.world.set_base(POSES[2])
@@ -82,9 +75,9 @@ def test_the_scene_fields_are_the_same_at_every_pose(paper: tuple[Robot, SceneCo
     assert np.all(term.grid.origin + (np.array(term.grid.shape) - 1) * term.grid.spacing >= hi - 1e-9)
 
 
-def test_first_free_gives_the_first_free_rows_by_coal(paper: tuple[Robot, SceneCollisionTerm]) -> None:
+def test_first_free_gives_the_first_free_rows_by_coal(scene_term: tuple[Robot, SceneCollisionTerm]) -> None:
     """Per group, the first `keep` rows coal calls free, in order; rows after them undecided."""
-    robot, term = paper
+    robot, term = scene_term
     term.world.set_base(POSES[1])
     Q = robot.random_q(400, np.random.default_rng(2))
     free = ~term.world.collides_many(Q)
@@ -96,13 +89,13 @@ def test_first_free_gives_the_first_free_rows_by_coal(paper: tuple[Robot, SceneC
     assert term.stats.states - before < len(Q)  # stopped at the third free row of each group
 
 
-def test_a_scan_proves_no_structure_pair_and_stays_exact(rect: Scene) -> None:
+def test_a_scan_proves_no_structure_pair_and_stays_exact(wide_rect: Scene) -> None:
     """The structure as coal's OcTree: its field bounds from below only, so it proves nothing;
     the cables (meshes) still do, and the verdict is coal's."""
-    points = trimesh.sample.sample_surface(rect.mesh, 200_000, seed=9)[0]
+    points = trimesh.sample.sample_surface(wide_rect.mesh, 200_000, seed=9)[0]
     points = points[np.abs(points[:, 0] - 5.0) < 1.8]
     voxels = (np.unique(np.floor(points / 0.02), axis=0) + 0.5) * 0.02
-    scan = replace(rect, kind="cloud", mesh=None, voxels=voxels, voxel_m=0.02)
+    scan = replace(wide_rect, kind="cloud", mesh=None, voxels=voxels, voxel_m=0.02)
     robot, world = CollisionWorld.on_carrier(paper_arm_robot(), scan, POSES[1])
     term = SceneCollisionTerm(world)
     assert term.exact[0] is None and term.exact[1] is not None

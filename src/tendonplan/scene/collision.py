@@ -169,8 +169,10 @@ class CollisionWorld:
         `whole_scene`: each scene part is one coal object of the whole scene, placed at every
         pose, instead of a crop to the robot's reach built at each new pose (and kept, up to
         CROP_CACHE_BYTES). The same verdicts, and distances (to coal's 1e-6 m) wherever they are
-        within the report range; only a penetration depth may differ (coal's estimate from the
-        triangles it meets first). For a solver moved over hundreds of poses in no order, as in
+        within the report range; a penetration depth (coal's estimate from the triangles it meets
+        first) may differ, and so may which of nearly equal points coal names as a witness (the
+        IK's clearance rows start from them: on the 10 m `rect` 387 of 12 056 answers moved, most
+        by 1e-15 rad, no verdict). For a solver moved over hundreds of poses in no order, as in
         the stops stage, where building crops (about 18 ms each on `rect`) costs more than the
         larger tree's queries.
 

@@ -34,7 +34,7 @@ def main() -> None:
     SceneCollisionTerm(world)
     build_s = time.perf_counter() - t0
     screens = {name: SampleScreen(job.maps, stops.max_sample_gap_m, job.preset.probe.acceptance_deg,
-                                  stops.screen_samples, robot=robot)
+                                  stops.screen_samples, robot=robot, fields_after_s=0.0)
                for name, robot in (("coal", None), ("fields", job.robot))}
     screens["fields"].free_samples(world, world.base, [])  # its fields built before timing
     seconds = dict.fromkeys(screens, 0.0)

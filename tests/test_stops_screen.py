@@ -97,13 +97,18 @@ def test_a_world_at_another_stop_is_refused(setting) -> None:
 def test_the_scene_fields_give_the_free_samples_coal_gives(setting) -> None:
     """With the robot, the screen checks the samples by the whole scene's fields and proofs
     (plan/fast_collision_scene.py), coal deciding what they cannot: the same free samples, in
-    the same order, as coal on every sample; and fewer samples decided (no chunks of 8)."""
+    the same order, as coal on every sample, with fewer samples decided (no chunks of 8). With
+    the fields built at once, and after coal has spent a little (its first stop), the same."""
     scene, arm, preset, cmap, screen, screened = setting
-    fast = SampleScreen({0.0: cmap}, GAP_M, CONE_DEG, max_samples=32, keep=KEEP, robot=arm)
     world = CollisionWorld.for_robot(arm, scene, params=preset.clearance)
-    for stop, (vps, free) in screened.items():
-        world.set_base(stop)
-        for by_coal, by_fields in zip(free, fast.free_samples(world, stop, vps), strict=True):
-            np.testing.assert_array_equal(by_fields, by_coal)
-    assert 0 < fast.checked <= screen.checked
-    assert fast._term is not None and fast._term.stats.by_screen > 0.5 * fast.checked
+    for after_s in (0.0, 1e-9):
+        fast = SampleScreen({0.0: cmap}, GAP_M, CONE_DEG, max_samples=32, keep=KEEP, robot=arm,
+                            fields_after_s=after_s)
+        for k, (stop, (vps, free)) in enumerate(screened.items()):
+            world.set_base(stop)
+            for by_coal, by_fields in zip(free, fast.free_samples(world, stop, vps), strict=True):
+                np.testing.assert_array_equal(by_fields, by_coal)
+            assert (fast._term is not None) == (k > 0 or after_s == 0.0)
+        assert 0 < fast.checked <= screen.checked
+        assert (fast.coal_s > 0.0) == (after_s > 0.0)
+        assert fast._term is not None and fast._term.stats.by_screen > 0.5 * fast._term.stats.states

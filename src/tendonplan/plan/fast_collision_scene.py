@@ -3,15 +3,17 @@
 The stops stage checks a few dozen of a capability map's samples at each of thousands of carrier
 poses (plan/stops_screen.py). Fields cropped to each pose (plan/fast_collision.py) cost 0.24-0.36 s
 a pose, more than its checks; and most of those samples collide (86 % of 11 911 on the 4 m `rect`,
-every cable, the default preset), which the screen cannot prove, so coal decided nearly all of
-them (1.1-1.3x faster than coal alone on the same samples, `benchmarks/stops_screen.py`).
+every cable, the default preset), which a lower bound cannot prove, so coal decided nearly all of
+them: 1.1-1.3x faster than coal alone on the same samples without the proofs below, 2.4x with
+them (`benchmarks/stops_screen.py`).
 
 Scene frame. The fields of the whole scene are built once, on a grid over its bounding box in the
-scene frame (about 2 s for the 10 m `rect`), and the base-frame sphere centres are placed there by
-the carrier pose. The whole scene holds every crop the world makes, so its field bounds the
-distance to a crop from below as well; every scene pair's margin counts, active at the pose or
-not (a part with nothing near the pose has a large slack there, and coal skips inactive pairs).
-Centres outside the box take a node on its face, which still bounds.
+scene frame (2.3 s for the 4 m `rect`, 5-8 s for the 10 m, the cables' exact field the most), and
+the base-frame sphere centres are placed there by the carrier pose. The whole scene holds every
+crop the world makes, so its field bounds the distance to a crop from below as well; every scene
+pair's margin counts, active at the pose or not (a part with nothing near the pose has a large
+slack there, and coal skips inactive pairs). Centres outside the box take a node on its face,
+which still bounds.
 
 Proofs of collision. Coal tests a robot shape against the triangles of a mesh: a pair collides
 when some triangle comes within the pair's margin m. The structure's field of a mesh is exact at
@@ -22,8 +24,9 @@ Both are distances to the triangles themselves, so for any point x and node n, d
 `PROOF_SPACING_M` apart) are placed with the state; if one of shape g's points has u(n) + |x − n|
 < m − PROOF_SLACK_M for a part g is paired with at this pose, coal would call that pair colliding,
 and so the state. Nodes at the cap (no distance known) prove nothing; nor does a scanned scene's
-structure, whose OcTree field is a bound from below only. The crop holds every triangle within
-the arm's reach and margins of the base, so the triangle near x is one coal tests. What is proved
+structure, whose OcTree field is a bound from below only. A crop holds every triangle within
+the arm's reach and margins of the base (and a whole-scene world all of them), so the triangle
+near x is one coal tests. What is proved
 neither free nor colliding goes to coal as before: the verdict is still coal's on every state.
 """
 

@@ -294,11 +294,13 @@ def test_a_valid_sample_drawn_again_is_valid_where_the_map_keeps_it(arm: Robot, 
 
 
 def test_near_lists_the_samples_within_the_gap_and_the_cone_nearest_first(cmap: CapabilityMap) -> None:
-    """ValidSamples.near against a brute-force search over every valid sample."""
+    """ValidSamples.near against a brute-force search over every valid sample; near_many against
+    near."""
     gap, cone = 0.06, 15.0
     rng = np.random.default_rng(5)
     poses = cmap.valid_poses.astype(float)
     found = 0
+    queries = []
     for base in poses[rng.choice(len(poses), 25)]:
         p = base[:3] + rng.normal(scale=0.03, size=3)
         d = base[3:] + rng.normal(scale=0.2, size=3)
@@ -309,4 +311,11 @@ def test_near_lists_the_samples_within_the_gap_and_the_cone_nearest_first(cmap: 
         assert np.array_equal(np.sort(rows), brute)
         assert np.all(np.diff(dist[rows]) >= 0.0)
         found += len(rows)
+        queries.append((p, d, rows))
     assert found > 25  # the search is not vacuous
+    # near_many: one query for all of them gives each one's rows, in order, cut at `limit`
+    P, D = np.array([q[0] for q in queries]), np.array([q[1] for q in queries])
+    for limit in (None, 3):
+        many = cmap.samples.near_many(P, D, cone, gap, limit)
+        assert [r.tolist() for r in many] == [rows[:limit].tolist() for _, _, rows in queries]
+    assert cmap.samples.near_many(np.zeros((0, 3)), np.zeros((0, 3)), cone, gap) == []

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from tendonplan.cli import main
-from tendonplan.plan.barriers import side_box
+from tendonplan.plan.barriers import Barrier, side_box
 from tendonplan.plan.motion import MotionParams, MotionPlanner, MotionStatus
-from tendonplan.plan.validity import LimitsTerm, ValidityChecker, joint_levers
+from tendonplan.plan.validity import LimitsTerm, TensionTerm, ValidityChecker, joint_levers
 from tendonplan.robot import Robot
 from tendonplan.robot.statics import balance_system
 from tendonplan.scene import CarrierPose, CollisionWorld, build_scene, load_scene
@@ -115,9 +115,10 @@ def test_a_singular_middle_is_never_one_segment(free_planner: MotionPlanner) -> 
 
 
 def test_the_last_check_of_a_path_catches_a_segment_the_validator_never_accepted(
-        free_planner: MotionPlanner) -> None:
+        free_planner: MotionPlanner, monkeypatch: pytest.MonkeyPatch) -> None:
     """The re-check of a returned path skips only the segments the motion validator accepted in
-    that query, and raises on any other that fails (a planted singular one)."""
+    that query and refuses any other that fails (a planted singular one); a plan whose path it
+    refuses is REJECTED with that reason, not an exception."""
     a = np.array([0.2, 0.3, 0.3, -0.6, 0.0, 0.0, 0.0])
     b = np.array([0.2, 0.3, 0.3, 0.6, 0.0, 0.0, 0.0])
     result = free_planner.plan(a, b)
@@ -128,12 +129,64 @@ def test_the_last_check_of_a_path_catches_a_segment_the_validator_never_accepted
     fresh = [(x, y) for x, y in segments if not free_planner._ompl.validated(x, y)]
     assert len(fresh) < len(segments)
     before = checker.states_checked
-    free_planner._assert_valid(result.waypoints)
+    assert free_planner._recheck(result.waypoints).valid
     assert checker.states_checked - before == sum(len(checker.segment_states(x, y)) for x, y in fresh)
+    refused = free_planner._recheck(np.array([a, b]))
+    assert not refused.valid and refused.term == "sigma"
+    monkeypatch.setattr(free_planner._ompl, "solve", lambda *args: (np.array([a, b]), 2))
+    planted = free_planner.plan(a, b)
+    assert planted.status is MotionStatus.REJECTED and "singular" in planted.reason
+    assert len(planted.waypoints) == 0
+
+
+# A segment of a route planned at a tilted stop of the 10 m rect (x 3.75, y -0.25, mast 1.0 m,
+# tilt 90°): the elbow goes from -32° to -103°, through α = -90°, where its cables have no moment
+# arm. The band where no tension holds the arm is 0.6° wide there, and the 1 cm checks step 0.9°.
+TILTED = CarrierPose(3.75, -0.25, 0.0, 1.0, math.pi / 2)
+ACROSS_ELBOW = (np.array([0.15088111174418503, 0.35434709959767446, -0.7269639698907715,
+                          -0.5626806857375648, -0.686261727943049, -0.4975794289930513,
+                          -0.5561466930902453]),
+                np.array([0.13619711202310167, 0.09196542380080686, -0.7385701116515673,
+                          -1.8042653295251392, -0.5669330940810515, -0.6296315370787413,
+                          -0.5464951894138177]))
+
+
+def test_a_segment_that_steps_over_the_elbow_band_fails_at_its_critical_state(paper) -> None:
+    """Sampled at 1 cm the segment passes the tensions (no barrier known to the checker); its
+    critical state, where the elbow block's minors change sign, is α = -90° to 1e-9 rad, and
+    there no tension holds the arm (the exact statics of robot/statics.py say so too). A segment
+    that stays on one side has none."""
+    from tendonplan.robot.statics import solve_tensions
+
+    arm = paper.with_mount(TILTED.se3())
+    term = TensionTerm(arm)
+    checker = ValidityChecker(arm, [LimitsTerm(arm), term], 0.01)
+    a, b = ACROSS_ELBOW
+    assert checker.segment_valid(a, b) and checker.check_segment(a, b).valid
+    refused = checker.check_critical(np.array([a, b]))
+    assert not refused.valid and refused.term == "tension" and "no moment arm" in refused.reason
+    assert refused.q is not None and abs(refused.q[3] + math.pi / 2) < 1e-9
+    assert not solve_tensions(arm, refused.q).feasible
+    side = a + 0.5 * (b - a)  # α ≈ -67°: the first half stays above the band
+    assert side[3] > -math.pi / 2
+    assert len(term.critical_states(checker.kinematics, checker.segment_states(a, side))) == 0
+    assert checker.check_critical(np.array([a, side])).valid
+
+
+def test_a_segment_across_a_barrier_is_refused_before_any_state(paper) -> None:
+    """With the planner's barriers (the elbow at ±90° for the paper arm) the checker refuses a
+    segment across one at once, whatever its samples say; the planner gives them to it."""
+    arm = paper.with_mount(TILTED.se3())
+    checker = ValidityChecker(arm, [LimitsTerm(arm), TensionTerm(arm)], 0.01)
+    checker.barriers = [Barrier(3, "alpha", -math.pi / 2, -math.pi / 2, 400, "tension")]
+    a, b = ACROSS_ELBOW
     before = checker.states_checked
-    with pytest.raises(AssertionError, match=r"singular"):
-        free_planner._assert_valid(np.array([a, b]))
-    assert checker.states_checked > before
+    assert not checker.segment_valid(a, b)
+    verdict = checker.check_segment(a, b)
+    assert not verdict.valid and "crosses a barrier" in verdict.reason and "alpha = -90.0°" in verdict.reason
+    assert checker.states_checked == before
+    planner = MotionPlanner(paper, params=MotionParams(time_limit_s=0.5))
+    assert planner.checker.barriers == planner.barriers and any(x.index == 3 for x in planner.barriers)
 
 
 def test_a_tension_infeasible_middle_is_never_one_segment(free_planner: MotionPlanner) -> None:

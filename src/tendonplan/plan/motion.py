@@ -87,6 +87,7 @@ class MotionStatus(StrEnum):
     GOAL_INVALID = "goal-invalid"
     DISCONNECTED = "disconnected"
     TIMEOUT = "timeout"
+    REJECTED = "rejected"  # a path the re-check refused (see MotionPlanner.plan)
 
 
 @dataclass
@@ -164,6 +165,7 @@ class MotionPlanner:
         self.checker = ValidityChecker(robot, chosen, self.params.resolution_m,
                                        compiled=self.params.compiled_checks)
         self.barriers: list[Barrier] = find_barriers(self.checker, self.params.barrier_samples)
+        self.checker.barriers = self.barriers  # no segment crosses one (plan/validity.py)
         self._ompl = _OmplSetup(robot, self.checker, self.params)
 
     def plan(self, q_start: Any, q_goal: Any, seed: int | None = None,
@@ -184,8 +186,10 @@ class MotionPlanner:
         for barrier in self.barriers:
             if barrier.separates(query.start, query.goal):
                 return self._result(query, MotionStatus.DISCONNECTED, barrier.reason(query.start, query.goal))
-        if not straight_refused and self.checker.segment_valid(query.start, query.goal):
-            return self._result(query, MotionStatus.SOLVED, "", np.array([query.start, query.goal]), 2)
+        straight = np.array([query.start, query.goal])
+        if (not straight_refused and self.checker.segment_valid(query.start, query.goal)
+                and self.checker.check_critical(straight).valid):
+            return self._result(query, MotionStatus.SOLVED, "", straight, 2)
         raw = self._ompl.solve(query.start, query.goal, query.seed)
         if raw is None:
             spent = time.perf_counter() - query.t0
@@ -194,7 +198,10 @@ class MotionPlanner:
                                 f"{self.checker.states_checked - query.checks0} states checked, "
                                 f"{self._ompl.vertices} tree vertices)")
         waypoints, raw_count = raw
-        self._assert_valid(waypoints)
+        refused = self._recheck(waypoints)
+        if not refused.valid:
+            return self._result(query, MotionStatus.REJECTED, f"the path found fails the re-check: "
+                                f"{refused.term}: {refused.reason}")
         return self._result(query, MotionStatus.SOLVED, "", waypoints, raw_count)
 
     def check_path(self, waypoints: np.ndarray) -> Verdict:
@@ -205,16 +212,21 @@ class MotionPlanner:
                 return verdict
         return Verdict(True)
 
-    def _assert_valid(self, waypoints: np.ndarray) -> None:
-        """Every returned segment passed this checker: those the validator accepted for these
-        exact two states this query are not checked twice; any other (OMPL may have rounded or
-        interpolated a state) is checked here."""
+    def _recheck(self, waypoints: np.ndarray) -> Verdict:
+        """Every segment of the path OMPL returned, through this checker: those the validator
+        accepted for these exact two states this query are not checked twice; any other is.
+        The shortcuts cut validated segments at new states, and a sub-segment is checked at
+        states of its own: between a parent's states a term without a bound on its change (the
+        tensions) can fail (seen on the 10 m `rect`: a shortcut across the elbow's band at
+        α = -90°, 0.6° wide, stepped over at 0.9° by its parent). Then the critical states of
+        every segment (`ValidityChecker.check_critical`)."""
         for a, b in itertools.pairwise(waypoints):
             if self._ompl.validated(a, b):
                 continue
             verdict = self.checker.check_segment(a, b)
-            if not verdict.valid:  # OMPL validated each segment through the same checker
-                raise AssertionError(f"planner returned an invalid segment: {verdict.reason}")
+            if not verdict.valid:
+                return verdict
+        return self.checker.check_critical(waypoints)
 
     def _result(self, query: _Query, status: MotionStatus, reason: str,
                 waypoints: np.ndarray | None = None, raw_count: int = 0) -> MotionResult:

@@ -188,7 +188,8 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
     beside its jacket: measured at the demo's stops, half the short random motions from one
     bring the probe within its standoff, and OMPL's trees from there stayed at 4 vertices after
     1 s. The retreats' segments are valid, so they join nothing that was not joined before."""
-    if planner.checker.segment_valid(a, b):
+    checker = planner.checker
+    if checker.segment_valid(a, b) and checker.check_critical(np.array([a, b])).valid:
         return np.array([b]), "direct", ""
     retreats = retreats or Retreats(planner)
     leave, reach = retreats(a), retreats(b)
@@ -198,6 +199,11 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")
     path = [*leave, *result.waypoints[1:], *reach[-2::-1], *([b] if reach else [])]
+    ends = [a, *leave], [*reach[::-1], b]  # the retreats' own segments (the plan's are re-checked)
+    for side in ends:
+        refused = checker.check_critical(np.array(side)) if len(side) > 1 else None
+        if refused is not None and not refused.valid:
+            return None, "", f"no valid transition from the previous viewpoint: {refused.reason}"
     return np.array(path), "planned", ""
 
 

@@ -20,10 +20,22 @@ any link moves more than `resolution_m` between two of them. For a point p on a 
 motion Δq, |Δp| ≤ Σ_j |Δu_j| ρ_j, with Δu = E Δq the URDF joint motion and ρ_j the largest distance
 of any geometry beyond joint j from joint j's origin (1 for a prismatic joint); so
 n = ⌈Σ_j |Δu_j| ρ_j / resolution_m⌉ steps bound every point's travel per step by the resolution.
+
+Critical states. That bound serves the clearance, which a link cannot lose by more than its
+travel; the tensions have no such bound. Where a cable block loses rank (the paper arm's elbow
+cables at α = ±90°, whose moment arm ∝ cos α) no tension holds a load, and the infeasible band
+about it can be narrower than a step (0.6° at a tilted stop of the 10 m `rect`, stepped over at
+0.9°). A k × (k + 1) block loses rank only where all its k × k minors vanish, and a minor that
+changes sign between two checked states vanishes between them, so `check_critical` finds each
+such crossing (regula falsi) and checks the state there (`TensionTerm.critical_states`). The
+planner runs it on the paths it returns, the routes on the joins they keep: once per path, not
+in OMPL's inner loop. There, a segment across one of the planner's barriers (plan/barriers.py:
+bands of a coordinate where no state holds) is refused at once (`barriers`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,10 +52,12 @@ from tendonplan.robot.symbolic import RobotExpressions, base_frame_expressions
 from tendonplan.robot.tension_closed_form import tension_margin_outputs
 
 if TYPE_CHECKING:
+    from tendonplan.plan.barriers import Barrier
     from tendonplan.robot import Robot
     from tendonplan.scene.collision import CollisionWorld
 
 
+FALSE_POSITIONS = 6  # regula falsi steps to a critical state: the minors are smooth
 COARSE_STRIDE = 8  # segment_valid's first pass: every 8th state (8 resolutions of travel apart)
 
 
@@ -236,6 +250,41 @@ class TensionTerm:
             valid[undecided] = self.margins(batch.subset(undecided)) >= self.margin_n
         return valid
 
+    def critical_states(self, kinematics: BatchKinematics, Q: np.ndarray) -> np.ndarray:
+        """States on the polyline Q (a segment's checked states, in order) where a k × k minor
+        of a k × (k + 1) cable block changes sign between two rows, each located by bisection
+        (module docstring, "Critical states"): (C, n), C ≥ 0."""
+        minors = self._minors(kinematics, Q)
+        rows, which = np.nonzero(minors[:-1] * minors[1:] < 0.0)
+        out = []
+        for j, i in zip(rows.tolist(), which.tolist(), strict=True):
+            # Regula falsi on the bracket (a minor is smooth: nearly linear over a step).
+            lo, hi, f_lo, f_hi, t = 0.0, 1.0, minors[j, i], minors[j + 1, i], 0.5
+            for _ in range(FALSE_POSITIONS):
+                t = lo + (hi - lo) * f_lo / (f_lo - f_hi)
+                value = self._minors(kinematics, (Q[j] + t * (Q[j + 1] - Q[j]))[None])[0, i]
+                if value == 0.0 or hi - lo < 1e-12:
+                    break
+                if (value < 0.0) == (f_lo < 0.0):
+                    lo, f_lo = t, value
+                else:
+                    hi, f_hi = t, value
+            out.append(Q[j] + t * (Q[j + 1] - Q[j]))
+        return np.array(out).reshape(-1, Q.shape[1])
+
+    def _minors(self, kinematics: BatchKinematics, Q: np.ndarray) -> np.ndarray:
+        """(K, M) the k × k minors of every k × (k + 1) block of J_L (cables × coordinates) at
+        each state, each minor leaving out one of the block's cables."""
+        J_L = kinematics.balance_jacobian(kinematics.placements(Q))
+        out = []
+        for block in self.robot.tension_solver.blocks:
+            cables, coords = list(block.cables), list(block.coords)
+            if len(cables) != len(coords) + 1:
+                continue
+            A = J_L[:, cables][:, :, coords]
+            out += [np.linalg.det(np.delete(A, c, axis=1)) for c in range(len(cables))]
+        return np.stack(out, axis=1) if out else np.zeros((len(Q), 0))
+
     def explain(self, q: np.ndarray) -> str:
         from tendonplan.robot.statics import solve_tensions
 
@@ -298,6 +347,8 @@ class ValidityChecker:
         self.resolution_m = resolution_m
         self.lever_m = joint_levers(robot)
         self.states_checked = 0
+        # bands of one coordinate no valid motion crosses (plan/barriers.py), set by the planner
+        self.barriers: list[Barrier] = []
 
     def first_invalid(self, Q: np.ndarray) -> tuple[int, StateTerm] | None:
         """The first (in row order) state of Q (K, n) failing a term, and the term; None if all pass."""
@@ -355,12 +406,38 @@ class ValidityChecker:
         return (1.0 - s) * np.asarray(q0, float) + s * np.asarray(q1, float)
 
     def check_segment(self, q0: np.ndarray, q1: np.ndarray) -> Verdict:
+        crossed = self._crossed(q0, q1)
+        if crossed is not None:
+            return Verdict(False, crossed.term, f"the segment crosses a barrier: {crossed.reason(q0, q1)}")
         Q = self.segment_states(q0, q1)
         found = self.first_invalid(Q)
         if found is None:
             return Verdict(True)
         k, term = found
         return Verdict(False, term.name, term.explain(Q[k]), Q[k])
+
+    def _crossed(self, q0: np.ndarray, q1: np.ndarray) -> Barrier | None:
+        return next((b for b in self.barriers if b.separates(q0, q1)), None)
+
+    def check_critical(self, waypoints: np.ndarray) -> Verdict:
+        """The critical states of every segment of a path, checked (module docstring, "Critical
+        states"): the first failure, or a valid verdict."""
+        W = np.atleast_2d(np.asarray(waypoints, float))
+        if len(W) < 2:
+            return Verdict(True)
+        # One polyline of every segment's states: a waypoint closes one and opens the next, and
+        # a state next to itself shows no change of sign.
+        Q = np.vstack([self.segment_states(a, b) for a, b in itertools.pairwise(W)])
+        for term in self.terms:
+            if not isinstance(term, TensionTerm):
+                continue
+            critical = term.critical_states(self.kinematics, Q)
+            found = self.first_invalid(critical) if len(critical) else None
+            if found is not None:
+                k, failed = found
+                return Verdict(False, failed.name, f"{failed.explain(critical[k])} (where a cable "
+                               f"block loses rank between two checked states)", critical[k])
+        return Verdict(True)
 
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
         """check_segment's verdict without the explanation (the planner's inner loop).
@@ -369,6 +446,8 @@ class ValidityChecker:
         tries enter a region several centimetres wide (measured on rect: 80 % of the states it
         checked lay on invalid segments, their first failure a median 18 % along), so the coarse
         pass refutes them at an eighth of the cost; a valid verdict still checks every state."""
+        if self._crossed(q0, q1) is not None:
+            return False
         Q = self.segment_states(q0, q1)
         if len(Q) <= 2 * COARSE_STRIDE:
             return self.first_invalid(Q) is None

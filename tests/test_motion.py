@@ -231,9 +231,14 @@ def test_the_elbow_barrier_is_reported_at_once(free_planner: MotionPlanner) -> N
     result = free_planner.plan(a, b)
     assert result.status is MotionStatus.DISCONNECTED and result.solve_ms < 1000
     assert "alpha = 90.0° separates the start" in result.reason
-    # the barrier is real: along the straight segment the tension check fails near 90°
+    # the segment is refused at the barrier, and the barrier is real: its states fail the
+    # tension check near 90°
     verdict = free_planner.checker.check_segment(a, b)
-    assert verdict.term == "tension" and abs(math.degrees(verdict.q[3]) - 90) < 10
+    assert verdict.term == "tension" and verdict.q is not None and abs(math.degrees(verdict.q[3]) - 90) < 1e-9
+    states = free_planner.checker.segment_states(a, b)
+    found = free_planner.checker.first_invalid(states)
+    assert found is not None and found[1].name == "tension"
+    assert abs(math.degrees(states[found[0]][3]) - 90) < 10
 
 
 def test_the_side_box_is_the_part_of_the_limits_a_motion_from_q_reaches(free_planner: MotionPlanner) -> None:

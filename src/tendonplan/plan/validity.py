@@ -407,8 +407,12 @@ class ValidityChecker:
 
     def check_segment(self, q0: np.ndarray, q1: np.ndarray) -> Verdict:
         crossed = self._crossed(q0, q1)
-        if crossed is not None:
-            return Verdict(False, crossed.term, f"the segment crosses a barrier: {crossed.reason(q0, q1)}")
+        if crossed is not None:  # the state where it does
+            q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+            i = crossed.index
+            at = q0 + (crossed.middle - q0[i]) / (q1[i] - q0[i]) * (q1 - q0)
+            why = f"the segment crosses a barrier: {crossed.reason(q0, q1)}"
+            return Verdict(False, crossed.term, why, at)
         Q = self.segment_states(q0, q1)
         found = self.first_invalid(Q)
         if found is None:

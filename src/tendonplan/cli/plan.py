@@ -30,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "above the preset's threshold plus margin, is held by tensions within the cable "
             "limits under gravity (robots with cables), and keeps the preset's clearances in the "
             "scene (with --scene). Exit 0 with a failure status (start-invalid, goal-invalid, "
-            "disconnected, timeout) for a well-formed but impossible query; exit 2 for malformed "
+            "disconnected, timeout, rejected: a path found that fails the final re-check) for a "
+            "well-formed but impossible query; exit 2 for malformed "
             "input. Negative values parse: --start -0.5 0 ..."
         ),
     )

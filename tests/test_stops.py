@@ -402,3 +402,28 @@ def test_a_round_confirms_confirm_batch_candidates_from_the_cover_at_its_start(
     assert max(rounds) == 2
     here, there = (dict(p.to_json(), timings=None) for p in plans)
     assert here == there
+
+
+def test_the_kept_gains_are_the_gains_computed_afresh(scene_toml: Path, small_preset: Path, maps_dir: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The greedy keeps its expected gains between rounds and updates a screened candidate's
+    alone (StopSelector._expected_gains, _update_gain): at every round they equal, bit for bit,
+    the gains computed from scratch; and the kept ones were used (not vacuous)."""
+    from tendonplan.plan.stops import StopSelector
+
+    kept = StopSelector._expected_gains
+    reused = []
+
+    def checked_gains(self, screened_only: bool = False) -> np.ndarray:
+        reused.append(self._gains_of == (screened_only, self._state))
+        gains = kept(self, screened_only)
+        self._gains_of = None  # forget them: the same call from scratch
+        np.testing.assert_array_equal(kept(self, screened_only), gains)
+        return gains
+
+    monkeypatch.setattr(StopSelector, "_expected_gains", checked_gains)
+    scene = load_scene(scene_toml)
+    preset = load_preset(small_preset)
+    plan_stops(paper_arm_robot(), scene, preset, cables=[c for c in scene.cables if c.id == CABLE],
+               params=preset.stops, capability=preset.capability, cache_dir=maps_dir)
+    assert len(reused) > 3 and any(reused)

@@ -12,6 +12,7 @@ validity terms accept.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -22,7 +23,9 @@ import trimesh
 
 from tendonplan.cli import main
 from tendonplan.cli.common import paper_arm_record
+from tendonplan.errors import UserInputError
 from tendonplan.plan.check import CheckParams, TrajectoryLimits, check_trajectory
+from tendonplan.plan.check_arm import BalanceMinors
 from tendonplan.plan.check_file import check_file
 from tendonplan.plan.validity import CollisionTerm, LimitsTerm, SigmaTerm, TensionTerm, ValidityChecker
 from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
@@ -30,6 +33,7 @@ from tendonplan.robot import Robot
 from tendonplan.scene import CarrierPose, ClearanceParams, CollisionWorld, build_scene, load_scene
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.scene import Corridor, Scene
+from test_motion import ACROSS_ELBOW, TILTED
 
 # Under the top tier's inner cable of the left rack (an IK answer from the stop (5, 0, 0), as in
 # test_motion.py), and a pose reached by a straight move from it that the planner accepts.
@@ -140,6 +144,7 @@ def test_a_safe_trajectory_passes(paper, rect, safe: Trajectory) -> None:
     assert report.ok and report.to_json()["violations"] == []
     assert report.samples == len(safe.t_s) == 201
     assert report.states_checked >= report.samples
+    assert report.critical_states == 0  # no minor of the balance changes sign along it
 
 
 def test_the_dense_grid_follows_workspace_travel(paper, rect, safe: Trajectory) -> None:
@@ -274,6 +279,75 @@ def test_the_balance_is_not_blind_at_zero_bend(paper) -> None:
     assert check(paper, None, at_rest(solve_tensions(paper, q).tensions), base=None).ok
 
 
+def _constant_speed(robot: Robot, base: CarrierPose, qa: np.ndarray, qb: np.ndarray, h: float
+                    ) -> Trajectory:
+    """Two samples h apart at one q̇ (q̈ = 0): the move qa -> qb, tensions at the samples."""
+    mounted = robot.with_mount(base.se3())
+    dq = (qb - qa) / h
+    L, dL, T = (np.array(a) for a in zip(*(sample(mounted, q, dq, np.zeros(7)) for q in (qa, qb)),
+                                         strict=True))
+    return Trajectory(np.array([0.0, h]), np.array([qa, qb]), np.array([dq, dq]), L, dL, T,
+                      L - T / 1000.0, metadata(None, base))
+
+
+def _elbow_at(alpha_deg: float) -> np.ndarray:
+    """The state of ACROSS_ELBOW's straight segment where the elbow is at alpha_deg."""
+    a, b = ACROSS_ELBOW
+    return a + (math.radians(alpha_deg) - a[3]) / (b[3] - a[3]) * (b - a)
+
+
+def test_a_step_over_the_elbow_band_fails_between_its_samples(paper) -> None:
+    """At the tilted stop no tension holds the arm from α = -89.55° to -90.15° (the planner's
+    solver says so at -89.6° and -89.8°), narrower than a step of 0.9° at 0.79 rad/s between
+    two samples 20 ms apart. Both samples hold (their tensions are the planner's), so only the
+    test between samples can see it: the root of the elbow's minor, α = -90° (t = 2/3 h), where
+    the balance has no solution. A step as long on one side of the band has no critical state."""
+    from tendonplan.robot.statics import solve_tensions
+
+    mounted = paper.with_mount(TILTED.se3())
+    assert not solve_tensions(mounted, _elbow_at(-89.6)).feasible
+    assert not solve_tensions(mounted, _elbow_at(-89.8)).feasible
+    h = 0.02
+    traj = _constant_speed(paper, TILTED, _elbow_at(-89.4), _elbow_at(-90.3), h)
+    assert np.abs(traj.dq).max() < LIMITS["joint_speed_rad_s"]
+    report = check(paper, None, traj, base=TILTED)
+    [v] = report.violations
+    assert report.critical_states == 1 and v.term == "tension_infeasible"
+    assert v.t_s == pytest.approx(2 * h / 3, abs=1e-9)  # α = -90°: 0.6° of the 0.9° step
+    assert "between samples 0 and 1" in v.detail and "the balance has no solution" in v.detail
+    assert v.value > 0.0 and v.unit == "N·m"  # the least-squares residual of the balance there
+    beside = _constant_speed(paper, TILTED, _elbow_at(-90.3), _elbow_at(-91.2), h)
+    report = check(paper, None, beside, base=TILTED)
+    assert report.ok and report.critical_states == 0
+
+
+def test_the_minors_of_the_balance() -> None:
+    """The scaled minors are the determinants of the chosen columns over the rows' Hadamard bound
+    (rounding set to 0); a crossing's root is found to 1e-9 on a known bilinear A(s)."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 2, 4))
+    minors = BalanceMinors(2, 4, "test")
+    values = minors(A)
+    assert values.shape == (4, 6)
+    cols = minors.subsets[4]
+    bound = np.prod(np.linalg.norm(A[2], axis=1))
+    assert values[2, 4] == pytest.approx(np.linalg.det(A[2][:, cols]) / bound, rel=1e-12)
+    assert np.all(np.abs(values) <= 1.0)  # Hadamard's inequality
+    tiny = A.copy()
+    tiny[:, 1, 2:] = 1e-17  # a cable wholly inside a subtree: its moment is rounding
+    assert np.all(minors(tiny)[:, -1] == 0.0)  # columns 2, 3: row 1 is 1e-17 there
+
+    def A_at(s: float) -> np.ndarray:  # det of columns (0, 1) = (s - 0.3)(s + 1)
+        return np.array([[s - 0.3, 0.0, 1.0, 0.0], [0.0, s + 1.0, 0.0, 1.0]])
+
+    ends = minors(np.array([A_at(0.0), A_at(1.0)]))
+    # Columns (0, 1) and (0, 3) share the factor s - 0.3: one root for both.
+    [(k, s, cables)] = minors.crossings(ends, lambda k, s: minors(A_at(s)[None])[0])
+    assert k == 0 and s == pytest.approx(0.3, abs=1e-9) and cables == (0, 1)
+    with pytest.raises(UserInputError, match=r"C\(30, 15\)"):
+        BalanceMinors(15, 30, "many")
+
+
 def test_a_robot_without_cables(panda) -> None:
     """Any robot: the Panda has no cables, so limits, speeds, σmin and motion are what is checked."""
     qa = np.array([0.0, -0.4, 0.0, -2.0, 0.0, 1.6, 0.8])
@@ -357,7 +431,7 @@ def test_cli_exit_codes(safe: Trajectory, tmp_path: Path, capsys: pytest.Capture
     good, _ = write_trajectory(safe, tmp_path / "good.csv")
     code, out, _ = _run(["check", str(good), "--json"], capsys)
     assert code == 0
-    assert json.loads(out) == {"ok": True, "violations": [], "samples": 201,
+    assert json.loads(out) == {"ok": True, "violations": [], "samples": 201, "critical_states": 0,
                                "states_checked": json.loads(out)["states_checked"]}
     T = safe.tensions_n[60].copy()
     T[2] = 4.0

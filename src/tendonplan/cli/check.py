@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Re-validate TRAJ.csv densely on the checker's own code path: coordinate limits, joint "
             "speeds and accelerations, clearance in the scene (every sample and every 5 mm of "
             "workspace travel between them), σmin, the tension box, equilibrium of the exported "
-            "tensions under the dynamics, cable lengths, speeds and accelerations, motor commands. "
+            "tensions under the dynamics, that some tensions hold the arm wherever a minor of its "
+            "balance changes sign between two samples (a cable block losing rank), cable lengths, speeds and accelerations, motor commands. "
             "The robot, scene, carrier pose and limits come from the JSON beside the CSV. "
             "Exit 0 when safe, 1 when violations are found, 2 for bad input."
         ),
@@ -47,4 +48,5 @@ def _print_report(report: CheckReport) -> None:
     for v in report.violations:
         print(f"t = {v.t_s:.6g} s  {v.term}: {v.value:.6g} {v.unit} (limit {v.limit:.6g})  {v.detail}")
     verdict = "safe" if report.ok else f"{len(report.violations)} violation(s)"
-    print(f"{verdict}: {report.samples} samples, {report.states_checked} states checked")
+    print(f"{verdict}: {report.samples} samples, {report.states_checked} states checked, "
+          f"{report.critical_states} critical states between samples")

@@ -37,6 +37,18 @@ order; at the two ends between the one-sided quotient and the second-order extra
 q̈ enters the dynamics linearly: the exported tensions must balance the dynamics at some q̈ on that
 segment, and the LP looks for any tensions in the box that do.
 
+Between samples. The tensions are checked at the samples, and the clearance's grid does not
+help them: where a cable block loses rank (the paper arm's elbow cables at α = ±90°, whose moment
+arm is ∝ cos α) no tension holds a load, and the band about it can be narrower than one sample's
+step (0.6° at a tilted stop of the 10 m `rect`; a sample at 1 rad/s steps 0.57°). A's rows lose
+rank only where every r × r minor vanishes, so wherever a minor (over the Hadamard bound of A's
+rows: rounding below 1e-9 counts as 0) has opposite signs at two samples, its root on the straight
+segment between them is found (regula falsi) and the LP asks there whether any tensions in the box
+balance the dynamics, at q̇ and the two accelerations interpolated from the samples. The minors
+are the checker's own: it knows no cable blocks, and a cable wholly inside a moved subtree makes
+its blocks' products appear in them. A sign change is missed only where an even number of factors
+of every minor change sign between the same two samples, or a minor has two roots there.
+
 Equilibrium is written about each ball joint's centre (three revolutes about one point; in paper
 coordinates the statics are blind at θb = 0): the cables' moment on the moved subtree plus the tip
 force's moment equal the moment the joint must transmit, the angular part of RNEA's joint wrench
@@ -63,7 +75,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tendonplan.errors import ConfigError, UserInputError
-from tendonplan.plan.check_arm import Arm, lp_margin, min_residual
+from tendonplan.plan.check_arm import Arm, BalanceMinors, lp_margin, min_residual
 from tendonplan.plan.check_clearance import Clearance, motion_levers
 from tendonplan.scene.collision import CarrierPose, ClearanceParams, check_carrier_pose
 
@@ -200,6 +212,7 @@ class CheckReport:
     violations: list[Violation]
     samples: int
     states_checked: int
+    critical_states: int = 0  # states between samples where a minor of the balance vanishes
 
     @property
     def ok(self) -> bool:
@@ -210,7 +223,8 @@ class CheckReport:
 
     def to_json(self) -> dict[str, Any]:
         return {"ok": self.ok, "violations": [v.to_json() for v in self.violations],
-                "samples": self.samples, "states_checked": self.states_checked}
+                "samples": self.samples, "states_checked": self.states_checked,
+                "critical_states": self.critical_states}
 
 
 # --- collecting violations ---------------------------------------------------------------------
@@ -300,9 +314,8 @@ def check_trajectory(robot: Robot, scene: Scene | None, base: CarrierPose | None
     out = _Collector()
     _check_coordinates(robot, traj, limits, params, out)
     states = _check_states(arm, world, robot, traj, limits, params, out)
-    if arm.m:
-        _check_cables(arm, traj, limits, params, out, robot)
-    return CheckReport(out.violations(), len(traj.t_s), states)
+    critical = _check_cables(arm, traj, limits, params, out, robot) if arm.m else 0
+    return CheckReport(out.violations(), len(traj.t_s), states, critical)
 
 
 def _check_input(robot: Robot, traj: Trajectory) -> None:
@@ -374,8 +387,9 @@ def _accel_bounds(t: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def _check_cables(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
-                  out: _Collector, robot: Robot) -> None:
-    """Lengths, speeds, accelerations, motor commands, tension box and equilibrium."""
+                  out: _Collector, robot: Robot) -> int:
+    """Lengths, speeds, accelerations, motor commands, tension box and equilibrium; the number
+    of critical states between samples."""
     t, q = traj.t_s, traj.q
     speed = _cable_speeds(arm, traj, params.fd_step_s)
     k_stiff = limits.cable_stiffness_n_per_m or robot.tension.stiffness_n_per_m
@@ -402,7 +416,7 @@ def _check_cables(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: 
         for i, name in enumerate(names):
             out.above(k, t[k] + h[k] / 2, Term.CABLE_ACCEL, name, abs(accel[k, i]),
                       limits.cable_accel_m_s2, "m/s²", params.limit_tol)
-    _check_equilibrium(arm, traj, limits, params, out)
+    return _check_equilibrium(arm, traj, limits, params, out, robot.name)
 
 
 def _cable_speeds(arm: Arm, traj: Trajectory, eps: float) -> np.ndarray:
@@ -412,17 +426,19 @@ def _cable_speeds(arm: Arm, traj: Trajectory, eps: float) -> np.ndarray:
 
 
 def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
-                       out: _Collector) -> None:
+                       out: _Collector, robot_name: str) -> int:
     """The exported tensions against the dynamics; the LP only where they fail (else they are the
-    witness that some tensions hold the arm)."""
+    witness that some tensions hold the arm), and at the critical states between samples."""
     balance = arm.balance
     assert balance is not None
     t, q, dq, T = traj.t_s, traj.q, traj.dq, traj.tensions_n
     lo, hi = _accel_bounds(t, dq)
     tmin, tmax = limits.tension_min_n, limits.tension_max_n
     tol = params.equilibrium_tol_nm
+    matrices = []
     for k in range(len(t)):
         A, tip, (b_lo, b_hi) = balance.at(q[k], dq[k], [lo[k], hi[k]])
+        matrices.append(A)
         d = b_hi - b_lo
         e = A @ T[k] + tip - b_lo
         residual, lam = min_residual(e, d)
@@ -433,12 +449,50 @@ def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, par
         in_box = np.all((T[k] >= tmin - params.limit_tol) & (T[k] <= tmax + params.limit_tol))
         if residual <= tol and in_box:
             continue
-        margin, why = lp_margin(A, b_lo - tip, d, tmin, tmax)
-        if margin is None:
-            lsq = float(np.abs(A @ np.linalg.lstsq(A, b_lo - tip, rcond=None)[0] - (b_lo - tip)).max())
-            out.add(k, t[k], Term.TENSION_INFEASIBLE, "no tensions hold the arm: the balance has no "
-                    "solution at any tensions (value: its least-squares residual)", lsq, 0.0, "N·m",
-                    math.inf, f"HiGHS: {why}")
-        else:
-            out.below(k, t[k], Term.TENSION_INFEASIBLE, "no tensions hold the arm: best margin inside "
-                      f"[{tmin:g}, {tmax:g}] N", margin, 0.0, "N", params.limit_tol)
+        _any_tensions(out, k, float(t[k]), "", A, b_lo - tip, d, limits, params)
+    return _check_between_samples(arm, traj, np.array(matrices), (lo, hi), limits, params, out,
+                                  robot_name)
+
+
+def _check_between_samples(arm: Arm, traj: Trajectory, matrices: np.ndarray,
+                           accel: tuple[np.ndarray, np.ndarray], limits: TrajectoryLimits,
+                           params: CheckParams, out: _Collector, robot_name: str) -> int:
+    """The LP at every root of a minor of the balance between two samples (module docstring,
+    "Between samples"); the number of such states."""
+    balance = arm.balance
+    assert balance is not None
+    minors = BalanceMinors(matrices.shape[1], matrices.shape[2], robot_name)
+    t, q, dq = traj.t_s, traj.q, traj.dq
+
+    def between(k: int, s: float) -> list[np.ndarray]:
+        return [(1 - s) * x[k] + s * x[k + 1] for x in (t, q, dq, *accel)]
+
+    def minors_at(k: int, s: float) -> np.ndarray:
+        _, qs, dqs, _, _ = between(k, s)
+        return minors(balance.at(qs, dqs, [])[0][None])[0]
+
+    roots = minors.crossings(minors(matrices), minors_at)
+    for k, s, cables in roots:
+        ts, qs, dqs, lo, hi = between(k, s)
+        A, tip, (b_lo, b_hi) = balance.at(qs, dqs, [lo, hi])
+        names = ", ".join(arm.cable_names[c] for c in cables)
+        where = (f" between samples {k} and {k + 1}, where the balance's minor over cables {names} "
+                 "vanishes")
+        _any_tensions(out, k, float(ts), where, A, b_lo - tip, b_hi - b_lo, limits, params)
+    return len(roots)
+
+
+def _any_tensions(out: _Collector, k: int, t: float, where: str, A: np.ndarray, rhs: np.ndarray,
+                  d: np.ndarray, limits: TrajectoryLimits, params: CheckParams) -> None:
+    """HiGHS: whether any tensions in the box give A T = rhs + λ d for some λ in [0, 1]; a
+    violation where none do (`where` says which state, after "no tensions hold the arm")."""
+    tmin, tmax = limits.tension_min_n, limits.tension_max_n
+    margin, why = lp_margin(A, rhs, d, tmin, tmax)
+    if margin is None:
+        lsq = float(np.abs(A @ np.linalg.lstsq(A, rhs, rcond=None)[0] - rhs).max())
+        out.add(k, t, Term.TENSION_INFEASIBLE, f"no tensions hold the arm{where}: the balance has no "
+                "solution at any tensions (value: its least-squares residual)", lsq, 0.0, "N·m",
+                math.inf, f"HiGHS: {why}")
+    else:
+        out.below(k, t, Term.TENSION_INFEASIBLE, f"no tensions hold the arm{where}: best margin inside "
+                  f"[{tmin:g}, {tmax:g}] N", margin, 0.0, "N", params.limit_tol)

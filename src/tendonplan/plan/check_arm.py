@@ -7,6 +7,9 @@ equations). Nothing here calls the planner's BatchKinematics, CableSet or tensio
 
 from __future__ import annotations
 
+import itertools
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -14,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import linprog
 
+from tendonplan.errors import UserInputError
 from tendonplan.robot.joints import joint_kind
 from tendonplan.robot.model import STANDARD_GRAVITY
 
@@ -21,6 +25,9 @@ if TYPE_CHECKING:
     from tendonplan.robot import Robot
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+MAX_MINORS = 20_000  # C(m, r) beyond this is refused: the sign test would cost more than the LP
+NOISE_REL = 1e-9  # a minor below this share of its rows' Hadamard bound is rounding, not a value
+ROOT_STEPS = 60  # Illinois steps to a minor's root: superlinear, so far fewer are taken
 
 
 class Arm:
@@ -236,3 +243,57 @@ def lp_margin(A: np.ndarray, b_lo: np.ndarray, d: np.ndarray, tmin: float, tmax:
     bounds = [(None, None)] * m + [(0.0, 1.0), (None, (tmax - tmin) / 2)]
     res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_lo, bounds=bounds, method="highs")
     return (float(res.x[-1]), "") if res.status == 0 else (None, str(res.message))
+
+
+class BalanceMinors:
+    """Every r × r minor of the balance matrix A (r rows, m cables) over the Hadamard bound of A's
+    rows (plan/check.py, module docstring, "Between samples")."""
+
+    def __init__(self, rows: int, cables: int, robot_name: str) -> None:
+        count = math.comb(cables, rows) if 0 < rows <= cables else 0
+        if count > MAX_MINORS:
+            raise UserInputError(f"robot {robot_name!r}: the checker's test between samples needs "
+                                 f"C({cables}, {rows}) = {count} minors of its balance (at most "
+                                 f"{MAX_MINORS})")
+        self.subsets = np.array(list(itertools.combinations(range(cables), rows)), int
+                                ).reshape(count, rows)
+
+    def __call__(self, A: np.ndarray) -> np.ndarray:
+        """(N, S) scaled minors of A (N, r, m); |value| ≤ NOISE_REL counts as 0."""
+        if not len(self.subsets):
+            return np.zeros((len(A), 0))
+        square = np.moveaxis(A[:, :, self.subsets], 2, 1)  # (N, S, r, r)
+        bound = np.prod(np.linalg.norm(A, axis=2), axis=1)
+        values = np.linalg.det(square) / np.maximum(bound, 1e-300)[:, None]
+        return np.where(np.abs(values) > NOISE_REL, values, 0.0)
+
+    def crossings(self, values: np.ndarray, at: Callable[[int, float], np.ndarray]
+                  ) -> list[tuple[int, float, tuple[int, ...]]]:
+        """(k, s, cables): where a minor is nonzero of opposite signs at samples k and k + 1, its
+        root at the fraction s of the way, found on `at(k, s)` (the minors there). One entry per
+        distinct root: the minors that share a factor share its root."""
+        out: dict[tuple[int, float], tuple[int, float, tuple[int, ...]]] = {}
+        for k, j in zip(*np.nonzero(values[:-1] * values[1:] < 0.0), strict=True):
+            s = illinois(lambda s, k=int(k), j=int(j): float(at(k, s)[j]), values[k, j], values[k + 1, j])
+            out.setdefault((int(k), round(s, 9)), (int(k), s, tuple(self.subsets[j].tolist())))
+        return list(out.values())
+
+
+def illinois(f: Callable[[float], float], f_lo: float, f_hi: float) -> float:
+    """A root in (0, 1) of f, f(0) = f_lo and f(1) = f_hi of opposite signs: regula falsi with the
+    Illinois halving, which keeps it from creeping in from one side."""
+    lo, hi, side, s = 0.0, 1.0, 0, 0.5
+    for _ in range(ROOT_STEPS):
+        s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        value = f(s)
+        if value == 0.0 or hi - lo < 1e-12:
+            break
+        if (value < 0.0) == (f_lo < 0.0):
+            lo, f_lo = s, value
+            f_hi = f_hi / 2 if side == -1 else f_hi
+            side = -1
+        else:
+            hi, f_hi = s, value
+            f_lo = f_lo / 2 if side == 1 else f_lo
+            side = 1
+    return s

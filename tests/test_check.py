@@ -20,6 +20,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import trimesh
+from test_motion import ACROSS_ELBOW, TILTED
 
 from tendonplan.cli import main
 from tendonplan.cli.common import paper_arm_record
@@ -33,7 +34,6 @@ from tendonplan.robot import Robot
 from tendonplan.scene import CarrierPose, ClearanceParams, CollisionWorld, build_scene, load_scene
 from tendonplan.scene.cables import Cable
 from tendonplan.scene.scene import Corridor, Scene
-from test_motion import ACROSS_ELBOW, TILTED
 
 # Under the top tier's inner cable of the left rack (an IK answer from the stop (5, 0, 0), as in
 # test_motion.py), and a pose reached by a straight move from it that the planner accepts.

@@ -173,6 +173,30 @@ def test_a_segment_that_steps_over_the_elbow_band_fails_at_its_critical_state(pa
     assert checker.check_critical(np.array([a, side])).valid
 
 
+def test_a_route_refuses_a_join_whose_retreat_crosses_a_critical_state(paper) -> None:
+    """A join that needs OMPL backs out of both viewpoints (route._join's retreats). Here the
+    retreat from the first crosses the elbow band (α -80° -> -95°) and the plan from its end is
+    one valid straight segment, so only the check of the retreats' own segments can refuse the
+    join: the planner's re-check covers the plan, and the barrier test is off (it would refuse
+    the retreat first, as it does in the planner)."""
+    from tendonplan.plan.route import _join
+
+    planner = MotionPlanner(paper.with_mount(TILTED.se3()), params=MotionParams(time_limit_s=1.0))
+    planner.checker.barriers = []
+    a, b = ACROSS_ELBOW
+
+    def at(alpha_deg: float) -> np.ndarray:
+        return a + (math.radians(alpha_deg) - a[3]) / (b[3] - a[3]) * (b - a)
+
+    first, back, second = at(-80.0), at(-95.0), at(-100.0)
+    assert all(planner.checker.is_valid(q) for q in (first, back, second))
+    assert planner.plan(back, second, seed=1, straight_refused=False).solved
+    path, how, why = _join(planner, first, second, 1, lambda q: [back] if q is first else [])
+    assert path is None and how == ""
+    assert "no moment arm" in why and "between two checked states" in why
+    assert _join(planner, back, second, 1, lambda q: [])[1] == "direct"  # the same side: joined
+
+
 def test_a_segment_across_a_barrier_is_refused_before_any_state(paper) -> None:
     """With the planner's barriers (the elbow at ±90° for the paper arm) the checker refuses a
     segment across one at once, whatever its samples say; the planner gives them to it."""

@@ -20,9 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "speeds and accelerations, clearance in the scene (every sample and every 5 mm of "
             "workspace travel between them), σmin, the tension box, equilibrium of the exported "
             "tensions under the dynamics, that some tensions hold the arm wherever a minor of its "
-            "balance changes sign between two samples (a cable block losing rank), cable lengths, speeds and accelerations, motor commands. "
-            "The robot, scene, carrier pose and limits come from the JSON beside the CSV. "
-            "Exit 0 when safe, 1 when violations are found, 2 for bad input."
+            "balance changes sign between two samples (a cable block losing rank), cable lengths, "
+            "speeds and accelerations, motor commands. The robot, scene, carrier pose and limits "
+            "come from the JSON beside the CSV. Exit 0 when safe, 1 when violations are found, 2 "
+            "for bad input."
         ),
     )
     p.add_argument("trajectory", type=Path, metavar="TRAJ.csv", help="trajectory CSV (its JSON beside it)")

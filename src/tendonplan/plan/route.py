@@ -180,7 +180,8 @@ class Retreats:
 
 
 def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
-          retreats: Retreats | None = None) -> tuple[np.ndarray | None, str, str]:
+          retreats: Callable[[np.ndarray], list[np.ndarray]] | None = None
+          ) -> tuple[np.ndarray | None, str, str]:
     """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
 
     The straight segment when it is valid; else an OMPL plan between the two viewpoints each

@@ -77,6 +77,15 @@ def test_coax_two_dielectrics_within_one_percent_at_the_default_mesh():
         assert mean == pytest.approx(q / eps * 2 * (r2 - r1) / (r2**2 - r1**2), rel=0.03)
 
 
+def test_the_default_mesh_is_the_same_at_every_build():
+    """One meshing thread by default (field_mesh.MESH_THREADS): the same inputs give the same
+    mesh, node for node, so a field check is reproducible; HXT on two threads gave another
+    mesh at every build (which made the 1 % bound above fail now and then)."""
+    first, _, _ = _coax(A_M, C_M, B_M, L_M, MeshSizing())
+    again, _, _ = _coax(A_M, C_M, B_M, L_M, MeshSizing())
+    assert np.array_equal(first.points_m, again.points_m) and np.array_equal(first.tets, again.tets)
+
+
 def test_coax_error_falls_at_the_p1_rate():
     """Uniform refinement: the L2 error of φ falls like h² for P1; on these pre-asymptotic
     meshes (polygonal circles of 10-23 sides) the measured order is 1.6-1.8; asserted > 1.5."""

@@ -41,6 +41,10 @@ from tendonplan.errors import UserInputError
 
 AIR = "air"
 MAX_THREADS = 2  # the machines this runs on have two cores; more threads only contend
+# One meshing thread by default: HXT's parallel insertion gives another mesh at every run (the
+# coax's max error 0.0066-0.0107 V over four builds, an arm pose's peak field ±0.5 %), and the
+# same inputs must give the same field check. Two threads mesh an arm pose 1.25x faster.
+MESH_THREADS = 1
 _TET, _TRIANGLE = 4, 2  # gmsh element type ids
 # Points per surface direction of a Distance field: 40 on the fine surfaces (the size there is
 # what the coax test holds); 20 on coarse ones, whose sizes are 2-5 cm and whose metres of
@@ -102,7 +106,7 @@ class MeshSizing(Checked):
     size_max_m: float = checked(0.3, gt(0.0), le(100.0))
     grow_distance_m: float = checked(2.0, gt(0.0), le(100.0))  # size_min_m -> size_max_m over this
     curvature_points: int = checked(16, ge(0), le(360))  # elements per 2π of curvature; 0 = off
-    threads: int = checked(MAX_THREADS, ge(1), le(64))
+    threads: int = checked(MESH_THREADS, ge(1), le(64))  # > 1: faster, not reproducible
 
 
 @dataclass

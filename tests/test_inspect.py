@@ -15,6 +15,7 @@ from tendonplan.cli import main
 from tendonplan.pipeline import JobSpec, run_routes, solve_stop
 from tendonplan.plan.route import nearest_neighbour, path_length, two_opt, visiting_order
 from tendonplan.plan.timing import PathTimer, TimingParams
+from tendonplan.report.figures import TRAJECTORY_FIGURES, trajectory_figure_bytes
 from tendonplan.report.trajectory import read_trajectory
 from tendonplan.robot import paper_arm_robot
 from tendonplan.scene import build_scene
@@ -79,6 +80,10 @@ def test_each_done_stop_exports_a_trajectory_the_checker_accepts(first_run: Path
         traj = read_trajectory(csv)
         assert traj.duration_s == pytest.approx(stop["duration_s"])
         assert traj.metadata["viewpoints"] == stop["viewpoints"]
+        # the figures the route's task drew are those of the exported trajectory
+        drawn = trajectory_figure_bytes(traj, traj.metadata["limits"])
+        assert sorted(drawn) == sorted(TRAJECTORY_FIGURES)
+        assert all((csv.parent / name).read_bytes() == png for name, png in drawn.items())
         # the exported file, re-read and re-checked from scratch by `tendonplan check`
         capsys.readouterr()
         assert main(["check", str(csv), "--json"]) == 0
@@ -132,6 +137,11 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
     assert not staging.exists()
     assert _without_timings(json.loads((out / "plan.json").read_text())) == _without_timings(
         json.loads((first_run / "plan.json").read_text()))  # the same seed, the same plan
+    # The first stop was kept without figures (drawn at the export), the others with them.
+    exported = sorted(p.relative_to(out) for p in out.glob("stop*/*"))
+    assert exported == sorted(p.relative_to(first_run) for p in first_run.glob("stop*/*"))
+    assert all((out / p).read_bytes() == (first_run / p).read_bytes()
+               for p in exported if p.suffix in (".png", ".csv"))
 
 
 def test_a_trajectory_the_checker_rejects_is_not_exported(job, first_run: Path) -> None:

@@ -12,7 +12,8 @@ Dask: specs in, plain data out. The stops stage's diagnoses (the IK's verdicts f
 viewpoints, most of its time) run one task per candidate stop; the routes one task per stop. A
 task gets the job (paths, names, the robot record) and its stop; the worker builds the robot,
 scene and preset once per process (`_context`), never shares them across threads, and returns
-plain results (IK results; the route's JSON and its trajectory).
+plain results (IK results; the route's JSON, its trajectory and the trajectory's figures, which
+cost a second a stop and so are drawn where the route was planned).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from tendonplan.config import write_text_atomic
+from tendonplan.config import write_bytes_atomic, write_text_atomic
 from tendonplan.plan.coverage import Coverage, coverage
 from tendonplan.plan.route import RouteStatus, plan_route, trajectory_metadata
 from tendonplan.plan.stops import ViewpointStatus
@@ -115,6 +116,15 @@ def solve_stop(job: JobSpec, stop: dict[str, Any], targets: list[tuple[str, list
     return route.to_json(), traj
 
 
+def route_stop(job: JobSpec, stop: dict[str, Any], targets: list[tuple[str, list[float]]]
+               ) -> tuple[dict[str, Any], Trajectory | None, dict[str, bytes]]:
+    """`solve_stop` and its trajectory's figures as PNG bytes by file name. A Dask task."""
+    from tendonplan.report.figures import trajectory_figure_bytes
+
+    route, traj = solve_stop(job, stop, targets)
+    return route, traj, {} if traj is None else trajectory_figure_bytes(traj, traj.metadata["limits"])
+
+
 def _reaim(job: JobSpec, pose: CarrierPose, vid: str, box: tuple[np.ndarray, np.ndarray],
            starts: Sequence[np.ndarray]) -> tuple[np.ndarray | None, str]:
     """plan/route.py's second aim at a dropped viewpoint: the stops stage's IK (the worker's
@@ -158,13 +168,35 @@ class Checkpoint:
         csv = self.folder / stop_id / "trajectory.csv"
         return data, read_trajectory(csv) if csv.is_file() else None
 
-    def save_route(self, stop_id: str, data: dict[str, Any], traj: Trajectory | None) -> None:
+    def save_route(self, stop_id: str, data: dict[str, Any], traj: Trajectory | None,
+                   figures: dict[str, bytes] | None = None) -> None:
         self._open()
         folder = self.folder / stop_id
         folder.mkdir(exist_ok=True)
         if traj is not None:
             write_trajectory(traj, folder / "trajectory.csv")
+        for name, data_png in (figures or {}).items():
+            write_bytes_atomic(folder / name, data_png)
         write_text_atomic(folder / "route.json", json.dumps(data))  # last: the stop is done
+
+    def export_stop(self, stop_id: str, traj: Trajectory, folder: Path) -> None:
+        """The stop's trajectory (CSV and JSON) and figures into `folder`: copies of the files
+        kept here, written afresh where none are (a stop routed before figures were kept)."""
+        from tendonplan.report.figures import TRAJECTORY_FIGURES, trajectory_figures
+
+        kept = self.folder / stop_id
+        folder.mkdir(parents=True, exist_ok=True)
+        files = ("trajectory.csv", "trajectory.json")
+        if all((kept / name).is_file() for name in files):
+            for name in files:
+                shutil.copyfile(kept / name, folder / name)
+        else:
+            write_trajectory(traj, folder / "trajectory.csv")
+        if traj.n_cables and all((kept / name).is_file() for name in TRAJECTORY_FIGURES):
+            for name in TRAJECTORY_FIGURES:
+                shutil.copyfile(kept / name, folder / name)
+        else:
+            trajectory_figures(traj, traj.metadata["limits"], folder)
 
 
 def run_stops_stage(job: JobSpec, progress: Progress | None, client: Any = None) -> dict[str, Any]:
@@ -308,9 +340,9 @@ def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, clie
             todo.append(stop)
     total, t0, resumed = len(stops["stops"]), time.perf_counter(), len(done)
 
-    def finished(stop_id: str, result: tuple[dict[str, Any], Trajectory | None]) -> None:
+    def finished(stop_id: str, result: tuple[dict[str, Any], Trajectory | None, dict[str, bytes]]) -> None:
         checkpoint.save_route(stop_id, *result)
-        done[stop_id] = result
+        done[stop_id] = result[:2]
         if progress is not None:
             routed_now = len(done) - resumed  # this run's, for the time per stop
             left = total - len(done)
@@ -319,11 +351,11 @@ def run_routes(job: JobSpec, stops: dict[str, Any], checkpoint: Checkpoint, clie
 
     if client is None:
         for stop in todo:
-            finished(stop["id"], solve_stop(job, stop, by_stop.get(stop["id"], [])))
+            finished(stop["id"], route_stop(job, stop, by_stop.get(stop["id"], [])))
         return done
     from distributed import as_completed
 
-    futures = {client.submit(solve_stop, job, stop, by_stop.get(stop["id"], []), pure=False): stop["id"]
+    futures = {client.submit(route_stop, job, stop, by_stop.get(stop["id"], []), pure=False): stop["id"]
                for stop in todo}
     for future in as_completed(futures):
         finished(futures[future], future.result())

@@ -8,6 +8,7 @@ are drawn from a fixed random subset (`max_points`) so that a figure costs the s
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -17,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from tendonplan.analysis.singularity import NOT_SINGULAR, SINGULAR_CLASSES
-from tendonplan.config import atomic_path
+from tendonplan.config import write_bytes_atomic
 
 if TYPE_CHECKING:
     from tendonplan.analysis.statics_sweep import StaticsSweep
@@ -35,9 +36,14 @@ def new_figure(**kwargs: object) -> Figure:
 
 
 def save_figure(fig: Figure, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    return path
+    return write_bytes_atomic(path, png_bytes(fig))
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """The figure as PNG, what `save_figure` writes."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI)
+    return buffer.getvalue()
 
 
 def _subset(n: int, max_points: int) -> np.ndarray:

@@ -134,7 +134,7 @@ def _run(job: Any, checkpoint: Any, staging: Path, args: argparse.Namespace,
 
         plan["field_check"] = check_stops(job, plan["stops"], routes, args.field_mesh_m, progress)
         progress.done()
-    _write_outputs(job, plan, routes, cov, staging)
+    _write_outputs(job, plan, routes, cov, staging, checkpoint)
     summary = {k: v for k, v in plan.items() if k not in ("stops", "viewpoints")}
     return summary, plan["status"]
 
@@ -172,13 +172,13 @@ def _plan_json(job: Any, stops: dict[str, Any], routes: dict[str, Any], cov: Any
     }
 
 
-def _write_outputs(job: Any, plan: dict[str, Any], routes: dict[str, Any], cov: Any, staging: Path) -> None:
+def _write_outputs(job: Any, plan: dict[str, Any], routes: dict[str, Any], cov: Any, staging: Path,
+                   checkpoint: Any) -> None:
     from tendonplan.cli.common import to_jsonable
     from tendonplan.config import write_text_atomic
     from tendonplan.pipeline import _context
     from tendonplan.report.coverage_figure import coverage_figure
-    from tendonplan.report.figures import trajectory_figures
-    from tendonplan.report.trajectory import write_trajectory
+    from tendonplan.scene.collision import CarrierPose
 
     robot, scene, _ = _context(job)
     paths = []
@@ -186,12 +186,7 @@ def _write_outputs(job: Any, plan: dict[str, Any], routes: dict[str, Any], cov: 
         _, traj = routes.get(stop["id"], ({}, None))
         if stop["trajectory"] is None or traj is None:
             continue
-        folder = staging / stop["id"]
-        folder.mkdir(exist_ok=True)
-        write_trajectory(traj, folder / "trajectory.csv")
-        trajectory_figures(traj, traj.metadata["limits"], folder)
-        from tendonplan.scene.collision import CarrierPose
-
+        checkpoint.export_stop(stop["id"], traj, staging / stop["id"])
         arm = robot.with_mount(CarrierPose(*stop["pose"]).se3())
         paths.append({"stop": stop["id"], "points": [arm.state(q).tip_position.tolist()
                                                      for q in traj.q[::PATH_STRIDE]]})

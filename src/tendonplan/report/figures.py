@@ -1,5 +1,6 @@
 """Figures of a timed trajectory: the cable-length profiles, the cable speeds against their limit
-and the tensions against their box (PNG, Agg, written atomically)."""
+and the tensions against their box (PNG, Agg, written atomically or returned as bytes, which is
+how a Dask worker that planned the route sends them back)."""
 
 from __future__ import annotations
 
@@ -7,17 +8,25 @@ from pathlib import Path
 
 import numpy as np
 
-from tendonplan.analysis.plots import new_figure, save_figure
+from tendonplan.analysis.plots import new_figure, png_bytes
+from tendonplan.config import write_bytes_atomic
 from tendonplan.report.trajectory import Trajectory
+
+TRAJECTORY_FIGURES = ("cable_lengths.png", "cable_speeds.png", "tensions.png")
 
 
 def trajectory_figures(traj: Trajectory, limits: dict[str, float], out_dir: Path) -> list[Path]:
     """cable_lengths.png, cable_speeds.png and tensions.png in `out_dir`; none without cables."""
+    return [write_bytes_atomic(out_dir / name, data)
+            for name, data in trajectory_figure_bytes(traj, limits).items()]
+
+
+def trajectory_figure_bytes(traj: Trajectory, limits: dict[str, float]) -> dict[str, bytes]:
+    """The figures of `trajectory_figures` as PNG bytes by file name; none without cables."""
     if traj.n_cables == 0:
-        return []
+        return {}
     t = traj.t_s
     names = [f"L{i + 1}" for i in range(traj.n_cables)]
-    paths = []
     fig = new_figure(figsize=(10, 5))
     ax = fig.subplots()
     for name, L, Lcmd in zip(names, traj.cable_lengths_m.T, traj.motor_lengths_m.T, strict=True):
@@ -26,17 +35,16 @@ def trajectory_figures(traj: Trajectory, limits: dict[str, float], out_dir: Path
     ax.set(xlabel="t (s)", ylabel="length (m)",
            title="cable lengths L (solid) and motor commands L − T/k (dotted)")
     ax.legend(ncol=5, fontsize="small")
-    paths.append(save_figure(fig, out_dir / "cable_lengths.png"))
-    paths.append(_against_limits(t, traj.cable_speeds_m_s, names, -limits["cable_speed_m_s"],
-                                 limits["cable_speed_m_s"], "cable speed dL/dt (m/s)",
-                                 out_dir / "cable_speeds.png"))
-    paths.append(_against_limits(t, traj.tensions_n, names, limits["tension_min_n"],
-                                 limits["tension_max_n"], "tension T (N)", out_dir / "tensions.png"))
-    return paths
+    lengths, speeds, tensions = TRAJECTORY_FIGURES
+    return {lengths: png_bytes(fig),
+            speeds: _against_limits(t, traj.cable_speeds_m_s, names, -limits["cable_speed_m_s"],
+                                    limits["cable_speed_m_s"], "cable speed dL/dt (m/s)"),
+            tensions: _against_limits(t, traj.tensions_n, names, limits["tension_min_n"],
+                                      limits["tension_max_n"], "tension T (N)")}
 
 
 def _against_limits(t: np.ndarray, values: np.ndarray, names: list[str], low: float, high: float,
-                    label: str, path: Path) -> Path:
+                    label: str) -> bytes:
     fig = new_figure(figsize=(10, 5))
     ax = fig.subplots()
     for name, v in zip(names, values.T, strict=True):
@@ -45,4 +53,4 @@ def _against_limits(t: np.ndarray, values: np.ndarray, names: list[str], low: fl
         ax.axhline(bound, color="k", ls="--", lw=1)
     ax.set(xlabel="t (s)", ylabel=label, title=f"{label} against its limits (dashed)")
     ax.legend(ncol=5, fontsize="small")
-    return save_figure(fig, path)
+    return png_bytes(fig)

@@ -26,7 +26,7 @@ from tendonplan.cli import main
 from tendonplan.cli.common import paper_arm_record
 from tendonplan.errors import UserInputError
 from tendonplan.plan.check import CheckParams, TrajectoryLimits, check_trajectory
-from tendonplan.plan.check_arm import BalanceMinors
+from tendonplan.plan.check_arm import BalanceMinors, cross
 from tendonplan.plan.check_file import check_file
 from tendonplan.plan.validity import CollisionTerm, LimitsTerm, SigmaTerm, TensionTerm, ValidityChecker
 from tendonplan.report.trajectory import Trajectory, read_trajectory, write_trajectory
@@ -346,6 +346,13 @@ def test_the_minors_of_the_balance() -> None:
     assert k == 0 and s == pytest.approx(0.3, abs=1e-9) and cables == (0, 1)
     with pytest.raises(UserInputError, match=r"C\(30, 15\)"):
         BalanceMinors(15, 30, "many")
+
+
+def test_the_checkers_cross_product_is_numpys() -> None:
+    rng = np.random.default_rng(5)
+    for shape in ((3,), (7, 3)):
+        a, b = rng.normal(size=shape), rng.normal(size=shape)
+        assert np.array_equal(cross(a, b), np.cross(a, b))
 
 
 def test_a_robot_without_cables(panda) -> None:

@@ -66,7 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--field-check", action="store_true",
                    help="after the routes, the insulation check (`analyze field`) at each done stop's "
                         "closest approach of the probe to a cable, into plan.json's field_check and "
-                        "the report; about 45 s and 1.5 GiB per stop at the default mesh in the "
+                        "the report; about 50 s and 1.5 GiB per stop at the default mesh in the "
                         "built-in rect (every cable within 1.5 m of the arm is in the model)")
     p.add_argument("--field-mesh-m", type=mesh_size_arg, metavar="M",
                    help="with --field-check: element size at the arm's bodies (default 0.0035; "

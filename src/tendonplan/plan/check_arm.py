@@ -106,6 +106,14 @@ class Arm:
         return f
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis (length 3), as np.cross gives, without its axis handling, which
+    was a tenth of the checker's time at six small products a sample."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 @dataclass(frozen=True)
 class Sheave:
     """A cable's arc on a sheave that turns with one URDF joint (its value is `factor`·q_k)."""
@@ -185,21 +193,21 @@ class Balance:
         blocks, tips = [], []
         for (j1, _, moved, tip_moved), joints in zip(self.balls, self.ball_joints, strict=True):
             c = data.oMi[j1].translation
-            arms = np.cross(x - c, f) * moved[:, None]
+            arms = cross(x - c, f) * moved[:, None]
             block = arms.T @ arm.one_hot
             for sh, couple in zip(arm.sheaves, couples, strict=True):
                 # the child's torque counts if the subtree holds the child, the parent's if the parent
                 held = (sh.joint in joints) - (int(arm.model.parents[sh.joint]) in joints)
                 block[:, sh.cable] += held * couple
             blocks.append(block)
-            tips.append(np.cross(tip_x - c, force) if tip_moved else np.zeros(3))
+            tips.append(cross(tip_x - c, force) if tip_moved else np.zeros(3))
         # A joint's power under a force F at x: v₀·F + ω·(x × F), (v₀; ω) its world Jacobian column.
         S = data.J  # (6, nv)
-        wrench = np.hstack([f, np.cross(x, f)])  # (A, 6)
+        wrench = np.hstack([f, cross(x, f)])  # (A, 6)
         per_joint = (S.T @ wrench.T) * self.moves @ arm.one_hot  # (nv, m)
         for sh in arm.sheaves:  # a couple between parent and child powers its own joint only
             per_joint[sh.idx_v, sh.cable] += sh.torque_per_n()
-        tip_power = (S.T @ np.concatenate([force, np.cross(tip_x, force)])) * self.moves_tip
+        tip_power = (S.T @ np.concatenate([force, cross(tip_x, force)])) * self.moves_tip
         E_free = arm.E[:, self.free]
         A = np.vstack([*blocks, E_free.T @ per_joint])
         tip = np.concatenate([*tips, E_free.T @ tip_power])

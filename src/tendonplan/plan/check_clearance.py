@@ -71,19 +71,22 @@ class Clearance:
         self.scene_tf = coal_transform(base_T_scene)
         reach = _reach(arm.model, geoms) + max(params.clearance_m, params.probe_standoff_m)
         self.structure = _structure(scene, mount.translation, reach)
-        self._tubes(scene, base_T_scene)
+        self._tubes(scene, base_T_scene, reach)
         reference = arm.E @ np.clip(np.zeros(arm.E.shape[1]), robot.lower, robot.upper)
         pairs, _ = self_pair_rule(arm.model, self.gmodel, reference, params.self_clearance_m)
         self.self_pairs = [(p.first, p.second) for p in pairs]
+        self._self_i = np.array([i for i, _ in self.self_pairs], int)
+        self._self_k = np.array([k for _, k in self.self_pairs], int)
         self._requests: dict[float, coal.CollisionRequest] = {}
 
-    def _tubes(self, scene: Scene, base_T_scene: pin.SE3) -> None:
+    def _tubes(self, scene: Scene, base_T_scene: pin.SE3, reach: float) -> None:
         """Every jacket and joint sleeve as the round tube it is, in the base frame: a cylinder
         per segment of its centre line and a ball at each inner vertex (which holds the round
         bend). The ends are flat: a capsule per segment, as before, reached a sleeve's radius
         beyond each end of the sleeve (12.5 cm on rect's L2-C), stricter than the scene's
         sleeve and than the planner's world, so the checker refused a dwell there that both
-        call clear. (Each primitive is also kept as a segment with a radius for the cull.)"""
+        call clear. (Each primitive is also kept as a segment with a radius for the cull.) Only
+        the primitives within `reach` of the base origin are kept: no geometry point is farther."""
         ends, parts, owner = [], [], []
         R, p = base_T_scene.rotation, base_T_scene.translation
         for cable in scene.cables:
@@ -99,10 +102,12 @@ class Clearance:
                     parts.append((coal.Sphere(radius), coal.Transform3s(np.eye(3), v)))
                     ends.append((v, v, radius))
                     owner.append(cable.id)
-        self.tube_a = np.array([e[0] for e in ends]).reshape(-1, 3)
-        self.tube_b = np.array([e[1] for e in ends]).reshape(-1, 3)
-        self.tube_r = np.array([e[2] for e in ends])
-        self.tubes, self.tube_owner = parts, owner
+        a = np.array([e[0] for e in ends]).reshape(-1, 3)
+        b = np.array([e[1] for e in ends]).reshape(-1, 3)
+        r = np.array([e[2] for e in ends])
+        near = np.flatnonzero(segment_point_distances(a, b, np.zeros((1, 3)))[0] - r <= reach)
+        self.tube_a, self.tube_b, self.tube_r = a[near], b[near], r[near]
+        self.tubes, self.tube_owner = [parts[k] for k in near], [owner[k] for k in near]
 
     def _request(self, margin: float) -> coal.CollisionRequest:
         req = self._requests.get(margin)
@@ -139,9 +144,10 @@ class Clearance:
             for k in np.flatnonzero(to_tubes[i] <= margin + 1e-9):
                 note(f"{link} to cable {self.tube_owner[k]}", obj, self.tubes[k], margin)
         gap = self.params.self_clearance_m
-        for i, k in self.self_pairs:
-            if float(np.linalg.norm(centres[i] - centres[k])) - radii[i] - radii[k] <= gap + 1e-9:
-                note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
+        I, K = self._self_i, self._self_k
+        apart = np.linalg.norm(centres[I] - centres[K], axis=1) - radii[I] - radii[K]
+        for i, k in zip(I[apart <= gap + 1e-9].tolist(), K[apart <= gap + 1e-9].tolist(), strict=True):
+            note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
         return [(s, d, r) for s, (d, r) in worst.items()]
 
 

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 MAX_MINORS = 20_000  # C(m, r) beyond this is refused: the sign test would cost more than the LP
 NOISE_REL = 1e-9  # a minor below this share of its rows' Hadamard bound is rounding, not a value
+MINOR_CHUNK = 256  # samples whose minors are taken at once (256 × 120 of 7 × 7: 12 MB)
 ROOT_STEPS = 60  # Illinois steps to a minor's root: superlinear, so far fewer are taken
 
 
@@ -268,12 +269,17 @@ class BalanceMinors:
 
     def __call__(self, A: np.ndarray) -> np.ndarray:
         """(N, S) scaled minors of A (N, r, m); |value| ≤ NOISE_REL counts as 0."""
+        out = np.zeros((len(A), len(self.subsets)))
         if not len(self.subsets):
-            return np.zeros((len(A), 0))
-        square = np.moveaxis(A[:, :, self.subsets], 2, 1)  # (N, S, r, r)
-        bound = np.prod(np.linalg.norm(A, axis=2), axis=1)
-        values = np.linalg.det(square) / np.maximum(bound, 1e-300)[:, None]
-        return np.where(np.abs(values) > NOISE_REL, values, 0.0)
+            return out
+        # In chunks: the square blocks of a whole trajectory (12 k samples, 120 minors of 7 × 7)
+        # would take half a gigabyte at once.
+        for start in range(0, len(A), MINOR_CHUNK):
+            part = A[start:start + MINOR_CHUNK]
+            square = np.moveaxis(part[:, :, self.subsets], 2, 1)  # (n, S, r, r)
+            bound = np.prod(np.linalg.norm(part, axis=2), axis=1)
+            out[start:start + MINOR_CHUNK] = np.linalg.det(square) / np.maximum(bound, 1e-300)[:, None]
+        return np.where(np.abs(out) > NOISE_REL, out, 0.0)
 
     def crossings(self, values: np.ndarray, at: Callable[[int, float], np.ndarray]
                   ) -> list[tuple[int, float, tuple[int, ...]]]:

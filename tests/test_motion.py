@@ -197,6 +197,45 @@ def test_a_route_refuses_a_join_whose_retreat_crosses_a_critical_state(paper) ->
     assert _join(planner, back, second, 1, lambda q: [])[1] == "direct"  # the same side: joined
 
 
+def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
+    """Two chains of two viewpoints each, joined straight within, whose straight segments between
+    them are refused (a singular or slack middle, found by search). With OMPL's budget too short
+    for any plan (1e-4 s) nothing joins them, but one query of bridge_time_limit_s does: the
+    bridged chain's holds are its viewpoints' configurations in order, every segment of it is
+    valid, and without the bridge's budget the first chain is kept as it was."""
+    from tendonplan.plan.route import Retreats, _bridged, _chain
+
+    def planner_with(bridge_s: float) -> MotionPlanner:
+        return MotionPlanner(paper, params=MotionParams(time_limit_s=1e-4, bridge_time_limit_s=bridge_s,
+                                                        retreat_m=0.0))
+
+    planner = planner_with(2.0)
+    checker, rng = planner.checker, np.random.default_rng(12)
+    step = np.full(7, 0.02)
+    for _ in range(2000):
+        a, b = paper.random_q(2, rng)
+        pairs = [(x, y) for x in (a, a + step) for y in (b, b + step)]
+        if (all(checker.is_valid(q) for q in (a, a + step, b, b + step))
+                and checker.segment_valid(a, a + step) and checker.segment_valid(b, b + step)
+                and not any(bar.separates(a, b) for bar in planner.barriers)
+                and not any(checker.check_segment(x, y).valid for x, y in pairs)):
+            break
+    else:
+        pytest.fail("no two pairs with a refused middle in 2000 draws")
+    first, second = [("a0", a), ("a1", a + step)], [("b0", b), ("b1", b + step)]
+    retreats = Retreats(planner)
+    chains = [_chain(planner, first, 1, retreats), _chain(planner, second, 1, retreats)]
+    assert [len(c[2]) for c in chains] == [2, 2]
+    assert _chain(planner, first + second, 1, retreats)[3]  # the short budget alone drops some
+    points, holds, visited, dropped, counts = _bridged(planner, chains, 1, retreats)
+    assert dropped == {}  # each chain visited all its own
+    assert sorted(visited) == ["a0", "a1", "b0", "b1"] and counts["bridged"] == 1
+    given = dict(first + second)
+    assert all(np.array_equal(points[h], given[vid]) for h, vid in zip(holds, visited, strict=True))
+    assert planner.check_path(np.array(points)).valid
+    assert _bridged(planner_with(0.0), chains, 1, retreats) is chains[0]
+
+
 def test_a_segment_across_a_barrier_is_refused_before_any_state(paper) -> None:
     """With the planner's barriers (the elbow at ±90° for the paper arm) the checker refuses a
     segment across one at once, whatever its samples say; the planner gives them to it."""

@@ -75,6 +75,9 @@ class MotionParams(Checked):
     # routes (plan/route.py): when the straight segment between two viewpoints is refused, leave
     # and reach each along the probe axis over up to this distance, planning between; 0 = never
     retreat_m: float = checked(0.05, ge(0.0), le(0.5))
+    # routes: OMPL's budget for the one query that joins another chain of a stop's viewpoints to
+    # the longest (plan/route.py, "bridges"); 0 = no bridge
+    bridge_time_limit_s: float = checked(3.0, ge(0.0), le(3600.0))
 
     @property
     def sigma_required(self) -> float:
@@ -169,11 +172,12 @@ class MotionPlanner:
         self._ompl = _OmplSetup(robot, self.checker, self.params)
 
     def plan(self, q_start: Any, q_goal: Any, seed: int | None = None,
-             straight_refused: bool = False) -> MotionResult:
+             straight_refused: bool = False, time_limit_s: float | None = None) -> MotionResult:
         """A motion from q_start to q_goal (robot coordinates); malformed input raises UserInputError.
 
         The straight segment is tried first, unless the caller has just seen this checker refuse
-        it (`straight_refused`), so that no segment is checked twice."""
+        it (`straight_refused`), so that no segment is checked twice. OMPL gets `time_limit_s`,
+        by default the preset's [plan] time_limit_s."""
         query = _Query(self.robot.check_q(q_start, "start"), self.robot.check_q(q_goal, "goal"),
                        self.params.seed if seed is None else seed, checks0=self.checker.states_checked)
         if not 1 <= query.seed < 2**32:
@@ -190,7 +194,8 @@ class MotionPlanner:
         if (not straight_refused and self.checker.segment_valid(query.start, query.goal)
                 and self.checker.check_critical(straight).valid):
             return self._result(query, MotionStatus.SOLVED, "", straight, 2)
-        raw = self._ompl.solve(query.start, query.goal, query.seed)
+        raw = self._ompl.solve(query.start, query.goal, query.seed,
+                               self.params.time_limit_s if time_limit_s is None else time_limit_s)
         if raw is None:
             spent = time.perf_counter() - query.t0
             return self._result(query, MotionStatus.TIMEOUT,
@@ -280,7 +285,8 @@ class _OmplSetup:
             s[i] = float(v)
         return s
 
-    def solve(self, start: np.ndarray, goal: np.ndarray, seed: int) -> tuple[np.ndarray, int] | None:
+    def solve(self, start: np.ndarray, goal: np.ndarray, seed: int, time_limit_s: float
+              ) -> tuple[np.ndarray, int] | None:
         from ompl import geometric as og
 
         ob, ou = self.ob, self.ou
@@ -299,7 +305,7 @@ class _OmplSetup:
             planner.setRange(self.params.range_rad)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        planner.solve(self.params.time_limit_s)
+        planner.solve(time_limit_s)
         data = ob.PlannerData(self.si)
         planner.getPlannerData(data)
         self.vertices = data.numVertices()

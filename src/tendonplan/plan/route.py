@@ -8,7 +8,12 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
 2. joins consecutive viewpoints by the straight segment in q when the motion validator accepts it
    (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), otherwise by an
    OMPL plan between the two backed out along their probe axes (`retreat`); a viewpoint that
-   cannot be joined to the route so far is dropped with the reason;
+   cannot be joined to the route so far is dropped with the reason. The dropped ones are chained
+   on their own (the same way), and each such chain is bridged to the longest by one OMPL query
+   of the longer budget [plan] bridge_time_limit_s, from the longest's last viewpoint to the
+   chain's nearer end. (Measured at 8 stops of the 10 m default job: a 3 s budget for every
+   query visited 83 viewpoints against 66 at 1 s, 17 of them at one stop through one join; a
+   budget that long on every query took 1.7x the time, most of it in queries that never end.)
 2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
    within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
    route's side of every barrier), started from the route's configurations nearest to it, and
@@ -54,6 +59,7 @@ RETREAT_STEP_M = 0.01  # a retreat's waypoints: one per centimetre of tip travel
 RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint (plan/ik_project.py `tip_steps`)
 RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
+BRIDGE_MIN = 2  # viewpoints of a chain that are worth a bridge's long query
 REAIM_SEEDS = 3  # the route's configurations, nearest the dropped viewpoint's tip, a re-aim starts from
 
 # A second IK for a dropped viewpoint: (viewpoint id, (lower, upper) joint box, starts) ->
@@ -180,8 +186,8 @@ class Retreats:
 
 
 def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
-          retreats: Callable[[np.ndarray], list[np.ndarray]] | None = None
-          ) -> tuple[np.ndarray | None, str, str]:
+          retreats: Callable[[np.ndarray], list[np.ndarray]] | None = None,
+          time_limit_s: float | None = None) -> tuple[np.ndarray | None, str, str]:
     """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
 
     The straight segment when it is valid; else an OMPL plan between the two viewpoints each
@@ -195,7 +201,8 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
     retreats = retreats or Retreats(planner)
     leave, reach = retreats(a), retreats(b)
     start, goal = (leave[-1] if leave else a), (reach[-1] if reach else b)
-    result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach))
+    result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach),
+                          time_limit_s=time_limit_s)
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")
@@ -253,13 +260,50 @@ def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], s
     while len(chains) < CHAIN_TRIES and len(rest) > max(len(c[2]) for c in chains):
         chains.append(_chain(planner, rest, seed, retreats))
         rest = [t for t in rest if t[0] in chains[-1][3]]
-    best = max(chains, key=lambda c: len(c[2]))  # the first of the longest
-    elsewhere = {vid for c in chains if c is not best for vid in c[2]}
+    best = _bridged(planner, chains, seed, retreats)
+    elsewhere = {vid for c in chains for vid in c[2]} - set(best[2])
     why_not = chains[0][3]
     dropped = {vid: ("in another part of the configuration space than the route's viewpoints"
                      if vid in elsewhere else why_not[vid])
                for vid, _ in targets if vid not in best[2]}
     return (*best[:3], dropped, best[4])
+
+
+def _bridged(planner: MotionPlanner, chains: list[Chain], seed: int, retreats: Retreats) -> Chain:
+    """The longest chain (the first of the longest) continued through each other chain of at
+    least BRIDGE_MIN viewpoints, longest first, that one query of [plan] bridge_time_limit_s
+    joins from its last viewpoint to the other's nearer end (module docstring, 2)."""
+    ranked = sorted(chains, key=lambda c: -len(c[2]))  # stable: the first of the longest first
+    best, budget = ranked[0], planner.params.bridge_time_limit_s
+    for other in ranked[1:]:
+        if budget <= 0.0 or len(other[2]) < BRIDGE_MIN:
+            continue
+        end = best[0][-1]
+        if np.linalg.norm(other[0][-1] - end) < np.linalg.norm(other[0][0] - end):
+            other = _reversed(other)
+        path = _join(planner, end, other[0][0], seed, retreats, budget)[0]
+        if path is not None:
+            best = _joined(best, path, other)
+    return best
+
+
+def _reversed(chain: Chain) -> Chain:
+    """The same chain travelled backwards (every segment of it is valid both ways)."""
+    points, holds, visited, dropped, counts = chain
+    last = len(points) - 1
+    return points[::-1], [last - h for h in holds[::-1]], visited[::-1], dropped, counts
+
+
+def _joined(first: Chain, path: np.ndarray, then: Chain) -> Chain:
+    """`first`, the bridge `path` (ending at `then`'s first viewpoint), then the rest of `then`."""
+    points = [*first[0], *path, *then[0][1:]]
+    at = len(first[0]) + len(path) - 1  # `then`'s first viewpoint
+    holds = [*first[1], *(at + h for h in then[1])]
+    visited = [*first[2], *then[2]]
+    dropped = {vid: why for vid, why in first[3].items() if vid not in then[2]}
+    counts = {k: first[4].get(k, 0) + then[4].get(k, 0) for k in dict.fromkeys([*first[4], *then[4]])}
+    counts["bridged"] = counts.get("bridged", 0) + 1
+    return points, holds, visited, dropped, counts
 
 
 def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], chain: Chain, seed: int,

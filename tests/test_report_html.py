@@ -33,7 +33,7 @@ from test_stops import SMALL_PRESET as STOPS_PRESET
 
 from tendonplan.cli import main
 from tendonplan.errors import UserInputError
-from tendonplan.report.html import render_report
+from tendonplan.report.html import STOP_PLOTS, render_report
 from tendonplan.report.report_assets import PATH_RGB, coverage_rgb
 
 # tests/test_stops.py's small preset without the diagnoses (4 s of the stage's 8 s here).
@@ -231,6 +231,24 @@ def test_a_stop_without_plots_says_why(run_dir: Path, tmp_path: Path) -> None:
     text = render_report(run).read_text(encoding="utf-8")
     assert "No plots for this stop (failed: every viewpoint failed)" in text
     assert [t for t, _ in _Page(text).tags if t == "img"] == ["img"]  # the coverage picture only
+
+
+def test_plots_beyond_the_budget_are_linked_to_their_files(run_dir: Path, tmp_path: Path) -> None:
+    """The 10 m default job's 577 plots made a 115 MB page: past `plot_budget_bytes` a stop's plots
+    are links, relative to the page, to the PNGs of the run; within it they are embedded."""
+    plan = json.loads((run_dir / "plan.json").read_text())
+    [done] = [s for s in plan["stops"] if s["status"] == "done"]
+    files = [run_dir / done["id"] / name for name, _ in STOP_PLOTS]
+    page_dir = tmp_path / "elsewhere"
+    page = _Page(render_report(run_dir, page_dir / "r.html", plot_budget_bytes=0).read_text("utf-8"))
+    _assert_offline(page)
+    assert [t for t, _ in page.tags if t == "img"] == ["img"]  # the coverage picture only
+    links = [a["href"] for t, a in page.tags if t == "a" and a.get("href")]
+    assert [(page_dir / h).resolve() for h in links] == [f.resolve() for f in files]
+    exact = sum(f.stat().st_size for f in files)
+    page = _Page(render_report(run_dir, page_dir / "r.html", plot_budget_bytes=exact).read_text("utf-8"))
+    assert len([t for t, _ in page.tags if t == "img"]) == 4
+    assert not [a for t, a in page.tags if t == "a" and a.get("href")]
 
 
 @pytest.mark.parametrize(("name", "text", "message"), [

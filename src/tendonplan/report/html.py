@@ -13,7 +13,9 @@ import base64
 import html
 import json
 import math
+import os
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -26,15 +28,21 @@ SCENE_VIEW = "scene_view.json"
 COVERAGE_PNG = "coverage.png"
 STOP_PLOTS = (("cable_lengths.png", "cable lengths"), ("cable_speeds.png", "cable speeds"),
               ("tensions.png", "tensions"))
+# The stops' plots embedded in the page at most; the rest are linked to their files. The 10 m
+# default job's 577 plots made a 115 MB page (106 MB of them).
+PLOT_BUDGET_BYTES = 12_000_000
 CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'; "
        "base-uri 'none'; form-action 'none'")
 
 
-def render_report(run_dir: Path, out_html: Path | None = None) -> Path:
+def render_report(run_dir: Path, out_html: Path | None = None,
+                  plot_budget_bytes: int = PLOT_BUDGET_BYTES) -> Path:
     """Write the report of the run in `run_dir` (default `run_dir/report.html`, atomically).
 
-    Raises UserInputError (one line naming the file and key) when plan.json is missing or
-    malformed, or scene_view.json is malformed; a missing scene view or PNG is left out.
+    The stops' plots are embedded in tunnel order while they fit in `plot_budget_bytes`; later
+    stops link to their PNG files (relative to the page). Raises UserInputError (one line naming
+    the file and key) when plan.json is missing or malformed, or scene_view.json is malformed; a
+    missing scene view or PNG is left out.
     """
     run_dir = Path(run_dir)
     plan = _check_plan(_read_json(run_dir / PLAN, required=True), run_dir / PLAN)
@@ -42,7 +50,7 @@ def render_report(run_dir: Path, out_html: Path | None = None) -> Path:
     raw_view = _read_json(view_path, required=False)
     view = None if raw_view is None else _check_view(raw_view, view_path)
     out = Path(out_html) if out_html is not None else run_dir / "report.html"
-    return write_text_atomic(out, _page(run_dir, plan, view))
+    return write_text_atomic(out, _page(run_dir, plan, view, _Plots(plot_budget_bytes, out.parent)))
 
 
 # --- reading: strict about shape, so the page never shows half-understood numbers ---------------
@@ -210,13 +218,24 @@ def _num(x: float | None, digits: int = 2, unit: str = "") -> str:
     return "–" if x is None else f"{x:.{digits}f}{unit}"
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _is_png(path: Path) -> bool:
+    try:
+        with path.open("rb") as fh:
+            return fh.read(len(PNG_SIGNATURE)) == PNG_SIGNATURE
+    except OSError:
+        return False
+
+
 def _png(path: Path) -> str | None:
     """The PNG at `path` as a data URI; None when it is missing or not a PNG."""
     try:
         data = path.read_bytes()
     except OSError:
         return None
-    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+    if not data.startswith(PNG_SIGNATURE):
         return None
     return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
@@ -320,7 +339,28 @@ def _viewpoints_cell(ids: list[str]) -> str:
             + "<br>".join(f"<code>{_e(v)}</code>" for v in ids) + "</details>")
 
 
-def _stops_section(run_dir: Path, plan: dict) -> str:
+@dataclass
+class _Plots:
+    """How much of the plot budget is left, and where the page's links start from."""
+
+    left_bytes: int
+    page_dir: Path
+
+    def html(self, stop_id: str, files: list[tuple[str, Path]]) -> str:
+        """The stop's plots embedded while they fit, else links to the files."""
+        size = sum(path.stat().st_size for _, path in files)
+        if size <= self.left_bytes:
+            self.left_bytes -= size
+            imgs = [f'<figure><img class="plot" alt="{_e(label)} of stop {_e(stop_id)}" src="{uri}">'
+                    "</figure>" for label, uri in ((label, _png(path)) for label, path in files) if uri]
+            return f'<div class="plots">{"".join(imgs)}</div>'
+        links = [f'<a href="{_e(Path(os.path.relpath(path.resolve(), self.page_dir.resolve())).as_posix())}">'
+                 f"{_e(label)}</a>" for label, path in files]
+        return ('<p class="note">Plots (linked, not embedded: the page holds the first stops\' plots, '
+                f'up to its plot budget): {", ".join(links)}</p>')
+
+
+def _stops_section(run_dir: Path, plan: dict, plots: _Plots) -> str:
     stops = plan["stops"]
     if not stops:
         return f'<p class="note">No stops: {_e(plan["reason"] or plan["status"])}</p>'
@@ -331,10 +371,9 @@ def _stops_section(run_dir: Path, plan: dict) -> str:
     for s in stops:
         out += f"<h3>Stop {_e(s['id'])}</h3>"
         folder = _stop_dir(run_dir, s)
-        plots = [(label, _png(folder / name)) for name, label in STOP_PLOTS] if folder else []
-        imgs = [f'<figure><img class="plot" alt="{_e(label)} of stop {_e(s["id"])}" src="{uri}"></figure>'
-                for label, uri in plots if uri]
-        out += (f'<div class="plots">{"".join(imgs)}</div>' if imgs else
+        files = [(label, folder / name) for name, label in STOP_PLOTS
+                 if _is_png(folder / name)] if folder else []
+        out += (plots.html(s["id"], files) if files else
                 f'<p class="note">No plots for this stop ({_e(s["status"])}'
                 f'{": " + _e(s["reason"]) if s["reason"] else ""}).</p>')
     return out
@@ -378,7 +417,7 @@ def _field_section(plan: dict) -> str:
     return _table(head, rows, (1, 3, 5, 7)) + note
 
 
-def _page(run_dir: Path, plan: dict, view: dict | None) -> str:
+def _page(run_dir: Path, plan: dict, view: dict | None, plots: _Plots) -> str:
     title = f"tendonplan inspection: {plan.get('scene', run_dir.name)}"
     data = {"plan": plan, "scene_view": view}
     return "\n".join([
@@ -390,7 +429,7 @@ def _page(run_dir: Path, plan: dict, view: dict | None) -> str:
         f'<section id="summary"><h2>Summary</h2>{_summary(plan)}</section>',
         f'<section id="scene"><h2>Scene</h2>{_scene_section(view)}</section>',
         f'<section id="coverage"><h2>Coverage</h2>{_coverage_section(run_dir, plan, view)}</section>',
-        f'<section id="stops"><h2>Stops</h2>{_stops_section(run_dir, plan)}</section>',
+        f'<section id="stops"><h2>Stops</h2>{_stops_section(run_dir, plan, plots)}</section>',
         (f'<section id="field"><h2>Insulation check</h2>{_field_section(plan)}</section>'
          if "field_check" in plan else ""),
         f'<script type="application/json" id="tp-data">{_embedded_json(data)}</script>',

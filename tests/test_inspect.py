@@ -49,6 +49,25 @@ def test_the_arm_dwells_at_rest_at_each_held_waypoint() -> None:
     assert np.allclose(np.diff(held.t_s[at_rest]), 1.0 / params.control_rate_hz)
 
 
+def test_a_route_that_cannot_be_timed_ends_before_the_segment() -> None:
+    """Three viewpoints; the segment from the second to the third passes α = 90°, where the elbow
+    has no moment arm and TOPPRA finds no timing. The route keeps the first two, timed as before,
+    and drops the third with TOPPRA's reason (it lost all three before)."""
+    from tendonplan.plan.route import _time_route
+
+    robot = paper_arm_robot()
+    q = [np.array([0.3, 0.4, -0.5, alpha, 0.2, 0.1, 0.3]) for alpha in (1.0, 1.2, 1.8)]
+    timer = PathTimer(robot, TimingParams(dwell_s=0.5))
+    assert timer.time(np.array(q), holds=[0, 1, 2]).failed_segment == 1
+    chain = (q, [0, 1, 2], ["v0", "v1", "v2"], {}, {"direct": 2, "planned": 0})
+    (points, holds, visited, dropped, _), timed = _time_route(timer, chain)
+    assert timed.timed and visited == ["v0", "v1"] and holds == [0, 1] and len(points) == 2
+    assert list(dropped) == ["v2"] and "after v1" in dropped["v2"] and "segment 1:" in dropped["v2"]
+    alone = timer.time(np.array(q[:2]), holds=[0, 1]).trajectory
+    np.testing.assert_array_equal(timed.trajectory.q, alone.q)
+    assert np.array_equal(timed.trajectory.q[-1], q[1])
+
+
 @pytest.fixture(scope="module")
 def job(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("inspect")

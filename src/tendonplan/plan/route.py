@@ -19,7 +19,9 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    route's side of every barrier), started from the route's configurations nearest to it, and
    continues the route from its last viewpoint through those that the IK reaches there;
 3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
-   dwell_s at each viewpoint;
+   dwell_s at each viewpoint; where a segment cannot be timed (8 of the 10 m default job's 200
+   stops lost all their viewpoints so), the route ends at the last viewpoint before it and
+   the viewpoints after it are dropped with TOPPRA's reason;
 4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
    checker rejects is not exported.
 """
@@ -39,7 +41,7 @@ from tendonplan.plan.barriers import side_box
 from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
 from tendonplan.plan.ik_project import tip_steps
 from tendonplan.plan.motion import MotionPlanner
-from tendonplan.plan.timing import PathTimer
+from tendonplan.plan.timing import PathTimer, TimingResult
 from tendonplan.presets import Preset
 from tendonplan.report.trajectory import Trajectory
 from tendonplan.robot.model import Robot
@@ -338,6 +340,23 @@ def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]]
     return (points, holds, visited, dropped, counts), {vid: q for vid, q in new if vid in visited}
 
 
+def _time_route(timer: PathTimer, chain: Chain) -> tuple[Chain, TimingResult]:
+    """TOPPRA over the chain's path (module docstring, 3). Each segment is timed on its own, rest
+    to rest, so a path cut before the segment that failed is timed as its first part was."""
+    points, holds, visited, dropped, counts = chain
+    W = np.array(points)
+    timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)
+    k = timed.failed_segment
+    if timed.timed or k is None:
+        return chain, timed
+    keep = sum(h <= k for h in holds)  # the viewpoints before the segment (holds[0] = 0)
+    why = f"the route's timing ends before it, after {visited[keep - 1]}: {timed.reason}"
+    cut = (points[:holds[keep - 1] + 1], holds[:keep], visited[:keep],
+           dict(dropped) | {vid: why for vid in visited[keep:]}, counts)
+    W = np.array(cut[0])
+    return cut, timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=cut[1])
+
+
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
                targets: list[tuple[str, np.ndarray]], metadata: dict[str, Any],
                seed: int = 1, reaim: Reaim | None = None) -> RouteResult:
@@ -365,9 +384,10 @@ def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
     if reaim is not None and chain[3] and chain[2]:
         chain, reaimed = _reaimed_chain(planner, targets, chain, seed, retreats, reaim)
         timings["reaim"] = time.perf_counter() - clock - sum(timings.values())
-    points, holds, visited, dropped, counts = chain
+    chain, timed = _time_route(PathTimer(arm, preset.timing), chain)
+    points, _, visited, dropped, counts = chain
     W = np.array(points)
-    timed = PathTimer(arm, preset.timing).time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)
+    reaimed = {vid: q for vid, q in reaimed.items() if vid in visited}
     timings["timing"] = time.perf_counter() - clock - sum(timings.values())
     route = RouteResult(RouteStatus.DONE, "", visited, dropped, W, None, None, counts, timings,
                         {vid: {"q": q.tolist(), "probe_axis": arm.state(q).probe_axis.tolist()}

@@ -81,6 +81,7 @@ class TimingResult:
     trajectory: Trajectory | None
     solve_ms: float
     segments: int = 0
+    failed_segment: int | None = None  # the first segment (waypoint k -> k + 1) TOPPRA could not time
 
     @property
     def timed(self) -> bool:
@@ -371,7 +372,7 @@ class PathTimer:
                 seg = self._segment(a, b)
                 if isinstance(seg, str):
                     return TimingResult(TimingStatus.INFEASIBLE, f"segment {k}: {seg}", None, _ms(t0),
-                                        len(W) - 1)
+                                        len(W) - 1, k)
                 segments.append(seg)
             if k + 1 in hold_at:
                 segments.append(self._hold(b))

@@ -503,8 +503,9 @@ def test_cli_base_override_moves_the_arm(safe: Trajectory, tmp_path: Path,
 # --- the clearance term's culls are proofs ------------------------------------------------------
 
 
-def _every_pair(world) -> dict[str, tuple[float, float]]:
-    """The clearance failures by coal on every pair (no cull), as `Clearance.failures` words them."""
+def _every_pair(world, tubes: list | None = None) -> dict[str, tuple[float, float]]:
+    """The clearance failures by coal on every pair (no cull), as `Clearance.failures` words them;
+    `tubes` (primitive, owner) instead of the world's."""
     import coal
 
     from tendonplan.plan.check_clearance import coal_transform
@@ -525,8 +526,8 @@ def _every_pair(world) -> dict[str, tuple[float, float]]:
         link = world.links[i]
         if world.structure is not None:
             note(f"{link} to structure", obj, (world.structure, world.scene_tf), world.params.clearance_m)
-        for k, tube in enumerate(world.tubes):
-            note(f"{link} to cable {world.tube_owner[k]}", obj, tube, world.cable_margin[i])
+        for tube, owner in tubes if tubes is not None else zip(world.tubes, world.tube_owner, strict=True):
+            note(f"{link} to cable {owner}", obj, tube, world.cable_margin[i])
     for i, k in world.self_pairs:
         note(f"{world.links[i]} to {world.links[k]}", placed[i], placed[k], world.params.self_clearance_m)
     return worst
@@ -535,9 +536,11 @@ def _every_pair(world) -> dict[str, tuple[float, float]]:
 @pytest.mark.parametrize("which", ["paper", "panda"])
 def test_the_clearance_culls_keep_every_pair_within_its_gap(which: str, paper: Robot, panda: Robot, rect,
                                                             rng: np.random.Generator) -> None:
-    """The checker sends coal only the pairs whose bounding spheres come within the pair's gap.
-    On random configurations at a stop beside the left rack (the paper arm) and in the middle of
-    the tunnel (the Panda, which folds onto itself), its failures are coal's on every pair."""
+    """The checker keeps only the cable primitives within the arm's reach of the base and sends
+    coal only the pairs whose bounding spheres come within the pair's gap. On random
+    configurations at a stop beside the left rack (the paper arm) and in the middle of the tunnel
+    (the Panda, which folds onto itself), its failures are coal's on every pair, every primitive
+    of every cable included."""
     from tendonplan.plan.check_arm import Arm
     from tendonplan.plan.check_clearance import Clearance
 
@@ -547,11 +550,14 @@ def test_the_clearance_culls_keep_every_pair_within_its_gap(which: str, paper: R
     arm = Arm(robot, mount, None)
     params = ClearanceParams(self_clearance_m=0.005)
     world = Clearance(arm, robot, scene, mount, params)
+    everything = Clearance(arm, robot, scene, mount, params)
+    everything._tubes(scene, mount.inverse(), math.inf)
+    assert len(everything.tubes) > len(world.tubes)  # the reach bound leaves some out
     kinds = set()
     for q in robot.random_q(120, rng):
         arm.kinematics(q)
         got = {s: (d, r) for s, d, r in world.failures()}
-        expected = _every_pair(world)
+        expected = _every_pair(world, list(zip(everything.tubes, everything.tube_owner, strict=True)))
         assert got.keys() == expected.keys()
         for subject, (d, r) in expected.items():
             assert got[subject] == pytest.approx((d, r), abs=1e-12)

@@ -68,6 +68,30 @@ def test_a_route_that_cannot_be_timed_ends_before_the_segment() -> None:
     assert np.array_equal(timed.trajectory.q[-1], q[1])
 
 
+def test_the_export_copies_the_files_the_checkpoint_keeps(tmp_path: Path) -> None:
+    """A stop's kept trajectory and figures are copied, not written again (the figures took a
+    second a stop in the main process); a stop kept without figures gets them drawn."""
+    from tendonplan.pipeline import Checkpoint
+    from tendonplan.report.trajectory import Trajectory
+
+    checkpoint = Checkpoint(tmp_path / "kept", JobSpec({}, "scene.toml", "default", 1))
+    zeros = np.zeros((2, 10))
+    traj = Trajectory(np.array([0.0, 0.01]), np.zeros((2, 7)), np.zeros((2, 7)), zeros + 1.0, zeros,
+                      zeros + 50.0, zeros + 0.95, {"limits": {"cable_speed_m_s": 0.1, "tension_min_n": 5.0,
+                                                              "tension_max_n": 600.0}})
+    marked = {name: b"\x89PNG\r\n\x1a\n" + name.encode() for name in TRAJECTORY_FIGURES}
+    checkpoint.save_route("stop001", {"status": "done"}, traj, marked)
+    checkpoint.save_route("stop002", {"status": "done"}, traj)
+    checkpoint.export_stop("stop001", traj, tmp_path / "out" / "stop001")
+    checkpoint.export_stop("stop002", traj, tmp_path / "out" / "stop002")
+    out, kept = tmp_path / "out" / "stop001", tmp_path / "kept" / "stop001"
+    for name in ("trajectory.csv", "trajectory.json"):
+        assert (out / name).read_bytes() == (kept / name).read_bytes()
+    assert all((out / n).read_bytes() == png for n, png in marked.items())
+    drawn = trajectory_figure_bytes(traj, traj.metadata["limits"])
+    assert all((tmp_path / "out" / "stop002" / n).read_bytes() == png for n, png in drawn.items())
+
+
 @pytest.fixture(scope="module")
 def job(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("inspect")

@@ -380,6 +380,9 @@ def test_dask_workers_route_the_stops_as_this_process_does(job, first_run: Path)
             vid: _clockless(w) for vid, w in stop["dropped"].items()}
         exported = read_trajectory(first_run / stop["trajectory"])
         np.testing.assert_allclose(traj.q, exported.q, rtol=0, atol=1e-12)
+        for name in TRAJECTORY_FIGURES:  # drawn by the worker that planned the route, and kept
+            kept = root / "ck_dask" / sid / name
+            assert kept.read_bytes() == (first_run / stop["trajectory"]).parent.joinpath(name).read_bytes()
 
 
 def test_bad_input_is_exit_2(job, tmp_path: Path, capsys) -> None:

@@ -236,6 +236,22 @@ def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
     assert _bridged(planner_with(0.0), chains, 1, retreats) is chains[0]
 
 
+def test_the_planner_never_returns_a_straight_segment_across_a_critical_state(paper) -> None:
+    """With the barriers off, ACROSS_ELBOW's straight segment passes `segment_valid` (its 1 cm
+    states step over the band) but not `straight_valid`, so `plan` does not return it; whatever
+    OMPL finds instead is re-checked at its critical states (here: rejected, or a timeout)."""
+    planner = MotionPlanner(paper.with_mount(TILTED.se3()), params=MotionParams(time_limit_s=0.2))
+    planner.barriers, planner.checker.barriers = [], []
+    a, b = ACROSS_ELBOW
+    assert planner.checker.segment_valid(a, b) and not planner.checker.straight_valid(a, b)
+    result = planner.plan(a, b)
+    assert not (result.solved and len(result.waypoints) == 2)
+    if result.solved:
+        assert planner.checker.check_critical(result.waypoints).valid
+    else:
+        assert result.status in (MotionStatus.REJECTED, MotionStatus.TIMEOUT), result.reason
+
+
 def test_a_segment_across_a_barrier_is_refused_before_any_state(paper) -> None:
     """With the planner's barriers (the elbow at ±90° for the paper arm) the checker refuses a
     segment across one at once, whatever its samples say; the planner gives them to it."""

@@ -234,7 +234,7 @@ def test_a_stop_without_plots_says_why(run_dir: Path, tmp_path: Path) -> None:
 
 
 def test_plots_beyond_the_budget_are_linked_to_their_files(run_dir: Path, tmp_path: Path) -> None:
-    """The 10 m default job's 577 plots made a 115 MB page: past `plot_budget_bytes` a stop's plots
+    """The 10 m default job's 576 plots made a 115 MB page: past `plot_budget_bytes` a stop's plots
     are links, relative to the page, to the PNGs of the run; within it they are embedded."""
     plan = json.loads((run_dir / "plan.json").read_text())
     [done] = [s for s in plan["stops"] if s["status"] == "done"]

@@ -190,10 +190,8 @@ class MotionPlanner:
         for barrier in self.barriers:
             if barrier.separates(query.start, query.goal):
                 return self._result(query, MotionStatus.DISCONNECTED, barrier.reason(query.start, query.goal))
-        straight = np.array([query.start, query.goal])
-        if (not straight_refused and self.checker.segment_valid(query.start, query.goal)
-                and self.checker.check_critical(straight).valid):
-            return self._result(query, MotionStatus.SOLVED, "", straight, 2)
+        if not straight_refused and self.checker.straight_valid(query.start, query.goal):
+            return self._result(query, MotionStatus.SOLVED, "", np.array([query.start, query.goal]), 2)
         raw = self._ompl.solve(query.start, query.goal, query.seed,
                                self.params.time_limit_s if time_limit_s is None else time_limit_s)
         if raw is None:

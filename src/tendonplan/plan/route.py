@@ -11,9 +11,10 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    cannot be joined to the route so far is dropped with the reason. The dropped ones are chained
    on their own (the same way), and each such chain is bridged to the longest by one OMPL query
    of the longer budget [plan] bridge_time_limit_s, from the longest's last viewpoint to the
-   chain's nearer end. (Measured at 8 stops of the 10 m default job: a 3 s budget for every
-   query visited 83 viewpoints against 66 at 1 s, 17 of them at one stop through one join; a
-   budget that long on every query took 1.7x the time, most of it in queries that never end.)
+   chain's nearer end. (Replaying 8 stops of the 10 m default job, a 3 s budget for every
+   query visited 83 viewpoints against 66 at 1 s, 17 of them at one stop through one join, and
+   took 1.7x the time, most of it in queries that never end. On the job itself the bridges
+   held 4 times, for about 21 viewpoints of 12 056: README, Inspection.)
 2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
    within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
    route's side of every barrier), started from the route's configurations nearest to it, and
@@ -198,7 +199,7 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
     bring the probe within its standoff, and OMPL's trees from there stayed at 4 vertices after
     1 s. The retreats' segments are valid, so they join nothing that was not joined before."""
     checker = planner.checker
-    if checker.segment_valid(a, b) and checker.check_critical(np.array([a, b])).valid:
+    if checker.straight_valid(a, b):
         return np.array([b]), "direct", ""
     retreats = retreats or Retreats(planner)
     leave, reach = retreats(a), retreats(b)
@@ -277,8 +278,10 @@ def _bridged(planner: MotionPlanner, chains: list[Chain], seed: int, retreats: R
     joins from its last viewpoint to the other's nearer end (module docstring, 2)."""
     ranked = sorted(chains, key=lambda c: -len(c[2]))  # stable: the first of the longest first
     best, budget = ranked[0], planner.params.bridge_time_limit_s
+    if budget <= 0.0:
+        return best
     for other in ranked[1:]:
-        if budget <= 0.0 or len(other[2]) < BRIDGE_MIN:
+        if len(other[2]) < BRIDGE_MIN:
             continue
         end = best[0][-1]
         if np.linalg.norm(other[0][-1] - end) < np.linalg.norm(other[0][0] - end):
@@ -344,8 +347,12 @@ def _time_route(timer: PathTimer, chain: Chain) -> tuple[Chain, TimingResult]:
     """TOPPRA over the chain's path (module docstring, 3). Each segment is timed on its own, rest
     to rest, so a path cut before the segment that failed is timed as its first part was."""
     points, holds, visited, dropped, counts = chain
-    W = np.array(points)
-    timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)
+
+    def time_path(points: list[np.ndarray], holds: list[int]) -> TimingResult:
+        W = np.array(points)
+        return timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
+
+    timed = time_path(points, holds)
     k = timed.failed_segment
     if timed.timed or k is None:
         return chain, timed
@@ -353,8 +360,7 @@ def _time_route(timer: PathTimer, chain: Chain) -> tuple[Chain, TimingResult]:
     why = f"the route's timing ends before it, after {visited[keep - 1]}: {timed.reason}"
     cut = (points[:holds[keep - 1] + 1], holds[:keep], visited[:keep],
            dict(dropped) | {vid: why for vid in visited[keep:]}, counts)
-    W = np.array(cut[0])
-    return cut, timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=cut[1])
+    return cut, time_path(cut[0], cut[1])
 
 
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,

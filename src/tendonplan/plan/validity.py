@@ -443,6 +443,11 @@ class ValidityChecker:
                                f"block loses rank between two checked states)", critical[k])
         return Verdict(True)
 
+    def straight_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        """A straight segment taken as it is, outside OMPL's loop: `segment_valid` and its
+        critical states (`check_critical`)."""
+        return self.segment_valid(q0, q1) and self.check_critical(np.array([q0, q1])).valid
+
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
         """check_segment's verdict without the explanation (the planner's inner loop).
 

@@ -42,8 +42,9 @@ from tendonplan.errors import UserInputError
 AIR = "air"
 MAX_THREADS = 2  # the machines this runs on have two cores; more threads only contend
 # One meshing thread by default: HXT's parallel insertion gives another mesh at every run (the
-# coax's max error 0.0066-0.0107 V over four builds, an arm pose's peak field ±0.5 %), and the
-# same inputs must give the same field check. Two threads mesh an arm pose 1.25x faster.
+# coax's max error 0.0066-0.0085 V over four builds and 0.0107 V in one failed test run; an arm
+# pose's peak field 4 002-4 026 kV/m over four), and the same inputs must give the same field
+# check. Two threads mesh an arm pose in 15.6-17.4 s, one in 20.0-21.2 s.
 MESH_THREADS = 1
 _TET, _TRIANGLE = 4, 2  # gmsh element type ids
 # Points per surface direction of a Distance field: 40 on the fine surfaces (the size there is

@@ -29,7 +29,7 @@ COVERAGE_PNG = "coverage.png"
 STOP_PLOTS = (("cable_lengths.png", "cable lengths"), ("cable_speeds.png", "cable speeds"),
               ("tensions.png", "tensions"))
 # The stops' plots embedded in the page at most; the rest are linked to their files. The 10 m
-# default job's 577 plots made a 115 MB page (106 MB of them).
+# default job's 576 plots made a 115 MB page (106 MB of it with the coverage picture).
 PLOT_BUDGET_BYTES = 12_000_000
 CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'; "
        "base-uri 'none'; form-action 'none'")

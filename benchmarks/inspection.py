@@ -1,10 +1,14 @@
 """The main job's benchmark (issue 11, Performance): `tendonplan inspect` on the built-in rect.
 
     .venv/bin/python benchmarks/inspection.py [--lengths 10,20,40] [--preset default]
-        [--cables IDS] [--max-ik-calls N] [--workers 1,2] [--quick]
+        [--cables IDS] [--max-ik-calls N | --ik-calls-per-m R] [--workers 1,2]
+        [--length-workers N] [--quick]
 
-Runs the command as a user does (a subprocess, `--json`), one run per tunnel length with one
-worker, and at the first length once per `--workers` count, and reads each run's plan.json.
+Runs the command as a user does (a subprocess, `--json`), one run per tunnel length with
+`--length-workers` workers (default 1), and at the first length once per `--workers` count, and
+reads each run's plan.json. A fixed IK budget (`--max-ik-calls`, or a preset's) bounds a long
+tunnel's stops stage before its length does; `--ik-calls-per-m R` gives each run R calls per metre
+of tunnel, so that the time against length measures the job and not the budget.
 Prints, per run: wall time and the stages' times, stops, viewpoints reached, coverage, the
 trajectories the independent checker rejected (goal 0), arm-motion time per metre of tunnel and
 the share of it spent dwelling at viewpoints; then time against length (goal: about linear,
@@ -67,14 +71,22 @@ def scene_file(length_m: float, root: Path) -> Path:
     return build_scene("rect", length_m=length_m).write(root / f"rect_{length_m:g}m")
 
 
-def inspect(scene: Path, out: Path, args: argparse.Namespace, workers: int
+def ik_budget(args: argparse.Namespace, length_m: float) -> int | None:
+    """The stops stage's IK calls for a run: R per metre, a fixed count, or the preset's (None)."""
+    if args.ik_calls_per_m:
+        return max(1, round(args.ik_calls_per_m * length_m))
+    return args.max_ik_calls
+
+
+def inspect(scene: Path, out: Path, args: argparse.Namespace, workers: int, length_m: float
             ) -> tuple[float, int, dict[str, Any]]:
     command = [str(TENDONPLAN), "inspect", str(scene), "-o", str(out), "--preset", args.preset,
                "--json", "--workers", str(workers)]
     if args.cables:
         command += ["--cables", args.cables]
-    if args.max_ik_calls:
-        command += ["--max-ik-calls", str(args.max_ik_calls)]
+    budget = ik_budget(args, length_m)
+    if budget is not None:
+        command += ["--max-ik-calls", str(budget)]
     t0 = time.perf_counter()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     done = subprocess.run(command, capture_output=True, text=True, env=env)
@@ -112,9 +124,15 @@ def main() -> None:
     parser.add_argument("--cables", help="cables to inspect (default: all)")
     parser.add_argument("--max-ik-calls", type=int,
                         help="the stops stage's IK budget (default: the preset's)")
+    parser.add_argument("--ik-calls-per-m", type=float,
+                        help="the stops stage's IK budget per metre of tunnel (instead of --max-ik-calls)")
     parser.add_argument("--workers", default="1,2", help="worker counts compared at the first length")
+    parser.add_argument("--length-workers", type=int, default=1,
+                        help="workers of the runs at the other lengths (default 1)")
     parser.add_argument("--quick", action="store_true", help="the demo's job: preset demo, L3-C,L2-B, 10 m")
     args = parser.parse_args()
+    if args.max_ik_calls and args.ik_calls_per_m:
+        parser.error("give --max-ik-calls or --ik-calls-per-m, not both")
     if args.quick:
         args.preset, args.cables, args.lengths = "demo", args.cables or "L3-C,L2-B", "10"
     lengths = [float(x) for x in args.lengths.split(",")]
@@ -125,13 +143,13 @@ def main() -> None:
         root = Path(tmp)
         for k, length in enumerate(lengths):
             scene = scene_file(length, root)
-            for workers in worker_counts if k == 0 else [1]:
+            for workers in worker_counts if k == 0 else [args.length_workers]:
                 out = root / f"out_{length:g}_{workers}"
-                wall, code, plan = inspect(scene, out, args, workers)
+                wall, code, plan = inspect(scene, out, args, workers, length)
                 runs.append(Run(length, workers, wall, code, plan))
                 print(f"  {length:g} m, {workers} worker(s): {wall:.0f} s, exit {code}", file=sys.stderr)
     print(f"# The main job (issue 11): `tendonplan inspect` on the built-in rect\n\npreset `{args.preset}`, "
-          f"cables {args.cables or 'all'}, IK budget {args.max_ik_calls or 'the preset’s'}, "
+          f"cables {args.cables or 'all'}, IK budget {budget_text(args)}, "
           f"dwell {dwell:g} s per viewpoint; wall time of the whole command (scene loading and the "
           "report included).\n")
     print("| length (m) | workers | wall (s) | stops stage (s) | routes (s) | stops | viewpoints reached | "
@@ -139,25 +157,31 @@ def main() -> None:
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for run in runs:
         print(row(run, dwell))
-    single = [r for r in runs if r.workers == 1 and r.ok]
+    single = [r for r in runs if r.workers == args.length_workers and r.ok]
     if len(single) > 1:
         rates = ", ".join(f"{r.length_m:g} m: {r.wall_s / r.length_m:.1f} s/m" for r in single)
         ratio = (single[-1].wall_s / single[0].wall_s) / (single[-1].length_m / single[0].length_m)
-        print(f"\nTime against length (one worker): {rates}; the longest run took {ratio:.2f}× the time "
-              "that linear scaling from the shortest predicts.")
+        print(f"\nTime against length ({args.length_workers} worker(s)): {rates}; the longest run took "
+              f"{ratio:.2f}× the time that linear scaling from the shortest predicts.")
     first = [r for r in runs if r.length_m == lengths[0] and r.ok]
     one = next((r for r in first if r.workers == 1), None)
     for r in first:
         if one is not None and r.workers > 1:
             print(f"\n{r.workers} workers against 1 at {lengths[0]:g} m: {one.wall_s / r.wall_s:.2f}× "
                   f"(goal ≥ {GOALS['worker_speedup']}×)")
-    ten = next((r for r in single if r.length_m == 10.0), None)
+    ten = next((r for r in runs if r.ok and r.workers == 1 and r.length_m == 10.0), None)
     if ten is not None:
         verdict = "met" if ten.wall_s <= GOALS["wall_s_10m"] else "**not met**"
-        if args.preset != "default" or args.cables or args.max_ik_calls:
+        if args.preset != "default" or args.cables or ik_budget(args, 10.0) is not None:
             verdict = "the goal is for the default preset and every cable: not measured by this run"
         print(f"\n10 m with one worker: {ten.wall_s:.0f} s (goal ≤ {GOALS['wall_s_10m']:.0f} s on 2 cores: "
               f"{verdict}); checker rejections: {sum(r.check_failed() for r in runs if r.ok)} (goal 0).")
+
+
+def budget_text(args: argparse.Namespace) -> str:
+    if args.ik_calls_per_m:
+        return f"{args.ik_calls_per_m:g} calls per metre"
+    return str(args.max_ik_calls) if args.max_ik_calls else "the preset’s"
 
 
 if __name__ == "__main__":

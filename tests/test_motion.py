@@ -463,3 +463,87 @@ def test_the_motion_validator_keeps_each_verdict_for_the_query(free_planner: Mot
     setup.validator.verdicts[planted] = True  # a stale (and false) verdict from "another query"
     assert free_planner.plan(a, b).solved  # through OMPL: the query starts with none kept
     assert planted not in setup.validator.verdicts
+
+
+ELBOW_BELOW = np.array([0.3, 0.4, -0.5, 1.2, 0.2, 0.1, 0.3])  # α = 1.2 rad: under the +90° barrier
+ELBOW_ABOVE = np.array([0.3, 0.4, -0.5, 1.8, 0.2, 0.1, 0.3])  # the same arm above it
+
+
+def _refused_goals(planner: MotionPlanner, a: np.ndarray, n: int, seed: int) -> list[np.ndarray]:
+    """n valid states on a's side of every barrier whose straight segment from a is refused."""
+    rng, found = np.random.default_rng(seed), []
+    for q in planner.robot.random_q(4000, rng):
+        if (planner.checker.is_valid(q) and not any(bar.separates(a, q) for bar in planner.barriers)
+                and not planner.checker.check_segment(a, q).valid):
+            found.append(q)
+            if len(found) == n:
+                return found
+    pytest.fail(f"fewer than {n} refused goals in 4000 draws")
+
+
+def test_one_query_reaches_whichever_goal_it_can(free_planner: MotionPlanner) -> None:
+    """`plan_any` leaves out a goal across the elbow barrier and an invalid one before the
+    search, then plans to one of the others: the path starts at the start and ends exactly at
+    the goal it names, and an independent dense check passes it. With no goal left it says so
+    at once; with no barrier known, goals no path reaches make one timeout of one budget."""
+    a = ELBOW_BELOW
+    reachable = _refused_goals(free_planner, a, 2, seed=3)
+    goals = [ELBOW_ABOVE, np.zeros(7), *reachable]
+    index, result = free_planner.plan_any(a, goals, seed=1)
+    assert result.solved and index in (2, 3), result.reason
+    np.testing.assert_array_equal(result.waypoints[0], a)
+    np.testing.assert_array_equal(result.waypoints[-1], goals[index])
+    assert len(result.waypoints) > 2  # not the refused straight segment
+    assert independent_check(free_planner.robot, None, result.waypoints, free_planner.params) == []
+    none, why = free_planner.plan_any(a, goals[:2])
+    assert none is None and why.status is MotionStatus.DISCONNECTED and "none of the 2 goals" in why.reason
+    blind = MotionPlanner(free_planner.robot, params=MotionParams(time_limit_s=0.05, barrier_samples=0))
+    above = [ELBOW_ABOVE, ELBOW_ABOVE + np.array([0, 0, 0, 0.05, 0, 0, 0])]
+    none, why = blind.plan_any(a, above)
+    assert none is None and why.status is MotionStatus.TIMEOUT
+    assert "no exact solution to any of 2 goals in" in why.reason and why.solve_ms < 1000
+
+
+def test_after_a_failed_join_the_chain_takes_the_nearest_target_it_can_reach(free_planner) -> None:
+    """A chain from ELBOW_BELOW whose next target in order lies across the elbow barrier: that
+    one is dropped with the barrier's reason, and the chain goes on to the targets on its own
+    side, every hold at its target's configuration and every segment valid."""
+    from tendonplan.plan.route import Retreats, _chain, _order_from
+
+    a = ELBOW_BELOW
+    rng, near = np.random.default_rng(4), []
+    while len(near) < 2:  # targets a straight segment joins to a, farther than the one across
+        q = a + rng.uniform(-0.5, 0.5, 7) * (np.arange(7) != 3)
+        if 0.65 < np.linalg.norm(q - a) < 0.9 and free_planner.checker.straight_valid(a, q):
+            near.append(q)
+    targets = [("across", ELBOW_ABOVE), ("n0", near[0]), ("n1", near[1])]
+    Q = np.array([q for _, q in targets])
+    assert _order_from(a, Q, [0, 1, 2])[0] == 0  # the one across comes first
+    start = ([a], [0], ["a"], {}, {"direct": 0, "planned": 0})
+    points, holds, visited, dropped, _ = _chain(free_planner, targets, 1, Retreats(free_planner), start)
+    assert sorted(visited) == ["a", "n0", "n1"] and list(dropped) == ["across"]
+    assert "alpha = 90.0° separates" in dropped["across"]
+    given = dict([("a", a), *targets])
+    assert all(np.array_equal(points[h], given[vid]) for h, vid in zip(holds, visited, strict=True))
+    assert free_planner.check_path(np.array(points)).valid
+
+
+def test_targets_no_join_reaches_cost_one_query_after_the_first(paper) -> None:
+    """With no barrier known, four targets above the elbow band time out from below it. The
+    chain asks OMPL twice, not four times: the first target alone, then the three left at
+    once (`plan_any`), and drops all four with their reasons."""
+    from tendonplan.plan.route import Retreats, _chain
+
+    planner = MotionPlanner(paper, params=MotionParams(time_limit_s=0.05, barrier_samples=0, retreat_m=0.0))
+    solves = []
+    solve = planner._ompl.solve
+    planner._ompl.solve = lambda *args: solves.append(len(args[1])) or solve(*args)  # a counting spy
+    above = [ELBOW_ABOVE + np.array([0, 0, 0, 0.03 * k, 0, 0, 0]) for k in range(4)]
+    assert all(planner.checker.is_valid(q) for q in above)
+    targets = [(f"x{k}", q) for k, q in enumerate(above)]
+    start = ([ELBOW_BELOW], [0], ["a"], {}, {"direct": 0, "planned": 0})
+    _, _, visited, dropped, _ = _chain(planner, targets, 1, Retreats(planner), start)
+    assert visited == ["a"] and sorted(dropped) == ["x0", "x1", "x2", "x3"]
+    assert solves == [1, 3]
+    assert sum("any of the 3 left" in why for why in dropped.values()) == 3
+    assert all("timeout" in why for why in dropped.values())

@@ -178,10 +178,7 @@ class MotionPlanner:
         The straight segment is tried first, unless the caller has just seen this checker refuse
         it (`straight_refused`), so that no segment is checked twice. OMPL gets `time_limit_s`,
         by default the preset's [plan] time_limit_s."""
-        query = _Query(self.robot.check_q(q_start, "start"), self.robot.check_q(q_goal, "goal"),
-                       self.params.seed if seed is None else seed, checks0=self.checker.states_checked)
-        if not 1 <= query.seed < 2**32:
-            raise UserInputError(f"seed must be in 1..{2**32 - 1} (OMPL refuses 0), got {query.seed}")
+        query = self._query(q_start, q_goal, seed)
         for name, q, status in (("start", query.start, MotionStatus.START_INVALID),
                                 ("goal", query.goal, MotionStatus.GOAL_INVALID)):
             verdict = self.checker.check_state(q)
@@ -192,20 +189,61 @@ class MotionPlanner:
                 return self._result(query, MotionStatus.DISCONNECTED, barrier.reason(query.start, query.goal))
         if not straight_refused and self.checker.straight_valid(query.start, query.goal):
             return self._result(query, MotionStatus.SOLVED, "", np.array([query.start, query.goal]), 2)
-        raw = self._ompl.solve(query.start, query.goal, query.seed,
+        return self._search(query, [query.goal], time_limit_s)[1]
+
+    def plan_any(self, q_start: Any, goals: Sequence[Any], seed: int | None = None,
+                 time_limit_s: float | None = None) -> tuple[int | None, MotionResult]:
+        """A motion from q_start to whichever of `goals` OMPL reaches first, in one query of one
+        budget: (the goal's index, the motion), or (None, why none). One tree grows from the
+        start and one from every goal at once (OMPL's GoalStates), so a start that no goal joins
+        costs one budget, not one per goal. Goals that fail their state check or lie across a
+        barrier from the start are left out before the search; no straight segment is tried."""
+        query = self._query(q_start, None, seed)
+        verdict = self.checker.check_state(query.start)
+        if not verdict.valid:
+            return None, self._result(query, MotionStatus.START_INVALID,
+                                      f"start invalid ({verdict.term}): {verdict.reason}")
+        kept: list[int] = []
+        for k, g in enumerate(goals):
+            q = self.robot.check_q(g, f"goal {k}")
+            if (self.checker.check_state(q).valid
+                    and not any(b.separates(query.start, q) for b in self.barriers)):
+                kept.append(k)
+        if not kept:
+            return None, self._result(query, MotionStatus.DISCONNECTED,
+                                      f"none of the {len(goals)} goals is valid on the start's "
+                                      "side of every barrier")
+        index, result = self._search(query, [np.asarray(goals[k], float) for k in kept], time_limit_s)
+        return (None if index is None else kept[index]), result
+
+    def _query(self, q_start: Any, q_goal: Any | None, seed: int | None) -> _Query:
+        """The query's ends and seed, checked (UserInputError); q_goal None for several goals."""
+        start = self.robot.check_q(q_start, "start")
+        goal = np.zeros(0) if q_goal is None else self.robot.check_q(q_goal, "goal")
+        query = _Query(start, goal, self.params.seed if seed is None else seed,
+                       checks0=self.checker.states_checked)
+        if not 1 <= query.seed < 2**32:
+            raise UserInputError(f"seed must be in 1..{2**32 - 1} (OMPL refuses 0), got {query.seed}")
+        return query
+
+    def _search(self, query: _Query, goals: list[np.ndarray], time_limit_s: float | None
+                ) -> tuple[int | None, MotionResult]:
+        """OMPL from the query's start to any of `goals`, then the re-check: (goal index, result)."""
+        raw = self._ompl.solve(query.start, goals, query.seed,
                                self.params.time_limit_s if time_limit_s is None else time_limit_s)
         if raw is None:
             spent = time.perf_counter() - query.t0
-            return self._result(query, MotionStatus.TIMEOUT,
-                                f"no exact solution in {spent:.3f} s ({self.params.planner}, "
-                                f"{self.checker.states_checked - query.checks0} states checked, "
-                                f"{self._ompl.vertices} tree vertices)")
-        waypoints, raw_count = raw
+            ends = "" if len(goals) == 1 else f" to any of {len(goals)} goals"
+            return None, self._result(query, MotionStatus.TIMEOUT,
+                                      f"no exact solution{ends} in {spent:.3f} s ({self.params.planner}, "
+                                      f"{self.checker.states_checked - query.checks0} states checked, "
+                                      f"{self._ompl.vertices} tree vertices)")
+        index, waypoints, raw_count = raw
         refused = self._recheck(waypoints)
         if not refused.valid:
-            return self._result(query, MotionStatus.REJECTED, f"the path found fails the re-check: "
-                                f"{refused.term}: {refused.reason}")
-        return self._result(query, MotionStatus.SOLVED, "", waypoints, raw_count)
+            return None, self._result(query, MotionStatus.REJECTED, f"the path found fails the re-check: "
+                                      f"{refused.term}: {refused.reason}")
+        return index, self._result(query, MotionStatus.SOLVED, "", waypoints, raw_count)
 
     def check_path(self, waypoints: np.ndarray) -> Verdict:
         """The first failure along the straight segments of a path, or a valid verdict."""
@@ -283,8 +321,10 @@ class _OmplSetup:
             s[i] = float(v)
         return s
 
-    def solve(self, start: np.ndarray, goal: np.ndarray, seed: int, time_limit_s: float
-              ) -> tuple[np.ndarray, int] | None:
+    def solve(self, start: np.ndarray, goals: list[np.ndarray], seed: int, time_limit_s: float
+              ) -> tuple[int, np.ndarray, int] | None:
+        """(the goal reached, the simplified path, its state count before) or None. One goal is
+        OMPL's GoalState, several its GoalStates: the planner roots a goal tree at each."""
         from ompl import geometric as og
 
         ob, ou = self.ob, self.ou
@@ -295,7 +335,14 @@ class _OmplSetup:
         ou.setLogLevel(level)
         self.validator.verdicts.clear()  # a new query: nothing asked yet
         pdef = ob.ProblemDefinition(self.si)
-        pdef.setStartAndGoalStates(self._state(start), self._state(goal))
+        if len(goals) == 1:
+            pdef.setStartAndGoalStates(self._state(start), self._state(goals[0]))
+        else:
+            pdef.addStartState(self._state(start))
+            goal_states = ob.GoalStates(self.si)
+            for g in goals:
+                goal_states.addState(self._state(g))
+            pdef.setGoal(goal_states)
         if self.objective is not None:
             pdef.setOptimizationObjective(self.objective)
         planner = getattr(og, self.params.planner)(self.si)
@@ -313,8 +360,9 @@ class _OmplSetup:
         raw = path.getStateCount()
         self._simplify(og, path)
         Q = np.array([self.array(path.getState(i)) for i in range(path.getStateCount())])
-        Q[0], Q[-1] = start, goal  # exactly the query's ends (OMPL copies them, to the last bit)
-        return Q, raw
+        reached = int(np.argmin([np.linalg.norm(Q[-1] - g) for g in goals]))
+        Q[0], Q[-1] = start, goals[reached]  # exactly the query's ends (OMPL copies them, to the last bit)
+        return reached, Q, raw
 
     def _simplify(self, og: Any, path: Any) -> None:
         """Drop vertices, then shortcut, a pass at a time until nothing changes or the rounds are

@@ -8,7 +8,11 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
 2. joins consecutive viewpoints by the straight segment in q when the motion validator accepts it
    (limits, σmin, tensions, collisions at ≤ resolution_m of workspace travel), otherwise by an
    OMPL plan between the two backed out along their probe axes (`retreat`); a viewpoint that
-   cannot be joined to the route so far is dropped with the reason. The dropped ones are chained
+   cannot be joined to the route so far is dropped with the reason, and the route goes on to
+   whichever viewpoint left one OMPL query reaches first, from one tree at every one of them
+   (`MotionPlanner.plan_any`; when none, all of them are dropped). Asked one by one, as before,
+   each of them cost a whole budget: replaying 40 stops of the 10 m default job, OMPL queries
+   timed out ... (README, Inspection). The dropped ones are chained
    on their own (the same way), and each such chain is bridged to the longest by one OMPL query
    of the longer budget [plan] bridge_time_limit_s, from the longest's last viewpoint to the
    chain's nearer end. (Replaying 8 stops of the 10 m default job, a 3 s budget for every
@@ -63,6 +67,10 @@ RETREAT_ITERATIONS = 3  # damped Newton steps per waypoint (plan/ik_project.py `
 RETREAT_TOL_M = 1e-4  # a waypoint's tip within this of its place on the axis line
 CHAIN_TRIES = 3  # chains over the targets left out by the previous ones
 BRIDGE_MIN = 2  # viewpoints of a chain that are worth a bridge's long query
+# `_join_any`'s one query to the targets left gets a query's budget per target, up to this many:
+# its goal trees share the time (replaying the 10 m default job, 28 goals in 1 s reached none,
+# where one by one 7 of them were reached after 13 timeouts)
+ANY_BUDGETS = 3
 REAIM_SEEDS = 3  # the route's configurations, nearest the dropped viewpoint's tip, a re-aim starts from
 
 # A second IK for a dropped viewpoint: (viewpoint id, (lower, upper) joint box, starts) ->
@@ -209,13 +217,42 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")
-    path = [*leave, *result.waypoints[1:], *reach[-2::-1], *([b] if reach else [])]
-    ends = [a, *leave], [*reach[::-1], b]  # the retreats' own segments (the plan's are re-checked)
-    for side in ends:
-        refused = checker.check_critical(np.array(side)) if len(side) > 1 else None
+    path, why = _through_retreats(planner, a, leave, result.waypoints, reach, b)
+    return path, ("planned" if path is not None else ""), why
+
+
+def _join_any(planner: MotionPlanner, a: np.ndarray, goals: list[np.ndarray], seed: int,
+              retreats: Callable[[np.ndarray], list[np.ndarray]]
+              ) -> tuple[int | None, np.ndarray | None, str, str]:
+    """`_join` from a to whichever of `goals` comes first: (its index, waypoints, how, "") or
+    (None, None, "", why not). The first goal in order that the straight segment joins; else one
+    OMPL query from a's retreat to every goal's retreat at once (`plan_any`), of ANY_BUDGETS
+    queries' budgets at most."""
+    for j, b in enumerate(goals):
+        if planner.checker.straight_valid(a, b):
+            return j, np.array([b]), "direct", ""
+    leave, reaches = retreats(a), [retreats(b) for b in goals]
+    ends = [reach[-1] if reach else b for reach, b in zip(reaches, goals, strict=True)]
+    budget_s = planner.params.time_limit_s * min(len(goals), ANY_BUDGETS)
+    j, result = planner.plan_any(leave[-1] if leave else a, ends, seed=seed, time_limit_s=budget_s)
+    if j is None:
+        return None, None, "", (f"no valid transition from the previous viewpoint to it or any of the "
+                                f"{len(goals)} left: {result.status}: {result.reason}")
+    path, why = _through_retreats(planner, a, leave, result.waypoints, reaches[j], goals[j])
+    return (j, path, "planned", "") if path is not None else (None, None, "", why)
+
+
+def _through_retreats(planner: MotionPlanner, a: np.ndarray, leave: list[np.ndarray],
+                      planned: np.ndarray, reach: list[np.ndarray], b: np.ndarray
+                      ) -> tuple[np.ndarray | None, str]:
+    """a's retreat, the planned motion between the retreats' ends, b's retreat backwards (a
+    excluded); or None and why, when a retreat's own segments hold a critical state (the
+    planned motion's segments are re-checked by the planner)."""
+    for side in ([a, *leave], [*reach[::-1], b]):
+        refused = planner.checker.check_critical(np.array(side)) if len(side) > 1 else None
         if refused is not None and not refused.valid:
-            return None, "", f"no valid transition from the previous viewpoint: {refused.reason}"
-    return np.array(path), "planned", ""
+            return None, f"no valid transition from the previous viewpoint: {refused.reason}"
+    return np.array([*leave, *planned[1:], *reach[-2::-1], *([b] if reach else [])]), ""
 
 
 Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, int]]
@@ -224,7 +261,9 @@ Chain = tuple[list[np.ndarray], list[int], list[str], dict[str, str], dict[str, 
 def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int,
            retreats: Retreats, after: Chain | None = None) -> Chain:
     """Visit the targets in `visiting_order`, each joined to the last one visited; a target that
-    cannot be joined is dropped with the reason. (waypoints, hold indices, visited, dropped, counts)
+    cannot be joined is dropped with the reason, and the chain goes on to the first of the rest
+    `_join_any` reaches, the rest then in `_order_from` that one (module docstring, 2).
+    (waypoints, hold indices, visited, dropped, counts)
     With `after`, the targets continue that chain from its last viewpoint instead (nearest
     neighbour from there, then 2-opt with that end held)."""
     Q = np.array([q for _, q in targets])
@@ -237,18 +276,32 @@ def _chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: 
     else:
         points, holds, visited = list(after[0]), list(after[1]), list(after[2])
         dropped, counts = dict(after[3]), dict(after[4])
-        ends = np.vstack([points[-1], Q])
-        order = [k - 1 for k in two_opt(ends, nearest_neighbour(ends, 0))[1:]]
-    for k in order:
+        order = _order_from(points[-1], Q, list(range(len(Q))))
+    while order:
+        k = order.pop(0)
         path, how, why = _join(planner, points[-1], Q[k], seed, retreats)
         if path is None:
             dropped[targets[k][0]] = why
-            continue
+            if not order:
+                break
+            j, path, how, why = _join_any(planner, points[-1], [Q[i] for i in order], seed, retreats)
+            if path is None or j is None:
+                dropped |= {targets[i][0]: why for i in order}
+                break
+            k = order.pop(j)
+            order = _order_from(Q[k], Q, order)
         counts[how] += 1
         points.extend(path)
         holds.append(len(points) - 1)
         visited.append(targets[k][0])
     return points, holds, visited, dropped, counts
+
+
+def _order_from(here: np.ndarray, Q: np.ndarray, rows: list[int]) -> list[int]:
+    """`rows` of Q in the order an open path from `here` visits them: nearest neighbour from
+    here, then 2-opt with that end held."""
+    ends = np.vstack([here, Q[rows]])
+    return [rows[k - 1] for k in two_opt(ends, nearest_neighbour(ends, 0))[1:]]
 
 
 def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], seed: int,

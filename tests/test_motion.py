@@ -133,7 +133,7 @@ def test_the_last_check_of_a_path_catches_a_segment_the_validator_never_accepted
     assert checker.states_checked - before == sum(len(checker.segment_states(x, y)) for x, y in fresh)
     refused = free_planner._recheck(np.array([a, b]))
     assert not refused.valid and refused.term == "sigma"
-    monkeypatch.setattr(free_planner._ompl, "solve", lambda *args: (np.array([a, b]), 2))
+    monkeypatch.setattr(free_planner._ompl, "solve", lambda *args: (0, np.array([a, b]), 2))
     planted = free_planner.plan(a, b)
     assert planted.status is MotionStatus.REJECTED and "singular" in planted.reason
     assert len(planted.waypoints) == 0

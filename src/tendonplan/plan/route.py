@@ -10,15 +10,15 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    OMPL plan between the two backed out along their probe axes (`retreat`); a viewpoint that
    cannot be joined to the route so far is dropped with the reason, and the route goes on to
    whichever viewpoint left one OMPL query reaches first, from one tree at every one of them
-   (`MotionPlanner.plan_any`; when none, all of them are dropped). Asked one by one, as before,
-   each of them cost a whole budget: replaying 40 stops of the 10 m default job, OMPL queries
-   timed out ... (README, Inspection). The dropped ones are chained
-   on their own (the same way), and each such chain is bridged to the longest by one OMPL query
-   of the longer budget [plan] bridge_time_limit_s, from the longest's last viewpoint to the
-   chain's nearer end. (Replaying 8 stops of the 10 m default job, a 3 s budget for every
-   query visited 83 viewpoints against 66 at 1 s, 17 of them at one stop through one join, and
-   took 1.7x the time, most of it in queries that never end. On the job itself the bridges
-   held 4 times, for about 21 viewpoints of 12 056: README, Inspection.)
+   (`MotionPlanner.plan_any`, of up to ANY_BUDGETS budgets; when it reaches none, all of them
+   are dropped). Asked one by one, each cost a whole budget: replaying 40 stops of the 10 m
+   default job, one viewpoint's queries timed out up to 30 times in a row (README, Inspection).
+   The dropped ones are chained on their own (the same way), and each such chain is bridged to
+   the longest by one OMPL query of the longer budget [plan] bridge_time_limit_s, from the
+   longest's last viewpoint to the chain's nearer end. (Replaying 8 stops of the 10 m default
+   job, a 3 s budget for every query visited 83 viewpoints against 66 at 1 s, 17 of them at one
+   stop through one join, and took 1.7x the time, most of it in queries that never end. On the
+   job itself the bridges held 4 times, for about 21 viewpoints of 12 056: README, Inspection.)
 2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
    within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
    route's side of every barrier), started from the route's configurations nearest to it, and

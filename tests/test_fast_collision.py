@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from tendonplan.plan.collision_spheres import cover_cylinder
 from tendonplan.plan.distance_fields import Grid, cable_capsules, cables_field, mesh_field
-from tendonplan.plan.fast_collision import FastCollisionTerm, cover_cylinder
+from tendonplan.plan.fast_collision import FastCollisionTerm
 from tendonplan.plan.fast_collision_compiled import screen_library
 from tendonplan.plan.validity import StateBatch, StateKernel
 from tendonplan.robot import Robot, paper_arm_robot

@@ -7,8 +7,9 @@ sleeve as cylinders with balls at the inner vertices, the exact round tube rathe
 planner's polygonal ones, which hold it), and the statics
 are written here as torques and solved with HiGHS. It never calls BatchKinematics, CableSet,
 the tension solver, CollisionWorld, CasADi, OMPL or toppra. Its arm (kinematics, anchors,
-statics) is in plan/check_arm.py, its clearance term in plan/check_clearance.py, and checking a file as its
-metadata records it in plan/check_file.py.
+statics) is in plan/check_arm.py, its clearance term in plan/check_clearance.py, its cable and
+statics terms in plan/check_cables.py, its terms, limits and report in plan/check_report.py, and
+checking a file as its metadata records it in plan/check_file.py.
 
 Terms (name: what is checked, unit):
 
@@ -68,15 +69,24 @@ in its detail. None is dropped.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from enum import StrEnum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tendonplan.errors import ConfigError, UserInputError
-from tendonplan.plan.check_arm import Arm, BalanceMinors, lp_margin, min_residual
+from tendonplan.errors import UserInputError
+from tendonplan.plan.check_arm import Arm
+from tendonplan.plan.check_cables import check_cables
 from tendonplan.plan.check_clearance import Clearance, motion_levers
+from tendonplan.plan.check_report import (  # the checker's public names, here as before
+    LIMIT_KEYS,
+    CheckParams,
+    CheckReport,
+    Collector,
+    Term,
+    TrajectoryLimits,
+    Violation,
+    recorded_number,
+)
 from tendonplan.scene.collision import CarrierPose, ClearanceParams, check_carrier_pose
 
 if TYPE_CHECKING:
@@ -84,209 +94,8 @@ if TYPE_CHECKING:
     from tendonplan.robot import Robot
     from tendonplan.scene.scene import Scene
 
-
-
-class Term(StrEnum):
-    LIMITS = "limits"
-    JOINT_SPEED = "joint_speed"
-    JOINT_ACCEL = "joint_accel"
-    MOTION = "motion"
-    CLEARANCE = "clearance"
-    SIGMA = "sigma"
-    TENSION = "tension"
-    EQUILIBRIUM = "equilibrium"
-    TENSION_INFEASIBLE = "tension_infeasible"
-    CABLE_LENGTH = "cable_length"
-    CABLE_SPEED = "cable_speed"
-    CABLE_SPEED_RECORD = "cable_speed_record"
-    CABLE_ACCEL = "cable_accel"
-    MOTOR_COMMAND = "motor_command"
-
-
-@dataclass(frozen=True)
-class CheckParams:
-    """The checker's own grid and tolerances (they are rounding allowances, not safety margins)."""
-
-    step_m: float = 0.005  # workspace travel of any link point between two checked states
-    equilibrium_tol_nm: float = 1e-3  # residual of the torque balance, N·m (N for a prismatic joint)
-    length_tol_m: float = 1e-6  # exported L against L(q)
-    speed_tol_m_s: float = 1e-6  # exported dL against L̇
-    command_tol_m: float = 1e-9  # exported Lcmd against L − T/k
-    fd_step_s: float = 1e-6  # L̇ = (L(q + ε q̇) − L(q − ε q̇)) / 2ε
-    limit_tol: float = 1e-9  # slack on every limit, in its own unit: float rounding only
-
-    def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if not (math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"CheckParams.{name} must be a finite number > 0, got {value!r}")
-
-
-LIMIT_KEYS = ("joint_speed_rad_s", "joint_accel_rad_s2", "cable_speed_m_s", "cable_accel_m_s2",
-              "tension_min_n", "tension_max_n", "sigma_min", "tension_margin_n")
-
-
-@dataclass(frozen=True)
-class TrajectoryLimits:
-    """The limits a trajectory must keep, as its metadata records them (SI units)."""
-
-    joint_speed_rad_s: float
-    joint_accel_rad_s2: float
-    cable_speed_m_s: float
-    cable_accel_m_s2: float
-    tension_min_n: float
-    tension_max_n: float
-    sigma_min: float  # the singular threshold plus its margin
-    tension_margin_n: float = 0.0  # the timing stage's margin; the checker holds the hard box
-    tip_force_n: tuple[float, float, float] | None = None  # world frame, on the tip
-    cable_stiffness_n_per_m: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in LIMIT_KEYS:
-            value = getattr(self, name)
-            if not math.isfinite(value) or value < 0.0:
-                raise ConfigError(f"limits.{name} must be a finite number >= 0, got {value!r}")
-        for name in ("joint_speed_rad_s", "joint_accel_rad_s2", "cable_speed_m_s", "cable_accel_m_s2"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"limits.{name} must be > 0, got {getattr(self, name)!r}")
-        if not self.tension_max_n > self.tension_min_n:
-            raise ConfigError(f"limits: tension_max_n {self.tension_max_n!r} must be > tension_min_n "
-                              f"{self.tension_min_n!r}")
-        if self.tip_force_n is not None and (len(self.tip_force_n) != 3
-                                             or not all(map(math.isfinite, self.tip_force_n))):
-            raise ConfigError(f"tip_force_n must be 3 finite numbers (N) or null, got {self.tip_force_n!r}")
-        k = self.cable_stiffness_n_per_m
-        if k is not None and not (math.isfinite(k) and k > 0.0):
-            raise ConfigError(f"cable_stiffness_n_per_m must be a finite number > 0, got {k!r}")
-
-    @classmethod
-    def from_metadata(cls, meta: dict[str, Any], where: str) -> TrajectoryLimits:
-        """The limits of a trajectory's JSON: its "limits" table, "tip_force_n" and the stiffness."""
-        table = meta.get("limits")
-        if not isinstance(table, dict):
-            raise UserInputError(f"{where}: no 'limits' table; the checker needs {', '.join(LIMIT_KEYS)}")
-        missing = [k for k in LIMIT_KEYS if k not in table]
-        if missing:
-            raise UserInputError(f"{where}: limits: missing {', '.join(missing)}")
-        force = meta.get("tip_force_n")
-        try:
-            values = {k: recorded_number(table[k], f"limits.{k}") for k in LIMIT_KEYS}
-            tip = None if force is None else tuple(recorded_number(v, "tip_force_n") for v in force)
-            k = meta.get("cable_stiffness_n_per_m")
-            stiffness = None if k is None else recorded_number(k, "cable_stiffness_n_per_m")
-            return cls(**values, tip_force_n=tip, cable_stiffness_n_per_m=stiffness)  # type: ignore[arg-type]
-        except (ConfigError, TypeError) as exc:
-            raise UserInputError(f"{where}: {exc}") from None
-
-
-def recorded_number(value: Any, name: str) -> float:
-    """A number read from a trajectory's metadata (a bool is not one), else a ConfigError naming it."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class Violation:
-    """One run of states failing a term: its worst state's time and value, the limit it broke."""
-
-    t_s: float
-    term: str
-    value: float
-    limit: float
-    unit: str
-    detail: str = ""
-
-    def to_json(self) -> dict[str, Any]:
-        return {"t_s": self.t_s, "term": self.term, "value": _finite(self.value),
-                "limit": _finite(self.limit), "unit": self.unit, "detail": self.detail}
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
-@dataclass(frozen=True)
-class CheckReport:
-    """Every violation (empty when safe), how many samples and how many states were checked."""
-
-    violations: list[Violation]
-    samples: int
-    states_checked: int
-    critical_states: int = 0  # states between samples where a minor of the balance vanishes
-
-    @property
-    def ok(self) -> bool:
-        return not self.violations
-
-    def terms(self) -> set[str]:
-        return {v.term for v in self.violations}
-
-    def to_json(self) -> dict[str, Any]:
-        return {"ok": self.ok, "violations": [v.to_json() for v in self.violations],
-                "samples": self.samples, "states_checked": self.states_checked,
-                "critical_states": self.critical_states}
-
-
-# --- collecting violations ---------------------------------------------------------------------
-
-
-@dataclass
-class _Run:
-    last: int
-    t_first: float
-    t_last: float
-    count: int
-    excess: float
-    worst: Violation
-
-
-@dataclass
-class _Collector:
-    """Failures state by state, merged into runs per (term, subject)."""
-
-    _open: dict[tuple[str, str], _Run] = field(default_factory=dict)
-    _done: list[tuple[_Run, str]] = field(default_factory=list)
-
-    def add(self, index: int, t: float, term: Term, subject: str, value: float, limit: float,
-            unit: str, excess: float, note: str = "") -> None:
-        """A failing state; `index` orders the states of one term's grid, `excess` ranks them,
-        `note` describes this state (kept if it is the run's worst)."""
-        key = (str(term), subject)
-        worst = Violation(float(t), str(term), float(value), float(limit), unit, note)
-        run = self._open.get(key)
-        if run is not None and index == run.last + 1:
-            run.last, run.t_last, run.count = index, float(t), run.count + 1
-            if excess > run.excess:
-                run.excess, run.worst = excess, worst
-            return
-        if run is not None:
-            self._done.append((run, subject))
-        self._open[key] = _Run(index, float(t), float(t), 1, excess, worst)
-
-    def violations(self) -> list[Violation]:
-        out = []
-        for run, subject in [*self._done, *((r, k[1]) for k, r in self._open.items())]:
-            span = "" if run.count == 1 else (f"; {run.count} states from t = {run.t_first:.6g} "
-                                              f"to {run.t_last:.6g} s")
-            w = run.worst
-            note = f" ({w.detail})" if w.detail else ""
-            out.append(Violation(w.t_s, w.term, w.value, w.limit, w.unit, subject + note + span))
-        return sorted(out, key=lambda v: (v.t_s, v.term, v.detail))
-
-    def above(self, index: int, t: float, term: Term, subject: str, value: float, limit: float,
-              unit: str, tol: float) -> None:
-        """Record `value` if it exceeds `limit` by more than `tol`."""
-        if value > limit + tol:
-            self.add(index, t, term, subject, value, limit, unit, value - limit)
-
-    def below(self, index: int, t: float, term: Term, subject: str, value: float, limit: float,
-              unit: str, tol: float) -> None:
-        """Record `value` if it falls short of `limit` by more than `tol`."""
-        if value < limit - tol:
-            self.add(index, t, term, subject, value, limit, unit, limit - value)
-
-
-# --- the check ---------------------------------------------------------------------------------
+__all__ = ["LIMIT_KEYS", "CheckParams", "CheckReport", "Term", "TrajectoryLimits", "Violation",
+           "check_trajectory", "recorded_number"]
 
 
 def check_trajectory(robot: Robot, scene: Scene | None, base: CarrierPose | None, traj: Trajectory,
@@ -311,10 +120,10 @@ def check_trajectory(robot: Robot, scene: Scene | None, base: CarrierPose | None
     force = None if limits.tip_force_n is None else np.array(limits.tip_force_n, float)
     arm = Arm(robot, mount, force)
     world = None if scene is None else Clearance(arm, robot, scene, mount, clearance or ClearanceParams())
-    out = _Collector()
+    out = Collector()
     _check_coordinates(robot, traj, limits, params, out)
     states = _check_states(arm, world, robot, traj, limits, params, out)
-    critical = _check_cables(arm, traj, limits, params, out, robot) if arm.m else 0
+    critical = check_cables(arm, traj, limits, params, out, robot) if arm.m else 0
     return CheckReport(out.violations(), len(traj.t_s), states, critical)
 
 
@@ -332,7 +141,7 @@ def _check_input(robot: Robot, traj: Trajectory) -> None:
 
 
 def _check_coordinates(robot: Robot, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
-                       out: _Collector) -> None:
+                       out: Collector) -> None:
     """Limits and speeds at the samples, accelerations and the integral of q̇ over the intervals."""
     t, q, dq, tol = traj.t_s, traj.q, traj.dq, params.limit_tol
     h = np.diff(t)
@@ -355,7 +164,7 @@ def _check_coordinates(robot: Robot, traj: Trajectory, limits: TrajectoryLimits,
 
 
 def _check_states(arm: Arm, world: Clearance | None, robot: Robot, traj: Trajectory,
-                  limits: TrajectoryLimits, params: CheckParams, out: _Collector) -> int:
+                  limits: TrajectoryLimits, params: CheckParams, out: Collector) -> int:
     """Clearance and σmin at every sample and between samples every `step_m` of travel."""
     levers = motion_levers(arm.model, list(robot.collision_model.geometryObjects))
     t, q = traj.t_s, traj.q
@@ -373,126 +182,3 @@ def _check_states(arm: Arm, world: Clearance | None, robot: Robot, traj: Traject
                 out.add(index, ts, Term.CLEARANCE, subject, d, required, "m", required - d)
             index += 1
     return index
-
-
-def _accel_bounds(t: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per sample, two accelerations the true q̈ lies between (module docstring)."""
-    quotient = np.diff(dq, axis=0) / np.diff(t)[:, None]
-    lo = np.vstack([quotient[:1], quotient])
-    hi = np.vstack([quotient, quotient[-1:]])
-    if len(t) >= 3:
-        ends = np.gradient(dq, t, axis=0, edge_order=2)
-        hi[0], hi[-1] = ends[0], ends[-1]
-    return lo, hi
-
-
-def _check_cables(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
-                  out: _Collector, robot: Robot) -> int:
-    """Lengths, speeds, accelerations, motor commands, tension box and equilibrium; the number
-    of critical states between samples."""
-    t, q = traj.t_s, traj.q
-    speed = _cable_speeds(arm, traj, params.fd_step_s)
-    k_stiff = limits.cable_stiffness_n_per_m or robot.tension.stiffness_n_per_m
-    names = arm.cable_names
-    for k in range(len(t)):
-        L = arm.lengths(q[k])
-        command = traj.cable_lengths_m[k] - traj.tensions_n[k] / k_stiff
-        for i, name in enumerate(names):
-            out.above(k, t[k], Term.CABLE_LENGTH, name, abs(traj.cable_lengths_m[k, i] - L[i]),
-                      params.length_tol_m, "m", 0.0)
-            out.above(k, t[k], Term.CABLE_SPEED, name, abs(speed[k, i]), limits.cable_speed_m_s, "m/s",
-                      params.limit_tol)
-            out.above(k, t[k], Term.CABLE_SPEED_RECORD, name,
-                      abs(traj.cable_speeds_m_s[k, i] - speed[k, i]), params.speed_tol_m_s, "m/s", 0.0)
-            out.above(k, t[k], Term.MOTOR_COMMAND, name, abs(traj.motor_lengths_m[k, i] - command[i]),
-                      params.command_tol_m, "m", 0.0)
-            out.below(k, t[k], Term.TENSION, name, traj.tensions_n[k, i], limits.tension_min_n, "N",
-                      params.limit_tol)
-            out.above(k, t[k], Term.TENSION, name, traj.tensions_n[k, i], limits.tension_max_n, "N",
-                      params.limit_tol)
-    h = np.diff(t)
-    accel = np.diff(speed, axis=0) / h[:, None]
-    for k in range(len(h)):
-        for i, name in enumerate(names):
-            out.above(k, t[k] + h[k] / 2, Term.CABLE_ACCEL, name, abs(accel[k, i]),
-                      limits.cable_accel_m_s2, "m/s²", params.limit_tol)
-    return _check_equilibrium(arm, traj, limits, params, out, robot.name)
-
-
-def _cable_speeds(arm: Arm, traj: Trajectory, eps: float) -> np.ndarray:
-    """L̇ (N, m) by central differences of our L(q) along q̇: (L(q + ε q̇) − L(q − ε q̇)) / 2ε."""
-    return np.array([(arm.lengths(q + eps * dq) - arm.lengths(q - eps * dq)) / (2 * eps)
-                     for q, dq in zip(traj.q, traj.dq, strict=True)])
-
-
-def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
-                       out: _Collector, robot_name: str) -> int:
-    """The exported tensions against the dynamics; the LP only where they fail (else they are the
-    witness that some tensions hold the arm), and at the critical states between samples."""
-    balance = arm.balance
-    assert balance is not None
-    t, q, dq, T = traj.t_s, traj.q, traj.dq, traj.tensions_n
-    lo, hi = _accel_bounds(t, dq)
-    tmin, tmax = limits.tension_min_n, limits.tension_max_n
-    tol = params.equilibrium_tol_nm
-    matrices = []
-    for k in range(len(t)):
-        A, tip, (b_lo, b_hi) = balance.at(q[k], dq[k], [lo[k], hi[k]])
-        matrices.append(A)
-        d = b_hi - b_lo
-        e = A @ T[k] + tip - b_lo
-        residual, lam = min_residual(e, d)
-        row = int(np.argmax(np.abs(e - lam * d)))
-        if residual > tol:
-            out.add(k, t[k], Term.EQUILIBRIUM, "the exported tensions do not hold the arm", residual,
-                    tol, "N·m", residual - tol, f"worst row {balance.rows_names[row]}")
-        in_box = np.all((T[k] >= tmin - params.limit_tol) & (T[k] <= tmax + params.limit_tol))
-        if residual <= tol and in_box:
-            continue
-        _any_tensions(out, k, float(t[k]), "", A, b_lo - tip, d, limits, params)
-    return _check_between_samples(arm, traj, np.array(matrices), (lo, hi), limits, params, out,
-                                  robot_name)
-
-
-def _check_between_samples(arm: Arm, traj: Trajectory, matrices: np.ndarray,
-                           accel: tuple[np.ndarray, np.ndarray], limits: TrajectoryLimits,
-                           params: CheckParams, out: _Collector, robot_name: str) -> int:
-    """The LP at every root of a minor of the balance between two samples (module docstring,
-    "Between samples"); the number of such states."""
-    balance = arm.balance
-    assert balance is not None
-    minors = BalanceMinors(matrices.shape[1], matrices.shape[2], robot_name)
-    t, q, dq = traj.t_s, traj.q, traj.dq
-
-    def between(k: int, s: float) -> list[np.ndarray]:
-        return [(1 - s) * x[k] + s * x[k + 1] for x in (t, q, dq, *accel)]
-
-    def minors_at(k: int, s: float) -> np.ndarray:
-        _, qs, dqs, _, _ = between(k, s)
-        return minors(balance.at(qs, dqs, [])[0][None])[0]
-
-    roots = minors.crossings(minors(matrices), minors_at)
-    for k, s, cables in roots:
-        ts, qs, dqs, lo, hi = between(k, s)
-        A, tip, (b_lo, b_hi) = balance.at(qs, dqs, [lo, hi])
-        names = ", ".join(arm.cable_names[c] for c in cables)
-        where = (f" between samples {k} and {k + 1}, where the balance's minor over cables {names} "
-                 "vanishes")
-        _any_tensions(out, k, float(ts), where, A, b_lo - tip, b_hi - b_lo, limits, params)
-    return len(roots)
-
-
-def _any_tensions(out: _Collector, k: int, t: float, where: str, A: np.ndarray, rhs: np.ndarray,
-                  d: np.ndarray, limits: TrajectoryLimits, params: CheckParams) -> None:
-    """HiGHS: whether any tensions in the box give A T = rhs + λ d for some λ in [0, 1]; a
-    violation where none do (`where` says which state, after "no tensions hold the arm")."""
-    tmin, tmax = limits.tension_min_n, limits.tension_max_n
-    margin, why = lp_margin(A, rhs, d, tmin, tmax)
-    if margin is None:
-        lsq = float(np.abs(A @ np.linalg.lstsq(A, rhs, rcond=None)[0] - rhs).max())
-        out.add(k, t, Term.TENSION_INFEASIBLE, f"no tensions hold the arm{where}: the balance has no "
-                "solution at any tensions (value: its least-squares residual)", lsq, 0.0, "N·m",
-                math.inf, f"HiGHS: {why}")
-    else:
-        out.below(k, t, Term.TENSION_INFEASIBLE, f"no tensions hold the arm{where}: best margin inside "
-                  f"[{tmin:g}, {tmax:g}] N", margin, 0.0, "N", params.limit_tol)

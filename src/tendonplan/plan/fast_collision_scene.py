@@ -36,9 +36,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from tendonplan.plan.collision_spheres import CELL_M, SphereModel
 from tendonplan.plan.distance_fields import Grid, cables_field, mesh_field, structure_field
 from tendonplan.plan.fast_collision import (
-    CELL_M,
     CHUNK,
     PARTS,
     SPACING_M,
@@ -46,7 +46,6 @@ from tendonplan.plan.fast_collision import (
     JointPoints,
     PoseScreen,
     SlackFields,
-    SphereModel,
     base_collides,
     scene_margins,
 )

@@ -528,6 +528,27 @@ def test_after_a_failed_join_the_chain_takes_the_nearest_target_it_can_reach(fre
     assert free_planner.check_path(np.array(points)).valid
 
 
+def test_after_a_failed_join_one_query_plans_to_a_target_the_straight_segment_misses(
+        free_planner: MotionPlanner) -> None:
+    """As above, with a target on ELBOW_BELOW's side whose straight segment is refused: the one
+    query to the targets left (`plan_any`, through the retreats) joins it as a planned
+    transition, its hold at its configuration, every segment valid and passing the independent
+    dense re-check."""
+    from tendonplan.plan.route import Retreats, _chain, _order_from
+
+    a = ELBOW_BELOW
+    goal = next(q for q in _refused_goals(free_planner, a, 12, seed=8)
+                if np.linalg.norm(q - a) > np.linalg.norm(ELBOW_ABOVE - a))
+    targets = [("across", ELBOW_ABOVE), ("g", goal)]
+    assert _order_from(a, np.array([ELBOW_ABOVE, goal]), [0, 1])[0] == 0
+    start = ([a], [0], ["a"], {}, {"direct": 0, "planned": 0})
+    points, holds, visited, dropped, counts = _chain(free_planner, targets, 1, Retreats(free_planner), start)
+    assert visited == ["a", "g"] and list(dropped) == ["across"] and counts["planned"] == 1
+    np.testing.assert_array_equal(points[holds[1]], goal)
+    assert free_planner.check_path(np.array(points)).valid
+    assert independent_check(free_planner.robot, None, np.array(points), free_planner.params) == []
+
+
 def test_targets_no_join_reaches_cost_one_query_after_the_first(paper) -> None:
     """With no barrier known, four targets above the elbow band time out from below it. The
     chain asks OMPL twice, not four times: the first target alone, then the three left at

@@ -13,7 +13,8 @@ where the elbow cables' moment arm ∝ cos α vanishes): a start and a goal on o
 "disconnected" at once; the straight segment, returned when valid; then the OMPL planner with
 the time budget, only an exact solution accepted (OMPL reports approximate ones as solved too);
 then shortcutting and vertex reduction through the same motion validator, and a last check of
-every returned segment.
+every returned segment. `plan_any` runs the same search from one start to several goals at once
+(OMPL's GoalStates: a goal tree at each), for a route whose next viewpoint may be any of them.
 """
 
 from __future__ import annotations

@@ -196,8 +196,9 @@ class MotionPlanner:
                  time_limit_s: float | None = None) -> tuple[int | None, MotionResult]:
         """A motion from q_start to whichever of `goals` OMPL reaches first, in one query of one
         budget: (the goal's index, the motion), or (None, why none). One tree grows from the
-        start and one from every goal at once (OMPL's GoalStates), so a start that no goal joins
-        costs one budget, not one per goal. Goals that fail their state check or lie across a
+        start and goal trees from the goals (OMPL's GoalStates; RRTConnect roots them at the
+        goals in turn as its goal trees grow), so a start that no goal joins costs one budget,
+        not one per goal. Goals that fail their state check or lie across a
         barrier from the start are left out before the search; no straight segment is tried."""
         query = self._query(q_start, None, seed)
         verdict = self.checker.check_state(query.start)

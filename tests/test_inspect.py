@@ -12,7 +12,7 @@ import pytest
 from test_stops import CABLE, SMALL_PRESET
 
 from tendonplan.cli import main
-from tendonplan.pipeline import JobSpec, run_routes, solve_stop
+from tendonplan.pipeline import JobSpec, run_routes
 from tendonplan.plan.route import nearest_neighbour, path_length, two_opt, visiting_order
 from tendonplan.plan.timing import PathTimer, TimingParams
 from tendonplan.report.figures import TRAJECTORY_FIGURES, trajectory_figure_bytes
@@ -107,10 +107,30 @@ def _inspect(job: tuple[Path, Path, Path], out: Path, *extra: str) -> int:
                  "--max-ik-calls", "60", "--json", *extra])
 
 
+# What the first run saved in its checkpoint, in order: ("stops", data) and ("route", args).
+_FIRST_SAVED: list[tuple[str, tuple]] = []
+
+
 @pytest.fixture(scope="module")
 def first_run(job, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted run; spies on its checkpoint keep what it saved, for the resume test."""
+    from tendonplan.pipeline import Checkpoint
+
     out = tmp_path_factory.mktemp("run") / "out"
-    assert _inspect(job, out) == 0
+    save_stops, save_route = Checkpoint.save_stops, Checkpoint.save_route
+
+    def keep_stops(self: Checkpoint, data: dict) -> None:  # the real save runs too
+        _FIRST_SAVED.append(("stops", (json.loads(json.dumps(data)),)))
+        save_stops(self, data)
+
+    def keep_route(self: Checkpoint, stop_id: str, data: dict, *rest) -> None:
+        _FIRST_SAVED.append(("route", (stop_id, json.loads(json.dumps(data)), *rest)))
+        save_route(self, stop_id, data, *rest)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Checkpoint, "save_stops", keep_stops)
+        patch.setattr(Checkpoint, "save_route", keep_route)
+        assert _inspect(job, out) == 0
     return out
 
 
@@ -153,11 +173,14 @@ def _clockless(reason: str) -> str:
 
 def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path, tmp_path: Path,
                                                              capsys) -> None:
-    """The staging folder of a run stopped after its stops stage and its first stop: the next
-    run with the same arguments reuses both (it says it resumed) and gives the same plan as an
-    uninterrupted run, and a finished run leaves no checkpoint behind."""
+    """The staging folder of a run stopped before its last stop, holding what the uninterrupted
+    run saved before it (its stops stage and every other stop, the first without its figures):
+    the next run with the same arguments reuses them (it says it resumed), routes the last stop
+    and gives the uninterrupted run's plan and files, and a finished run leaves no checkpoint
+    behind. (The same seed giving the same stops and routes when computed again is held by the
+    Dask tests, which compute both twice.)"""
     from tendonplan.cli.common import paper_arm_record
-    from tendonplan.pipeline import CHECKPOINT, Checkpoint, inputs_digest, run_stops_stage
+    from tendonplan.pipeline import CHECKPOINT, Checkpoint, inputs_digest
     from tendonplan.presets import load_preset
     from tendonplan.scene import load_scene
 
@@ -168,11 +191,12 @@ def test_an_interrupted_run_resumes_from_its_finished_stops(job, first_run: Path
     spec = JobSpec(paper_arm_record(), where, str(preset), 1, (CABLE,), 60, where, digest)
     staging = out.parent / f".{out.name}.partial"
     checkpoint = Checkpoint(staging / CHECKPOINT, spec)
-    stops = run_stops_stage(spec, None)
-    checkpoint.save_stops(stops)
-    first = stops["stops"][0]
-    targets = [(v["id"], v["q"]) for v in stops["viewpoints"] if v["stop"] == first["id"]]
-    checkpoint.save_route(first["id"], *solve_stop(spec, first, targets))
+    saved = dict(_FIRST_SAVED[:1])
+    routes = [args for kind, args in _FIRST_SAVED if kind == "route"]
+    assert list(saved) == ["stops"] and len(routes) == len(saved["stops"][0]["stops"]) > 1
+    checkpoint.save_stops(*saved["stops"])
+    for k, (stop_id, data, traj, *_) in enumerate(routes[:-1]):
+        checkpoint.save_route(stop_id, data, traj, *(routes[k][3:] if k else ()))
     capsys.readouterr()
     assert _inspect(job, out) == 0
     summary = json.loads(capsys.readouterr().out)

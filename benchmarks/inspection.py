@@ -133,6 +133,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.max_ik_calls and args.ik_calls_per_m:
         parser.error("give --max-ik-calls or --ik-calls-per-m, not both")
+    if args.ik_calls_per_m is not None and not args.ik_calls_per_m > 0:
+        parser.error(f"--ik-calls-per-m must be > 0, got {args.ik_calls_per_m}")
     if args.quick:
         args.preset, args.cables, args.lengths = "demo", args.cables or "L3-C,L2-B", "10"
     lengths = [float(x) for x in args.lengths.split(",")]

@@ -58,13 +58,21 @@ def test_a_route_that_cannot_be_timed_ends_before_the_segment() -> None:
     robot = paper_arm_robot()
     q = [np.array([0.3, 0.4, -0.5, alpha, 0.2, 0.1, 0.3]) for alpha in (1.0, 1.2, 1.8)]
     timer = PathTimer(robot, TimingParams(dwell_s=0.5))
-    assert timer.time(np.array(q), holds=[0, 1, 2]).failed_segment == 1
+    failed = timer.time(np.array(q), holds=[0, 1, 2])
+    assert failed.failed_segment == 1 and failed.timed_prefix is not None
     chain = (q, [0, 1, 2], ["v0", "v1", "v2"], {}, {"direct": 2, "planned": 0})
+    calls = []
+    time_path = timer.time
+    timer.time = lambda *a, **k: calls.append(1) or time_path(*a, **k)  # a counting spy
     (points, holds, visited, dropped, _), timed = _time_route(timer, chain)
+    assert len(calls) == 1  # the prefix is the failed run's, not timed again
+    del timer.time
     assert timed.timed and visited == ["v0", "v1"] and holds == [0, 1] and len(points) == 2
     assert list(dropped) == ["v2"] and "after v1" in dropped["v2"] and "segment 1:" in dropped["v2"]
     alone = timer.time(np.array(q[:2]), holds=[0, 1]).trajectory
     np.testing.assert_array_equal(timed.trajectory.q, alone.q)
+    np.testing.assert_array_equal(failed.timed_prefix.q, alone.q)
+    np.testing.assert_array_equal(timed.trajectory.t_s, alone.t_s)
     assert np.array_equal(timed.trajectory.q[-1], q[1])
 
 

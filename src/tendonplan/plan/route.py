@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from enum import StrEnum
 from itertools import pairwise
 from typing import Any
@@ -46,7 +46,7 @@ from tendonplan.plan.barriers import side_box
 from tendonplan.plan.check import CheckReport, TrajectoryLimits, check_trajectory
 from tendonplan.plan.ik_project import tip_steps
 from tendonplan.plan.motion import MotionPlanner
-from tendonplan.plan.timing import PathTimer, TimingResult
+from tendonplan.plan.timing import PathTimer, TimingResult, TimingStatus
 from tendonplan.presets import Preset
 from tendonplan.report.trajectory import Trajectory
 from tendonplan.robot.model import Robot
@@ -398,22 +398,20 @@ def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]]
 
 def _time_route(timer: PathTimer, chain: Chain) -> tuple[Chain, TimingResult]:
     """TOPPRA over the chain's path (module docstring, 3). Each segment is timed on its own, rest
-    to rest, so a path cut before the segment that failed is timed as its first part was."""
+    to rest, so a path cut before the segment that failed keeps the timing of its first part
+    (`TimingResult.timed_prefix`), not timed again."""
     points, holds, visited, dropped, counts = chain
-
-    def time_path(points: list[np.ndarray], holds: list[int]) -> TimingResult:
-        W = np.array(points)
-        return timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
-
-    timed = time_path(points, holds)
+    W = np.array(points)
+    timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
     k = timed.failed_segment
-    if timed.timed or k is None:
+    if timed.timed or k is None or timed.timed_prefix is None:
         return chain, timed
     keep = sum(h <= k for h in holds)  # the viewpoints before the segment (holds[0] = 0)
     why = f"the route's timing ends before it, after {visited[keep - 1]}: {timed.reason}"
     cut = (points[:holds[keep - 1] + 1], holds[:keep], visited[:keep],
            dict(dropped) | {vid: why for vid in visited[keep:]}, counts)
-    return cut, time_path(cut[0], cut[1])
+    return cut, replace(timed, status=TimingStatus.TIMED, reason="", trajectory=timed.timed_prefix,
+                        segments=holds[keep - 1], failed_segment=None, timed_prefix=None)
 
 
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,

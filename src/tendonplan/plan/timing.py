@@ -82,6 +82,10 @@ class TimingResult:
     solve_ms: float
     segments: int = 0
     failed_segment: int | None = None  # the first segment (waypoint k -> k + 1) TOPPRA could not time
+    # With a failed segment: the path timed up to the last hold before it (its dwell included),
+    # or None when no hold comes before it; the segments are timed rest to rest, so it is what
+    # timing that part alone gives
+    timed_prefix: Trajectory | None = None
 
     @property
     def timed(self) -> bool:
@@ -367,15 +371,18 @@ class PathTimer:
         W = np.asarray(waypoints, dtype=float)
         hold_at = set(holds)
         segments: list[_Segment] = [self._hold(W[0])] if 0 in hold_at else []
+        held = len(segments)  # the segments up to the last hold so far
         for k, (a, b) in enumerate(itertools.pairwise(W)):
             if not np.array_equal(a, b):
                 seg = self._segment(a, b)
                 if isinstance(seg, str):
+                    prefix = self._trajectory(segments[:held], W[0]) if held else None
                     return TimingResult(TimingStatus.INFEASIBLE, f"segment {k}: {seg}", None, _ms(t0),
-                                        len(W) - 1, k)
+                                        len(W) - 1, k, prefix)
                 segments.append(seg)
             if k + 1 in hold_at:
                 segments.append(self._hold(b))
+                held = len(segments)
         traj = self._trajectory(segments, W[0])
         return TimingResult(TimingStatus.TIMED, "", traj, _ms(t0), len(W) - 1)
 

@@ -564,3 +564,121 @@ def test_the_clearance_culls_keep_every_pair_within_its_gap(which: str, paper: R
             kinds.add("self" if " to cable " not in subject and "structure" not in subject
                       else subject.split(" to ")[1].split()[0])
     assert {"cable", "structure"} <= kinds and (which == "paper" or "self" in kinds)
+
+
+@pytest.mark.parametrize("structure", ["mesh", "scan"])
+def test_the_kept_distances_stay_proofs_along_slow_sweeps(structure: str, paper: Robot, rect,
+                                                          rng: np.random.Generator) -> None:
+    """Along sweeps of 10 mrad steps (as the dense grid moves) beside the left rack, through a
+    state where a link meets a cable and one where it meets the structure, the checker asks the
+    structure and the tubes again only where a kept distance, less the travel since, does not
+    clear the gap; its failures stay coal's on every pair, with the structure's mesh (a BVH) and
+    as a scan's voxels (an OcTree), and most geometry states are spared."""
+    from dataclasses import replace
+
+    from tendonplan.plan.check_arm import Arm
+    from tendonplan.plan.check_clearance import Clearance, KeptDistances
+
+    _, scene, _, _ = rect
+    if structure == "scan":
+        points = trimesh.sample.sample_surface(scene.mesh, 200_000, seed=9)[0]
+        points = points[np.abs(points[:, 0] - 5.0) < 1.8]
+        voxels = (np.unique(np.floor(points / 0.02), axis=0) + 0.5) * 0.02
+        scene = replace(scene, kind="cloud", mesh=None, voxels=voxels, voxel_m=0.02)
+    mount = CarrierPose(5.0, 0.15, 0.0).se3()
+    arm = Arm(paper, mount, None)
+    world = Clearance(arm, paper, scene, mount, ClearanceParams(self_clearance_m=0.005))
+    asked, states = [], 0
+    stale = KeptDistances.stale
+
+    def counting(self, centres, clear):
+        out = stale(self, centres, clear)
+        asked.append(len(out))
+        return out
+
+    KeptDistances.stale = counting
+    try:
+        kinds = set()
+        for q in _meeting(world, arm, paper, rng, ("cable", "structure")):
+            step = rng.normal(0.0, 1.0, q.shape)
+            qa, qb = q - 0.6 * step / np.abs(step).max(), q + 0.6 * step / np.abs(step).max()
+            for s in np.linspace(0.0, 1.0, 121):
+                arm.kinematics((1 - s) * qa + s * qb)
+                got = {name: (d, r) for name, d, r in world.failures()}
+                expected = _every_pair(world)
+                assert got.keys() == expected.keys()
+                for subject, (d, r) in expected.items():
+                    assert got[subject] == pytest.approx((d, r), abs=1e-12)
+                    kinds.add(subject.split(" to ")[1].split()[0])
+                states += 1
+    finally:
+        KeptDistances.stale = stale
+    assert {"cable", "structure"} <= kinds
+    geometry_states = 2 * states * len(world.links)  # the structure's and the tubes' bounds
+    assert sum(asked) < 0.5 * geometry_states
+
+
+def _meeting(world, arm, robot: Robot, rng: np.random.Generator, kinds: tuple[str, ...]) -> list[np.ndarray]:
+    """A random configuration per kind ("cable", "structure") where some link fails it."""
+    found: dict[str, np.ndarray] = {}
+    for q in robot.random_q(400, rng):
+        arm.kinematics(q)
+        pin.updateGeometryPlacements(arm.model, arm.data, world.gmodel, world.gdata)
+        for subject in _every_pair(world):
+            found.setdefault(subject.split(" to ")[1].split()[0], q)
+        if all(k in found for k in kinds):
+            return [found[k] for k in kinds]
+    raise AssertionError(f"no random configuration fails {kinds} (found {sorted(found)})")
+
+
+def test_the_checks_over_a_whole_grid_are_the_checks_state_by_state(rng: np.random.Generator) -> None:
+    """`above_each`, `below_each` and `within_each` record the runs that `above` and `below`
+    record state by state, a run crossing from one bound to the other included."""
+    from tendonplan.plan.check_report import Collector, Term
+
+    t = np.cumsum(rng.uniform(0.01, 0.02, 200))
+    values = rng.normal(0.0, 1.0, 200)
+    values[50:53] = [-2.0, 2.0, -2.0]  # one run past both bounds in turn
+    limit = rng.uniform(0.5, 1.5, 200)
+    each, one = Collector(), Collector()
+    each.within_each(t, Term.TENSION, "c1", values, -limit, limit, "N", 0.1)
+    each.above_each(t, Term.CABLE_SPEED, "c1", values, 1.2, "m/s", 0.0)
+    each.below_each(t, Term.SIGMA, "tip", values, -0.8, "m/rad", 0.05)
+    for k in range(len(t)):
+        one.below(k, t[k], Term.TENSION, "c1", values[k], -limit[k], "N", 0.1)
+        one.above(k, t[k], Term.TENSION, "c1", values[k], limit[k], "N", 0.1)
+        one.above(k, t[k], Term.CABLE_SPEED, "c1", values[k], 1.2, "m/s", 0.0)
+        one.below(k, t[k], Term.SIGMA, "tip", values[k], -0.8, "m/rad", 0.05)
+    assert len(one.violations()) > 10
+    assert each.violations() == one.violations()
+    assert any("3 states" in v.detail and v.term == "tension" for v in each.violations())
+
+
+def test_the_balance_of_many_states_is_the_balance_of_each(paper: Robot, rng: np.random.Generator) -> None:
+    """The balance taken for a whole trajectory at once equals it taken state by state (to
+    rounding), and the least residual over λ is no larger than on a fine grid of λ and within
+    its spacing's reach of it."""
+    from tendonplan.plan.check_arm import Arm, min_residuals
+
+    arm = Arm(paper, TILTED.se3(), np.array([0.0, 0.0, -5.0]))
+    Q = paper.random_q(12, rng)
+    dQ, lo, hi = (rng.normal(0.0, 0.5, Q.shape) for _ in range(3))
+    A, tip, (r_lo, r_hi) = arm.balance.at_many(Q, dQ, [lo, hi])
+    for n in range(len(Q)):
+        A1, tip1, (r_lo1, r_hi1) = arm.balance.at(Q[n], dQ[n], [lo[n], hi[n]])
+        np.testing.assert_allclose(A[n], A1, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(tip[n], tip1, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(r_lo[n], r_lo1, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r_hi[n], r_hi1, rtol=0, atol=1e-12)
+    assert np.abs(tip).max() > 0.1 and np.abs(A).max() > 0.01
+    L = arm.lengths_many(Q)
+    for n in range(len(Q)):
+        np.testing.assert_allclose(L[n], arm.lengths(Q[n]), rtol=0, atol=1e-15)
+    e = np.einsum("nrm,nm->nr", A, rng.uniform(20.0, 200.0, (len(Q), A.shape[2]))) + tip - r_lo
+    d = r_hi - r_lo
+    best, lam = min_residuals(e, d)
+    grid = np.linspace(0.0, 1.0, 20001)
+    on_grid = np.abs(e[:, None, :] - grid[None, :, None] * d[:, None, :]).max(axis=2).min(axis=1)
+    assert np.all(best <= on_grid + 1e-12)
+    assert np.all(on_grid - best <= np.abs(d).max(axis=1) * 0.5 / 20000 + 1e-12)
+    np.testing.assert_allclose(np.abs(e - lam[:, None] * d).max(axis=1), best, rtol=0, atol=1e-12)

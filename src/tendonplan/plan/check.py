@@ -151,16 +151,12 @@ def _check_coordinates(robot: Robot, traj: Trajectory, limits: TrajectoryLimits,
     gap = np.abs(np.diff(q, axis=0) - h[:, None] * (dq[1:] + dq[:-1]) / 2)
     allowed = limits.joint_accel_rad_s2 * h**2 / 4
     for j, name in enumerate(robot.coordinate_names):
-        for k in range(len(t)):
-            out.below(k, t[k], Term.LIMITS, name, q[k, j], robot.lower[j], "rad", tol)
-            out.above(k, t[k], Term.LIMITS, name, q[k, j], robot.upper[j], "rad", tol)
-            out.above(k, t[k], Term.JOINT_SPEED, name, abs(dq[k, j]), limits.joint_speed_rad_s,
-                      "rad/s", tol)
-        for k in range(len(h)):
-            out.above(k, mid[k], Term.JOINT_ACCEL, name, abs(accel[k, j]), limits.joint_accel_rad_s2,
-                      "rad/s²", tol)
-            out.above(k, mid[k], Term.MOTION, f"{name}: q is not the integral of dq", gap[k, j],
-                      allowed[k], "rad", tol)
+        out.within_each(t, Term.LIMITS, name, q[:, j], robot.lower[j], robot.upper[j], "rad", tol)
+        out.above_each(t, Term.JOINT_SPEED, name, np.abs(dq[:, j]), limits.joint_speed_rad_s, "rad/s", tol)
+        out.above_each(mid, Term.JOINT_ACCEL, name, np.abs(accel[:, j]), limits.joint_accel_rad_s2,
+                       "rad/s²", tol)
+        out.above_each(mid, Term.MOTION, f"{name}: q is not the integral of dq", gap[:, j], allowed, "rad",
+                       tol)
 
 
 def _check_states(arm: Arm, world: Clearance | None, robot: Robot, traj: Trajectory,

@@ -77,34 +77,72 @@ class Arm:
         J = pin.getFrameJacobian(self.model, self.data, self.tip, LWA).reshape(6, -1)[:3] @ self.E
         return float(np.linalg.svd(J, compute_uv=False)[-1])
 
-    def anchors(self) -> np.ndarray:
-        """Anchor positions (A, 3) in the base frame from the current frame placements."""
-        oMf = self.data.oMf
-        R = np.array([oMf[f].rotation for f in self._frames]).reshape(-1, 3, 3)
-        p = np.array([oMf[f].translation for f in self._frames]).reshape(-1, 3)
+    def _anchors_from(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Anchor positions (..., A, 3) from their frames' rotations (..., F, 3, 3) and
+        translations (..., F, 3)."""
         s = self._slot
-        return np.einsum("aij,aj->ai", R[s], self.anchor_xyz) + p[s]
+        return np.einsum("...aij,aj->...ai", R[..., s, :, :], self.anchor_xyz) + p[..., s, :]
 
     def lengths_from(self, x: np.ndarray) -> np.ndarray:
-        seg = np.linalg.norm(x[1:] - x[:-1], axis=1)[self._has_next[:-1]]
-        return np.bincount(self.anchor_cable[:-1][self._has_next[:-1]], seg, minlength=self.m)
+        """Cable lengths (..., m) along the anchors (..., A, 3), without the sheaves' arcs."""
+        seg = np.linalg.norm(x[..., 1:, :] - x[..., :-1, :], axis=-1)
+        joined = self._has_next[:-1]
+        return seg[..., joined] @ self.one_hot[:-1][joined]
 
     def lengths(self, q: np.ndarray) -> np.ndarray:
-        qu = self.qu(q)
-        pin.framesForwardKinematics(self.model, self.data, qu)
-        L = self.lengths_from(self.anchors())
+        return self.lengths_many(q[None])[0]
+
+    def lengths_many(self, Q: np.ndarray) -> np.ndarray:
+        """Cable lengths (N, m) at each row of Q (N, n): FK state by state, the rest at once."""
+        F = len(self._frames)
+        R, p = np.empty((len(Q), F, 3, 3)), np.empty((len(Q), F, 3))
+        for n, q in enumerate(Q):
+            pin.framesForwardKinematics(self.model, self.data, self.qu(q))
+            for i, f in enumerate(self._frames):
+                M = self.data.oMf[f]
+                R[n, i], p[n, i] = M.rotation, M.translation
+        L = self.lengths_from(self._anchors_from(R, p))
+        qu = Q @ self.E.T
         for sh in self.sheaves:
-            L[sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[sh.idx_q])
+            L[:, sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[:, sh.idx_q])
         return L
 
     def pulls(self, x: np.ndarray) -> np.ndarray:
-        """(A, 3): the force on each anchor per newton of its cable's tension, u_next − u_prev."""
-        d = x[1:] - x[:-1]
-        u = d / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+        """(..., A, 3): the force on each anchor per newton of its cable's tension, u_next − u_prev."""
+        d = x[..., 1:, :] - x[..., :-1, :]
+        u = d / np.maximum(np.linalg.norm(d, axis=-1), 1e-300)[..., None]
         f = np.zeros_like(x)
-        f[self._has_next] += u[self._has_next[:-1]]
-        f[self._has_prev] -= u[self._has_prev[1:]]
+        f[..., self._has_next, :] += u[..., self._has_next[:-1], :]
+        f[..., self._has_prev, :] -= u[..., self._has_prev[1:], :]
         return f
+
+    def poses(self, Q: np.ndarray) -> Poses:
+        """What the statics read of Pinocchio at each row of Q (N, n), one `kinematics` each."""
+        N, F, nj = len(Q), len(self._frames), self.model.njoints
+        out = Poses(np.empty((N, F, 3, 3)), np.empty((N, F, 3)), np.empty((N, 3)),
+                    np.empty((N, nj, 3, 3)), np.empty((N, nj, 3)), np.empty((N, 6, self.model.nv)))
+        for n, q in enumerate(Q):
+            self.kinematics(q)
+            data = self.data
+            for i, f in enumerate(self._frames):
+                out.frame_R[n, i], out.frame_p[n, i] = data.oMf[f].rotation, data.oMf[f].translation
+            for j, M in enumerate(data.oMi):
+                out.joint_R[n, j], out.joint_p[n, j] = M.rotation, M.translation
+            out.tip_p[n] = data.oMf[self.tip].translation
+            out.J[n] = data.J
+        return out
+
+
+@dataclass(frozen=True)
+class Poses:
+    """Per state (leading axis N): the anchors' frames, the tip, every joint, the joint Jacobians."""
+
+    frame_R: np.ndarray  # (N, F, 3, 3), the frames anchors are fixed to (Arm._frames)
+    frame_p: np.ndarray  # (N, F, 3)
+    tip_p: np.ndarray  # (N, 3)
+    joint_R: np.ndarray  # (N, njoints, 3, 3), Pinocchio's oMi
+    joint_p: np.ndarray  # (N, njoints, 3)
+    J: np.ndarray  # (N, 6, nv), world-frame joint Jacobians (data.J)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -169,72 +207,83 @@ class Balance:
     def at(self, q: np.ndarray, dq: np.ndarray, accelerations: list[np.ndarray]
            ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
         """(A, tip, [required at each q̈]) at one state: A T + tip = required is the balance."""
-        self.arm.kinematics(q)
-        A, tip = self._supplied()
-        # RNEA's wrenches are local; Pinocchio's rnea does not update oMi, so turn them by these.
-        rotations = [self.arm.data.oMi[j1].rotation.copy() for j1, _, _, _ in self.balls]
-        return A, tip, [self._required(q, dq, ddq, rotations) for ddq in accelerations]
+        A, tip, required = self.at_many(q[None], dq[None], [ddq[None] for ddq in accelerations])
+        return A[0], tip[0], [r[0] for r in required]
 
-    def _required(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rotations: list[np.ndarray]
-                  ) -> np.ndarray:
+    def at_many(self, Q: np.ndarray, dQ: np.ndarray, accelerations: list[np.ndarray]
+                ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """`at` for every row of Q and dQ (N, n), each acceleration (N, n): A (N, rows, m), tip
+        (N, rows) and required (N, rows). Pinocchio state by state, the algebra at once."""
+        poses = self.arm.poses(Q)
+        A, tip = self._supplied(poses)
+        return A, tip, [self._required(Q, dQ, ddQ, poses) for ddQ in accelerations]
+
+    def _required(self, Q: np.ndarray, dQ: np.ndarray, ddQ: np.ndarray, poses: Poses) -> np.ndarray:
         """What the joints must transmit for the motion (RNEA): ball moments, then Eᵀ τ rows."""
         arm = self.arm
-        tau = pin.rnea(arm.model, arm.data, arm.qu(q), arm.E @ dq, arm.E @ ddq).copy()
-        out = [R @ arm.data.f[j1].angular for R, (j1, _, _, _) in zip(rotations, self.balls, strict=True)]
-        return np.concatenate([*out, arm.E[:, self.free].T @ tau])
+        out = np.empty((len(Q), len(self.rows_names)))
+        nb = 3 * len(self.balls)
+        for n in range(len(Q)):
+            tau = pin.rnea(arm.model, arm.data, arm.qu(Q[n]), arm.E @ dQ[n], arm.E @ ddQ[n])
+            # RNEA's wrenches are local and it does not update oMi: turn them by the poses'.
+            for b, (j1, _, _, _) in enumerate(self.balls):
+                out[n, 3 * b:3 * b + 3] = poses.joint_R[n, j1] @ arm.data.f[j1].angular
+            out[n, nb:] = arm.E[:, self.free].T @ tau
+        return out
 
-    def _supplied(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A (rows, m), tip (rows,)) after `Arm.kinematics`: what unit tensions and the tip give."""
-        arm, data = self.arm, self.arm.data
-        x = arm.anchors()
+    def _supplied(self, poses: Poses) -> tuple[np.ndarray, np.ndarray]:
+        """(A (N, rows, m), tip (N, rows)): what unit tensions and the tip give at each state."""
+        arm = self.arm
+        x = arm._anchors_from(poses.frame_R, poses.frame_p)  # (N, A, 3)
         f = arm.pulls(x)
-        tip_x = data.oMf[arm.tip].translation
+        tip_x = poses.tip_p
         force = arm.force if arm.force is not None else np.zeros(3)
-        couples = self._sheave_couples()  # per sheave, world torque (3,) on its joint's child
+        couples = self._sheave_couples(poses)  # per sheave, world torque (N, 3) on its joint's child
         blocks, tips = [], []
         for (j1, _, moved, tip_moved), joints in zip(self.balls, self.ball_joints, strict=True):
-            c = data.oMi[j1].translation
-            arms = cross(x - c, f) * moved[:, None]
-            block = arms.T @ arm.one_hot
+            c = poses.joint_p[:, j1]  # (N, 3)
+            arms = cross(x - c[:, None], f) * moved[:, None]
+            block = np.einsum("nak,am->nkm", arms, arm.one_hot)
             for sh, couple in zip(arm.sheaves, couples, strict=True):
                 # the child's torque counts if the subtree holds the child, the parent's if the parent
                 held = (sh.joint in joints) - (int(arm.model.parents[sh.joint]) in joints)
-                block[:, sh.cable] += held * couple
+                block[:, :, sh.cable] += held * couple
             blocks.append(block)
-            tips.append(cross(tip_x - c, force) if tip_moved else np.zeros(3))
+            tips.append(cross(tip_x - c, force) if tip_moved else np.zeros_like(tip_x))
         # A joint's power under a force F at x: v₀·F + ω·(x × F), (v₀; ω) its world Jacobian column.
-        S = data.J  # (6, nv)
-        wrench = np.hstack([f, cross(x, f)])  # (A, 6)
-        per_joint = (S.T @ wrench.T) * self.moves @ arm.one_hot  # (nv, m)
+        wrench = np.concatenate([f, cross(x, f)], axis=-1)  # (N, A, 6)
+        per_joint = (np.einsum("nsv,nas->nva", poses.J, wrench) * self.moves) @ arm.one_hot  # (N, nv, m)
         for sh in arm.sheaves:  # a couple between parent and child powers its own joint only
-            per_joint[sh.idx_v, sh.cable] += sh.torque_per_n()
-        tip_power = (S.T @ np.concatenate([force, cross(tip_x, force)])) * self.moves_tip
+            per_joint[:, sh.idx_v, sh.cable] += sh.torque_per_n()
+        tip_wrench = np.concatenate([np.broadcast_to(force, tip_x.shape), cross(tip_x, force)], axis=-1)
+        tip_power = np.einsum("nsv,ns->nv", poses.J, tip_wrench) * self.moves_tip
         E_free = arm.E[:, self.free]
-        A = np.vstack([*blocks, E_free.T @ per_joint])
-        tip = np.concatenate([*tips, E_free.T @ tip_power])
+        A = np.concatenate([*blocks, E_free.T @ per_joint], axis=1)
+        tip = np.concatenate([*tips, tip_power @ E_free], axis=1)
         return A, tip
 
-
-    def _sheave_couples(self) -> list[np.ndarray]:
-        """Per sheave, the world torque (3,) per newton on its joint's child, about its axis."""
+    def _sheave_couples(self, poses: Poses) -> list[np.ndarray]:
+        """Per sheave, the world torque (N, 3) per newton on its joint's child, about its axis."""
         arm, out = self.arm, []
         for sh in arm.sheaves:
-            axis = arm.data.oMi[sh.joint].rotation @ joint_kind(arm.model.joints[sh.joint])[1]
+            axis = poses.joint_R[:, sh.joint] @ joint_kind(arm.model.joints[sh.joint])[1]
             out.append(sh.torque_per_n() * axis)
         return out
 
 
-def min_residual(e: np.ndarray, d: np.ndarray) -> tuple[float, float]:
-    """min over λ in [0, 1] of max_i |e_i − λ d_i| and its λ (exact: a convex piecewise-linear
-    function of λ is least at a breakpoint or an end)."""
-    i, j = np.triu_indices(len(e), 1)
+def min_residuals(e: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row n of e and d (N, r): min over λ in [0, 1] of max_i |e_i − λ d_i| and its λ (exact:
+    a convex piecewise-linear function of λ is least at a breakpoint or an end)."""
+    i, j = np.triu_indices(e.shape[1], 1)
+    ends = np.broadcast_to([0.0, 1.0], (len(e), 2))
     with np.errstate(divide="ignore", invalid="ignore"):
-        cand = np.concatenate([[0.0, 1.0], e / d, (e[i] - e[j]) / (d[i] - d[j]),
-                               (e[i] + e[j]) / (d[i] + d[j])])
-    cand = cand[np.isfinite(cand) & (cand >= 0.0) & (cand <= 1.0)]
-    values = np.abs(e[None, :] - cand[:, None] * d[None, :]).max(axis=1)
-    k = int(np.argmin(values))
-    return float(values[k]), float(cand[k])
+        cand = np.concatenate([ends, e / d, (e[:, i] - e[:, j]) / (d[:, i] - d[:, j]),
+                               (e[:, i] + e[:, j]) / (d[:, i] + d[:, j])], axis=1)  # (N, K)
+        values = np.abs(e[:, None, :] - cand[:, :, None] * d[:, None, :]).max(axis=2)
+    values[~(np.isfinite(cand) & (cand >= 0.0) & (cand <= 1.0))] = np.inf
+    k = np.argmin(values, axis=1)
+    rows = np.arange(len(e))
+    return values[rows, k], cand[rows, k]
 
 
 def lp_margin(A: np.ndarray, b_lo: np.ndarray, d: np.ndarray, tmin: float, tmax: float

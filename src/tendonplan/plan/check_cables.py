@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tendonplan.plan.check_arm import Arm, BalanceMinors, lp_margin, min_residual
+from tendonplan.plan.check_arm import Arm, BalanceMinors, lp_margin, min_residuals
 from tendonplan.plan.check_report import CheckParams, Collector, Term, TrajectoryLimits
 
 if TYPE_CHECKING:
@@ -36,36 +36,28 @@ def check_cables(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: C
     t, q = traj.t_s, traj.q
     speed = _cable_speeds(arm, traj, params.fd_step_s)
     k_stiff = limits.cable_stiffness_n_per_m or robot.tension.stiffness_n_per_m
-    names = arm.cable_names
-    for k in range(len(t)):
-        L = arm.lengths(q[k])
-        command = traj.cable_lengths_m[k] - traj.tensions_n[k] / k_stiff
-        for i, name in enumerate(names):
-            out.above(k, t[k], Term.CABLE_LENGTH, name, abs(traj.cable_lengths_m[k, i] - L[i]),
-                      params.length_tol_m, "m", 0.0)
-            out.above(k, t[k], Term.CABLE_SPEED, name, abs(speed[k, i]), limits.cable_speed_m_s, "m/s",
-                      params.limit_tol)
-            out.above(k, t[k], Term.CABLE_SPEED_RECORD, name,
-                      abs(traj.cable_speeds_m_s[k, i] - speed[k, i]), params.speed_tol_m_s, "m/s", 0.0)
-            out.above(k, t[k], Term.MOTOR_COMMAND, name, abs(traj.motor_lengths_m[k, i] - command[i]),
-                      params.command_tol_m, "m", 0.0)
-            out.below(k, t[k], Term.TENSION, name, traj.tensions_n[k, i], limits.tension_min_n, "N",
-                      params.limit_tol)
-            out.above(k, t[k], Term.TENSION, name, traj.tensions_n[k, i], limits.tension_max_n, "N",
-                      params.limit_tol)
-    h = np.diff(t)
-    accel = np.diff(speed, axis=0) / h[:, None]
-    for k in range(len(h)):
-        for i, name in enumerate(names):
-            out.above(k, t[k] + h[k] / 2, Term.CABLE_ACCEL, name, abs(accel[k, i]),
-                      limits.cable_accel_m_s2, "m/s²", params.limit_tol)
+    T, tol = traj.tensions_n, params.limit_tol
+    L = arm.lengths_many(q)
+    command = traj.cable_lengths_m - T / k_stiff
+    accel = np.diff(speed, axis=0) / np.diff(t)[:, None]
+    mid = t[:-1] + np.diff(t) / 2
+    for i, name in enumerate(arm.cable_names):
+        out.above_each(t, Term.CABLE_LENGTH, name, np.abs(traj.cable_lengths_m[:, i] - L[:, i]),
+                       params.length_tol_m, "m", 0.0)
+        out.above_each(t, Term.CABLE_SPEED, name, np.abs(speed[:, i]), limits.cable_speed_m_s, "m/s", tol)
+        out.above_each(t, Term.CABLE_SPEED_RECORD, name, np.abs(traj.cable_speeds_m_s[:, i] - speed[:, i]),
+                       params.speed_tol_m_s, "m/s", 0.0)
+        out.above_each(t, Term.MOTOR_COMMAND, name, np.abs(traj.motor_lengths_m[:, i] - command[:, i]),
+                       params.command_tol_m, "m", 0.0)
+        out.within_each(t, Term.TENSION, name, T[:, i], limits.tension_min_n, limits.tension_max_n, "N", tol)
+        out.above_each(mid, Term.CABLE_ACCEL, name, np.abs(accel[:, i]), limits.cable_accel_m_s2, "m/s²",
+                       tol)
     return _check_equilibrium(arm, traj, limits, params, out, robot.name)
 
 
 def _cable_speeds(arm: Arm, traj: Trajectory, eps: float) -> np.ndarray:
     """L̇ (N, m) by central differences of our L(q) along q̇: (L(q + ε q̇) − L(q − ε q̇)) / 2ε."""
-    return np.array([(arm.lengths(q + eps * dq) - arm.lengths(q - eps * dq)) / (2 * eps)
-                     for q, dq in zip(traj.q, traj.dq, strict=True)])
+    return (arm.lengths_many(traj.q + eps * traj.dq) - arm.lengths_many(traj.q - eps * traj.dq)) / (2 * eps)
 
 
 def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, params: CheckParams,
@@ -78,22 +70,19 @@ def _check_equilibrium(arm: Arm, traj: Trajectory, limits: TrajectoryLimits, par
     lo, hi = _accel_bounds(t, dq)
     tmin, tmax = limits.tension_min_n, limits.tension_max_n
     tol = params.equilibrium_tol_nm
-    matrices = []
-    for k in range(len(t)):
-        A, tip, (b_lo, b_hi) = balance.at(q[k], dq[k], [lo[k], hi[k]])
-        matrices.append(A)
-        d = b_hi - b_lo
-        e = A @ T[k] + tip - b_lo
-        residual, lam = min_residual(e, d)
-        row = int(np.argmax(np.abs(e - lam * d)))
+    matrices, tips, (b_lo, b_hi) = balance.at_many(q, dq, [lo, hi])
+    d = b_hi - b_lo
+    e = np.einsum("nrm,nm->nr", matrices, T) + tips - b_lo
+    residuals, lams = min_residuals(e, d)
+    in_box = np.all((T >= tmin - params.limit_tol) & (T <= tmax + params.limit_tol), axis=1)
+    for k in np.flatnonzero((residuals > tol) | ~in_box).tolist():
+        residual = float(residuals[k])
         if residual > tol:
+            row = int(np.argmax(np.abs(e[k] - lams[k] * d[k])))
             out.add(k, t[k], Term.EQUILIBRIUM, "the exported tensions do not hold the arm", residual,
                     tol, "N·m", residual - tol, f"worst row {balance.rows_names[row]}")
-        in_box = np.all((T[k] >= tmin - params.limit_tol) & (T[k] <= tmax + params.limit_tol))
-        if residual <= tol and in_box:
-            continue
-        _any_tensions(out, k, float(t[k]), "", A, b_lo - tip, d, limits, params)
-    return _check_between_samples(arm, traj, np.array(matrices), (lo, hi), limits, params, out,
+        _any_tensions(out, k, float(t[k]), "", matrices[k], b_lo[k] - tips[k], d[k], limits, params)
+    return _check_between_samples(arm, traj, matrices, (lo, hi), limits, params, out,
                                   robot_name)
 
 

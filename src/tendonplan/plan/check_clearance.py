@@ -5,6 +5,16 @@ of its mesh or an OcTree of its voxels, every jacket and sleeve as cylinders wit
 inner vertices, the robot's collision geometry placed by Pinocchio on the checker's own model.
 Bounding spheres cull the pairs that cannot be within their gap; coal decides the rest. Also the
 bounds the dense grid needs: how far any geometry point moves per unit of each coordinate.
+
+The culls against the scene keep a distance from an earlier state (`KeptDistances`): the
+distance from a point to a set is 1-Lipschitz, so a geometry's bounding ball that was D from the
+structure (or from every tube) with its centre at c₀ is at least D − |c − c₀| from it with the
+centre at c. While that bound clears the gap, nothing is asked; otherwise the ball's distance is
+taken afresh at c (coal's for the structure, which must then clear the gap by
+`STRUCTURE_SLACK_M`, above coal's distance tolerance; the closed form for the tubes), and the
+geometry itself goes to coal only if that is within the gap. On a dense grid a geometry moves
+millimetres a state: in a demo trajectory's 3 573 states, 1 436 of the 32 157 geometry states
+needed the structure's distance afresh and 1 275 went to coal, where all 32 157 did before.
 """
 
 from __future__ import annotations
@@ -26,6 +36,8 @@ if TYPE_CHECKING:
     from tendonplan.plan.check_arm import Arm
     from tendonplan.robot import Robot
     from tendonplan.scene.scene import Scene
+
+STRUCTURE_SLACK_M = 1e-5  # a kept distance must clear the gap by this: coal's distances are ~1e-6 m
 
 
 def coal_transform(M: pin.SE3) -> coal.Transform3s:
@@ -61,12 +73,15 @@ class Clearance:
         geoms = list(self.gmodel.geometryObjects)
         self.links = [geometry_link(arm.model, g) for g in geoms]
         probe = tip_link(arm.model, set(self.links), arm.tip)
-        self.cable_margin = [params.probe_standoff_m - params.probe_tolerance_m if link == probe
-                             else params.clearance_m for link in self.links]
+        self.cable_margin = np.array([params.probe_standoff_m - params.probe_tolerance_m if link == probe
+                                      else params.clearance_m for link in self.links]).reshape(-1)
         self.sphere = []  # per geometry: centre in its placement frame, radius (for culling)
         for g in geoms:
             g.geometry.computeLocalAABB()
             self.sphere.append((np.array(g.geometry.aabb_center), float(g.geometry.aabb_radius)))
+        self._radii = np.array([r for _, r in self.sphere]).reshape(-1)
+        self._balls = [coal.Sphere(r) for _, r in self.sphere]
+        self._structure_kept, self._tubes_kept = KeptDistances(len(geoms)), KeptDistances(len(geoms))
         base_T_scene = mount.inverse()
         self.scene_tf = coal_transform(base_T_scene)
         reach = _reach(arm.model, geoms) + max(params.clearance_m, params.probe_standoff_m)
@@ -120,8 +135,15 @@ class Clearance:
         """(subject, distance m, required m) of every pair closer than its gap, after kinematics."""
         arm = self.arm
         pin.updateGeometryPlacements(arm.model, arm.data, self.gmodel, self.gdata)
-        placed = [(g.geometry, coal_transform(M)) for g, M in zip(self.gmodel.geometryObjects, self.gdata.oMg,
-                                                       strict=True)]
+        oMg = self.gdata.oMg
+        geoms = self.gmodel.geometryObjects
+        placed: dict[int, tuple[Any, coal.Transform3s]] = {}
+
+        def obj(i: int) -> tuple[Any, coal.Transform3s]:  # coal's view of geometry i, when asked
+            if i not in placed:
+                placed[i] = (geoms[i].geometry, coal_transform(oMg[i]))
+            return placed[i]
+
         worst: dict[str, tuple[float, float]] = {}
 
         def note(subject: str, o1: Any, o2: Any, required: float) -> None:
@@ -132,23 +154,72 @@ class Clearance:
 
         # Bounding spheres cull the pairs that cannot be within their gap (a proof, not a guess):
         # coal sees only the rest.
-        centres = np.array([M.act(c) for M, (c, _) in zip(self.gdata.oMg, self.sphere, strict=True)])
-        radii = np.array([r for _, r in self.sphere])
-        to_tubes = (segment_point_distances(self.tube_a, self.tube_b, centres)
-                    - self.tube_r[None] - radii[:, None])
-        for i, obj in enumerate(placed):
-            link = self.links[i]
-            if self.structure is not None:
-                note(f"{link} to structure", obj, (self.structure, self.scene_tf), self.params.clearance_m)
-            margin = self.cable_margin[i]
-            for k in np.flatnonzero(to_tubes[i] <= margin + 1e-9):
-                note(f"{link} to cable {self.tube_owner[k]}", obj, self.tubes[k], margin)
+        centres = np.array([M.act(c) for M, (c, _) in zip(oMg, self.sphere, strict=True)])
+        radii = self._radii
+        near_structure, near_tubes = self._near_structure(centres), self._near_tubes(centres)
+        for i, link in enumerate(self.links):
+            if near_structure[i]:
+                note(f"{link} to structure", obj(i), (self.structure, self.scene_tf), self.params.clearance_m)
+            margin = float(self.cable_margin[i])
+            for k in near_tubes.get(i, []):
+                note(f"{link} to cable {self.tube_owner[k]}", obj(i), self.tubes[k], margin)
         gap = self.params.self_clearance_m
         I, K = self._self_i, self._self_k
         apart = np.linalg.norm(centres[I] - centres[K], axis=1) - radii[I] - radii[K]
         for i, k in zip(I[apart <= gap + 1e-9].tolist(), K[apart <= gap + 1e-9].tolist(), strict=True):
-            note(f"{self.links[i]} to {self.links[k]}", placed[i], placed[k], gap)
+            note(f"{self.links[i]} to {self.links[k]}", obj(i), obj(k), gap)
         return [(s, d, r) for s, (d, r) in worst.items()]
+
+    def _near_structure(self, centres: np.ndarray) -> np.ndarray:
+        """Per geometry, whether coal must test it against the structure: its bounding ball at
+        `centres` is not proved farther than the gap (module docstring)."""
+        near = np.zeros(len(centres), bool)
+        if self.structure is None:
+            return near
+        clear = self.params.clearance_m + STRUCTURE_SLACK_M
+        for i in self._structure_kept.stale(centres, clear).tolist():
+            here = coal.Transform3s(np.eye(3), centres[i])
+            gap = coal.distance(self._balls[i], here, self.structure, self.scene_tf, coal.DistanceRequest(),
+                                coal.DistanceResult())
+            self._structure_kept.keep(i, centres[i], gap)
+            near[i] = not gap > clear
+        return near
+
+    def _near_tubes(self, centres: np.ndarray) -> dict[int, list[int]]:
+        """Per geometry, the tubes coal must test it against: those its bounding ball at `centres`
+        is not proved farther from than its gap, the closed form asked only where the kept
+        distance does not prove them all (module docstring)."""
+        clear = self.cable_margin + 1e-9
+        stale = self._tubes_kept.stale(centres, clear) if len(self.tube_r) else np.zeros(0, int)
+        if not len(stale):
+            return {}
+        gaps = (segment_point_distances(self.tube_a, self.tube_b, centres[stale])
+                - self.tube_r[None] - self._radii[stale][:, None])
+        out = {}
+        for row, i in enumerate(stale.tolist()):
+            self._tubes_kept.keep(i, centres[i], float(gaps[row].min()))
+            near = np.flatnonzero(gaps[row] <= clear[i])
+            if len(near):
+                out[i] = near.tolist()
+        return out
+
+
+class KeptDistances:
+    """Per geometry, a lower bound of its bounding ball's distance to a fixed set and where the
+    ball's centre was when it was taken; by the 1-Lipschitz bound (module docstring) it holds,
+    less the centre's travel, wherever the centre goes."""
+
+    def __init__(self, n: int) -> None:
+        self.at = np.full((n, 3), np.nan)  # NaN until taken: never proves anything
+        self.gap = np.full(n, np.nan)
+
+    def stale(self, centres: np.ndarray, clear: float | np.ndarray) -> np.ndarray:
+        """The geometries whose kept bound, moved to `centres`, does not exceed `clear`."""
+        bound = self.gap - np.linalg.norm(centres - self.at, axis=1)
+        return np.flatnonzero(~(bound > clear))
+
+    def keep(self, i: int, centre: np.ndarray, gap: float) -> None:
+        self.at[i], self.gap[i] = centre, gap
 
 
 def motion_levers(model: pin.Model, geoms: list[pin.GeometryObject]) -> np.ndarray:

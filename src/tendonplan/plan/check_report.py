@@ -8,6 +8,8 @@ from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
 
+import numpy as np
+
 from tendonplan.errors import ConfigError, UserInputError
 
 
@@ -209,3 +211,24 @@ class Collector:
         """Record `value` if it falls short of `limit` by more than `tol`."""
         if value < limit - tol:
             self.add(index, t, term, subject, value, limit, unit, limit - value)
+
+    def above_each(self, t: np.ndarray, term: Term, subject: str, values: np.ndarray,
+                   limit: float | np.ndarray, unit: str, tol: float) -> None:
+        """`above` at every state k (index k, time t[k]) of a whole grid at once; `limit` one
+        value or one per state. Only the failing states cost Python."""
+        self.within_each(t, term, subject, values, -math.inf, limit, unit, tol)
+
+    def below_each(self, t: np.ndarray, term: Term, subject: str, values: np.ndarray,
+                   limit: float | np.ndarray, unit: str, tol: float) -> None:
+        """`below` at every state k of a whole grid at once (as `above_each`)."""
+        self.within_each(t, term, subject, values, limit, math.inf, unit, tol)
+
+    def within_each(self, t: np.ndarray, term: Term, subject: str, values: np.ndarray,
+                    lo: float | np.ndarray, hi: float | np.ndarray, unit: str, tol: float) -> None:
+        """`below` lo and `above` hi at every state k, in the order of k: a run may hold
+        states past either bound, as when they are recorded state by state."""
+        values = np.asarray(values, float)
+        lo, hi = np.broadcast_to(lo, values.shape), np.broadcast_to(hi, values.shape)
+        for k in np.flatnonzero((values < lo - tol) | (values > hi + tol)).tolist():
+            self.below(k, t[k], term, subject, values[k], lo[k], unit, tol)
+            self.above(k, t[k], term, subject, values[k], hi[k], unit, tol)

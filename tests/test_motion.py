@@ -197,19 +197,15 @@ def test_a_route_refuses_a_join_whose_retreat_crosses_a_critical_state(paper) ->
     assert _join(planner, back, second, 1, lambda q: [])[1] == "direct"  # the same side: joined
 
 
-def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
-    """Two chains of two viewpoints each, joined straight within, whose straight segments between
-    them are refused (a singular or slack middle, found by search). With OMPL's budget too short
-    for any plan (1e-4 s) nothing joins them, but one query of bridge_time_limit_s does: the
-    bridged chain's holds are its viewpoints' configurations in order, every segment of it is
-    valid, and without the bridge's budget the first chain is kept as it was."""
-    from tendonplan.plan.route import Retreats, _bridged, _chain
+def _bridging_planner(paper, bridge_s: float, terms: list | None = None) -> MotionPlanner:
+    """OMPL's budget too short for any plan (1e-4 s), the bridge's `bridge_s`; no retreats."""
+    return MotionPlanner(paper, params=MotionParams(time_limit_s=1e-4, bridge_time_limit_s=bridge_s,
+                                                    retreat_m=0.0), terms=terms)
 
-    def planner_with(bridge_s: float) -> MotionPlanner:
-        return MotionPlanner(paper, params=MotionParams(time_limit_s=1e-4, bridge_time_limit_s=bridge_s,
-                                                        retreat_m=0.0))
 
-    planner = planner_with(2.0)
+def _two_chains(paper, planner: MotionPlanner) -> tuple[list, list]:
+    """Two pairs of viewpoints, each pair joined straight, whose straight segments between the
+    pairs are all refused (a singular or slack middle, found by search) on one barrier side."""
     checker, rng = planner.checker, np.random.default_rng(12)
     step = np.full(7, 0.02)
     for _ in range(2000):
@@ -219,10 +215,20 @@ def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
                 and checker.segment_valid(a, a + step) and checker.segment_valid(b, b + step)
                 and not any(bar.separates(a, b) for bar in planner.barriers)
                 and not any(checker.check_segment(x, y).valid for x, y in pairs)):
-            break
-    else:
-        pytest.fail("no two pairs with a refused middle in 2000 draws")
-    first, second = [("a0", a), ("a1", a + step)], [("b0", b), ("b1", b + step)]
+            return [("a0", a), ("a1", a + step)], [("b0", b), ("b1", b + step)]
+    pytest.fail("no two pairs with a refused middle in 2000 draws")
+
+
+def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
+    """Two chains of two viewpoints each, joined straight within, whose straight segments between
+    them are refused. With OMPL's budget too short for any plan nothing joins them, but one
+    query of bridge_time_limit_s does: the bridged chain's holds are its viewpoints'
+    configurations in order, every segment of it is valid, and without the bridge's budget the
+    first chain is kept as it was."""
+    from tendonplan.plan.route import Retreats, _bridged, _chain
+
+    planner = _bridging_planner(paper, 2.0)
+    first, second = _two_chains(paper, planner)
     retreats = Retreats(planner)
     chains = [_chain(planner, first, 1, retreats), _chain(planner, second, 1, retreats)]
     assert [len(c[2]) for c in chains] == [2, 2]
@@ -233,7 +239,41 @@ def test_a_chain_left_out_is_bridged_by_one_longer_query(paper) -> None:
     given = dict(first + second)
     assert all(np.array_equal(points[h], given[vid]) for h, vid in zip(holds, visited, strict=True))
     assert planner.check_path(np.array(points)).valid
-    assert _bridged(planner_with(0.0), chains, 1, retreats) is chains[0]
+    assert _bridged(_bridging_planner(paper, 0.0), chains, 1, retreats) is chains[0]
+
+
+class _RefusedNear:
+    """A state term that refuses a box of ±`half_rad` about one configuration."""
+
+    name = "limits"
+
+    def __init__(self, q: np.ndarray, half_rad: float) -> None:
+        self.q, self.half_rad = q, half_rad
+
+    def valid_many(self, batch) -> np.ndarray:
+        return np.abs(batch.Q - self.q).max(axis=1) > self.half_rad
+
+    def explain(self, q: np.ndarray) -> str:
+        return "in the refused box"
+
+
+def test_a_bridge_reaches_the_far_end_of_a_chain_when_the_near_end_is_shut(paper) -> None:
+    """The bridge asks for either end of the other chain in one query: with the nearer end shut
+    to the bridge's planner (a term refusing a box about it, as a pocket would), OMPL reaches the
+    far end and the other chain is travelled from there, backwards."""
+    from tendonplan.plan.route import Retreats, _bridged, _chain
+
+    planner = _bridging_planner(paper, 2.0)
+    first, second = _two_chains(paper, planner)
+    retreats = Retreats(planner)
+    chains = [_chain(planner, first, 1, retreats), _chain(planner, second, 1, retreats)]
+    end = chains[0][0][-1]
+    near, far = sorted(chains[1][2], key=lambda vid: float(np.linalg.norm(dict(second)[vid] - end)))
+    shut = _bridging_planner(paper, 2.0, [*planner.checker.terms, _RefusedNear(dict(second)[near], 0.01)])
+    points, holds, visited, _, counts = _bridged(shut, chains, 1, Retreats(shut))
+    assert visited[2:] == [far, near] and counts["bridged"] == 1
+    bridge = np.array(points[holds[1]:holds[2] + 1])  # the last of the first chain to the far end
+    assert shut.check_path(bridge).valid and planner.check_path(np.array(points)).valid
 
 
 def test_the_planner_never_returns_a_straight_segment_across_a_critical_state(paper) -> None:

@@ -15,10 +15,11 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    default job, one viewpoint's queries timed out up to 30 times in a row (README, Inspection).
    The dropped ones are chained on their own (the same way), and each such chain is bridged to
    the longest by one OMPL query of the longer budget [plan] bridge_time_limit_s, from the
-   longest's last viewpoint to the chain's nearer end. (Replaying 8 stops of the 10 m default
-   job, a 3 s budget for every query visited 83 viewpoints against 66 at 1 s, 17 of them at one
-   stop through one join, and took 1.7x the time, most of it in queries that never end. On the
-   job itself the bridges held 4 times, for about 21 viewpoints of 12 056: README, Inspection.)
+   longest's last viewpoint to either end of the chain (`plan_any`, a goal tree at each).
+   (Replaying 8 stops of the 10 m default job, a 3 s budget for every query visited 83
+   viewpoints against 66 at 1 s, 17 of them at one stop through one join, and took 1.7x the
+   time, most of it in queries that never end. On the job itself the bridges held 4 times,
+   for about 21 viewpoints of 12 056: README, Inspection.)
 2b. gives each dropped viewpoint a second aim when the caller can solve its IK again (`Reaim`):
    within the part of the joint space the route lies in (plan/barriers.py's `side_box`: the
    route's side of every barrier), started from the route's configurations nearest to it, and
@@ -222,18 +223,19 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
 
 
 def _join_any(planner: MotionPlanner, a: np.ndarray, goals: list[np.ndarray], seed: int,
-              retreats: Callable[[np.ndarray], list[np.ndarray]]
+              retreats: Callable[[np.ndarray], list[np.ndarray]], budget_s: float | None = None
               ) -> tuple[int | None, np.ndarray | None, str, str]:
     """`_join` from a to whichever of `goals` comes first: (its index, waypoints, how, "") or
     (None, None, "", why not). The first goal in order that the straight segment joins; else one
-    OMPL query from a's retreat to every goal's retreat at once (`plan_any`), of ANY_BUDGETS
-    queries' budgets at most."""
+    OMPL query from a's retreat to every goal's retreat at once (`plan_any`), of `budget_s`
+    (default: ANY_BUDGETS queries' budgets at most)."""
     for j, b in enumerate(goals):
         if planner.checker.straight_valid(a, b):
             return j, np.array([b]), "direct", ""
     leave, reaches = retreats(a), [retreats(b) for b in goals]
     ends = [reach[-1] if reach else b for reach, b in zip(reaches, goals, strict=True)]
-    budget_s = planner.params.time_limit_s * min(len(goals), ANY_BUDGETS)
+    if budget_s is None:
+        budget_s = planner.params.time_limit_s * min(len(goals), ANY_BUDGETS)
     j, result = planner.plan_any(leave[-1] if leave else a, ends, seed=seed, time_limit_s=budget_s)
     if j is None:
         return None, None, "", (f"no valid transition from the previous viewpoint to it or any of the "
@@ -328,7 +330,8 @@ def _best_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]], s
 def _bridged(planner: MotionPlanner, chains: list[Chain], seed: int, retreats: Retreats) -> Chain:
     """The longest chain (the first of the longest) continued through each other chain of at
     least BRIDGE_MIN viewpoints, longest first, that one query of [plan] bridge_time_limit_s
-    joins from its last viewpoint to the other's nearer end (module docstring, 2)."""
+    joins from its last viewpoint to either end of the other, the nearer first (module
+    docstring, 2)."""
     ranked = sorted(chains, key=lambda c: -len(c[2]))  # stable: the first of the longest first
     best, budget = ranked[0], planner.params.bridge_time_limit_s
     if budget <= 0.0:
@@ -337,11 +340,10 @@ def _bridged(planner: MotionPlanner, chains: list[Chain], seed: int, retreats: R
         if len(other[2]) < BRIDGE_MIN:
             continue
         end = best[0][-1]
-        if np.linalg.norm(other[0][-1] - end) < np.linalg.norm(other[0][0] - end):
-            other = _reversed(other)
-        path = _join(planner, end, other[0][0], seed, retreats, budget)[0]
-        if path is not None:
-            best = _joined(best, path, other)
+        ways = sorted([other, _reversed(other)], key=lambda c: float(np.linalg.norm(c[0][0] - end)))
+        j, path, _, _ = _join_any(planner, end, [c[0][0] for c in ways], seed, retreats, budget)
+        if path is not None and j is not None:
+            best = _joined(best, path, ways[j])
     return best
 
 

@@ -50,6 +50,37 @@ def test_plan_to_checked_trajectory(plan_json: Path, tmp_path: Path,
     assert main(["check", str(out_dir / "trajectory.csv")]) == 0
 
 
+def test_the_figures_legend_sits_beside_the_curves(plan_json: Path, tmp_path: Path) -> None:
+    """Each trajectory figure is 1200 × 600 px and its legend, one entry per cable, lies wholly
+    to the right of the axes (fixed margins, no "best" search: report/figures.py)."""
+    from matplotlib.legend import Legend
+
+    from tendonplan.report import figures
+
+    assert main(["time", str(plan_json), "-o", str(tmp_path / "traj")]) == 0
+    traj = read_trajectory(tmp_path / "traj" / "trajectory.csv")
+    drawn = []
+    real = figures.png_bytes
+
+    def keep(fig):  # type: ignore[no-untyped-def]
+        drawn.append(fig)
+        return real(fig)
+
+    figures.png_bytes = keep
+    try:
+        pngs = figures.trajectory_figure_bytes(traj, traj.metadata["limits"])
+    finally:
+        figures.png_bytes = real
+    assert list(pngs) == list(figures.TRAJECTORY_FIGURES) and len(drawn) == 3
+    for fig, png in zip(drawn, pngs.values(), strict=True):
+        assert int.from_bytes(png[16:20], "big") == 1200 and int.from_bytes(png[20:24], "big") == 600
+        [ax] = fig.axes
+        [legend] = [c for c in ax.get_children() if isinstance(c, Legend)]
+        renderer = fig.canvas.get_renderer()
+        assert legend.get_window_extent(renderer).x0 > ax.get_window_extent(renderer).x1
+        assert len(legend.get_texts()) == traj.n_cables
+
+
 def _plan_variant(plan_json: Path, tmp_path: Path, **changes: object) -> Path:
     data = json.loads(plan_json.read_text()) | changes
     path = tmp_path / "variant.json"

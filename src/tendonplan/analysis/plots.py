@@ -28,9 +28,10 @@ MAX_POINTS = 60_000
 DPI = 120
 
 
-def new_figure(**kwargs: object) -> Figure:
-    """A Figure on an Agg canvas (no pyplot state: safe in any process or thread)."""
-    fig = Figure(layout="constrained", **kwargs)
+def new_figure(layout: str | None = "constrained", **kwargs: object) -> Figure:
+    """A Figure on an Agg canvas (no pyplot state: safe in any process or thread); `layout`
+    None for a figure that sets its own margins (constrained layout measures every text)."""
+    fig = Figure(layout=layout, **kwargs)
     FigureCanvasAgg(fig)
     return fig
 

@@ -77,7 +77,7 @@ class Arm:
         J = pin.getFrameJacobian(self.model, self.data, self.tip, LWA).reshape(6, -1)[:3] @ self.E
         return float(np.linalg.svd(J, compute_uv=False)[-1])
 
-    def _anchors_from(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def anchors_from(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Anchor positions (..., A, 3) from their frames' rotations (..., F, 3, 3) and
         translations (..., F, 3)."""
         s = self._slot
@@ -101,7 +101,7 @@ class Arm:
             for i, f in enumerate(self._frames):
                 M = self.data.oMf[f]
                 R[n, i], p[n, i] = M.rotation, M.translation
-        L = self.lengths_from(self._anchors_from(R, p))
+        L = self.lengths_from(self.anchors_from(R, p))
         qu = Q @ self.E.T
         for sh in self.sheaves:
             L[:, sh.cable] += sh.radius_m * (sh.angle_at_zero_rad + sh.sign * sh.factor * qu[:, sh.idx_q])
@@ -234,7 +234,7 @@ class Balance:
     def _supplied(self, poses: Poses) -> tuple[np.ndarray, np.ndarray]:
         """(A (N, rows, m), tip (N, rows)): what unit tensions and the tip give at each state."""
         arm = self.arm
-        x = arm._anchors_from(poses.frame_R, poses.frame_p)  # (N, A, 3)
+        x = arm.anchors_from(poses.frame_R, poses.frame_p)  # (N, A, 3)
         f = arm.pulls(x)
         tip_x = poses.tip_p
         force = arm.force if arm.force is not None else np.zeros(3)

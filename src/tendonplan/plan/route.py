@@ -198,8 +198,8 @@ class Retreats:
 
 
 def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
-          retreats: Callable[[np.ndarray], list[np.ndarray]] | None = None,
-          time_limit_s: float | None = None) -> tuple[np.ndarray | None, str, str]:
+          retreats: Callable[[np.ndarray], list[np.ndarray]] | None = None
+          ) -> tuple[np.ndarray | None, str, str]:
     """Waypoints from a to b (a excluded), how ('direct' or 'planned'), or None and why not.
 
     The straight segment when it is valid; else an OMPL plan between the two viewpoints each
@@ -213,8 +213,7 @@ def _join(planner: MotionPlanner, a: np.ndarray, b: np.ndarray, seed: int,
     retreats = retreats or Retreats(planner)
     leave, reach = retreats(a), retreats(b)
     start, goal = (leave[-1] if leave else a), (reach[-1] if reach else b)
-    result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach),
-                          time_limit_s=time_limit_s)
+    result = planner.plan(start, goal, seed=seed, straight_refused=not (leave or reach))
     if not result.solved:
         return None, "", (f"no valid transition from the previous viewpoint: "
                           f"{result.status}: {result.reason}")

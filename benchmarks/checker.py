@@ -9,9 +9,11 @@ is checked three ways, and the three reports must be the same, field for field:
 - **coal every state**: the culls take every distance afresh at every state (the structure's
   ball distance by coal, the tubes' closed form), as before the kept distances;
 - **state by state**: that, and also the balance, the cable lengths and the limit checks taken
-  one state at a time (the checker before this release).
+  one state at a time (a naive form of this code, not the last release's: compare that one by
+  running this script's first row on its tree).
 
-Prints the time per trajectory, per second of motion, and the ratios.
+Prints the time per second of motion and the ratios, and how many geometry states the kept
+distances sent back to a fresh distance (structure and tubes, counted separately).
 
     python benchmarks/checker.py [OUT] [--stops N]
 """
@@ -27,10 +29,33 @@ from pathlib import Path
 
 import numpy as np
 
+from tendonplan.errors import UserInputError
 from tendonplan.plan import check_arm, check_cables, check_report
 from tendonplan.plan.check_clearance import KeptDistances
 from tendonplan.plan.check_file import check_file
 from tendonplan.report.trajectory import read_trajectory
+
+
+class StaleCount:
+    """How many geometry states the kept distances were asked about, and how many went stale."""
+
+    def __init__(self) -> None:
+        self.asked = self.stale = 0
+
+    @contextlib.contextmanager
+    def counting(self) -> Iterator[None]:
+        kept = KeptDistances.stale
+
+        def stale(kd: KeptDistances, centres: np.ndarray, clear: float | np.ndarray) -> np.ndarray:
+            out = kept(kd, centres, clear)
+            self.asked, self.stale = self.asked + len(centres), self.stale + len(out)
+            return out
+
+        KeptDistances.stale = stale  # type: ignore[method-assign]
+        try:
+            yield
+        finally:
+            KeptDistances.stale = kept  # type: ignore[method-assign]
 
 
 @contextlib.contextmanager
@@ -86,19 +111,30 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("out", nargs="?", default="out/inspect", help="an inspect output folder (default "
                     "out/inspect, from `make demo`)")
-    ap.add_argument("--stops", type=int, default=0, help="only the first N stops (default: all)")
+    ap.add_argument("--stops", type=int, default=0, help="only the first N stops (default 0: all)")
     args = ap.parse_args()
-    paths = sorted(Path(args.out).glob("stop*/trajectory.csv"))
+    if args.stops < 0:
+        ap.error(f"--stops must be >= 0, got {args.stops}")
+    paths = sorted(Path(args.out).glob("stop*/trajectory.csv"))[: args.stops or None]
     if not paths:
-        sys.exit(f"{args.out}: no stopNNN/trajectory.csv (run `make demo` or `tendonplan inspect -o DIR`)")
-    paths = paths[: args.stops or None]
+        ap.error(f"{args.out}: no stopNNN/trajectory.csv (run `make demo` or `tendonplan inspect -o DIR`)")
+    try:
+        run(args.out, paths)
+    except UserInputError as exc:
+        ap.error(str(exc))
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+def run(out: str, paths: list[Path]) -> None:
     check_file(paths[0])  # imports and caches before timing
     seconds = dict.fromkeys(WAYS, 0.0)
     motion_s = samples = 0.0
+    count = StaleCount()
     for path in paths:
         reports = {}
         for name, way in WAYS.items():
-            with way():
+            with way(), (count.counting() if name == "this checker" else contextlib.nullcontext()):
                 t0 = time.perf_counter()
                 reports[name] = check_file(path).to_json()
                 seconds[name] += time.perf_counter() - t0
@@ -107,8 +143,10 @@ def main() -> None:
         traj = read_trajectory(path)
         motion_s += float(traj.t_s[-1] - traj.t_s[0])
         samples += len(traj.t_s)
-    print(f"{len(paths)} trajectories of {args.out}: {samples:.0f} samples, {motion_s:.1f} s of motion; "
+    print(f"{len(paths)} trajectories of {out}: {samples:.0f} samples, {motion_s:.1f} s of motion; "
           "the same reports all three ways")
+    print(f"kept distances: {count.stale} of {count.asked} geometry states asked afresh "
+          f"({100 * count.stale / max(count.asked, 1):.1f} %; the structure's and the tubes' together)")
     print(f"{'checker':<20}{'s':>9}{'s per motion s':>16}{'ratio':>8}")
     for name, s in seconds.items():
         print(f"{name:<20}{s:>9.2f}{s / motion_s:>16.3f}{s / seconds['this checker']:>7.2f}x")

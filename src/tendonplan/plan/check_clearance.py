@@ -13,8 +13,8 @@ centre at c. While that bound clears the gap, nothing is asked; otherwise the ba
 taken afresh at c (coal's for the structure, which must then clear the gap by
 `STRUCTURE_SLACK_M`, above coal's distance tolerance; the closed form for the tubes), and the
 geometry itself goes to coal only if that is within the gap. On a dense grid a geometry moves
-millimetres a state: in a demo trajectory's 3 573 states, 1 436 of the 32 157 geometry states
-needed the structure's distance afresh and 1 275 went to coal, where all 32 157 did before.
+millimetres a state: on the demo job's trajectories 7.6 % of the geometry states needed a
+distance afresh (`benchmarks/checker.py` counts them), where every one did before.
 """
 
 from __future__ import annotations

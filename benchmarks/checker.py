@@ -26,6 +26,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,37 +37,35 @@ from tendonplan.plan.check_file import check_file
 from tendonplan.report.trajectory import read_trajectory
 
 
+@contextlib.contextmanager
+def stale_as(replacement: Any) -> Iterator[None]:
+    """`KeptDistances.stale` replaced for the block: replacement(kept_stale, kd, centres, clear)."""
+    kept = KeptDistances.stale
+    KeptDistances.stale = lambda kd, centres, clear: replacement(kept, kd, centres, clear)  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        KeptDistances.stale = kept  # type: ignore[method-assign]
+
+
 class StaleCount:
     """How many geometry states the kept distances were asked about, and how many went stale."""
 
     def __init__(self) -> None:
         self.asked = self.stale = 0
 
-    @contextlib.contextmanager
-    def counting(self) -> Iterator[None]:
-        kept = KeptDistances.stale
-
-        def stale(kd: KeptDistances, centres: np.ndarray, clear: float | np.ndarray) -> np.ndarray:
+    def counting(self) -> contextlib.AbstractContextManager[None]:
+        def stale(kept: Any, kd: KeptDistances, centres: np.ndarray, clear: Any) -> np.ndarray:
             out = kept(kd, centres, clear)
             self.asked, self.stale = self.asked + len(centres), self.stale + len(out)
             return out
 
-        KeptDistances.stale = stale  # type: ignore[method-assign]
-        try:
-            yield
-        finally:
-            KeptDistances.stale = kept  # type: ignore[method-assign]
+        return stale_as(stale)
 
 
-@contextlib.contextmanager
-def coal_every_state() -> Iterator[None]:
+def coal_every_state() -> contextlib.AbstractContextManager[None]:
     """Kept distances that never prove anything: every geometry is asked afresh at every state."""
-    kept = KeptDistances.stale
-    KeptDistances.stale = lambda self, centres, clear: np.arange(len(centres))  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        KeptDistances.stale = kept  # type: ignore[method-assign]
+    return stale_as(lambda kept, kd, centres, clear: np.arange(len(centres)))
 
 
 @contextlib.contextmanager

@@ -79,13 +79,19 @@ from tendonplan.plan.design_space import Design, Vary, apply_changes, change_siz
 from tendonplan.plan.reasons_check import FOUND, REFUSED, CategoryCheck, area_by_constraint
 from tendonplan.plan.stop_plan import plan_stops
 from tendonplan.plan.stops import ViewpointOutcome, ViewpointStatus, score_pairs
-from tendonplan.plan.stops_reasons import NOT_DIAGNOSED, SOLVER_FAILURE, UNASSIGNED, WRIST_BLOCKED
+from tendonplan.plan.stops_reasons import (
+    ACROSS_BARRIER,
+    NOT_DIAGNOSED,
+    SOLVER_FAILURE,
+    UNASSIGNED,
+    WRIST_BLOCKED,
+)
 from tendonplan.presets import Preset
 from tendonplan.robot import PaperArmParams, paper_arm_robot
 
 Progress = Callable[[str, int, int], None]
 # the search's or the sampling's, not the arm's
-SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, OUTSIDE, SOLVER_FAILURE)
+SEARCH_LABELS = (NOT_DIAGNOSED, UNASSIGNED, ACROSS_BARRIER, OUTSIDE, SOLVER_FAILURE)
 # Measured on the shared 2-core machine (benchmarks/capability.py, benchmarks/stops.py): a map's
 # build per sample (one of a design's six tilts, built in one pass: 2.6 s for 6 × 1e5 alone,
 # 1.2e-5 a map built on its own; rounded up for two workers), the map scoring per (stop,
@@ -428,13 +434,13 @@ def _uncovered(confirm: dict[str, Any], checks: list[CategoryCheck]) -> dict[str
     """The chosen design's uncovered jacket inside the confirmation's bands: area by reason, the
     same area by what binds as the reason checks estimate it, the constraint that binds most
     (module docstring), the area the search (not the arm) left (`reachable_m2`: reached from a
-    stop not chosen, or found by the broad search) or never explored, the checks, every
-    viewpoint."""
+    stop not chosen or across a barrier from a stop's answers, or found by the broad search) or
+    never explored, the checks, every viewpoint."""
     areas = {k: v for k, v in confirm["area_by_reason_m2"].items() if k != COVERED and v > 0}
     constraints = area_by_constraint(areas, checks)
     physical = {k: v for k, v in constraints.items() if k not in (*SEARCH_LABELS, FOUND, REFUSED)}
     return {"area_by_reason_m2": areas, "area_by_constraint_m2": constraints,
             "binding": max(physical, key=physical.get) if physical else None,
-            "reachable_m2": constraints.get(FOUND, 0.0) + constraints.get(UNASSIGNED, 0.0),
+            "reachable_m2": sum(constraints.get(k, 0.0) for k in (FOUND, UNASSIGNED, ACROSS_BARRIER)),
             "unexplored_m2": sum(v for k, v in areas.items() if k in SEARCH_LABELS),
             "reason_checks": [c.to_json() for c in checks], "viewpoints": confirm["unreached"]}

@@ -147,6 +147,15 @@ def default_terms(robot: Robot, world: CollisionWorld | None, params: MotionPara
     return terms
 
 
+def scene_free_barriers(robot: Robot, params: MotionParams) -> list[Barrier]:
+    """The barriers a MotionPlanner for `robot` (mounted at its carrier pose) finds with these
+    params, without a scene: they come from the scene-free terms alone (plan/barriers.py), so the
+    stops stage can keep a stop's answers on one side of them before any route is planned."""
+    checker = ValidityChecker(robot, default_terms(robot, None, params), params.resolution_m,
+                              compiled=params.compiled_checks)
+    return find_barriers(checker, params.barrier_samples)
+
+
 class MotionPlanner:
     """One robot (mounted at its carrier pose) and one collision world; many queries.
 

@@ -30,11 +30,18 @@ from scipy.stats import beta
 from tendonplan.plan.capability import CapabilityMap
 from tendonplan.plan.ik_broad import BroadSearch, pair_rng, stops_to_search
 from tendonplan.plan.stops import Progress, ViewpointOutcome, ViewpointStatus
-from tendonplan.plan.stops_reasons import OUT_OF_REACH, REDUNDANT_LABEL, UNASSIGNED, WRIST_BLOCKED, ik_label
+from tendonplan.plan.stops_reasons import (
+    ACROSS_BARRIER,
+    OUT_OF_REACH,
+    REDUNDANT_LABEL,
+    UNASSIGNED,
+    WRIST_BLOCKED,
+    ik_label,
+)
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
 
-PROOFS = (WRIST_BLOCKED, OUT_OF_REACH, UNASSIGNED, REDUNDANT_LABEL)
+PROOFS = (WRIST_BLOCKED, OUT_OF_REACH, UNASSIGNED, ACROSS_BARRIER, REDUNDANT_LABEL)
 FOUND = "reachable (found by the broad search)"
 REFUSED = "solved by the IK, refused by the re-check"  # a disagreement to look into, not a constraint
 

@@ -10,19 +10,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tendonplan.errors import UserInputError
+from tendonplan.plan.barriers import Barrier
 from tendonplan.plan.capability import CapabilityMap, CapabilityParams
 from tendonplan.plan.capability_build import ProgressFn
 from tendonplan.plan.carrier import candidate_stops
 from tendonplan.plan.coverage import COVERED, Coverage, GridParams, coverage
 from tendonplan.plan.ik import IKSolver
 from tendonplan.plan.ik_broad import BroadSearch
+from tendonplan.plan.motion import scene_free_barriers
 from tendonplan.plan.reasons_check import CategoryCheck, ReasonCheckParams, area_by_constraint, check_outcomes
 from tendonplan.plan.stops import (
     CoverGrid,
@@ -164,7 +166,9 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     selector = StopSelector(viewpoints, candidates, pairs, cover, ik,
                             acceptance_deg=preset.probe.acceptance_deg,
                             contact_force_n=preset.probe.contact_force_n, params=params, progress=progress,
-                            confirm_many=confirm_many, screen=screen)
+                            confirm_many=confirm_many, screen=screen,
+                            barriers=_barriers_by_tilt(robot, candidates, preset) if params.one_barrier_side
+                            else None)
     chosen = selector.run()
     greedy_calls = selector.ik_calls
     kept = prune_stops(chosen, selector, params.ilp_max_stops) if chosen else []
@@ -192,6 +196,16 @@ def plan_stops(robot: Robot, scene: Scene, preset: Preset, *, cables: Sequence[C
     timings["ik_solving"] = selector.ik_s
     timings["scene_screen"] = selector.screen_s
     return StopPlan(status, reason, stops, outcomes, cov, timings, counts, checks)
+
+
+def _barriers_by_tilt(robot: Robot, candidates: Sequence[CarrierPose], preset: Preset
+                      ) -> dict[float, list[Barrier]]:
+    """The routes' motion planner's barriers (plan/barriers.py) at each tilt of the candidates:
+    they depend on gravity in the base frame, which the tilt alone sets (Rz(yaw) keeps the
+    vertical)."""
+    upright = CarrierPose(0.0, 0.0, 0.0, 0.0, 0.0)
+    return {tilt: scene_free_barriers(robot.with_mount(replace(upright, tilt=tilt).se3()), preset.plan)
+            for tilt in sorted({p.tilt for p in candidates})}
 
 
 def _check_reasons(robot: Robot, scene: Scene, preset: Preset, maps: dict[float, CapabilityMap],

@@ -18,7 +18,10 @@ one array of cells: `CoverGrid`, plan/stops_cover.py), one stop per round:
   first, skipping those whose footprint its answers already cover; in order of expected gain,
   each is taken when the jacket area its answers add (their actual footprints) reaches
   min_gain_m2, and never looked at again otherwise. The confirmations of one round see the cover
-  as it stood when the round began, so they can run at once (Dask) with the same result.
+  as it stood when the round began, so they can run at once (Dask) with the same result;
+* with `one_barrier_side`, a stop's answers keep to the side of every barrier of the motion
+  planner (plan/barriers.py) where its first answer lies: its route can join them all, so the
+  area the selection counts is area a route can visit.
 
 The scene screen (plan/stops_screen.py, `screen_samples`): before a candidate is confirmed, the
 valid samples of its map near each of its pairs are checked against the scene at the stop, and
@@ -41,23 +44,32 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tendonplan.config import Checked, checked, ge, gt, integer, le
 from tendonplan.plan.carrier import CarrierParams, candidate_stops
 from tendonplan.plan.ik import UNDIAGNOSED, IKResult, IKSolver
-from tendonplan.plan.stops_confirm import ConfirmMany, ConfirmTask, budget_shares, confirm_candidate
+from tendonplan.plan.stops_confirm import (
+    ConfirmMany,
+    ConfirmTask,
+    budget_shares,
+    confirm_candidate,
+    stop_side,
+)
 from tendonplan.plan.stops_cover import CoverGrid, prune_stops
 from tendonplan.plan.stops_pairs import LikelyPairs, Progress, score_pairs
 from tendonplan.plan.stops_screen import SampleScreen
 from tendonplan.plan.targets import Viewpoint
 from tendonplan.scene.collision import CarrierPose
 from tendonplan.scene.scene import Scene
+
+if TYPE_CHECKING:
+    from tendonplan.plan.barriers import Barrier
 
 
 class ViewpointStatus(StrEnum):
@@ -98,6 +110,9 @@ class StopsParams(Checked):
     # candidates confirmed per greedy round, together (as Dask tasks with workers); the stops do
     # not depend on the worker count, but do on this (1: one at a time, the pure lazy greedy)
     confirm_batch: int = checked(1, integer, ge(1), le(64))
+    # keep each stop's answers on the side of every barrier (plan/barriers.py: the paper arm's
+    # elbow at α = ±90°) where its first answer lies, so that its route can join them all
+    one_barrier_side: bool = True
     # the scene screen (plan/stops_screen.py): up to this many of the map's valid samples near a
     # pair are checked against the scene at its stop before the IK is; a pair with no free one is
     # left for a second greedy pass (0: no screen, one pass over every likely pair)
@@ -164,8 +179,12 @@ class StopSelector:
     def __init__(self, viewpoints: Sequence[Viewpoint], candidates: Sequence[CarrierPose], pairs: LikelyPairs,
                  cover: CoverGrid, ik: IKSolver, *, acceptance_deg: float, contact_force_n: float,
                  params: StopsParams, progress: Progress | None = None,
-                 confirm_many: ConfirmMany | None = None, screen: SampleScreen | None = None) -> None:
+                 confirm_many: ConfirmMany | None = None, screen: SampleScreen | None = None,
+                 barriers: Mapping[float, Sequence[Barrier]] | None = None) -> None:
+        """`barriers`, by carrier tilt: each stop's answers stay on its first answer's side of
+        them (plan/stops_confirm.py); None or an empty list, no such constraint."""
         self.vps, self.candidates, self.pairs, self.cover, self.ik = viewpoints, candidates, pairs, cover, ik
+        self.barriers = dict(barriers or {})
         self.acceptance_deg, self.force_n, self.params, self.progress = (
             acceptance_deg, contact_force_n, params, progress)
         self.confirm_many = confirm_many
@@ -245,7 +264,8 @@ class StopSelector:
             empty = np.zeros((0, len(self.ik.robot.lower)))
             starts = tuple(self.starts.get((c, v), empty) for v in todo)
             tasks.append(ConfirmTask(c, self.candidates[c], todo, solved[-1].q if solved else None,
-                                     covered, self.covered.size, share, starts))
+                                     covered, self.covered.size, share, starts, self._barriers(c),
+                                     screened_only))
         t0 = time.perf_counter()
         if self.confirm_many is None:
             answers = [confirm_candidate(self.ik, self.vps, self.cover, task, self.force_n,
@@ -261,6 +281,16 @@ class StopSelector:
                 self.tried_score += float(self._score(task.candidate, v))
         if self.progress is not None:
             self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
+
+    def _barriers(self, c: int) -> tuple[Barrier, ...]:
+        return tuple(self.barriers.get(self.candidates[c].tilt, ()))
+
+    def side(self, c: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The joint box stop c's answers keep to: its first answer's side of every barrier (None:
+        no barriers, or no answer yet)."""
+        first = next((r.q for r in self.confirmed.get(c, {}).values() if r.solved), None)
+        robot = self.ik.robot
+        return None if first is None else stop_side(self._barriers(c), first, robot.lower, robot.upper)
 
     @property
     def deferred_pairs(self) -> int:

@@ -4,7 +4,12 @@ A greedy round of the stop selection (plan/stops.py) confirms the `confirm_batch
 the largest expected gains. Each confirmation runs the IK at its stop for the stop's remaining
 likely viewpoints, best score first, each seeded from the last answer at that stop, skipping a
 viewpoint whose footprint that stop's answers already cover, within its share of the IK budget;
-a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts.
+a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts. With the
+task's barriers (the motion planner's, plan/barriers.py), every answer lies on the side of each
+barrier where the stop's first answer lies (its `side_box`), and only the starts on that side are
+tried (in the screened pass, a viewpoint with none there waits for the second): a route joins no
+two configurations across a barrier, so an answer beyond one would be dropped by the route, after
+the selection had counted its area.
 A confirmation sees only the cover as it stood when the round began, so the candidates of one
 round are independent: `confirm_candidate` gives the same answers wherever it runs, and the
 stops chosen do not depend on how many workers confirm them.
@@ -18,7 +23,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tendonplan.plan.barriers import side_box
+
 if TYPE_CHECKING:
+    from tendonplan.plan.barriers import Barrier
     from tendonplan.plan.ik import IKResult, IKSolver
     from tendonplan.plan.stops import CoverGrid, StopSelector
     from tendonplan.plan.targets import Viewpoint
@@ -37,6 +45,10 @@ class ConfirmTask:
     cells: int  # cells of the selection grid (unpacking needs the count)
     budget: int  # IK calls this confirmation may spend
     starts: tuple[np.ndarray, ...] = ()  # per todo entry, more IK starts (k, n) (k may be 0)
+    barriers: tuple[Barrier, ...] = ()  # the stop's answers stay on the seed's side of these
+    # the screened pass: a viewpoint whose screened samples all lie across a barrier from the
+    # stop's answers is left for the second pass, as one with none
+    screened_only: bool = False
 
 
 Answer = tuple[int, "IKResult", "np.ndarray | None"]  # viewpoint, the IK's answer, probe axis (world)
@@ -51,21 +63,37 @@ def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: Cove
     ik.set_base(task.pose)
     covered = np.unpackbits(task.covered, count=task.cells).astype(bool)
     seed, answers = task.seed, []
+    box = None if seed is None else stop_side(task.barriers, seed, ik.robot.lower, ik.robot.upper)
     for k, v in enumerate(task.todo):
         if len(answers) >= task.budget:
             break
         if covered[cover.nominal[v]].all():
             continue
-        more = list(task.starts[k]) if task.starts else []
-        res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed, more_seeds=more)
+        given = task.starts[k] if task.starts else ()
+        more = [q for q in given if in_box(box, q)]
+        if task.screened_only and len(given) and not more:
+            continue
+        res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed, more_seeds=more,
+                              joint_box=box)
         axis = None
         if res.solved:
             assert res.q is not None
             axis = ik.robot.state(res.q).probe_axis  # the solver's robot is mounted at the stop
             seed = res.q
+            box = box or stop_side(task.barriers, seed, ik.robot.lower, ik.robot.upper)
             covered[cover.cells(viewpoints[v], axis)] = True
         answers.append((v, res, axis))
     return answers
+
+
+def stop_side(barriers: Sequence[Barrier], q: np.ndarray, lower: np.ndarray, upper: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The joint box on q's side of every barrier (`side_box`), or None without barriers."""
+    return side_box(list(barriers), q, lower, upper) if barriers else None
+
+
+def in_box(box: tuple[np.ndarray, np.ndarray] | None, q: np.ndarray) -> bool:
+    return box is None or bool(np.all((q >= box[0]) & (q <= box[1])))
 
 
 def budget_shares(budget: int, count: int) -> list[int]:

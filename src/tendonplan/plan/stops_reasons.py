@@ -24,6 +24,7 @@ import numpy as np
 
 from tendonplan.plan.ik import UNDIAGNOSED, IKResult
 from tendonplan.plan.stops import Progress, StopsParams, ViewpointOutcome, ViewpointStatus
+from tendonplan.plan.stops_confirm import in_box
 from tendonplan.scene.collision import STRUCTURE
 
 if TYPE_CHECKING:
@@ -35,6 +36,7 @@ NO_VALID = "no valid configuration (capability map)"
 UNLIKELY = "unlikely (capability map)"
 NOT_DIAGNOSED = "not diagnosed"
 UNASSIGNED = "reachable, no chosen stop"
+ACROSS_BARRIER = "reachable only across a barrier from a stop's answers"
 WRIST_BLOCKED = "collision: the wrist cannot keep its clearance"
 SOLVER_FAILURE = "solver failure"  # IPOPT gave no usable point: the search's, not the arm's
 INHERIT_M = 0.3
@@ -100,6 +102,13 @@ def _from_ik(o: ViewpointOutcome, v: int, likely: list[tuple[float, int]], sel: 
     for _, c in likely[: max(1, params.diagnose_stops)]:
         verdicts.append((sel.solve(c, v, diagnose=True), c))
     solved = [(r, c) for r, c in verdicts if r.solved]
+    across = [(r, c) for r, c in solved if not in_box(sel.side(c), r.q)]
+    if across and len(across) == len(solved):
+        o.status, o.category = ViewpointStatus.NOT_TRIED, ACROSS_BARRIER
+        o.reason = (f"reached from candidate stop {_pose_text(sel, across[0][1])} only across a barrier "
+                    "from that stop's other answers (plan/barriers.py), which no motion crosses")
+        return
+    solved = [(r, c) for r, c in solved if (r, c) not in across]
     if solved:
         o.status, o.category = ViewpointStatus.NOT_TRIED, UNASSIGNED
         o.reason = (f"reached from candidate stop {_pose_text(sel, solved[0][1])}, which the selection "

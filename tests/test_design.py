@@ -239,7 +239,8 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert steps[0]["step"] == "paper arm" and steps[0]["confirmed"] == data["paper_arm"]["confirmed"]
     assert steps[-1]["confirmed"] == chosen["confirmed"]
     uncovered = data["uncovered"]
-    search = ("not diagnosed", "reachable, no chosen stop", "outside every viewpoint's footprint",
+    across = "reachable only across a barrier from a stop's answers"
+    search = ("not diagnosed", "reachable, no chosen stop", across, "outside every viewpoint's footprint",
               "solver failure")
     physical = {k: v for k, v in uncovered["area_by_reason_m2"].items() if k not in search}
     assert uncovered["unexplored_m2"] == pytest.approx(sum(uncovered["area_by_reason_m2"].values())
@@ -265,7 +266,8 @@ def test_design_json_says_what_the_issue_asks(study) -> None:
     assert uncovered["area_by_constraint_m2"] == pytest.approx(dict(expected), rel=1e-12)
     arm = {k: v for k, v in expected.items() if k not in (*search, FOUND)}
     assert uncovered["binding"] == max(arm, key=arm.get)
-    assert uncovered["reachable_m2"] == pytest.approx(expected[FOUND] + expected["reachable, no chosen stop"])
+    assert uncovered["reachable_m2"] == pytest.approx(expected[FOUND] + expected["reachable, no chosen stop"]
+                                                      + expected[across])
 
 
 def test_the_chosen_files_reproduce_the_confirmation(study, scene_toml: Path, tmp_path: Path) -> None:

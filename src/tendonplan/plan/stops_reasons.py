@@ -102,13 +102,13 @@ def _from_ik(o: ViewpointOutcome, v: int, likely: list[tuple[float, int]], sel: 
     for _, c in likely[: max(1, params.diagnose_stops)]:
         verdicts.append((sel.solve(c, v, diagnose=True), c))
     solved = [(r, c) for r, c in verdicts if r.solved]
-    across = [(r, c) for r, c in solved if not in_box(sel.side(c), r.q)]
-    if across and len(across) == len(solved):
+    beside = [(r, c) for r, c in solved if in_box(sel.side(c), r.q)]
+    if solved and not beside:
         o.status, o.category = ViewpointStatus.NOT_TRIED, ACROSS_BARRIER
-        o.reason = (f"reached from candidate stop {_pose_text(sel, across[0][1])} only across a barrier "
+        o.reason = (f"reached from candidate stop {_pose_text(sel, solved[0][1])} only across a barrier "
                     "from that stop's other answers (plan/barriers.py), which no motion crosses")
         return
-    solved = [(r, c) for r, c in solved if (r, c) not in across]
+    solved = beside
     if solved:
         o.status, o.category = ViewpointStatus.NOT_TRIED, UNASSIGNED
         o.reason = (f"reached from candidate stop {_pose_text(sel, solved[0][1])}, which the selection "

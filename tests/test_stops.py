@@ -191,6 +191,41 @@ def test_each_stop_keeps_its_answers_on_one_side_of_its_routes_barriers(small_pl
     assert _stops_across_barriers(scene, preset, free) > 0
 
 
+def test_a_viewpoint_reached_only_across_a_stops_barrier_says_so(scene_toml: Path,
+                                                                 small_preset: Path) -> None:
+    """The reasons (plan/stops_reasons.py): an unreached viewpoint that a candidate stop reaches
+    only on the other side of the elbow barrier from that stop's first answer is labelled so, not
+    "reachable, no chosen stop"; on the same side, or without the barriers, it is the latter."""
+    from tendonplan.plan.ik import IKResult, IKSolver
+    from tendonplan.plan.motion import scene_free_barriers
+    from tendonplan.plan.stops import StopSelector, ViewpointOutcome
+    from tendonplan.plan.stops_pairs import LikelyPairs
+    from tendonplan.plan.stops_reasons import ACROSS_BARRIER, UNASSIGNED, _from_ik
+
+    scene, preset = load_scene(scene_toml), load_preset(small_preset)
+    cables = [c for c in scene.cables if c.id == CABLE]
+    vps = scene_viewpoints(cables)[:2]
+    pose = CarrierPose(1.0, 0.0, 0.0, 0.8, 0.0)
+    arm = paper_arm_robot().with_mount(pose.se3())
+    barriers = scene_free_barriers(arm, preset.plan)
+    assert [round(math.degrees(b.middle)) for b in barriers] == [-90, 90]
+    pairs = LikelyPairs([np.array([0, 1])], [np.array([0.5, 0.5])], np.ones(2, int), np.full(2, 0.5), 2)
+    cover = CoverGrid(cables, vps, GridParams(0.01, 5.0))
+    ik = IKSolver(arm, preset.ik)
+    first = np.zeros(7)  # the stop's first answer: the elbow straight, between the barriers
+    cases = ((1.8, {0.0: barriers}, ACROSS_BARRIER), (0.6, {0.0: barriers}, UNASSIGNED),
+             (1.8, None, UNASSIGNED))
+    for other_alpha, by_tilt, label in cases:
+        sel = StopSelector(vps, [pose], pairs, cover, ik, acceptance_deg=15.0, contact_force_n=2.0,
+                           params=preset.stops, barriers=by_tilt)
+        sel.store(0, 0, IKResult("solved", "", first))
+        sel.store(0, 1, IKResult("solved", "", np.array([0, 0, 0, other_alpha, 0, 0, 0], float)))
+        o = ViewpointOutcome(vps[1], ViewpointStatus.NOT_TRIED, "")
+        _from_ik(o, 1, [(0.5, 0)], sel, preset.stops)
+        assert (o.category, o.status) == (label, ViewpointStatus.NOT_TRIED)
+        assert ("only across a barrier" in o.reason) == (label == ACROSS_BARRIER)
+
+
 def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir: Path,
                                                            tmp_path: Path) -> None:
     """Issue 10, item 6: the same job on a simulated scan of the tunnel (`scene scan`'s LiDAR, its

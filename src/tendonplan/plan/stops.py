@@ -265,7 +265,7 @@ class StopSelector:
             starts = tuple(self.starts.get((c, v), empty) for v in todo)
             tasks.append(ConfirmTask(c, self.candidates[c], todo, solved[-1].q if solved else None,
                                      covered, self.covered.size, share, starts, self._barriers(c),
-                                     screened_only))
+                                     screened_only, self.side(c) or self._likely_side(c, todo, starts)))
         t0 = time.perf_counter()
         if self.confirm_many is None:
             answers = [confirm_candidate(self.ik, self.vps, self.cover, task, self.force_n,
@@ -284,6 +284,25 @@ class StopSelector:
 
     def _barriers(self, c: int) -> tuple[Barrier, ...]:
         return tuple(self.barriers.get(self.candidates[c].tilt, ()))
+
+    def _likely_side(self, c: int, todo: list[int], starts: tuple[np.ndarray, ...]
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+        """For a stop with no answer yet: the side of its barriers where its screened free samples
+        serve the most footprint area (Σ w_v over the pairs with one there), or None (no barriers,
+        no samples: its first answer will decide)."""
+        barriers = self._barriers(c)
+        if not barriers:
+            return None
+        area: dict[tuple[bool, ...], float] = {}
+        where: dict[tuple[bool, ...], np.ndarray] = {}
+        for v, Q in zip(todo, starts, strict=True):
+            for key, q in {tuple(bool(q[b.index] > b.middle) for b in barriers): q for q in Q}.items():
+                area[key] = area.get(key, 0.0) + float(self.cover.weight[v])
+                where.setdefault(key, q)
+        if not area:
+            return None
+        best = max(sorted(area), key=area.__getitem__)  # ties: the first side in order
+        return stop_side(barriers, where[best], self.ik.robot.lower, self.ik.robot.upper)
 
     def side(self, c: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The joint box stop c's answers keep to: its first answer's side of every barrier (None:

@@ -4,12 +4,14 @@ A greedy round of the stop selection (plan/stops.py) confirms the `confirm_batch
 the largest expected gains. Each confirmation runs the IK at its stop for the stop's remaining
 likely viewpoints, best score first, each seeded from the last answer at that stop, skipping a
 viewpoint whose footprint that stop's answers already cover, within its share of the IK budget;
-a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts. With the
-task's barriers (the motion planner's, plan/barriers.py), every answer lies on the side of each
-barrier where the stop's first answer lies (its `side_box`), and only the starts on that side are
-tried (in the screened pass, a viewpoint with none there waits for the second): a route joins no
-two configurations across a barrier, so an answer beyond one would be dropped by the route, after
-the selection had counted its area.
+a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts.
+
+With the task's barriers (the motion planner's, plan/barriers.py), every answer keeps to one side
+of each barrier: the side of the stop's answers so far, else the side where its screened free
+samples serve the most footprint area (`StopSelector._likely_side`), else its first answer's.
+Only the starts on that side are tried (in the screened pass, a viewpoint with none there waits
+for the second). A route joins no two configurations across a barrier, so an answer beyond one
+would be dropped by the route after the selection had counted its area.
 A confirmation sees only the cover as it stood when the round began, so the candidates of one
 round are independent: `confirm_candidate` gives the same answers wherever it runs, and the
 stops chosen do not depend on how many workers confirm them.
@@ -49,6 +51,9 @@ class ConfirmTask:
     # the screened pass: a viewpoint whose screened samples all lie across a barrier from the
     # stop's answers is left for the second pass, as one with none
     screened_only: bool = False
+    # the joint box the answers keep to (the stop's side of the barriers), or None: the seed's
+    # side, or without a seed the first answer's
+    box: tuple[np.ndarray, np.ndarray] | None = None
 
 
 Answer = tuple[int, "IKResult", "np.ndarray | None"]  # viewpoint, the IK's answer, probe axis (world)
@@ -63,7 +68,9 @@ def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: Cove
     ik.set_base(task.pose)
     covered = np.unpackbits(task.covered, count=task.cells).astype(bool)
     seed, answers = task.seed, []
-    box = None if seed is None else stop_side(task.barriers, seed, ik.robot.lower, ik.robot.upper)
+    box = task.box
+    if box is None and seed is not None:
+        box = stop_side(task.barriers, seed, ik.robot.lower, ik.robot.upper)
     for k, v in enumerate(task.todo):
         if len(answers) >= task.budget:
             break

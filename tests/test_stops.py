@@ -182,7 +182,7 @@ def _stops_across_barriers(scene, preset, plan) -> int:
 def test_each_stop_keeps_its_answers_on_one_side_of_its_routes_barriers(small_plan, maps_dir: Path) -> None:
     """[stops] one_barrier_side: no stop's answers lie on both sides of the elbow barrier, which
     no route crosses; without it, 6 of 18 stops of the same job did (22.07 % claimed, against
-    20.54 % from 23 stops with it)."""
+    21.91 % from 21 stops with it)."""
     scene, preset, plan = small_plan
     assert plan.stops and _stops_across_barriers(scene, preset, plan) == 0
     params = dataclasses.replace(preset.stops, one_barrier_side=False)
@@ -229,15 +229,15 @@ def test_a_viewpoint_reached_only_across_a_stops_barrier_says_so(scene_toml: Pat
 def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir: Path,
                                                            tmp_path: Path) -> None:
     """Issue 10, item 6: the same job on a simulated scan of the tunnel (`scene scan`'s LiDAR, its
-    structure an OcTree of 1 cm voxels) covers within 2 points of the mesh: 20.01 % against
-    20.54 % measured (19.52 % at the default 2 cm voxels, which stand up to 2 cm proud of the
+    structure an OcTree of 1 cm voxels) covers within 2 points of the mesh: 21.40 % against
+    21.91 % measured (21.04 % at the default 2 cm voxels, which stand up to 2 cm proud of the
     surfaces; before the scene screen this job lost 1.6-3.5 points at 2 cm over four seeds). With
     the OcTree's witness points taken in coal's order (fcl issue #504) the IK's clearance planes
     faced the wrong way and it covered 1.6 %. benchmarks/stops.py --scan measures a larger job."""
     scene, preset, plan = small_plan
     scan = load_scene(write_scan_scene(scene, tmp_path / "scan", voxel_m=0.01))
     assert scan.kind == "cloud" and scan.voxel_m == 0.01
-    # no diagnoses: they name the reasons, and leave the coverage as it is (20.54 % either way)
+    # no diagnoses: they name the reasons, and leave the coverage as it is (21.91 % either way)
     params = dataclasses.replace(preset.stops, max_diagnoses=0)
     on_scan = plan_stops(paper_arm_robot(), scan, preset, cables=[c for c in scan.cables if c.id == CABLE],
                          params=params, capability=preset.capability, cache_dir=maps_dir)
@@ -247,9 +247,8 @@ def test_the_scan_of_the_scene_covers_what_its_mesh_covers(small_plan, maps_dir:
 
 def test_the_scene_screen_spends_the_ik_on_pairs_it_solves(small_plan, maps_dir: Path) -> None:
     """The small job (80 IK calls) with the scene screen and without: the pairs with a free
-    sample are solved far more often than those left for the second pass (49 of 55 against 3 of
-    25 measured; 53 of 59 and 2 of 21 before each stop's answers kept to one side of the elbow
-    barrier), and the screen's plan covers more (20.54 % against 9.15 %)."""
+    sample are solved far more often than those left for the second pass (53 of 57 against 2 of
+    23 measured), and the screen's plan covers more (21.91 % against 9.15 %)."""
     scene, preset, plan = small_plan
     params = dataclasses.replace(preset.stops, screen_samples=0)
     plain = plan_stops(paper_arm_robot(), scene, preset, cables=[c for c in scene.cables if c.id == CABLE],

@@ -59,6 +59,7 @@ from tendonplan.plan.stops_confirm import (
     ConfirmTask,
     budget_shares,
     confirm_candidate,
+    in_box,
     stop_side,
 )
 from tendonplan.plan.stops_cover import CoverGrid, prune_stops
@@ -261,11 +262,12 @@ class StopSelector:
             solved = [r for r in self.confirmed.get(c, {}).values() if r.solved]
             todo = [v for v in self._remaining(c)
                     if not (screened_only and self._deferred[self._pair_index[c, v]])]
+            box = self.side(c) or self._likely_side(c, todo)
+            todo = [v for v in todo if not self._across_only(c, v, box)]
             empty = np.zeros((0, len(self.ik.robot.lower)))
             starts = tuple(self.starts.get((c, v), empty) for v in todo)
             tasks.append(ConfirmTask(c, self.candidates[c], todo, solved[-1].q if solved else None,
-                                     covered, self.covered.size, share, starts, self._barriers(c),
-                                     screened_only, self.side(c) or self._likely_side(c, todo, starts)))
+                                     covered, self.covered.size, share, starts, self._barriers(c), box))
         t0 = time.perf_counter()
         if self.confirm_many is None:
             answers = [confirm_candidate(self.ik, self.vps, self.cover, task, self.force_n,
@@ -285,17 +287,17 @@ class StopSelector:
     def _barriers(self, c: int) -> tuple[Barrier, ...]:
         return tuple(self.barriers.get(self.candidates[c].tilt, ()))
 
-    def _likely_side(self, c: int, todo: list[int], starts: tuple[np.ndarray, ...]
-                     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """For a stop with no answer yet: the side of its barriers where its screened free samples
-        serve the most footprint area (Σ w_v over the pairs with one there), or None (no barriers,
-        no samples: its first answer will decide)."""
+    def _likely_side(self, c: int, todo: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """For a stop with no answer yet: the side of its barriers where the screened free samples
+        of its pairs `todo` serve the most footprint area (Σ w_v over the pairs with one there), or
+        None (no barriers, no samples: its first answer will decide)."""
         barriers = self._barriers(c)
         if not barriers:
             return None
         area: dict[tuple[bool, ...], float] = {}
         where: dict[tuple[bool, ...], np.ndarray] = {}
-        for v, Q in zip(todo, starts, strict=True):
+        for v in todo:
+            Q = self.starts.get((c, v), ())
             for key, q in {tuple(bool(q[b.index] > b.middle) for b in barriers): q for q in Q}.items():
                 area[key] = area.get(key, 0.0) + float(self.cover.weight[v])
                 where.setdefault(key, q)
@@ -303,6 +305,18 @@ class StopSelector:
             return None
         best = max(sorted(area), key=area.__getitem__)  # ties: the first side in order
         return stop_side(barriers, where[best], self.ik.robot.lower, self.ik.robot.upper)
+
+    def _across_only(self, c: int, v: int, box: tuple[np.ndarray, np.ndarray] | None) -> bool:
+        """Whether every screened free sample of (c, v) lies outside c's side `box`: the pair is
+        then not tried at c, and expected to add nothing there (`_pair_gains`)."""
+        Q = self.starts.get((c, v))
+        if box is None or Q is None or not len(Q) or any(in_box(box, q) for q in Q):
+            return False
+        k = self._pair_index[c, v]
+        if not self._across[k]:
+            self._across[k] = True
+            self._state += 1
+        return True
 
     def side(self, c: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The joint box stop c's answers keep to: its first answer's side of every barrier (None:
@@ -360,6 +374,7 @@ class StopSelector:
         p = np.minimum(1.0, kappa * self._flat_s[rows])
         if screened_only:
             p[self._deferred[rows]] = 0.0  # left for the second pass
+        p[self._across[rows]] = 0.0  # its free samples lie across the stop's barrier
         start = rows.start or 0
         for pair, ok in tried.items():
             p[self._pair_index[pair] - start] = 1.0 if ok else 0.0
@@ -386,6 +401,7 @@ class StopSelector:
         self._flat_v = np.concatenate(self.pairs.vps).astype(int) if sizes else np.zeros(0, dtype=int)
         self._flat_s = np.concatenate(self.pairs.scores) if sizes else np.zeros(0)
         self._deferred = np.zeros(len(self._flat_s), dtype=bool)  # pairs the screen left for last
+        self._across = np.zeros(len(self._flat_s), dtype=bool)  # free samples only across the stop's side
         self._pair_index = {(int(c), int(v)): k for k, (c, v) in enumerate(zip(self._flat_c, self._flat_v,
                                                                                  strict=True))}
         order = [np.argsort(v) for v in self.pairs.vps]

@@ -9,9 +9,10 @@ a viewpoint's scene-screened samples (plan/stops_screen.py) are its next starts.
 With the task's barriers (the motion planner's, plan/barriers.py), every answer keeps to one side
 of each barrier: the side of the stop's answers so far, else the side where its screened free
 samples serve the most footprint area (`StopSelector._likely_side`), else its first answer's.
-Only the starts on that side are tried (in the screened pass, a viewpoint with none there waits
-for the second). A route joins no two configurations across a barrier, so an answer beyond one
-would be dropped by the route after the selection had counted its area.
+Only the starts on that side are tried, and a viewpoint whose free samples all lie across is not
+tried at that stop (the selector leaves it out of the task). A route joins no two configurations
+across a barrier, so an answer beyond one would be dropped by the route after the selection had
+counted its area.
 A confirmation sees only the cover as it stood when the round began, so the candidates of one
 round are independent: `confirm_candidate` gives the same answers wherever it runs, and the
 stops chosen do not depend on how many workers confirm them.
@@ -48,9 +49,6 @@ class ConfirmTask:
     budget: int  # IK calls this confirmation may spend
     starts: tuple[np.ndarray, ...] = ()  # per todo entry, more IK starts (k, n) (k may be 0)
     barriers: tuple[Barrier, ...] = ()  # the stop's answers stay on the seed's side of these
-    # the screened pass: a viewpoint whose screened samples all lie across a barrier from the
-    # stop's answers is left for the second pass, as one with none
-    screened_only: bool = False
     # the joint box the answers keep to (the stop's side of the barriers), or None: the seed's
     # side, or without a seed the first answer's
     box: tuple[np.ndarray, np.ndarray] | None = None
@@ -76,10 +74,7 @@ def confirm_candidate(ik: IKSolver, viewpoints: Sequence[Viewpoint], cover: Cove
             break
         if covered[cover.nominal[v]].all():
             continue
-        given = task.starts[k] if task.starts else ()
-        more = [q for q in given if in_box(box, q)]
-        if task.screened_only and len(given) and not more:
-            continue
+        more = [q for q in (task.starts[k] if task.starts else ()) if in_box(box, q)]
         res = solve_viewpoint(ik, viewpoints[v], force_n, acceptance_deg, seed, more_seeds=more,
                               joint_box=box)
         axis = None

@@ -76,6 +76,30 @@ def test_a_route_that_cannot_be_timed_ends_before_the_segment() -> None:
     assert np.array_equal(timed.trajectory.q[-1], q[1])
 
 
+def test_a_route_whose_timing_fails_drops_that_viewpoint_and_joins_the_rest_again() -> None:
+    """Four viewpoints; the segment from the second to the third passes α = 90° (no timing there).
+    With a way to join the rest again (the route's own `_chain`, here in free space), the third
+    is dropped with TOPPRA's reason and the fourth, beside the second, is joined from it: three
+    viewpoints on a timed route where the cut kept two."""
+    from tendonplan.plan.motion import MotionPlanner
+    from tendonplan.plan.route import Retreats, _chain, _time_route
+
+    robot = paper_arm_robot()
+    q = [np.array([0.3, 0.4, -0.5, alpha, 0.2, 0.1, 0.3]) for alpha in (1.0, 1.2, 1.8, 1.3)]
+    planner = MotionPlanner(robot)
+    timer = PathTimer(robot, TimingParams(dwell_s=0.5))
+    chain = (q, [0, 1, 2, 3], ["v0", "v1", "v2", "v3"], {}, {"direct": 3, "planned": 0})
+    cut, _ = _time_route(timer, chain)
+    assert cut[2] == ["v0", "v1"]
+    (points, holds, visited, dropped, counts), timed = _time_route(
+        timer, chain, lambda c, rest: _chain(planner, rest, 1, Retreats(planner), c))
+    assert timed.timed and visited == ["v0", "v1", "v3"] and counts["direct"] == 4
+    assert list(dropped) == ["v2"] and "on the way to it from v1" in dropped["v2"]
+    assert [np.array_equal(points[h], q[i]) for h, i in zip(holds, (0, 1, 3), strict=True)] == [True] * 3
+    again = timer.time(np.array(points), holds=holds)
+    assert again.timed and timed.trajectory.duration_s == again.trajectory.duration_s
+
+
 def test_the_export_copies_the_files_the_checkpoint_keeps(tmp_path: Path) -> None:
     """A stop's kept trajectory and figures are copied, not written again (the figures took a
     second a stop in the main process); a stop kept without figures gets them drawn."""

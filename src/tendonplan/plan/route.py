@@ -25,9 +25,11 @@ Given the configurations that reach a stop's viewpoints (from the stops stage), 
    route's side of every barrier), started from the route's configurations nearest to it, and
    continues the route from its last viewpoint through those that the IK reaches there;
 3. times the whole path with TOPPRA (rest to rest at every corner) with a dwell of the preset's
-   dwell_s at each viewpoint; where a segment cannot be timed (8 of the 10 m default job's 200
-   stops lost all their viewpoints so), the route ends at the last viewpoint before it and
-   the viewpoints after it are dropped with TOPPRA's reason;
+   dwell_s at each viewpoint; where a segment cannot be timed, the viewpoint it leads to is
+   dropped with TOPPRA's reason and the route joins the ones after it again from the viewpoint
+   before (as in 2, from there), up to TIMING_REPAIRS times, then ends at the last viewpoint
+   before the failing segment (the 10 m default job lost 80 viewpoints at 10 stops so, 28 of
+   them at one stop after its 14th segment; 8 of its 200 stops once lost all their viewpoints);
 4. re-checks the trajectory with the independent checker (plan/check.py); a trajectory the
    checker rejects is not exported.
 """
@@ -73,6 +75,7 @@ BRIDGE_MIN = 2  # viewpoints of a chain that are worth a bridge's long query
 # where one by one 7 of them were reached after 13 timeouts)
 ANY_BUDGETS = 3
 REAIM_SEEDS = 3  # the route's configurations, nearest the dropped viewpoint's tip, a re-aim starts from
+TIMING_REPAIRS = 3  # times a route whose timing fails drops that viewpoint and joins the rest again
 
 # A second IK for a dropped viewpoint: (viewpoint id, (lower, upper) joint box, starts) ->
 # (the configuration that reaches it within the box, or None; why not).
@@ -397,22 +400,32 @@ def _reaimed_chain(planner: MotionPlanner, targets: list[tuple[str, np.ndarray]]
     return (points, holds, visited, dropped, counts), {vid: q for vid, q in new if vid in visited}
 
 
-def _time_route(timer: PathTimer, chain: Chain) -> tuple[Chain, TimingResult]:
+def _time_route(timer: PathTimer, chain: Chain,
+                rejoin: Callable[[Chain, list[tuple[str, np.ndarray]]], Chain] | None = None
+                ) -> tuple[Chain, TimingResult]:
     """TOPPRA over the chain's path (module docstring, 3). Each segment is timed on its own, rest
     to rest, so a path cut before the segment that failed keeps the timing of its first part
-    (`TimingResult.timed_prefix`), not timed again."""
-    points, holds, visited, dropped, counts = chain
-    W = np.array(points)
-    timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
-    k = timed.failed_segment
-    if timed.timed or k is None or timed.timed_prefix is None:
-        return chain, timed
-    keep = sum(h <= k for h in holds)  # the viewpoints before the segment (holds[0] = 0)
-    why = f"the route's timing ends before it, after {visited[keep - 1]}: {timed.reason}"
-    cut = (points[:holds[keep - 1] + 1], holds[:keep], visited[:keep],
-           dict(dropped) | {vid: why for vid in visited[keep:]}, counts)
-    return cut, replace(timed, status=TimingStatus.TIMED, reason="", trajectory=timed.timed_prefix,
-                        segments=holds[keep - 1], failed_segment=None, timed_prefix=None)
+    (`TimingResult.timed_prefix`), not timed again. With `rejoin` (the chain continued from a cut
+    chain through the given targets), the viewpoint the failing segment leads to is dropped and
+    the ones after it are joined again from the cut, up to TIMING_REPAIRS times."""
+    for repairs in range(TIMING_REPAIRS + 1):
+        points, holds, visited, dropped, counts = chain
+        W = np.array(points)
+        timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
+        k = timed.failed_segment
+        if timed.timed or k is None or timed.timed_prefix is None:
+            return chain, timed
+        keep = sum(h <= k for h in holds)  # the viewpoints before the segment (holds[0] = 0)
+        rest = [(vid, points[h]) for vid, h in zip(visited[keep + 1:], holds[keep + 1:], strict=True)]
+        prefix = (points[:holds[keep - 1] + 1], holds[:keep], visited[:keep])
+        if rejoin is None or not rest or repairs == TIMING_REPAIRS:
+            why = f"the route's timing ends before it, after {visited[keep - 1]}: {timed.reason}"
+            cut = (*prefix, dict(dropped) | {vid: why for vid in visited[keep:]}, counts)
+            return cut, replace(timed, status=TimingStatus.TIMED, reason="", trajectory=timed.timed_prefix,
+                                segments=holds[keep - 1], failed_segment=None, timed_prefix=None)
+        why = f"the route's timing fails on the way to it from {visited[keep - 1]}: {timed.reason}"
+        chain = rejoin((*prefix, dict(dropped) | {visited[keep]: why}, counts), rest)
+    raise AssertionError("unreachable: the last repair returns the cut chain")
 
 
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
@@ -442,7 +455,8 @@ def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,
     if reaim is not None and chain[3] and chain[2]:
         chain, reaimed = _reaimed_chain(planner, targets, chain, seed, retreats, reaim)
         timings["reaim"] = time.perf_counter() - clock - sum(timings.values())
-    chain, timed = _time_route(PathTimer(arm, preset.timing), chain)
+    chain, timed = _time_route(PathTimer(arm, preset.timing), chain,
+                               lambda cut, rest: _chain(planner, rest, seed, retreats, cut))
     points, _, visited, dropped, counts = chain
     W = np.array(points)
     reaimed = {vid: q for vid, q in reaimed.items() if vid in visited}

@@ -129,7 +129,10 @@ def job(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("inspect")
     scene = build_scene("rect", length_m=4.0).write(root / "scene")
     preset = root / "small.toml"
-    preset.write_text(SMALL_PRESET)
+    # The stops keep answers on both sides of the elbow barrier here, so that the routes' second aim
+    # (route step 2b, which such answers call for) has work in this job; test_stops.py holds the
+    # default, one side per stop.
+    preset.write_text(SMALL_PRESET.replace("[stops]\n", "[stops]\none_barrier_side = false\n"))
     return root, scene, preset
 
 

@@ -167,11 +167,10 @@ def test_every_reached_viewpoint_holds_under_an_independent_check(small_plan) ->
 
 def _stops_across_barriers(scene, preset, plan) -> int:
     """How many of the plan's stops hold answers on both sides of a barrier of the motion planner
-    their route gets (built afresh at each stop, the scene in it)."""
+    their route gets (built afresh at each stop; its barriers do not depend on the scene)."""
     mixed = 0
     for stop in plan.stops:
-        arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, stop.pose, params=preset.clearance)
-        barriers = MotionPlanner(arm, world, preset.plan).barriers
+        barriers = MotionPlanner(paper_arm_robot().with_mount(stop.pose.se3()), None, preset.plan).barriers
         assert [b.name for b in barriers] == ["alpha", "alpha"]  # the elbow at ±90° (arm-model.md)
         sides = {tuple(bool(o.q[b.index] > b.middle) for b in barriers)
                  for o in plan.outcomes if o.stop == stop.id}

@@ -190,11 +190,40 @@ def test_each_stop_keeps_its_answers_on_one_side_of_its_routes_barriers(small_pl
     assert _stops_across_barriers(scene, preset, free) > 0
 
 
+def test_a_confirmation_answers_only_inside_its_stops_side(small_plan) -> None:
+    """`confirm_candidate` with a task's box on the other side of the elbow barrier from a reached
+    viewpoint's own answer: whatever it answers lies in the box (not the answer it had)."""
+    from tendonplan.plan.barriers import side_box
+    from tendonplan.plan.ik import IKSolver
+    from tendonplan.plan.motion import scene_free_barriers
+    from tendonplan.plan.stops_confirm import ConfirmTask, confirm_candidate, in_box
+
+    scene, preset, plan = small_plan
+    vps = [o.viewpoint for o in plan.outcomes]
+    cover = CoverGrid([c for c in scene.cables if c.id == CABLE], vps, GridParams(0.01, 5.0))
+    reached = next(o for o in plan.outcomes if o.status is ViewpointStatus.REACHED)
+    pose = next(s.pose for s in plan.stops if s.id == reached.stop)
+    arm, world = CollisionWorld.on_carrier(paper_arm_robot(), scene, pose, params=preset.clearance,
+                                           whole_scene=True)
+    barriers = scene_free_barriers(arm, preset.plan)
+    across, i = reached.q.copy(), barriers[0].index  # the elbow: straight, or past +90°
+    across[i] = 1.8 if across[i] < barriers[1].middle else 0.0
+    box = side_box(barriers, across, arm.lower, arm.upper)
+    assert not in_box(box, reached.q)
+    v = vps.index(reached.viewpoint)
+    task = ConfirmTask(0, pose, [v], None, np.packbits(np.zeros(cover.area.size, bool)), cover.area.size, 1,
+                       (), tuple(barriers), box)
+    (_, res, _), = confirm_candidate(IKSolver(arm, preset.ik, collision=world), vps, cover, task,
+                                     preset.probe.contact_force_n, preset.probe.acceptance_deg)
+    assert res.q is not None and in_box(box, res.q)
+
+
 def test_a_viewpoint_reached_only_across_a_stops_barrier_says_so(scene_toml: Path,
                                                                  small_preset: Path) -> None:
     """The reasons (plan/stops_reasons.py): an unreached viewpoint that a candidate stop reaches
     only on the other side of the elbow barrier from that stop's first answer is labelled so, not
     "reachable, no chosen stop"; on the same side, or without the barriers, it is the latter."""
+    from tendonplan.plan.barriers import side_box
     from tendonplan.plan.ik import IKResult, IKSolver
     from tendonplan.plan.motion import scene_free_barriers
     from tendonplan.plan.stops import StopSelector, ViewpointOutcome
@@ -212,12 +241,16 @@ def test_a_viewpoint_reached_only_across_a_stops_barrier_says_so(scene_toml: Pat
     cover = CoverGrid(cables, vps, GridParams(0.01, 5.0))
     ik = IKSolver(arm, preset.ik)
     first = np.zeros(7)  # the stop's first answer: the elbow straight, between the barriers
-    cases = ((1.8, {0.0: barriers}, ACROSS_BARRIER), (0.6, {0.0: barriers}, UNASSIGNED),
-             (1.8, None, UNASSIGNED))
-    for other_alpha, by_tilt, label in cases:
+    # (the other answer's α, barriers, whether the selection gave the stop its side, the label);
+    # answers the reasons' own diagnoses found give a candidate no side
+    cases = ((1.8, {0.0: barriers}, True, ACROSS_BARRIER), (0.6, {0.0: barriers}, True, UNASSIGNED),
+             (1.8, None, True, UNASSIGNED), (1.8, {0.0: barriers}, False, UNASSIGNED))
+    for other_alpha, by_tilt, sided, label in cases:
         sel = StopSelector(vps, [pose], pairs, cover, ik, acceptance_deg=15.0, contact_force_n=2.0,
                            params=preset.stops, barriers=by_tilt)
         sel.store(0, 0, IKResult("solved", "", first))
+        if sided and by_tilt:
+            sel.sides[0] = side_box(barriers, first, arm.lower, arm.upper)
         sel.store(0, 1, IKResult("solved", "", np.array([0, 0, 0, other_alpha, 0, 0, 0], float)))
         o = ViewpointOutcome(vps[1], ViewpointStatus.NOT_TRIED, "")
         _from_ik(o, 1, [(0.5, 0)], sel, preset.stops)

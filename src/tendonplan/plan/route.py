@@ -408,7 +408,8 @@ def _time_route(timer: PathTimer, chain: Chain,
     (`TimingResult.timed_prefix`), not timed again. With `rejoin` (the chain continued from a cut
     chain through the given targets), the viewpoint the failing segment leads to is dropped and
     the ones after it are joined again from the cut, up to TIMING_REPAIRS times."""
-    for repairs in range(TIMING_REPAIRS + 1):
+    repairs = 0
+    while True:
         points, holds, visited, dropped, counts = chain
         W = np.array(points)
         timed = timer.time(W if len(W) > 1 else np.vstack([W, W]), holds=holds)  # one viewpoint: a dwell
@@ -425,7 +426,7 @@ def _time_route(timer: PathTimer, chain: Chain,
                                 segments=holds[keep - 1], failed_segment=None, timed_prefix=None)
         why = f"the route's timing fails on the way to it from {visited[keep - 1]}: {timed.reason}"
         chain = rejoin((*prefix, dict(dropped) | {visited[keep]: why}, counts), rest)
-    raise AssertionError("unreachable: the last repair returns the cut chain")
+        repairs += 1
 
 
 def plan_route(robot: Robot, scene: Scene, pose: CarrierPose, preset: Preset,

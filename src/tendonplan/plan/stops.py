@@ -19,9 +19,9 @@ one array of cells: `CoverGrid`, plan/stops_cover.py), one stop per round:
   each is taken when the jacket area its answers add (their actual footprints) reaches
   min_gain_m2, and never looked at again otherwise. The confirmations of one round see the cover
   as it stood when the round began, so they can run at once (Dask) with the same result;
-* with `one_barrier_side`, a stop's answers keep to the side of every barrier of the motion
-  planner (plan/barriers.py) where its first answer lies: its route can join them all, so the
-  area the selection counts is area a route can visit.
+* with `one_barrier_side`, a stop's answers keep to one side of every barrier of the motion
+  planner (plan/barriers.py; which side: plan/stops_confirm.py): its route can join them all, so
+  the area the selection counts is area a route can visit.
 
 The scene screen (plan/stops_screen.py, `screen_samples`): before a candidate is confirmed, the
 valid samples of its map near each of its pairs are checked against the scene at the stop, and
@@ -111,8 +111,8 @@ class StopsParams(Checked):
     # candidates confirmed per greedy round, together (as Dask tasks with workers); the stops do
     # not depend on the worker count, but do on this (1: one at a time, the pure lazy greedy)
     confirm_batch: int = checked(1, integer, ge(1), le(64))
-    # keep each stop's answers on the side of every barrier (plan/barriers.py: the paper arm's
-    # elbow at α = ±90°) where its first answer lies, so that its route can join them all
+    # keep each stop's answers on one side of every barrier (plan/barriers.py: the paper arm's
+    # elbow at α = ±90°), so that its route can join them all (plan/stops_confirm.py)
     one_barrier_side: bool = True
     # the scene screen (plan/stops_screen.py): up to this many of the map's valid samples near a
     # pair are checked against the scene at its stop before the IK is; a pair with no free one is
@@ -182,10 +182,11 @@ class StopSelector:
                  params: StopsParams, progress: Progress | None = None,
                  confirm_many: ConfirmMany | None = None, screen: SampleScreen | None = None,
                  barriers: Mapping[float, Sequence[Barrier]] | None = None) -> None:
-        """`barriers`, by carrier tilt: each stop's answers stay on its first answer's side of
-        them (plan/stops_confirm.py); None or an empty list, no such constraint."""
+        """`barriers`, by carrier tilt: each stop's answers stay on one side of them
+        (plan/stops_confirm.py); None or an empty list, no such constraint."""
         self.vps, self.candidates, self.pairs, self.cover, self.ik = viewpoints, candidates, pairs, cover, ik
         self.barriers = dict(barriers or {})
+        self.sides: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # candidate -> its joint box
         self.acceptance_deg, self.force_n, self.params, self.progress = (
             acceptance_deg, contact_force_n, params, progress)
         self.confirm_many = confirm_many
@@ -281,8 +282,14 @@ class StopSelector:
                 self.tries += 1
                 self.successes += res.solved
                 self.tried_score += float(self._score(task.candidate, v))
+            first = next((res.q for _, res, _ in found if res.solved), None)
+            if task.candidate not in self.sides and first is not None and task.barriers:
+                self.sides[task.candidate] = stop_side(task.barriers, first, *self._limits())
         if self.progress is not None:
             self.progress("IK at candidate stops", self.ik_calls, self.params.max_ik_calls)
+
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ik.robot.lower, self.ik.robot.upper
 
     def _barriers(self, c: int) -> tuple[Barrier, ...]:
         return tuple(self.barriers.get(self.candidates[c].tilt, ()))
@@ -304,7 +311,7 @@ class StopSelector:
         if not area:
             return None
         best = max(sorted(area), key=area.__getitem__)  # ties: the first side in order
-        return stop_side(barriers, where[best], self.ik.robot.lower, self.ik.robot.upper)
+        return stop_side(barriers, where[best], *self._limits())
 
     def _across_only(self, c: int, v: int, box: tuple[np.ndarray, np.ndarray] | None) -> bool:
         """Whether every screened free sample of (c, v) lies outside c's side `box`: the pair is
@@ -319,11 +326,9 @@ class StopSelector:
         return True
 
     def side(self, c: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """The joint box stop c's answers keep to: its first answer's side of every barrier (None:
-        no barriers, or no answer yet)."""
-        first = next((r.q for r in self.confirmed.get(c, {}).values() if r.solved), None)
-        robot = self.ik.robot
-        return None if first is None else stop_side(self._barriers(c), first, robot.lower, robot.upper)
+        """The joint box stop c's answers keep to, set by its first confirmation that reached
+        anything (None: no barriers, or no answer yet); the reasons' diagnoses never set it."""
+        return self.sides.get(c)
 
     @property
     def deferred_pairs(self) -> int:
